@@ -1,0 +1,222 @@
+"""The single source of the robot's equations: a SymPy derivation from the Lagrangian.
+
+Everything else that evaluates the dynamics (the C code of the FMU, the Python model the
+controllers use, the Modelica package) is generated from the expressions built here by
+:mod:`brachiation_cosim.codegen`, and a test fails when a generated copy drifts.
+
+Geometry (the paper's Fig. 1, with the convention of ``shared/design-card.md``): three uniform
+rods of equal length ``l``. Arm 1 hangs from the support line at the pivot (the origin of the
+support frame, x along the line, y up); its far end is the *shoulder*, where the body (link 2,
+actuated joint 2) and the free arm (link 3, passive joint 3) are hinged. ``theta1`` is the
+absolute angle of arm 1 from +x, ``theta2`` and ``theta3`` are relative to arm 1. The free
+gripper is the far end of link 3. Potential energy is zero on the support line.
+
+The equations are ``D(theta) theta_dd + H(theta, omega) + G(theta) = P u - F_v omega`` with
+``P = [0, 1, 0]^T`` (eq. 1-3 of the paper).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import sympy as sp
+
+__all__ = ["Symbols", "RobotExpressions", "derive", "paper_terms"]
+
+
+@dataclass(frozen=True)
+class Symbols:
+    """SymPy symbols of the model, in the order the generated code takes them."""
+
+    theta: tuple[sp.Symbol, sp.Symbol, sp.Symbol]
+    omega: tuple[sp.Symbol, sp.Symbol, sp.Symbol]
+    u: sp.Symbol
+    m1: sp.Symbol
+    m2: sp.Symbol
+    m3: sp.Symbol
+    l: sp.Symbol  # noqa: E741 - the paper's name for the link length
+    g: sp.Symbol
+    fv: tuple[sp.Symbol, sp.Symbol, sp.Symbol]
+
+    @property
+    def parameters(self) -> tuple[sp.Symbol, ...]:
+        """Physical parameters in the fixed order (m1, m2, m3, l, g, fv1, fv2, fv3)."""
+        return (self.m1, self.m2, self.m3, self.l, self.g, *self.fv)
+
+
+#: Names of the physical parameters, in the order of :attr:`Symbols.parameters`.
+PARAMETER_NAMES: tuple[str, ...] = ("m1", "m2", "m3", "l", "g", "fv1", "fv2", "fv3")
+
+
+def make_symbols() -> Symbols:
+    theta = sp.symbols("theta1 theta2 theta3", real=True)
+    omega = sp.symbols("omega1 omega2 omega3", real=True)
+    m1, m2, m3, length, g = sp.symbols("m1 m2 m3 l g", positive=True)
+    fv = sp.symbols("fv1 fv2 fv3", nonnegative=True)
+    u = sp.Symbol("u", real=True)
+    return Symbols(theta, omega, u, m1, m2, m3, length, g, fv)
+
+
+@dataclass(frozen=True)
+class RobotExpressions:
+    """Symbolic model of the robot. All vectors are column matrices.
+
+    Attributes
+    ----------
+    mass_matrix : D(theta), 3x3, kg m^2.
+    coriolis : H(theta, omega), 3x1, N m.
+    gravity : G(theta), 3x1, N m.
+    friction : F_v omega, 3x1, N m.
+    input_map : P, 3x1 (torque acts on joint 2 only).
+    shoulder_position, gripper_position, body_tip_position : 2x1, m, support frame.
+    gripper_velocity : 2x1, m/s.
+    gripper_jacobian : d(gripper_position)/d(theta), 2x3, m/rad.
+    kinetic_energy, potential_energy : scalars, J.
+    extended_mass_matrix : 5x5 mass matrix in (pivot_x, pivot_y, theta1..3) with the pivot
+        free; used by the grasp impact model.
+    extended_gripper_jacobian : 2x5 Jacobian of the gripper position in those coordinates.
+    """
+
+    symbols: Symbols
+    mass_matrix: sp.Matrix
+    coriolis: sp.Matrix
+    gravity: sp.Matrix
+    friction: sp.Matrix
+    input_map: sp.Matrix
+    shoulder_position: sp.Matrix
+    gripper_position: sp.Matrix
+    body_tip_position: sp.Matrix
+    gripper_velocity: sp.Matrix
+    gripper_jacobian: sp.Matrix
+    kinetic_energy: sp.Expr
+    potential_energy: sp.Expr
+    extended_mass_matrix: sp.Matrix
+    extended_gripper_jacobian: sp.Matrix
+
+    @property
+    def bias(self) -> sp.Matrix:
+        """H + G + F_v omega: everything on the left of D theta_dd = P u - bias."""
+        return self.coriolis + self.gravity + self.friction
+
+
+def _rod_energy(mass, length, base, base_velocity, angle, angular_rate):
+    """Kinetic energy of a uniform rod hinged at ``base``, pointing along ``angle``."""
+    direction = sp.Matrix([sp.cos(angle), sp.sin(angle)])
+    normal = sp.Matrix([-sp.sin(angle), sp.cos(angle)])
+    centre_velocity = base_velocity + normal * angular_rate * length / 2
+    translational = mass * (centre_velocity.T * centre_velocity)[0, 0] / 2
+    rotational = mass * length**2 / 12 * angular_rate**2 / 2
+    centre = base + direction * length / 2
+    return translational + rotational, centre, base + direction * length
+
+
+def _lagrangian_parts(s: Symbols, pivot, pivot_velocity, rates):
+    th1, th2, th3 = s.theta
+    w1, w2, w3 = rates
+    a1, a2, a3 = th1, th1 + th2, th1 + th3
+    r1, r2, r3 = w1, w1 + w2, w1 + w3
+    t1, c1, shoulder = _rod_energy(s.m1, s.l, pivot, pivot_velocity, a1, r1)
+    shoulder_velocity = pivot_velocity + sp.Matrix([-sp.sin(a1), sp.cos(a1)]) * s.l * r1
+    t2, c2, body_tip = _rod_energy(s.m2, s.l, shoulder, shoulder_velocity, a2, r2)
+    t3, c3, gripper = _rod_energy(s.m3, s.l, shoulder, shoulder_velocity, a3, r3)
+    kinetic = sp.expand(sp.simplify(t1 + t2 + t3))
+    potential = s.g * (s.m1 * c1[1] + s.m2 * c2[1] + s.m3 * c3[1])
+    return kinetic, potential, shoulder, body_tip, gripper
+
+
+def _hessian(expr, variables) -> sp.Matrix:
+    n = len(variables)
+    return sp.Matrix(n, n, lambda i, j: sp.simplify(sp.diff(expr, variables[i], variables[j])))
+
+
+@lru_cache(maxsize=1)
+def derive() -> RobotExpressions:
+    """Derive the equations of motion from the Lagrangian (cached; takes a few seconds)."""
+    s = make_symbols()
+    origin = sp.zeros(2, 1)
+    kinetic, potential, shoulder, body_tip, gripper = _lagrangian_parts(
+        s, origin, sp.zeros(2, 1), s.omega
+    )
+    theta, omega = list(s.theta), list(s.omega)
+    mass = _hessian(kinetic, omega)
+    # Coriolis/centrifugal terms with Christoffel symbols of the first kind.
+    coriolis = sp.zeros(3, 1)
+    for i in range(3):
+        term = 0
+        for j in range(3):
+            for k in range(3):
+                christoffel = sp.diff(mass[i, j], theta[k]) - sp.diff(mass[j, k], theta[i]) / 2
+                term += christoffel * omega[j] * omega[k]
+        coriolis[i] = sp.simplify(term)
+    gravity = sp.Matrix([sp.simplify(sp.diff(potential, q)) for q in theta])
+    friction = sp.Matrix([s.fv[i] * omega[i] for i in range(3)])
+    gripper_jacobian = gripper.jacobian(theta).applyfunc(sp.simplify)
+
+    # Extended coordinates for the impact: the holding gripper free to translate.
+    px, py, vx, vy = sp.symbols("pivot_x pivot_y pivot_vx pivot_vy", real=True)
+    ext_kinetic, _, _, _, ext_gripper = _lagrangian_parts(
+        s, sp.Matrix([px, py]), sp.Matrix([vx, vy]), s.omega
+    )
+    ext_rates = [vx, vy, *omega]
+    extended_mass = _hessian(ext_kinetic, ext_rates)
+    extended_jacobian = ext_gripper.jacobian([px, py, *theta]).applyfunc(sp.simplify)
+
+    return RobotExpressions(
+        symbols=s,
+        mass_matrix=mass,
+        coriolis=coriolis,
+        gravity=gravity,
+        friction=friction,
+        input_map=sp.Matrix([0, 1, 0]),
+        shoulder_position=shoulder.applyfunc(sp.simplify),
+        gripper_position=gripper.applyfunc(sp.simplify),
+        body_tip_position=body_tip.applyfunc(sp.simplify),
+        gripper_velocity=(gripper_jacobian * sp.Matrix(omega)).applyfunc(sp.simplify),
+        gripper_jacobian=gripper_jacobian,
+        kinetic_energy=sp.simplify(kinetic),
+        potential_energy=sp.simplify(potential),
+        extended_mass_matrix=extended_mass,
+        extended_gripper_jacobian=extended_jacobian,
+    )
+
+
+def paper_terms(s: Symbols | None = None) -> tuple[sp.Matrix, sp.Matrix, sp.Matrix]:
+    """D, H, G exactly as printed in section 2.1 of the paper, with g3 corrected.
+
+    The printed g3 reads ``m3 g l cos(theta1 + theta2) / 2``; the Lagrangian of the tree gives
+    ``cos(theta1 + theta3)`` (link 3 hinges on link 1, not on link 2), which is used here.
+    """
+    s = s or make_symbols()
+    th1, th2, th3 = s.theta
+    w1, w2, w3 = s.omega
+    m1, m2, m3, length, g = s.m1, s.m2, s.m3, s.l, s.g
+    l2 = length**2
+    c2, c3 = sp.cos(th2), sp.cos(th3)
+    d11 = m1 * l2 / 3 + 4 * m2 * l2 / 3 + m2 * l2 * c2 + 4 * m3 * l2 / 3 + m3 * l2 * c3
+    d12 = m2 * l2 / 3 + m2 * l2 * c2 / 2
+    d13 = m3 * l2 / 3 + m3 * l2 * c3 / 2
+    mass = sp.Matrix([[d11, d12, d13], [d12, m2 * l2 / 3, 0], [d13, 0, m3 * l2 / 3]])
+    s2, s3 = sp.sin(th2), sp.sin(th3)
+    h1 = (
+        -m2 * l2 * s2 * w2**2 / 2
+        - m2 * l2 * s2 * w1 * w2
+        - m3 * l2 * s3 * w3**2 / 2
+        - m3 * l2 * s3 * w1 * w3
+    )
+    coriolis = sp.Matrix([h1, m2 * l2 * s2 * w1**2 / 2, m3 * l2 * s3 * w1**2 / 2])
+    g1 = (
+        m1 * g * length * sp.cos(th1) / 2
+        + m2 * g * length * sp.cos(th1 + th2) / 2
+        + m2 * g * length * sp.cos(th1)
+        + m3 * g * length * sp.cos(th1 + th3) / 2
+        + m3 * g * length * sp.cos(th1)
+    )
+    gravity = sp.Matrix(
+        [
+            g1,
+            m2 * g * length * sp.cos(th1 + th2) / 2,
+            m3 * g * length * sp.cos(th1 + th3) / 2,  # corrected: the paper prints th1 + th2
+        ]
+    )
+    return mass, coriolis, gravity

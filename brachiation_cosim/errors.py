@@ -1,0 +1,16 @@
+"""Errors the package raises for bad input; the command line turns them into exit status 2."""
+
+
+class BrachiationError(Exception):
+    """Base class of the package's own errors."""
+
+
+class ConfigError(BrachiationError, ValueError):
+    """A configuration value is missing, unknown, of the wrong type or out of range.
+
+    The message is one line and names the culprit (the key, the file, the column).
+    """
+
+
+class FMUError(BrachiationError, RuntimeError):
+    """The FMU could not be built, loaded or stepped."""
