@@ -82,7 +82,9 @@ class RobotParameters:
                 raise ValueError(f"parameter {name} must be positive, got {getattr(self, name)}")
         for name in ("fv1", "fv2", "fv3", "tau_max"):
             if getattr(self, name) < 0:
-                raise ValueError(f"parameter {name} must be non-negative, got {getattr(self, name)}")
+                raise ValueError(
+                    f"parameter {name} must be non-negative, got {getattr(self, name)}"
+                )
 
     @property
     def physical(self) -> tuple[float, ...]:

@@ -2,7 +2,7 @@
 #ifndef BRACHIATION_ROBOT_EQUATIONS_H
 #define BRACHIATION_ROBOT_EQUATIONS_H
 
-/* Physical parameters (SI units): masses kg, length m, gravity m/s2, friction N.m.s/rad. */
+/* Physical parameters, SI: masses kg, length m, gravity m/s2, friction N.m.s/rad. */
 typedef struct {
     double m1;
     double m2;
