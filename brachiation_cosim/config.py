@@ -1,0 +1,471 @@
+"""Run configurations: presets, TOML files and their validation.
+
+A run configuration is one TOML document (a preset is the same document as a Python dict)::
+
+    preset = "paper"            # optional: start from this preset, then apply this file
+    controller = "paper_lmpc"   # the controller kind; its keys live in the table of that name
+    stop_time = 3.0             # s
+    start_state = [-3.141592653589793, 0, 0, 0, 0, 0]   # theta1..3 (rad), omega1..3 (rad/s)
+    target_dx = 1.0             # m ahead of the pivot along the line (default 2 l of [model])
+    grip = false                # close the free gripper when it reaches the line
+    cycles = 1                  # stop after this many grasps (implies grip = true)
+    noise_std = 0.0             # rad and rad/s, Gaussian noise on the measured state
+    seed = 0
+    success_distance_m = 0.01
+    success_speed_m_s = 0.1
+
+    [model]                     # the controller's nominal RobotParameters
+    m2 = 2.0
+    [plant]                     # FMU parameters (the plant), independent of [model]
+    m2 = 2.2
+    [paper_lmpc]                # keys of PaperLMPCSettings
+    horizon = 2
+    Q = [[5.0, 0.0], [0.0, 150.0]]
+
+Controller kinds are a registry, :data:`CONTROLLER_KINDS`: kind name -> ``"module:Class"`` of a
+frozen dataclass whose fields are the keys of the kind's table, with ``validate()`` (raises
+:class:`ConfigError` naming the key) and ``build(model_params, run) -> Controller``. A kind's
+module may also define ``PRESETS: dict[str, dict]`` (documents as above); they are merged into
+:func:`available_presets` lazily, so a controller module registers its own presets without
+editing this file. Every error is a :class:`~brachiation_cosim.errors.ConfigError` with a
+one-line message naming the key (and the file).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import importlib
+import math
+import sys
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import ConfigError
+from .model import PAPER_START_STATE, RobotParameters
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+__all__ = [
+    "CONTROLLER_KINDS",
+    "PRESETS",
+    "PaperLMPCSettings",
+    "RunConfig",
+    "available_presets",
+    "check_psd",
+    "controller_settings_class",
+    "load_config",
+    "resolve_config",
+]
+
+#: Tolerance of the positive semi-definiteness check of weight matrices: the smallest
+#: eigenvalue may be negative by at most this fraction of the largest |eigenvalue| (round-off
+#: of a matrix typed with ~16 digits), and by at most 1e-12 absolutely for a zero matrix.
+PSD_RELATIVE_TOLERANCE = 1e-10
+#: Asymmetry allowed in a weight matrix, relative to its largest entry.
+SYMMETRY_TOLERANCE = 1e-12
+
+
+def check_psd(name: str, matrix: Any, size: int) -> np.ndarray:
+    """Return ``matrix`` as a (size, size) array, or raise ConfigError naming ``name``.
+
+    Checks: finite, square of the given size, symmetric (to SYMMETRY_TOLERANCE), and positive
+    semi-definite (smallest eigenvalue >= -PSD_RELATIVE_TOLERANCE * largest |eigenvalue|).
+    """
+    try:
+        array = np.asarray(matrix, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name}: must be a {size}x{size} matrix of numbers") from None
+    if array.shape != (size, size):
+        raise ConfigError(f"{name}: must be a {size}x{size} matrix, got shape {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ConfigError(f"{name}: entries must be finite")
+    scale = max(float(np.max(np.abs(array))), 1e-300)
+    if np.max(np.abs(array - array.T)) > SYMMETRY_TOLERANCE * scale:
+        raise ConfigError(f"{name}: must be symmetric")
+    eigenvalues = np.linalg.eigvalsh(array)
+    tolerance = max(PSD_RELATIVE_TOLERANCE * float(np.max(np.abs(eigenvalues))), 1e-12)
+    if eigenvalues[0] < -tolerance:
+        raise ConfigError(
+            f"{name}: not positive semi-definite (smallest eigenvalue {eigenvalues[0]:.6g})"
+        )
+    return array
+
+
+@dataclass(frozen=True)
+class PaperLMPCSettings:
+    """Keys of the ``[paper_lmpc]`` table: the paper's LMPC (defaults = the paper, section 4).
+
+    Attributes
+    ----------
+    horizon : int
+        Prediction horizon N (stages 1..N weighted), >= 1.
+    control_horizon : int
+        Nu, 1..N; 0 means Nu = N (the paper).
+    sample_time : float
+        T, s, > 0.
+    Q : 2x2 matrix
+        Weight of the gripper position error, 1/m^2, symmetric PSD.
+    R : float
+        Weight of the torque, 1/(N m)^2, > 0 (makes the QP strictly convex).
+    theta_min, theta_max : float
+        Joint bounds of eq. 23, rad.
+    max_iter : int
+        ProxSuite iteration limit, >= 1.
+    """
+
+    horizon: int = 2
+    control_horizon: int = 0
+    sample_time: float = 0.01
+    Q: tuple[tuple[float, ...], ...] = ((5.0, 0.0), (0.0, 150.0))
+    R: float = 1.0
+    theta_min: float = -math.pi
+    theta_max: float = math.pi
+    max_iter: int = 1000
+
+    def validate(self) -> None:
+        """Raise ConfigError naming the first bad key."""
+        if self.horizon < 1:
+            raise ConfigError(f"horizon: must be >= 1, got {self.horizon}")
+        if not 0 <= self.control_horizon <= self.horizon:
+            raise ConfigError(
+                f"control_horizon: must be in 0..horizon={self.horizon}, got "
+                f"{self.control_horizon}"
+            )
+        if self.sample_time <= 0:
+            raise ConfigError(f"sample_time: must be > 0, got {self.sample_time}")
+        check_psd("Q", self.Q, 2)
+        if self.R <= 0:
+            raise ConfigError(f"R: must be > 0, got {self.R}")
+        if self.theta_min >= self.theta_max:
+            raise ConfigError("theta_min: must be below theta_max")
+        if self.max_iter < 1:
+            raise ConfigError(f"max_iter: must be >= 1, got {self.max_iter}")
+
+    def build(self, model_params: RobotParameters, run: RunConfig):  # -> PaperLMPC
+        """The controller for a run with this configuration."""
+        from .controllers.paper_lmpc import PaperLMPC
+
+        return PaperLMPC(
+            model_params,
+            sample_time=self.sample_time,
+            horizon=self.horizon,
+            control_horizon=self.control_horizon or None,
+            Q=self.Q,
+            R=self.R,
+            target_dx=run.target_dx,
+            theta_min=self.theta_min,
+            theta_max=self.theta_max,
+            max_iter=self.max_iter,
+        )
+
+
+#: Controller kind -> "module:Class" of its settings dataclass (see the module docstring).
+CONTROLLER_KINDS: dict[str, str] = {
+    "paper_lmpc": "brachiation_cosim.config:PaperLMPCSettings",
+    "tuned": "brachiation_cosim.controllers.tuned:TunedSettings",
+}
+
+#: Presets defined here; controller modules add theirs through a module-level PRESETS dict.
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {
+        "controller": "paper_lmpc",
+        "stop_time": 3.0,
+        "start_state": [float(v) for v in PAPER_START_STATE],
+        "grip": False,
+        "paper_lmpc": {},  # the PaperLMPCSettings defaults are the paper's values
+    },
+}
+
+
+def controller_settings_class(kind: str, where: str = "controller") -> type:
+    """The settings dataclass of a controller kind (imports its module)."""
+    if kind not in CONTROLLER_KINDS:
+        raise ConfigError(
+            f"{where}: unknown controller kind {kind!r} (known: {', '.join(CONTROLLER_KINDS)})"
+        )
+    module_name, class_name = CONTROLLER_KINDS[kind].split(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name != module_name:
+            raise
+        raise ConfigError(f"{where}: controller kind {kind!r} is not available yet") from None
+    try:
+        return getattr(module, class_name)
+    except AttributeError:
+        raise ConfigError(
+            f"{where}: controller kind {kind!r}: {module_name} has no {class_name}"
+        ) from None
+
+
+def available_presets() -> dict[str, dict[str, Any]]:
+    """All presets: those of this module and those of the controller modules that exist."""
+    presets = dict(PRESETS)
+    for spec in CONTROLLER_KINDS.values():
+        module_name = spec.split(":")[0]
+        if module_name == __name__:
+            continue
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name != module_name:
+                raise
+            continue
+        for name, document in getattr(module, "PRESETS", {}).items():
+            presets.setdefault(name, document)
+    return presets
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """A validated run configuration (see the module docstring for the keys)."""
+
+    preset: str = "paper"
+    controller: str = "paper_lmpc"
+    stop_time: float = 3.0
+    start_state: tuple[float, ...] = tuple(float(v) for v in PAPER_START_STATE)
+    target_dx: float | None = None
+    grip: bool = False
+    cycles: int = 0
+    noise_std: float = 0.0
+    seed: int = 0
+    success_distance_m: float = 0.01
+    success_speed_m_s: float = 0.1
+    model: RobotParameters = field(default_factory=RobotParameters)
+    plant: dict[str, float] = field(default_factory=dict)
+    settings: Any = field(default_factory=PaperLMPCSettings)
+    source: str = "preset paper"
+
+    @property
+    def target_distance(self) -> float:
+        """target_dx, or 2 l of the controller's model when not given, m."""
+        return 2.0 * self.model.l if self.target_dx is None else self.target_dx
+
+    @property
+    def stop_on_grasps(self) -> int | None:
+        return self.cycles if self.cycles > 0 else None
+
+    @property
+    def grip_enabled(self) -> bool:
+        return self.grip or self.cycles > 0
+
+    def build_controller(self):
+        """The controller of this run, on the controller's own (nominal) model."""
+        return self.settings.build(self.model, self)
+
+    def to_document(self) -> dict[str, Any]:
+        """The configuration as a TOML-like dict (for metrics.json), None values dropped."""
+        document: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            if f.name in ("model", "plant", "settings", "source"):
+                continue
+            value = getattr(self, f.name)
+            if value is not None:
+                document[f.name] = list(value) if isinstance(value, tuple) else value
+        document["model"] = self.model.as_dict()
+        document["plant"] = dict(self.plant)
+        document[self.controller] = _plain(dataclasses.asdict(self.settings))
+        return document
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
+
+
+_TOP_LEVEL = {
+    f.name for f in dataclasses.fields(RunConfig) if f.name not in ("settings", "source")
+}
+
+
+def _coerce(value: Any, annotation: Any, key: str) -> Any:
+    """Check ``value`` against a field annotation; return it converted (ints to floats...)."""
+    origin = typing.get_origin(annotation)
+    if origin in (typing.Union, types.UnionType):
+        options = [a for a in typing.get_args(annotation) if a is not type(None)]
+        return _coerce(value, options[0], key)
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: must be true or false, got {value!r}")
+        return value
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: must be an integer, got {value!r}")
+        return value
+    if annotation is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{key}: must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{key}: must be finite, got {value!r}")
+        return float(value)
+    if annotation is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: must be a string, got {value!r}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{key}: must be an array, got {value!r}")
+        args = typing.get_args(annotation)
+        inner = args[0]
+        if len(args) != 2 or args[1] is not Ellipsis:
+            if len(args) != len(value):
+                raise ConfigError(f"{key}: must have {len(args)} entries, got {len(value)}")
+            pairs = enumerate(zip(value, args, strict=True))
+            return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in pairs)
+        return tuple(_coerce(v, inner, f"{key}[{i}]") for i, v in enumerate(value))
+    raise ConfigError(f"{key}: unsupported value {value!r}")  # pragma: no cover
+
+
+def build_settings(cls: type, table: dict[str, Any], prefix: str) -> Any:
+    """Instantiate a settings dataclass from a TOML table: unknown keys and types checked."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{prefix}: must be a table")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for key in table:
+        if key not in names:
+            raise ConfigError(f"{prefix}.{key}: unknown key (known: {', '.join(sorted(names))})")
+    values = {key: _coerce(value, hints[key], f"{prefix}.{key}") for key, value in table.items()}
+    try:
+        settings = cls(**values)
+    except ValueError as exc:  # e.g. RobotParameters' own checks
+        raise ConfigError(f"{prefix}: {exc}") from None
+    validate = getattr(settings, "validate", None)
+    if validate is not None:
+        try:
+            validate()
+        except ConfigError as exc:
+            raise ConfigError(f"{prefix}.{exc}") from None
+    return settings
+
+
+def _merge(base: dict[str, Any], overlay: dict[str, Any]) -> dict[str, Any]:
+    merged = copy.deepcopy(base)
+    for key, value in overlay.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = _merge(merged[key], value)
+        else:
+            merged[key] = copy.deepcopy(value)
+    return merged
+
+
+def resolve_config(
+    document: dict[str, Any] | None = None,
+    *,
+    preset: str | None = None,
+    source: str = "",
+) -> RunConfig:
+    """Validate a configuration document on top of a preset and return the RunConfig.
+
+    Parameters
+    ----------
+    document : dict, optional
+        A parsed TOML document (keys as in the module docstring); may name its own ``preset``.
+    preset : str, optional
+        The preset to start from when the document names none (default ``"paper"``).
+    source : str
+        Where the document came from (a file name), used in error messages.
+    """
+    document = {} if document is None else document
+    prefix = f"{source}: " if source else ""
+    try:
+        return _resolve(document, preset, source)
+    except ConfigError as exc:
+        raise ConfigError(f"{prefix}{exc}") from None
+
+
+def _resolve(document: dict[str, Any], preset: str | None, source: str) -> RunConfig:
+    presets = available_presets()
+    name = document.get("preset", preset or "paper")
+    if not isinstance(name, str):
+        raise ConfigError(f"preset: must be a string, got {name!r}")
+    if name not in presets:
+        raise ConfigError(f"preset: unknown preset {name!r} (known: {', '.join(presets)})")
+    base = presets[name]
+    kind = document.get("controller", base.get("controller", "paper_lmpc"))
+    if not isinstance(kind, str):
+        raise ConfigError(f"controller: must be a string, got {kind!r}")
+    settings_cls = controller_settings_class(kind)
+    # Tables of other controller kinds in the preset do not apply to this kind.
+    base = {k: v for k, v in base.items() if k not in CONTROLLER_KINDS or k == kind}
+    for key in document:
+        if key not in _TOP_LEVEL and key != kind:
+            known = ", ".join(sorted(_TOP_LEVEL | {kind}))
+            raise ConfigError(f"{key}: unknown key (known: {known})")
+    merged = _merge(base, document)
+    merged["preset"] = name
+    merged["controller"] = kind
+    hints = typing.get_type_hints(RunConfig)
+    values: dict[str, Any] = {}
+    for key, value in merged.items():
+        if key in ("model", "plant", kind):
+            continue
+        values[key] = _coerce(value, hints[key], key)
+    model = build_settings(RobotParameters, merged.get("model", {}), "model")
+    plant_table = merged.get("plant", {})
+    if not isinstance(plant_table, dict):
+        raise ConfigError("plant: must be a table")
+    plant = {k: _coerce(v, float, f"plant.{k}") for k, v in plant_table.items()}
+    settings = build_settings(settings_cls, merged.get(kind, {}), kind)
+    config = RunConfig(
+        **values, model=model, plant=plant, settings=settings, source=source or f"preset {name}"
+    )
+    _check_run(config)
+    return config
+
+
+def _check_run(config: RunConfig) -> None:
+    if config.stop_time <= 0:
+        raise ConfigError(f"stop_time: must be > 0, got {config.stop_time}")
+    if len(config.start_state) != 6:
+        raise ConfigError(f"start_state: must have 6 entries, got {len(config.start_state)}")
+    if config.target_dx is not None and config.target_dx <= 0:
+        raise ConfigError(f"target_dx: must be > 0, got {config.target_dx}")
+    if config.cycles < 0:
+        raise ConfigError(f"cycles: must be >= 0, got {config.cycles}")
+    if config.noise_std < 0:
+        raise ConfigError(f"noise_std: must be >= 0, got {config.noise_std}")
+    if config.success_distance_m <= 0:
+        raise ConfigError(f"success_distance_m: must be > 0, got {config.success_distance_m}")
+    if config.success_speed_m_s <= 0:
+        raise ConfigError(f"success_speed_m_s: must be > 0, got {config.success_speed_m_s}")
+
+
+def load_config(path: str | Path, *, preset: str | None = None) -> RunConfig:
+    """Read and validate a TOML configuration file.
+
+    Raises
+    ------
+    ConfigError
+        The file is missing or not valid TOML, or a key is unknown, of the wrong type or out
+        of range; the one-line message names the file and the key.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    try:
+        document = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML ({exc})") from None
+    return resolve_config(document, preset=preset, source=str(path))
+
+
+def with_overrides(config: RunConfig, **changes: Any) -> RunConfig:
+    """A copy of a RunConfig with top-level values changed (validated again)."""
+    new = dataclasses.replace(config, **changes)
+    _check_run(new)
+    return new

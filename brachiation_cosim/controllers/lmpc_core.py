@@ -1,0 +1,376 @@
+"""A reusable linear time-varying MPC quadratic program, solved by ProxSuite (dense backend).
+
+The paper's LMPC (:mod:`.paper_lmpc`) and longer-horizon tracking MPCs build on this module.
+It knows nothing about the robot: the caller hands it, per sample, the stage matrices of an
+affine prediction model, an affine output map with its reference and weights, and gets back
+the optimal input sequence and the predicted states.
+
+Problem solved at every call (condensed form: only the inputs are decision variables)::
+
+    minimise   sum_{k=1..N}   (y_k - r_k)^T Q_k (y_k - r_k)
+             + sum_{k=0..N-1} (u_k - u_ref_k)^T R_k (u_k - u_ref_k)
+    subject to x_0 = x0,
+               x_{k+1} = A_k x_k + B_k u_k + c_k        k = 0..N-1
+               y_k     = C_k x_k + d_k                  k = 1..N
+               u_min <= u_k <= u_max                    k = 0..N-1
+               x_min <= x_k <= x_max                    k = 1..N  (finite components only)
+               u_k = u_{Nu-1}                           k >= Nu (control horizon)
+
+The coordinates are the caller's choice (absolute, or deviations from a linearization point):
+the module only sees the affine model. A terminal cost is a larger ``Q_N``.
+
+Design choices (numerics)
+-------------------------
+* The ProxSuite solver is built once (``dense.QP(n_var, 0, n_in)`` and ``init`` on the first
+  call) and then only updated; each solve is warm-started from the previous optimal input
+  sequence shifted by one sample (last input repeated), which is what the receding horizon
+  predicts for the new sample.
+* Solver accuracy ``eps_abs = 1e-9`` (absolute, on primal and dual residuals): the problems are
+  tiny and well scaled (inputs of tens of N m), so a tight tolerance costs only a few iterations
+  and keeps the KKT conditions checkable to ~1e-8.
+* A state-bound row that no input inside the box can satisfy (the prediction lies beyond
+  the bound whatever the input, e.g. an angle measured a hair below -pi, or an angle whose
+  next value is fixed by the current velocity, since Euler's theta(k+1) = theta(k) + T
+  omega(k) does not depend on u(k)) would make the QP infeasible. Such a row is lifted for
+  this solve (both of its bounds set to +-inf) and counted in ``relaxed_state_bounds``; the
+  other rows stay. Moving the bound to the nearest reachable value instead was tried and
+  rejected: two such rows often need opposite corners of the input box, which made the QP
+  infeasible again. Each remaining row is feasible on its own; joint infeasibility of
+  several rows remains possible and shows as a failed solve.
+* The solution is accepted only if ProxSuite reports ``PROXQP_SOLVED`` and every entry is
+  finite; anything else (max iterations, primal/dual infeasible, closest-feasible) is reported
+  as ``solved = False`` and the caller applies its fallback.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import proxsuite
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["LTVMPCSolution", "LinearTimeVaryingMPC", "QPData", "input_blocking_matrix"]
+
+#: Default absolute tolerance of ProxSuite (see the module docstring).
+DEFAULT_EPS_ABS = 1e-9
+#: Default iteration limit: far above the ~10-30 iterations these problems take.
+DEFAULT_MAX_ITER = 1000
+
+
+@dataclass(frozen=True)
+class LTVMPCSolution:
+    """Result of one :meth:`LinearTimeVaryingMPC.solve`.
+
+    Attributes
+    ----------
+    u : ndarray, shape (N, m)
+        Optimal input sequence u_0..u_{N-1} (caller's units). Only meaningful if ``solved``.
+    x : ndarray, shape (N + 1, n)
+        Predicted states x_0..x_N under ``u`` (the linear model's prediction).
+    y : ndarray, shape (N, p)
+        Predicted outputs y_1..y_N.
+    solved : bool
+        ProxSuite reported success and the solution is finite.
+    status : str
+        ProxSuite's status name, e.g. ``"PROXQP_SOLVED"``.
+    iterations : int
+        ProxSuite iterations.
+    objective : float
+        Cost of the solution (including the constant term), caller's units.
+    relaxed_state_bounds : int
+        State-bound rows lifted because no admissible input could satisfy them.
+    multipliers : ndarray
+        ProxSuite's multipliers z of the inequality rows of the solved QP
+        (``LinearTimeVaryingMPC.last_problem``; z > 0: upper bound active, z < 0: lower).
+    """
+
+    u: NDArray[np.float64]
+    x: NDArray[np.float64]
+    y: NDArray[np.float64]
+    solved: bool
+    status: str
+    iterations: int
+    objective: float
+    relaxed_state_bounds: int
+    multipliers: NDArray[np.float64]
+
+
+def input_blocking_matrix(horizon: int, control_horizon: int, n_input: int) -> NDArray:
+    """Matrix M with U = M V: inputs beyond the control horizon repeat the last free one.
+
+    Parameters
+    ----------
+    horizon : int
+        Prediction horizon N (number of inputs u_0..u_{N-1}).
+    control_horizon : int
+        Number of free inputs Nu, 1 <= Nu <= N.
+    n_input : int
+        Inputs per stage m.
+
+    Returns
+    -------
+    ndarray, shape (N m, Nu m)
+    """
+    if not 1 <= control_horizon <= horizon:
+        raise ValueError(f"control horizon must be in 1..{horizon}, got {control_horizon}")
+    blocking = np.zeros((horizon * n_input, control_horizon * n_input))
+    eye = np.eye(n_input)
+    for k in range(horizon):
+        j = min(k, control_horizon - 1)
+        blocking[k * n_input : (k + 1) * n_input, j * n_input : (j + 1) * n_input] = eye
+    return blocking
+
+
+@dataclass(frozen=True)
+class QPData:
+    """The condensed QP of the last solve: minimise 0.5 v'Hv + g'v s.t. l <= C v <= u."""
+
+    H: NDArray[np.float64]
+    g: NDArray[np.float64]
+    C: NDArray[np.float64]
+    l: NDArray[np.float64]  # noqa: E741 - ProxSuite's name
+    u: NDArray[np.float64]
+
+
+class LinearTimeVaryingMPC:
+    """Condensed LTV-MPC QP on a ProxSuite dense solver built once and updated every call.
+
+    Parameters
+    ----------
+    n_state, n_input, n_output : int
+        Dimensions n, m, p of x, u and y.
+    horizon : int
+        Prediction horizon N >= 1 (stages x_1..x_N are predicted and weighted).
+    u_min, u_max : array_like, shape (m,) or scalar
+        Input bounds, applied to every u_k (finite).
+    x_min, x_max : array_like, shape (n,) or scalar, optional
+        State bounds applied to x_1..x_N; infinite components are not constrained.
+    control_horizon : int, optional
+        Nu (default N): inputs u_Nu..u_{N-1} repeat u_{Nu-1}.
+    eps_abs : float
+        ProxSuite's absolute tolerance.
+    max_iter : int
+        ProxSuite's iteration limit.
+
+    Notes
+    -----
+    The API (constructor, :meth:`solve`, :meth:`reset_warm_start`, :class:`LTVMPCSolution`) is
+    kept stable for other controllers of the package that reuse it.
+    """
+
+    def __init__(
+        self,
+        n_state: int,
+        n_input: int,
+        n_output: int,
+        horizon: int,
+        u_min: ArrayLike,
+        u_max: ArrayLike,
+        x_min: ArrayLike | None = None,
+        x_max: ArrayLike | None = None,
+        control_horizon: int | None = None,
+        eps_abs: float = DEFAULT_EPS_ABS,
+        max_iter: int = DEFAULT_MAX_ITER,
+    ) -> None:
+        if horizon < 1:
+            raise ValueError(f"horizon must be >= 1, got {horizon}")
+        self.n_state, self.n_input, self.n_output = int(n_state), int(n_input), int(n_output)
+        self.horizon = int(horizon)
+        self.control_horizon = self.horizon if control_horizon is None else int(control_horizon)
+        self._blocking = input_blocking_matrix(self.horizon, self.control_horizon, n_input)
+        self.u_min = np.broadcast_to(np.asarray(u_min, dtype=float), (n_input,)).copy()
+        self.u_max = np.broadcast_to(np.asarray(u_max, dtype=float), (n_input,)).copy()
+        if not (np.all(np.isfinite(self.u_min)) and np.all(np.isfinite(self.u_max))):
+            raise ValueError("input bounds must be finite")
+        if np.any(self.u_min > self.u_max):
+            raise ValueError("u_min must not exceed u_max")
+        lo = np.full(n_state, -np.inf) if x_min is None else x_min
+        hi = np.full(n_state, np.inf) if x_max is None else x_max
+        self.x_min = np.broadcast_to(np.asarray(lo, dtype=float), (n_state,)).copy()
+        self.x_max = np.broadcast_to(np.asarray(hi, dtype=float), (n_state,)).copy()
+        #: state components with at least one finite bound: they get constraint rows
+        self._bounded = np.flatnonzero(np.isfinite(self.x_min) | np.isfinite(self.x_max))
+        self.n_var = self.control_horizon * n_input
+        self.n_in = self.n_var + self.horizon * self._bounded.size
+        self._qp = proxsuite.proxqp.dense.QP(self.n_var, 0, self.n_in)
+        self._qp.settings.eps_abs = eps_abs
+        self._qp.settings.eps_rel = 0.0
+        self._qp.settings.max_iter = int(max_iter)
+        self._qp.settings.verbose = False
+        self._initialised = False
+        self._previous_v: NDArray | None = None
+        self.last_problem: QPData | None = None
+        # Constant parts: input-bound rows (identity on V) and their bounds.
+        self._u_lo = np.tile(self.u_min, self.control_horizon)
+        self._u_hi = np.tile(self.u_max, self.control_horizon)
+        self._x_lo_rows = np.tile(self.x_min[self._bounded], self.horizon)
+        self._x_hi_rows = np.tile(self.x_max[self._bounded], self.horizon)
+        self._blocking_is_identity = self.control_horizon == self.horizon
+        self._eye_stages = np.eye(self.horizon)
+        self._c_in = np.zeros((self.n_in, self.n_var))
+        self._c_in[: self.n_var] = np.eye(self.n_var)
+
+    @property
+    def settings(self) -> proxsuite.proxqp.Settings:
+        """ProxSuite's settings object (e.g. to change ``max_iter``)."""
+        return self._qp.settings
+
+    def reset_warm_start(self) -> None:
+        """Forget the previous solution (the next solve starts without a warm start)."""
+        self._previous_v = None
+
+    def _per_stage(self, a: ArrayLike, ndim: int) -> NDArray | tuple[NDArray, ...]:
+        """Per-stage data given once (``ndim`` dimensions) or stacked (N, ...), indexable by k."""
+        a = np.asarray(a, dtype=float)
+        if a.ndim == ndim:
+            return (a,) * self.horizon
+        if a.ndim != ndim + 1 or a.shape[0] != self.horizon:
+            raise ValueError(f"per-stage data must have {ndim} or {ndim + 1} dimensions")
+        return a
+
+    def solve(
+        self,
+        x0: ArrayLike,
+        A: ArrayLike,
+        B: ArrayLike,
+        c: ArrayLike,
+        C: ArrayLike,
+        d: ArrayLike,
+        r: ArrayLike,
+        Q: ArrayLike,
+        R: ArrayLike,
+        u_ref: ArrayLike | None = None,
+    ) -> LTVMPCSolution:
+        """Solve the QP for the current sample.
+
+        Every per-stage argument may be given once (shared by all stages) or stacked with a
+        leading stage axis of length N.
+
+        Parameters
+        ----------
+        x0 : array_like, shape (n,)
+            Current state.
+        A, B, c : array_like, shapes (N,) + (n, n), (n, m), (n,)
+            Prediction model x_{k+1} = A_k x_k + B_k u_k + c_k, k = 0..N-1.
+        C, d : array_like, shapes (N,) + (p, n), (p,)
+            Output map y_k = C_k x_k + d_k at stage k = 1..N (index k-1).
+        r : array_like, shape (N,) + (p,)
+            Output reference at stages 1..N.
+        Q : array_like, shape (N,) + (p, p)
+            Output weights (symmetric positive semi-definite).
+        R : array_like, shape (m, m) or (N, m, m)
+            Input weights for u_0..u_{N-1} (symmetric positive semi-definite; the QP must be
+            strictly convex in the free inputs, which R > 0 guarantees).
+        u_ref : array_like, shape (N,) + (m,), optional
+            Input reference (default zero).
+
+        Returns
+        -------
+        LTVMPCSolution
+        """
+        n, m, p, N = self.n_state, self.n_input, self.n_output, self.horizon
+        x0 = np.asarray(x0, dtype=float).reshape(n)
+        A = self._per_stage(A, 2)
+        B = self._per_stage(B, 2)
+        c = self._per_stage(c, 1)
+        C = np.asarray(C, dtype=float)
+        d = np.asarray(d, dtype=float)
+        r = np.asarray(r, dtype=float)
+        Q = np.asarray(Q, dtype=float)
+        R = np.asarray(R, dtype=float)
+
+        # Condensed prediction x_k = x_free_k + Gamma_k U (U = all N inputs stacked).
+        x_free = np.empty((N + 1, n))
+        gamma = np.zeros((N + 1, n, N * m))
+        x_free[0] = x0
+        for k in range(N):
+            x_free[k + 1] = A[k] @ x_free[k] + c[k]
+            gamma[k + 1] = A[k] @ gamma[k]
+            gamma[k + 1][:, k * m : (k + 1) * m] += B[k]
+        gamma_v = gamma if self._blocking_is_identity else gamma @ self._blocking
+        # Outputs at stages 1..N (matmul broadcasts shared (p, n) or stacked (N, p, n) data).
+        nv = self.n_var
+        y_gain = (C @ gamma_v[1:]).reshape(N * p, nv)
+        y_err_free = ((C @ x_free[1:, :, None])[..., 0] + d - r).reshape(N * p)
+        if Q.ndim == 2:
+            q_y = (Q @ y_gain.reshape(N, p, nv)).reshape(N * p, nv)
+            q_err = (y_err_free.reshape(N, p) @ Q.T).reshape(N * p)
+        else:
+            q_y = (Q @ y_gain.reshape(N, p, nv)).reshape(N * p, nv)
+            q_err = (Q @ y_err_free.reshape(N, p, 1)).reshape(N * p)
+        hessian = 2.0 * (y_gain.T @ q_y)
+        gradient = 2.0 * (y_gain.T @ q_err)
+        constant = float(y_err_free @ q_err)
+        if R.ndim == 2:
+            r_full = np.kron(self._eye_stages, R) if m > 1 else self._eye_stages * R[0, 0]
+        else:
+            r_full = np.zeros((N * m, N * m))
+            for k in range(N):
+                r_full[k * m : (k + 1) * m, k * m : (k + 1) * m] = R[k]
+        if self._blocking_is_identity:
+            hessian += 2.0 * r_full
+        else:
+            hessian += 2.0 * (self._blocking.T @ r_full @ self._blocking)
+        if u_ref is not None:
+            u_ref_flat = np.broadcast_to(np.asarray(u_ref, dtype=float), (N, m)).reshape(N * m)
+            r_u = r_full @ u_ref_flat
+            gradient -= 2.0 * (self._blocking.T @ r_u)
+            constant += float(u_ref_flat @ r_u)
+        hessian = 0.5 * (hessian + hessian.T)
+
+        # Inequality rows: V box, then bounded state components at stages 1..N.
+        idx = self._bounded
+        state_rows = gamma_v[1:, idx, :].reshape(N * idx.size, self.n_var)
+        state_free = x_free[1:, idx].reshape(N * idx.size)
+        lo_x = self._x_lo_rows - state_free
+        hi_x = self._x_hi_rows - state_free
+        # Reachable range of each state row for V inside its box (see module docstring).
+        row_lo = state_rows * self._u_lo
+        row_hi = state_rows * self._u_hi
+        reach_lo = np.minimum(row_lo, row_hi).sum(axis=1)
+        reach_hi = np.maximum(row_lo, row_hi).sum(axis=1)
+        unreachable = (hi_x < reach_lo) | (lo_x > reach_hi)
+        relaxed = int(np.count_nonzero(unreachable))
+        if relaxed:
+            hi_x[unreachable] = np.inf
+            lo_x[unreachable] = -np.inf
+        c_in = self._c_in
+        c_in[self.n_var :] = state_rows
+        l_in = np.concatenate([self._u_lo, lo_x])
+        u_in = np.concatenate([self._u_hi, hi_x])
+
+        #: the last QP as solved: 0.5 v'Hv + g'v s.t. l <= C v <= u (for checks and tests)
+        self.last_problem = QPData(hessian, gradient, c_in.copy(), l_in, u_in)
+        qp = self._qp
+        if not self._initialised:
+            qp.init(hessian, gradient, None, None, c_in, l_in, u_in)
+            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
+            self._initialised = True
+        else:
+            qp.update(H=hessian, g=gradient, C=c_in, l=l_in, u=u_in)
+        if self._previous_v is not None:
+            start = np.concatenate([self._previous_v[m:], self._previous_v[-m:]])
+        else:
+            start = np.clip(np.zeros(self.n_var), self._u_lo, self._u_hi)
+        qp.solve(start, None, None)
+        info = qp.results.info
+        v = np.array(qp.results.x, dtype=float)
+        status = info.status.name
+        solved = status == "PROXQP_SOLVED" and bool(np.all(np.isfinite(v)))
+        u_seq = (self._blocking @ v).reshape(N, m) if solved else np.full((N, m), np.nan)
+        x_pred = x_free + (gamma_v @ v if solved else np.nan)
+        y_pred = (C @ x_pred[1:, :, None])[..., 0] + d
+        objective = float(v @ (0.5 * hessian @ v + gradient) + constant) if solved else np.nan
+        self._previous_v = v if solved else None
+        return LTVMPCSolution(
+            u=u_seq,
+            x=x_pred,
+            y=y_pred,
+            solved=solved,
+            status=status,
+            iterations=int(info.iter),
+            objective=objective,
+            relaxed_state_bounds=relaxed,
+            multipliers=np.array(qp.results.z, dtype=float),
+        )

@@ -1,0 +1,584 @@
+"""Offline swing planning by sequential linearisation (an SQP whose QPs ProxSuite solves).
+
+The paper's successive-linearisation idea, applied to the whole swing instead of a 20 ms
+window: the swing from the post-release state to the grasp is a direct multiple-shooting
+problem over nodes ``x_0 .. x_M`` (one per control interval of ``substeps`` samples) and
+piecewise-constant torques ``u_0 .. u_{M-1}``. Each interval is integrated with ``substeps``
+classical RK4 steps of the controller's sample time (so the reference exists at every sample
+and matches a zero-order-hold plant). Every SQP iteration linearises the interval maps exactly
+(chain rule through the RK4 stages, batched over all intervals with
+:func:`brachiation_cosim.model.linearize`) and solves the convex subproblem with ProxSuite's
+dense ProxQP:
+
+* cost: ``effort_weight * sum(u_k^2) * h`` (the integral of u^2, N^2 m^2 s) plus, when the
+  terminal velocity is not fixed, ``terminal_rate_weight * |omega_M|^2``, plus a proximal term
+  ``prox_weight * |step|^2`` that keeps the Gauss-Newton steps short;
+* equalities: the initial state, the linearised shooting defects, the terminal condition;
+* inequalities: ``|u| <= torque_limit``, joint angles within ``[-pi, pi]`` (body and free arm
+  ``joint_margin`` inside that), and the free gripper not above the support line at the inner
+  nodes (linearised through the kinematics Jacobian).
+
+Terminal condition. At ``target_dx = 2 l`` the grasp pose is the stretched arm
+``(theta1, theta3) = (0, 0)``, a singularity of the gripper position (its x-derivative
+vanishes), so a linearised position constraint would be degenerate. The terminal condition is
+therefore posed in joint space: ``theta1 = -alpha``, ``theta3 = 2 alpha`` with
+``alpha = arccos(target_dx / (2 l))`` (shoulder below the line, both arm tips on it), which is
+the same point for every spacing and regular everywhere. The gripper velocity there is
+required to be ``(0, +terminal_speed)``: a slow upward approach, so that the FMU's capture
+(``y_ee`` crossing ``-capture_tolerance`` upwards) happens at the end of the swing even with
+small tracking errors, with an impact speed well inside the 0.1 m/s success bound. The body
+angle ``theta2`` is left free (``free`` terminal) or fixed together with all velocities
+(``fixed`` terminal, used for the periodic swing: see :func:`plan_gait`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from proxsuite import proxqp
+
+from .. import model
+from ..model import RobotParameters
+
+__all__ = [
+    "SwingProblem",
+    "SwingPlan",
+    "GaitPlan",
+    "rk4_step",
+    "rk4_step_with_jacobians",
+    "grasp_pose",
+    "plan_swing",
+    "plan_gait",
+    "simulate_open_loop",
+]
+
+
+@dataclass(frozen=True)
+class SwingProblem:
+    """One swing to plan.
+
+    Attributes
+    ----------
+    start_state : tuple of 6 floats
+        State at the release, support frame (rad, rad/s).
+    target_dx : float
+        Target distance of the grasp ahead of the pivot along the line, m (0 < dx <= 2 l).
+    duration_s : float
+        Swing duration, s (fixed; choose it near the natural half swing, see the docs).
+    sample_time_s : float
+        The controller's sample time, s: the RK4 step, and the reference's resolution.
+    substeps : int
+        Samples per control interval (torque held over ``substeps * sample_time_s``).
+    torque_limit : float
+        Bound on the planned torque, N m (below tau_max leaves room for feedback).
+    joint_margin : float
+        theta2 and theta3 are kept within ``pi - joint_margin``, rad.
+    terminal_speed : float
+        Upward gripper speed at the end of the swing, m/s.
+    terminal_state : tuple of 6 floats or None
+        If given, the complete terminal state (overrides the joint-space terminal condition).
+    effort_weight, terminal_rate_weight, prox_weight : float
+        Cost weights (see the module docstring).
+    max_iterations : int
+        SQP iteration limit.
+    tolerance : float
+        Convergence: the largest defect (rad, rad/s) and the largest step must fall below it.
+    """
+
+    start_state: tuple[float, ...] = tuple(model.PAPER_START_STATE)
+    target_dx: float = 1.0
+    duration_s: float = 1.4
+    sample_time_s: float = 0.01
+    substeps: int = 2
+    torque_limit: float = 20.0
+    joint_margin: float = 0.05
+    terminal_speed: float = 0.04
+    terminal_body_angle: float | None = -math.pi / 2
+    terminal_state: tuple[float, ...] | None = None
+    effort_weight: float = 1.0
+    terminal_rate_weight: float = 1.0
+    prox_weight: float = 1e-3
+    max_iterations: int = 60
+    tolerance: float = 1e-4
+
+
+@dataclass
+class SwingPlan:
+    """A planned swing at the controller's sample resolution.
+
+    Attributes
+    ----------
+    times : ndarray, shape (n + 1,)
+        Time since the release, s.
+    states : ndarray, shape (6, n + 1)
+        Planned states (RK4 of the planning model), support frame.
+    torques : ndarray, shape (n,)
+        Torque held from ``times[k]`` to ``times[k + 1]``, N m.
+    converged : bool
+        Whether the SQP met its tolerance.
+    iterations : int
+        SQP iterations used.
+    max_defect : float
+        Largest remaining shooting/terminal defect.
+    effort : float
+        Integral of u^2 over the swing, N^2 m^2 s.
+    solve_time_s : float
+        Wall time of the planning, s.
+    history : list of float
+        Largest defect after every iteration.
+    """
+
+    times: NDArray[np.float64]
+    states: NDArray[np.float64]
+    torques: NDArray[np.float64]
+    converged: bool
+    iterations: int
+    max_defect: float
+    effort: float
+    solve_time_s: float
+    history: list[float] = field(default_factory=list)
+
+    @property
+    def sample_time(self) -> float:
+        return float(self.times[1] - self.times[0])
+
+    @property
+    def final_state(self) -> NDArray[np.float64]:
+        return self.states[:, -1]
+
+
+@dataclass
+class GaitPlan:
+    """The swings of a brachiation gait: the first from the start pose, then a periodic one.
+
+    ``periodic`` starts from the post-grasp state of ``first``'s end and ends in the same
+    terminal state as ``first``, so (up to tracking errors) every later swing starts where
+    ``periodic`` starts.
+    """
+
+    first: SwingPlan
+    periodic: SwingPlan
+
+
+def rk4_step(x: ArrayLike, u: ArrayLike, h: float, params: RobotParameters) -> NDArray:
+    """One classical Runge-Kutta 4 step of the nonlinear model, torque held, (6,) or (6, n)."""
+    x = np.asarray(x, dtype=float)
+    k1 = model.state_derivative(x, u, params)
+    k2 = model.state_derivative(x + 0.5 * h * k1, u, params)
+    k3 = model.state_derivative(x + 0.5 * h * k2, u, params)
+    k4 = model.state_derivative(x + h * k3, u, params)
+    return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def rk4_step_with_jacobians(
+    x: NDArray, u: NDArray, h: float, params: RobotParameters
+) -> tuple[NDArray, NDArray, NDArray]:
+    """RK4 step of a batch and its exact Jacobians.
+
+    Parameters
+    ----------
+    x : ndarray, shape (6, n)
+        States.
+    u : ndarray, shape (n,)
+        Torques, N m.
+    h : float
+        Step, s.
+    params : RobotParameters
+        Model parameters.
+
+    Returns
+    -------
+    x_next : ndarray, shape (6, n)
+    a : ndarray, shape (n, 6, 6)
+        d x_next / d x.
+    b : ndarray, shape (n, 6, 1)
+        d x_next / d u.
+    """
+    n = x.shape[1]
+    eye = np.broadcast_to(np.eye(6), (n, 6, 6))
+    stages = []
+    dstage_dx = []
+    dstage_du = []
+    point = x
+    for coeff in (0.0, 0.5, 0.5, 1.0):
+        if coeff:
+            point = x + coeff * h * stages[-1]
+            dpoint_dx = eye + coeff * h * dstage_dx[-1]
+            dpoint_du = coeff * h * dstage_du[-1]
+        else:
+            dpoint_dx = eye
+            dpoint_du = np.zeros((n, 6, 1))
+        f, f_x, f_u = model.linearize(point, u, params)
+        stages.append(f.T)
+        dstage_dx.append(f_x @ dpoint_dx)
+        dstage_du.append(f_x @ dpoint_du + f_u)
+    weights = (1.0, 2.0, 2.0, 1.0)
+    x_next = x + (h / 6.0) * sum(w * s for w, s in zip(weights, stages, strict=True))
+    a = eye + (h / 6.0) * sum(w * s for w, s in zip(weights, dstage_dx, strict=True))
+    b = (h / 6.0) * sum(w * s for w, s in zip(weights, dstage_du, strict=True))
+    return x_next, a, b
+
+
+def grasp_pose(target_dx: float, params: RobotParameters) -> tuple[float, float]:
+    """(theta1, theta3) with both arm tips on the line ``target_dx`` apart, shoulder below, rad.
+
+    Raises
+    ------
+    ValueError
+        If the spacing is not in (0, 2 l].
+    """
+    ratio = target_dx / (2.0 * params.l)
+    if not 0.0 < ratio <= 1.0 + 1e-12:
+        raise ValueError(f"target_dx={target_dx} m must lie in (0, 2 l = {2 * params.l} m]")
+    alpha = math.acos(min(ratio, 1.0))
+    return -alpha, 2.0 * alpha
+
+
+def _rollout(
+    start: NDArray, sample_torques: NDArray, h: float, params: RobotParameters
+) -> NDArray:
+    """States (6, n + 1) of the RK4 model under held torques, one sample at a time."""
+    states = np.empty((6, sample_torques.size + 1))
+    states[:, 0] = start
+    x = start
+    for k, u in enumerate(sample_torques):
+        x = rk4_step(x, u, h, params)
+        states[:, k + 1] = x
+    return states
+
+
+def _terminal_rows(problem: SwingProblem, params: RobotParameters) -> tuple[NDArray, NDArray]:
+    """Terminal condition as linear rows on the final state: ``rows @ x_n = values``."""
+    if problem.terminal_state is not None:
+        return np.eye(6), np.asarray(problem.terminal_state, dtype=float)
+    th1, th3 = grasp_pose(problem.target_dx, params)
+    jac = model.gripper_jacobian(np.array([th1, 0.0, th3]), params)  # (2, 3), fixed pose
+    rows = [np.eye(6)[0], np.eye(6)[2]]
+    values = [th1, th3]
+    if problem.terminal_body_angle is not None:
+        rows.append(np.eye(6)[1])
+        values.append(problem.terminal_body_angle - th1)
+    speed = (0.0, problem.terminal_speed)
+    for i in range(2):
+        # At the stretched pose the x-row vanishes (the singularity): drop it then.
+        if np.linalg.norm(jac[i]) > 1e-6 * params.l:
+            rows.append(np.concatenate([np.zeros(3), jac[i]]))
+            values.append(speed[i])
+    return np.array(rows), np.array(values)
+
+
+#: Gains of the body-holding PD that seeds the planner (N m/rad, N m s/rad): stiff enough
+#: to keep the body near its start angle relative to the arm, so the robot first swings
+#: roughly like one rigid pendulum (the free arm follows loosely), a physically sensible
+#: start for the SQP. A kinematic interpolation of the joints is not (the passive joints
+#: cannot follow it), and the free swing (u = 0) is chaotic.
+_HOLD_KP = 200.0
+_HOLD_KD = 20.0
+HOLD_ABS = False
+TERMINAL_WEIGHT = 1e3
+
+
+def _body_hold_rollout(
+    start: NDArray, n: int, h: float, limit: float, params: RobotParameters
+) -> tuple[NDArray, NDArray]:
+    """Rollout with a PD holding theta2 at its start value: the planner's initial iterate."""
+    states = np.empty((6, n + 1))
+    torques = np.empty(n)
+    states[:, 0] = start
+    x = start
+    for k in range(n):
+        if HOLD_ABS:
+            u = -_HOLD_KP * (x[0] + x[1] + np.pi / 2) - _HOLD_KD * (x[3] + x[4])
+        else:
+            u = -_HOLD_KP * (x[1] - start[1]) - _HOLD_KD * x[4]
+        u = min(max(u, -limit), limit)
+        torques[k] = u
+        x = rk4_step(x, u, h, params)
+        states[:, k + 1] = x
+    return states, torques
+
+
+def _lqr_gains(a_mat: NDArray, b_mat: NDArray, q: NDArray, r: float, p_end: NDArray) -> NDArray:
+    """Time-varying LQR gains ``u = K_k x`` by the backward Riccati recursion, (n, 1, 6)."""
+    n = a_mat.shape[0]
+    gains = np.empty((n, 1, 6))
+    p = p_end
+    for k in range(n - 1, -1, -1):
+        a, b = a_mat[k], b_mat[k]
+        pb = p @ b
+        gain = -np.linalg.solve(r + b.T @ pb, pb.T @ a)
+        gains[k] = gain
+        a_cl = a + b @ gain
+        p = q + gain.T * r @ gain + a_cl.T @ p @ a_cl
+        p = 0.5 * (p + p.T)
+    return gains
+
+
+#: Weights of the stabilising feedback used inside the planner's rollouts (state scaled in
+#: rad and rad/s, torque in N m): stiff enough to keep the chaotic free swing near the
+#: previous iterate, soft enough not to saturate the motor.
+_ROLLOUT_Q = np.diag([10.0, 10.0, 10.0, 1.0, 1.0, 1.0])
+_ROLLOUT_R = 0.1
+
+
+def plan_swing(
+    problem: SwingProblem,
+    params: RobotParameters,
+    initial_states: NDArray | None = None,
+    initial_torques: NDArray | None = None,
+) -> SwingPlan:
+    """Plan a swing by sequential linearisation with ProxQP subproblems.
+
+    Pre-stabilised single shooting (the idea of iterative LQR, with a QP instead of the
+    unconstrained backward pass): every iterate is a rollout of the RK4 model under
+    ``u_k = U_k + dv_k + K_k (x_k - xbar_k)``, where ``K_k`` is a time-varying LQR gain along
+    the previous iterate ``(xbar, U)``. The feedback keeps the rollouts of this chaotic
+    system (the free arm and the holding joint are passive) close to the linear prediction,
+    so the Gauss-Newton step is meaningful far from a solution. The subproblem in ``dv`` (one
+    torque per sample) is a dense QP solved by ProxQP:
+
+    * cost ``effort_weight * T * |u|^2 + terminal_weight * |R x_n - values|^2`` (terminal
+      condition as a heavy penalty, so the QP is always feasible) ``+ terminal_rate_weight
+      * |omega_n|^2`` for a free terminal ``+ penalty_weight * |bound violations|^2``
+      ``+ lm * |dv|^2`` (Levenberg-Marquardt), all linearised through the closed-loop
+      sensitivities;
+    * constraints ``|u_k| <= torque_limit`` on the linearised closed-loop torques, the
+      joint bounds and the gripper not above the line at every sample (linearised, relaxed
+      to their current violation so that ``dv = 0`` stays feasible), ``|dv| <= trust``.
+
+    A step is accepted when the rollout's true cost decreases; ``trust`` and ``lm`` follow
+    the classic ratio rule. The first rollout tracks a kinematic guess (smooth step of the
+    joints from the start to the grasp pose) with the same feedback.
+
+    Parameters
+    ----------
+    problem : SwingProblem
+        What to plan.
+    params : RobotParameters
+        The controller's model of the robot.
+    initial_states, initial_torques : ndarray, optional
+        A previous plan to start from (states (6, n + 1) and torques (n,), e.g. the periodic
+        swing when replanning after a grasp); default: track the kinematic guess.
+
+    Returns
+    -------
+    SwingPlan
+    """
+    started = time.perf_counter()
+    h = problem.sample_time_s
+    n = int(round(problem.duration_s / h))
+    if n < 4:
+        raise ValueError(f"duration_s={problem.duration_s} s is too short for the sample time")
+    start = np.asarray(problem.start_state, dtype=float)
+    term_rows, term_values = _terminal_rows(problem, params)
+    inner = np.pi - problem.joint_margin
+    theta_high = np.array([np.pi, inner, inner])
+    free_terminal = problem.terminal_state is None
+    # Penalty weights: large enough that the terminal residual and bound violations of the
+    # optimum are far below the controller's tolerances (rad, rad/s), small enough to keep
+    # the Gauss-Newton Hessian well conditioned.
+    terminal_weight = TERMINAL_WEIGHT
+    # Augmented-Lagrangian shift of the terminal target: the penalty alone would leave a
+    # residual of order (effort gradient) / terminal_weight; updating the shift by the
+    # residual drives it to zero with a moderate, well-conditioned weight.
+    shift = np.zeros(term_values.size)
+    penalty_weight = 1e4
+    limit = problem.torque_limit
+    p_end = 100.0 * _ROLLOUT_Q
+
+    def rollout(nominal: NDArray, torques_: NDArray, gains_: NDArray) -> tuple[NDArray, NDArray]:
+        states_ = np.empty((6, n + 1))
+        applied = np.empty(n)
+        states_[:, 0] = start
+        x = start
+        for k in range(n):
+            u = torques_[k] + float(gains_[k, 0] @ (x - nominal[:, k]))
+            u = min(max(u, -limit), limit)
+            applied[k] = u
+            x = rk4_step(x, u, h, params)
+            states_[:, k + 1] = x
+        return states_, applied
+
+    def evaluate(states_: NDArray, torques_: NDArray) -> tuple[float, NDArray]:
+        residual = term_rows @ states_[:, -1] - term_values
+        shifted = residual + shift
+        over = np.maximum(np.abs(states_[:3, 1:]) - theta_high[:, None], 0.0)
+        height = np.maximum(model.gripper_position(states_[:3, 1:-1], params)[1], 0.0)
+        value = (
+            problem.effort_weight * h * float(torques_ @ torques_)
+            + terminal_weight * float(shifted @ shifted)
+            + penalty_weight * (float(np.sum(over**2)) + float(height @ height))
+        )
+        if free_terminal:
+            value += problem.terminal_rate_weight * float(states_[3:, -1] @ states_[3:, -1])
+        return value, residual
+
+    if initial_states is None or initial_torques is None:
+        states, torques = _body_hold_rollout(start, n, h, limit, params)
+    else:
+        states = np.asarray(initial_states, dtype=float)
+        torques = np.asarray(initial_torques, dtype=float)
+        states, torques = rollout(states, torques, np.zeros((n, 1, 6)))
+    value, residual = evaluate(states, torques)
+
+    lm = 1e-3
+    trust = 5.0
+    n_in = n + 3 * n + (n - 1)
+    qp = proxqp.dense.QP(n, 0, n_in, True)  # box constraints (the trust region) built in
+    qp.settings.eps_abs = 1e-9
+    qp.settings.max_iter = 5_000
+    qp.settings.verbose = False
+    qp_ready = False
+    history: list[float] = []
+    converged = False
+    iteration = 0
+    eye_n = np.eye(n)
+    for iteration in range(1, problem.max_iterations + 1):
+        _, a_mat, b_mat = rk4_step_with_jacobians(states[:, :-1], torques, h, params)
+        gains = _lqr_gains(a_mat, b_mat, _ROLLOUT_Q, _ROLLOUT_R, p_end)
+        # Closed-loop sensitivities: dx_k = S_k dv, du_k = (K_k S_k + e_k) dv.
+        sens = np.zeros((n + 1, 6, n))
+        du = np.zeros((n, n))
+        for k in range(n):
+            du[k] = gains[k, 0] @ sens[k]
+            du[k, k] += 1.0
+            sens[k + 1] = a_mat[k] @ sens[k] + b_mat[k] * du[k][None, :]
+        s_term = term_rows @ sens[n]
+        hess = 2.0 * problem.effort_weight * h * du.T @ du
+        hess += 2.0 * terminal_weight * s_term.T @ s_term
+        grad = 2.0 * problem.effort_weight * h * du.T @ torques
+        grad += 2.0 * terminal_weight * s_term.T @ (residual + shift)
+        if free_terminal:
+            s_rate = sens[n, 3:]
+            hess += 2.0 * problem.terminal_rate_weight * s_rate.T @ s_rate
+            grad += 2.0 * problem.terminal_rate_weight * s_rate.T @ states[3:, -1]
+        thetas = states[:3, 1:]
+        s_theta = sens[1:, :3]  # (n, 3, n)
+        jac_y = model.gripper_jacobian(states[:3, 1:-1], params)[1]  # (3, n - 1)
+        height = model.gripper_position(states[:3, 1:-1], params)[1]
+        s_height = np.einsum("ik,kij->kj", jac_y, sens[1:-1, :3])
+        # Bound violations: penalised (Gauss-Newton) and their rows relaxed (below).
+        over_i, over_k = np.nonzero(np.abs(thetas) > theta_high[:, None])
+        rows = [np.sign(thetas[over_i, over_k])[:, None] * s_theta[over_k, over_i]]
+        values = [np.abs(thetas[over_i, over_k]) - theta_high[over_i]]
+        above = np.nonzero(height > 0)[0]
+        rows.append(s_height[above])
+        values.append(height[above])
+        o_rows = np.concatenate(rows)
+        o_values = np.concatenate(values)
+        if o_values.size:
+            hess += 2.0 * penalty_weight * o_rows.T @ o_rows
+            grad += 2.0 * penalty_weight * o_rows.T @ o_values
+        c_matrix = np.concatenate([du, s_theta.transpose(1, 0, 2).reshape(3 * n, n), s_height])
+        c_low = np.concatenate([
+            -limit - torques,
+            (np.minimum(-theta_high[:, None], thetas) - thetas).ravel(),
+            np.full(n - 1, -1e20),
+        ])
+        c_high = np.concatenate([
+            limit - torques,
+            (np.maximum(theta_high[:, None], thetas) - thetas).ravel(),
+            np.maximum(0.0, height) - height,
+        ])
+        accepted = False
+        while not accepted and trust > 1e-7:
+            box = np.full(n, trust)
+            args = (hess + lm * eye_n, grad, None, None, c_matrix, c_low, c_high, -box, box)
+            if qp_ready:
+                qp.update(*args)
+            else:
+                qp.init(*args)
+                qp_ready = True
+            qp.solve()
+            step = qp.results.x
+            predicted = -(grad @ step + 0.5 * step @ (hess @ step))
+            trial_states, trial_torques = rollout(states, torques + step, gains)
+            trial_value, trial_residual = evaluate(trial_states, trial_torques)
+            ratio = (value - trial_value) / predicted if predicted > 0 else -1.0
+            if ratio > 0.0:
+                accepted = True
+                states, torques, value, residual = (
+                    trial_states, trial_torques, trial_value, trial_residual
+                )
+                if ratio > 0.75:
+                    trust = min(2.0 * trust, 2.0 * limit)
+                    lm = max(lm / 3.0, 1e-9)
+                elif ratio < 0.25:
+                    trust *= 0.5
+            else:
+                trust *= 0.3
+                lm *= 4.0
+        history.append(float(np.max(np.abs(residual))))
+        if accepted and history[-1] < 1e-2:
+            shift += residual
+            value, residual = evaluate(states, torques)
+        if history[-1] < problem.tolerance:
+            break
+        if not accepted or float(np.max(np.abs(step))) < 1e-7:
+            break
+    over = np.maximum(np.abs(states[:3, 1:]) - theta_high[:, None], 0.0)
+    converged = bool(np.max(np.abs(residual)) < problem.tolerance and not np.any(over > 1e-6))
+    return SwingPlan(
+        times=h * np.arange(n + 1),
+        states=states,
+        torques=torques,
+        converged=converged,
+        iterations=iteration,
+        max_defect=float(np.max(np.abs(residual))),
+        effort=float(h * torques @ torques),
+        solve_time_s=time.perf_counter() - started,
+        history=history,
+    )
+
+
+def plan_gait(problem: SwingProblem, params: RobotParameters) -> GaitPlan:
+    """The first swing from ``problem.start_state`` and the periodic swing after a grasp.
+
+    The periodic swing starts from ``grasp_transition`` of the first swing's final state (in
+    the relabelled frame, with m1 and m3 swapped) and ends in exactly the first swing's final
+    state, so that its own post-grasp state is its start: a fixed point of swing + grasp.
+    """
+    first = plan_swing(problem, params)
+    post, post_params, _ = model.grasp_transition(first.final_state, params)
+    periodic_problem = _replace(
+        problem, start_state=tuple(post), terminal_state=tuple(first.final_state)
+    )
+    periodic = plan_swing(periodic_problem, post_params)
+    return GaitPlan(first=first, periodic=periodic)
+
+
+def _replace(problem: SwingProblem, **changes: object) -> SwingProblem:
+    from dataclasses import replace
+
+    return replace(problem, **changes)
+
+
+def simulate_open_loop(
+    plan: SwingPlan, params: RobotParameters, rtol: float = 1e-10, atol: float = 1e-10
+) -> NDArray:
+    """Integrate the nonlinear model under the plan's held torques with scipy (DOP853).
+
+    Returns the states at the plan's sample times, shape (6, n + 1): a check of the plan
+    independent of its RK4 discretisation.
+    """
+    from scipy.integrate import solve_ivp
+
+    states = np.empty_like(plan.states)
+    states[:, 0] = plan.states[:, 0]
+    x = plan.states[:, 0]
+    for k, u in enumerate(plan.torques):
+        sol = solve_ivp(
+            lambda _t, y, u=u: model.state_derivative(y, u, params),
+            (plan.times[k], plan.times[k + 1]),
+            x,
+            method="DOP853",
+            rtol=rtol,
+            atol=atol,
+        )
+        x = sol.y[:, -1]
+        states[:, k + 1] = x
+    return states

@@ -1,0 +1,640 @@
+"""The co-simulation master: the plant FMU (Co-Simulation, through fmpy) and an external controller.
+
+Per communication step T (the controller's ``sample_time``): read the FMU's outputs, hand the
+controller a :class:`~brachiation_cosim.controllers.base.Measurement`, set its torque as the
+FMU's input ``u`` and ``doStep(T)``. The controller has its own model of the robot; the FMU's
+parameters are set independently (``plant_parameters``), so plant/model mismatch can be
+studied. Nothing is clipped here: the master checks that the torque is finite (a non-finite
+torque is a controller bug and raises) and counts samples beyond the plant's ``tau_max`` (the
+FMU itself saturates and reports ``u_applied``).
+
+Example
+-------
+>>> from brachiation_cosim.controllers.paper_lmpc import PaperLMPC
+>>> result = run_closed_loop(PaperLMPC(), stop_time=3.0)       # doctest: +SKIP
+>>> result.time.shape, result.u.max()                            # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import shutil
+import sys
+import time as _time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from . import model
+from .controllers.base import Controller, ControllerStats, Measurement
+from .errors import ConfigError, FMUError
+
+__all__ = ["CosimResult", "FMUPlant", "GraspEvent", "run_closed_loop", "STATE_NAMES"]
+
+STATE_NAMES = ("theta1", "theta2", "theta3", "omega1", "omega2", "omega3")
+#: Real outputs read every sample (those the FMU lacks are recorded as their default).
+_REAL_OUTPUTS = STATE_NAMES + ("x_ee", "y_ee", "energy", "u_applied", "x_pivot", "impact_loss_J")
+_REAL_DEFAULTS = {"x_pivot": 0.0, "impact_loss_J": 0.0}
+_INTEGER_OUTPUTS = ("grasp_count", "support_arm")
+_INTEGER_DEFAULTS = {"grasp_count": 0, "support_arm": 1}
+#: A torque beyond tau_max by more than this (N m) counts as a bound violation: a controller
+#: that respects its bound up to its solver's tolerance (~1e-9) is not a violator.
+TORQUE_VIOLATION_TOLERANCE = 1e-6
+#: A joint angle beyond +-pi by more than this (rad) counts as a joint-bound violation (eq. 23);
+#: the start pose lies exactly on -pi.
+JOINT_VIOLATION_TOLERANCE = 1e-9
+#: Grasp-time localisation by bisection on the FMU's step (when it can save/restore its
+#: state): the event time is located to this width, s.
+GRASP_TIME_RESOLUTION_S = 1e-7
+
+
+@dataclass(frozen=True)
+class GraspEvent:
+    """One grasp (transfer) during a run.
+
+    Attributes
+    ----------
+    time_s : float
+        Time of the grasp, s (located to GRASP_TIME_RESOLUTION_S when the FMU can save and
+        restore its state, else the end of the communication step that contains it).
+    target_x_m : float
+        World x of the transfer's target (previous pivot + target_dx), m.
+    pivot_x_m : float
+        World x of the new pivot (where the gripper closed), m.
+    target_distance_m : float
+        Distance of the gripper from the target at the grasp, m.
+    gripper_speed_m_s : float
+        Gripper speed just before the impact, m/s (NaN if it could not be located).
+    energy_input_J : float
+        Motor energy input of this transfer, integral of |u omega2| dt since the previous grasp
+        (or the start), J.
+    impact_loss_J : float
+        Kinetic energy lost in this grasp's impact, J.
+    located : bool
+        Whether the event time and the pre-impact speed were located inside the step.
+    """
+
+    time_s: float
+    target_x_m: float
+    pivot_x_m: float
+    target_distance_m: float
+    gripper_speed_m_s: float
+    energy_input_J: float
+    impact_loss_J: float
+    located: bool
+
+
+@dataclass
+class CosimResult:
+    """Everything a closed-loop run recorded; one row per sample (n samples).
+
+    Row k holds the true (noise-free) plant state measured at ``time[k]`` and the torque
+    ``u[k]`` the controller commanded for [time[k], time[k] + T); ``u_applied[k]`` is what the
+    FMU applied (saturated at its tau_max). The state at the end of the run is in
+    ``final_state``/``final_time``. Angles (rad), rates (rad/s), positions (m, world frame for
+    x_ee/y_ee/x_pivot), energies (J), torques (N m), times (s).
+    """
+
+    time: NDArray
+    state: NDArray  # (n, 6) in the support frame of each sample
+    measured_state: NDArray  # (n, 6) what the controller saw (with noise)
+    u: NDArray
+    u_applied: NDArray
+    x_ee: NDArray
+    y_ee: NDArray
+    energy: NDArray
+    x_pivot: NDArray
+    grasp_count: NDArray
+    support_arm: NDArray
+    impact_loss_J: NDArray
+    controller_time_s: NDArray
+    target_x: NDArray  # world x of the current transfer's target
+    final_time: float
+    final_state: NDArray
+    sample_time: float
+    target_dx: float
+    tau_max: float
+    plant_parameters: dict[str, float]
+    controller_stats: ControllerStats
+    grasps: list[GraspEvent] = field(default_factory=list)
+    torque_violations: int = 0
+    joint_violations: int = 0
+    wall_time_s: float = 0.0
+    stopped_on_grasps: bool = False
+
+    @property
+    def theta(self) -> NDArray:
+        return self.state[:, :3]
+
+    @property
+    def omega(self) -> NDArray:
+        return self.state[:, 3:]
+
+    @property
+    def constraint_violations(self) -> int:
+        """Samples with a torque beyond tau_max or a joint angle beyond +-pi."""
+        return self.torque_violations + self.joint_violations
+
+    def columns(self) -> dict[str, NDArray]:
+        """The per-sample arrays by column name (for trajectory.csv)."""
+        cols: dict[str, NDArray] = {"time": self.time}
+        for i, name in enumerate(STATE_NAMES):
+            cols[name] = self.state[:, i]
+        cols.update(
+            u=self.u,
+            u_applied=self.u_applied,
+            x_ee=self.x_ee,
+            y_ee=self.y_ee,
+            energy=self.energy,
+            x_pivot=self.x_pivot,
+            target_x=self.target_x,
+            grasp_count=self.grasp_count,
+            support_arm=self.support_arm,
+            impact_loss_J=self.impact_loss_J,
+            controller_time_s=self.controller_time_s,
+        )
+        return cols
+
+
+class FMUPlant:
+    """The plant FMU's Co-Simulation interface through fmpy: extracted and instantiated once.
+
+    Use as a context manager; :meth:`start` (re)initialises it for a run (``fmi2Reset`` after
+    the first run), :meth:`read` returns the outputs, :meth:`step` sets u (and grip) and does
+    one ``doStep``. Value references are cached and the ctypes buffers preallocated, so a step
+    costs a few microseconds of Python.
+
+    Parameters
+    ----------
+    fmu_path : path, optional
+        The FMU (default: :func:`brachiation_cosim.fmu.default_fmu_path`, built on first use).
+    """
+
+    def __init__(self, fmu_path: str | Path | None = None) -> None:
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+
+        if fmu_path is None:
+            from .fmu import default_fmu_path
+
+            fmu_path = default_fmu_path()
+        self.path = Path(fmu_path)
+        if not self.path.is_file():
+            raise FMUError(f"FMU not found: {self.path}")
+        self.description = read_model_description(str(self.path))
+        if self.description.coSimulation is None:
+            raise FMUError(f"{self.path}: no Co-Simulation interface")
+        self.variables = {v.name: v for v in self.description.modelVariables}
+        for name in STATE_NAMES + ("u",):
+            if name not in self.variables:
+                raise FMUError(f"{self.path}: variable {name!r} missing")
+        self.parameter_names = tuple(
+            v.name for v in self.description.modelVariables if v.causality == "parameter"
+        )
+        self.has_grip = "grip" in self.variables
+        self.can_save_state = bool(self.description.coSimulation.canGetAndSetFMUstate)
+        self._unzip_dir = extract(str(self.path))
+        self._fmu = FMU2Slave(
+            guid=self.description.guid,
+            unzipDirectory=self._unzip_dir,
+            modelIdentifier=self.description.coSimulation.modelIdentifier,
+            instanceName="plant",
+        )
+        self._fmu.instantiate()
+        self._used = False
+        # Cached value references and ctypes buffers for the per-step calls.
+        present = [n for n in _REAL_OUTPUTS if n in self.variables]
+        self._real_names = present
+        self._real_vr = (ctypes.c_uint * len(present))(
+            *[self.variables[n].valueReference for n in present]
+        )
+        self._real_buf = (ctypes.c_double * len(present))()
+        self._real_view = np.ctypeslib.as_array(self._real_buf)
+        ints = [n for n in _INTEGER_OUTPUTS if n in self.variables]
+        self._int_names = ints
+        self._int_vr = (ctypes.c_uint * max(len(ints), 1))(
+            *[self.variables[n].valueReference for n in ints]
+        )
+        self._int_buf = (ctypes.c_int * max(len(ints), 1))()
+        self._u_vr = (ctypes.c_uint * 1)(self.variables["u"].valueReference)
+        self._u_buf = (ctypes.c_double * 1)()
+        self._grip_vr = (ctypes.c_uint * 1)(
+            self.variables["grip"].valueReference if self.has_grip else 0
+        )
+        self._grip_buf = (ctypes.c_int * 1)()
+        self._index = {n: i for i, n in enumerate(present)}
+
+    def __enter__(self) -> FMUPlant:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Terminate and free the instance, delete the extracted files."""
+        fmu = getattr(self, "_fmu", None)
+        if fmu is not None:
+            try:
+                if self._used:
+                    fmu.terminate()
+            except Exception:  # noqa: BLE001 - best effort while tearing down
+                pass
+            fmu.freeInstance()
+            self._fmu = None
+        if getattr(self, "_unzip_dir", None):
+            shutil.rmtree(self._unzip_dir, ignore_errors=True)
+            self._unzip_dir = None
+
+    def parameter_value(self, name: str) -> float:
+        """Current value of a real parameter of the FMU."""
+        return float(self._fmu.getReal([self.variables[name].valueReference])[0])
+
+    def start(
+        self,
+        parameters: dict[str, float],
+        start_state: ArrayLike,
+        grip: bool,
+    ) -> dict[str, float]:
+        """(Re)initialise the FMU: parameters, start state, grip; returns all real parameters.
+
+        Raises
+        ------
+        ConfigError
+            A parameter name the FMU does not have, or grip requested from an FMU without the
+            ``grip`` input.
+        """
+        for name in parameters:
+            if name not in self.parameter_names:
+                raise ConfigError(
+                    f"unknown plant parameter {name!r} (the FMU has: "
+                    f"{', '.join(self.parameter_names)})"
+                )
+        if grip and not self.has_grip:
+            raise ConfigError(f"grip: the FMU {self.path.name} has no 'grip' input")
+        fmu = self._fmu
+        if self._used:
+            fmu.reset()
+        self._used = True
+        fmu.setupExperiment(startTime=0.0)
+        for name, value in parameters.items():
+            variable = self.variables[name]
+            if variable.type == "Real":
+                fmu.setReal([variable.valueReference], [float(value)])
+            elif variable.type == "Integer":
+                fmu.setInteger([variable.valueReference], [int(value)])
+            elif variable.type == "Boolean":
+                fmu.setBoolean([variable.valueReference], [bool(value)])
+        start_state = np.asarray(start_state, dtype=float).reshape(6)
+        fmu.setReal(
+            [self.variables[n].valueReference for n in STATE_NAMES], [float(v) for v in start_state]
+        )
+        if self.has_grip:
+            fmu.setBoolean([self.variables["grip"].valueReference], [bool(grip)])
+            self._grip_buf[0] = int(bool(grip))
+        try:
+            fmu.enterInitializationMode()
+            fmu.exitInitializationMode()
+        except Exception as exc:  # fmpy raises FMICallException on fmi2Error
+            raise FMUError(f"FMU initialisation failed: {exc}") from None
+        values = {}
+        for name in self.parameter_names:
+            if self.variables[name].type == "Real":
+                values[name] = self.parameter_value(name)
+        return values
+
+    def read(self) -> tuple[NDArray, tuple[int, ...]]:
+        """Real outputs (in ``_REAL_OUTPUTS`` order, defaults filled in) and integer outputs."""
+        fmu = self._fmu
+        fmu.fmi2GetReal(fmu.component, self._real_vr, len(self._real_names), self._real_buf)
+        if len(self._real_names) == len(_REAL_OUTPUTS):
+            reals = self._real_view.copy()
+        else:
+            reals = np.array(
+                [
+                    self._real_view[self._index[n]] if n in self._index else _REAL_DEFAULTS[n]
+                    for n in _REAL_OUTPUTS
+                ]
+            )
+        if self._int_names:
+            fmu.fmi2GetInteger(fmu.component, self._int_vr, len(self._int_names), self._int_buf)
+        ints = tuple(
+            int(self._int_buf[self._int_names.index(n)])
+            if n in self._int_names
+            else _INTEGER_DEFAULTS[n]
+            for n in _INTEGER_OUTPUTS
+        )
+        return reals, ints
+
+    def step(self, t: float, h: float, u: float) -> None:
+        """Set the torque and advance the FMU from t by h, s."""
+        fmu = self._fmu
+        self._u_buf[0] = u
+        fmu.fmi2SetReal(fmu.component, self._u_vr, 1, self._u_buf)
+        try:
+            fmu.fmi2DoStep(fmu.component, t, h, 1)
+        except Exception as exc:  # fmpy raises FMICallException on fmi2Error/Discard
+            raise FMUError(f"doStep at t = {t:.6g} s failed: {exc}") from None
+
+    def save_state(self) -> Any:
+        return self._fmu.getFMUState()
+
+    def restore_state(self, state: Any) -> None:
+        self._fmu.setFMUState(state)
+
+    def free_state(self, state: Any) -> None:
+        self._fmu.freeFMUState(state)
+
+
+def _locate_grasp(
+    plant: FMUPlant, saved: Any, t: float, h: float, u: float, grasps_before: int
+) -> tuple[float, NDArray] | None:
+    """Bisect the step [t, t+h] for the grasp; return (event time, pre-impact reals).
+
+    The FMU is restored to ``saved`` (the state at t) before each trial step; on return it is
+    in the state of a trial that ended just before the grasp, so the caller must restore and
+    redo the full step.
+    """
+    lo, hi = 0.0, h
+    reals_before = None
+    while hi - lo > GRASP_TIME_RESOLUTION_S:
+        mid = 0.5 * (lo + hi)
+        plant.restore_state(saved)
+        plant.step(t, mid, u)
+        reals, ints = plant.read()
+        if ints[0] > grasps_before:
+            hi = mid
+        else:
+            lo, reals_before = mid, reals
+    if reals_before is None:
+        return None
+    return t + hi, reals_before
+
+
+def run_closed_loop(
+    controller: Controller,
+    *,
+    fmu_path: str | Path | None = None,
+    plant: FMUPlant | None = None,
+    stop_time: float,
+    plant_parameters: dict[str, float] | None = None,
+    start_state: ArrayLike | None = None,
+    grip: bool = False,
+    target_dx: float | None = None,
+    measurement_noise_std: float = 0.0,
+    seed: int = 0,
+    stop_on_grasps: int | None = None,
+    progress: bool = False,
+) -> CosimResult:
+    """Run the controller in closed loop with the plant FMU.
+
+    Parameters
+    ----------
+    controller : Controller
+        Its ``sample_time`` is the communication step T, s.
+    fmu_path : path, optional
+        The plant FMU (default: the package's, built on first use). Ignored if ``plant``.
+    plant : FMUPlant, optional
+        An open plant to reuse across runs (saves extraction and instantiation).
+    stop_time : float
+        Simulated time, s; the run has round(stop_time / T) samples.
+    plant_parameters : dict, optional
+        FMU parameters to set (e.g. ``{"m2": 2.2}``); the controller keeps its own model.
+    start_state : array_like, shape (6,), optional
+        theta1..3 (rad), omega1..3 (rad/s); default the paper's start pose at rest.
+    grip : bool
+        Drive the FMU's ``grip`` input true: the free gripper closes when it reaches the line.
+    target_dx : float, optional
+        Target distance ahead of the pivot, m, for the recorded target and the grasp events
+        (default: the controller's ``target_dx`` attribute, else 2 l of the plant).
+    measurement_noise_std : float
+        Standard deviation of Gaussian noise added to the measured angles (rad) the controller
+        sees (the recorded ``state`` stays noise-free; rates are not perturbed).
+    seed : int
+        Seed of the noise generator.
+    stop_on_grasps : int, optional
+        End the run at the end of the step in which this many grasps have happened.
+    progress : bool
+        Show a progress bar on stderr (only if stderr is a terminal).
+
+    Returns
+    -------
+    CosimResult
+    """
+    wall_start = _time.perf_counter()
+    T = float(controller.sample_time)
+    if not (T > 0 and math.isfinite(T)):
+        raise ConfigError(f"sample_time: must be > 0, got {T}")
+    if not stop_time > 0:
+        raise ConfigError(f"stop_time: must be > 0, got {stop_time}")
+    if measurement_noise_std < 0:
+        raise ConfigError(f"noise_std: must be >= 0, got {measurement_noise_std}")
+    n_samples = max(1, int(round(stop_time / T)))
+    start_state = model.PAPER_START_STATE if start_state is None else start_state
+    own_plant = plant is None
+    plant = FMUPlant(fmu_path) if own_plant else plant
+    try:
+        return _run(
+            controller,
+            plant,
+            n_samples,
+            T,
+            dict(plant_parameters or {}),
+            np.asarray(start_state, dtype=float),
+            grip,
+            target_dx,
+            measurement_noise_std,
+            seed,
+            stop_on_grasps,
+            progress,
+            wall_start,
+        )
+    finally:
+        if own_plant:
+            plant.close()
+
+
+def _plant_model(parameters: dict[str, float]) -> model.RobotParameters:
+    known = {k: v for k, v in parameters.items() if k in model.RobotParameters.__dataclass_fields__}
+    return model.RobotParameters(**known)
+
+
+def _run(
+    controller: Controller,
+    plant: FMUPlant,
+    n: int,
+    T: float,
+    plant_parameters: dict[str, float],
+    start_state: NDArray,
+    grip: bool,
+    target_dx: float | None,
+    noise_std: float,
+    seed: int,
+    stop_on_grasps: int | None,
+    progress: bool,
+    wall_start: float,
+) -> CosimResult:
+    parameters = plant.start(plant_parameters, start_state, grip)
+    plant_model = _plant_model(parameters)
+    tau_max = parameters.get("tau_max", plant_model.tau_max)
+    if target_dx is None:
+        target_dx = float(getattr(controller, "target_dx", 2.0 * plant_model.l))
+    rng = np.random.default_rng(seed)
+    locate = grip and plant.can_save_state
+
+    reals_log = np.empty((n, len(_REAL_OUTPUTS)))
+    ints_log = np.empty((n, len(_INTEGER_OUTPUTS)), dtype=int)
+    measured = np.empty((n, 6))
+    u_log = np.empty(n)
+    u_applied = np.empty(n)
+    ctrl_time = np.empty(n)
+    target_x = np.empty(n)
+    grasps: list[GraspEvent] = []
+    i_u_applied = _REAL_OUTPUTS.index("u_applied")
+    i_loss = _REAL_OUTPUTS.index("impact_loss_J")
+    i_pivot = _REAL_OUTPUTS.index("x_pivot")
+
+    bar = None
+    if progress and sys.stderr.isatty():
+        try:
+            from tqdm import tqdm
+
+            bar = tqdm(total=n, unit="sample", file=sys.stderr, leave=False)
+        except ImportError:  # pragma: no cover - tqdm is optional
+            bar = None
+
+    reals, ints = plant.read()
+    transfer_energy = 0.0
+    torque_violations = 0
+    t = 0.0
+    stopped = False
+    k = 0
+    for k in range(n):
+        t = k * T
+        reals_log[k] = reals
+        ints_log[k] = ints
+        target_x[k] = reals[i_pivot] + target_dx
+        state = reals[:6].copy()
+        if noise_std > 0:
+            state[:3] += rng.normal(0.0, noise_std, 3)
+        measured[k] = state
+        meas = Measurement(
+            time=t, state=state, pivot_x=float(reals[i_pivot]), grasp_count=ints[0],
+            support_arm=ints[1],
+        )
+        if k == 0:
+            controller.reset(meas)
+        tic = _time.perf_counter()
+        u = controller.compute(meas)
+        ctrl_time[k] = _time.perf_counter() - tic
+        u = float(u)
+        if not math.isfinite(u):
+            raise RuntimeError(f"controller returned a non-finite torque {u} at t = {t:.6g} s")
+        if abs(u) > tau_max + TORQUE_VIOLATION_TOLERANCE:
+            torque_violations += 1
+        u_log[k] = u
+        saved = plant.save_state() if locate else None
+        plant.step(t, T, u)
+        new_reals, new_ints = plant.read()
+        u_applied[k] = new_reals[i_u_applied]
+        # Motor energy over the step: trapezoid of |u omega2| between the samples; at a grasp
+        # the relabelled omega2 after the impact is not the motor's rate before it, so the
+        # step's energy uses the value at its start only.
+        w2_start = reals[4]
+        grasped = new_ints[0] > ints[0]
+        w2_end = w2_start if grasped else new_reals[4]
+        transfer_energy += 0.5 * T * (abs(u * w2_start) + abs(u * w2_end))
+        if grasped:
+            grasps.append(
+                _grasp_event(
+                    plant, saved, t, T, u, ints[0], reals, new_reals, target_x[k],
+                    transfer_energy, plant_model,
+                )
+            )
+            transfer_energy = 0.0
+        if saved is not None:
+            plant.free_state(saved)
+        reals, ints = new_reals, new_ints
+        if bar is not None:
+            bar.update()
+        if stop_on_grasps is not None and len(grasps) >= stop_on_grasps:
+            stopped = True
+            break
+    if bar is not None:
+        bar.close()
+    m = k + 1
+    state_log = reals_log[:m, :6]
+    joint_violations = int(
+        np.count_nonzero(np.any(np.abs(state_log[:, :3]) > math.pi + JOINT_VIOLATION_TOLERANCE, 1))
+    )
+    return CosimResult(
+        time=np.arange(m) * T,
+        state=state_log.copy(),
+        measured_state=measured[:m],
+        u=u_log[:m],
+        u_applied=u_applied[:m],
+        x_ee=reals_log[:m, 6].copy(),
+        y_ee=reals_log[:m, 7].copy(),
+        energy=reals_log[:m, 8].copy(),
+        x_pivot=reals_log[:m, i_pivot].copy(),
+        grasp_count=ints_log[:m, 0].copy(),
+        support_arm=ints_log[:m, 1].copy(),
+        impact_loss_J=reals_log[:m, i_loss].copy(),
+        controller_time_s=ctrl_time[:m],
+        target_x=target_x[:m],
+        final_time=m * T,
+        final_state=reals[:6].copy(),
+        sample_time=T,
+        target_dx=float(target_dx),
+        tau_max=float(tau_max),
+        plant_parameters=parameters,
+        controller_stats=controller.stats,
+        grasps=grasps,
+        torque_violations=torque_violations,
+        joint_violations=joint_violations,
+        wall_time_s=_time.perf_counter() - wall_start,
+        stopped_on_grasps=stopped,
+    )
+
+
+def _grasp_event(
+    plant: FMUPlant,
+    saved: Any,
+    t: float,
+    T: float,
+    u: float,
+    grasps_before: int,
+    reals_start: NDArray,
+    reals_end: NDArray,
+    target_x: float,
+    energy: float,
+    plant_model: model.RobotParameters,
+) -> GraspEvent:
+    i_pivot = _REAL_OUTPUTS.index("x_pivot")
+    i_loss = _REAL_OUTPUTS.index("impact_loss_J")
+    pivot_new = float(reals_end[i_pivot])
+    loss = float(reals_end[i_loss] - reals_start[i_loss])
+    event_time, speed, located, y_event = t + T, math.nan, False, 0.0
+    if saved is not None:
+        found = _locate_grasp(plant, saved, t, T, u, grasps_before)
+        if found is not None:
+            event_time, before = found
+            speed = float(np.linalg.norm(model.gripper_velocity(before[:6], plant_model)))
+            y_event = float(before[7])
+            located = True
+        # Put the FMU back exactly where the uninstrumented step left it.
+        plant.restore_state(saved)
+        plant.step(t, T, u)
+    return GraspEvent(
+        time_s=event_time,
+        target_x_m=float(target_x),
+        pivot_x_m=pivot_new,
+        target_distance_m=float(math.hypot(pivot_new - target_x, y_event)),
+        gripper_speed_m_s=speed,
+        energy_input_J=float(energy),
+        impact_loss_J=loss,
+        located=located,
+    )

@@ -1,0 +1,409 @@
+"""What a run leaves behind: trajectory.csv, metrics.json, the paper's figures, an animation.
+
+Figures (matplotlib, Agg canvas, no pyplot state): ``joints.png`` (Fig. 2 of the paper: joint
+angles), ``xy.png`` (Fig. 3: gripper path with stick figures, the target(s), the support line),
+``torque.png`` (Fig. 4: the motor torque with its bounds); ``brachiation.gif`` is a stick-figure
+animation (frames subsampled to at most ``GIF_MAX_FRAMES``, written with pillow).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import model
+from .cosim import CosimResult
+
+__all__ = [
+    "compute_metrics",
+    "motor_energy_per_step",
+    "summary_table",
+    "write_animation",
+    "write_figures",
+    "write_metrics",
+    "write_outputs",
+    "write_trajectory_csv",
+]
+
+#: The GIF keeps at most this many frames (the run is subsampled evenly), at GIF_FPS.
+GIF_MAX_FRAMES = 120
+GIF_FPS = 20
+FIGURE_DPI = 110
+#: torque.png draws the +-tau_max lines only if |u| reaches this fraction of tau_max; below it
+#: the lines would flatten the torque to a line at zero, so the plot zooms on the torque.
+TORQUE_ZOOM_FRACTION = 0.05
+
+
+def _plant_model(result: CosimResult) -> model.RobotParameters:
+    fields = model.RobotParameters.__dataclass_fields__
+    return model.RobotParameters(
+        **{k: v for k, v in result.plant_parameters.items() if k in fields}
+    )
+
+
+def motor_energy_per_step(result: CosimResult) -> NDArray:
+    """|u omega2| integrated over each sample period by the trapezoid rule, J per step.
+
+    In a step that contains a grasp the relabelled omega2 after the impact is no longer the
+    motor's rate before it, so that step uses the rate at its start for both ends.
+    """
+    w2 = result.state[:, 4]
+    w2_next = np.append(w2[1:], result.final_state[4])
+    counts_next = np.append(result.grasp_count[1:], len(result.grasps))
+    grasped = counts_next > result.grasp_count
+    w2_next = np.where(grasped, w2, w2_next)
+    return 0.5 * result.sample_time * (np.abs(result.u * w2) + np.abs(result.u * w2_next))
+
+
+def _percentile_ms(values_s: NDArray) -> dict[str, float]:
+    if values_s.size == 0:
+        return {"median": math.nan, "p95": math.nan, "max": math.nan}
+    ms = 1e3 * values_s
+    return {
+        "median": float(np.median(ms)),
+        "p95": float(np.percentile(ms, 95)),
+        "max": float(np.max(ms)),
+    }
+
+
+def compute_metrics(
+    result: CosimResult,
+    *,
+    success_distance_m: float = 0.01,
+    success_speed_m_s: float = 0.1,
+    cycles: int = 0,
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The metrics of a run (the content of metrics.json).
+
+    Success: without grasps requested (``cycles = 0``), the free gripper came within
+    ``success_distance_m`` of the target at some sample with speed <= ``success_speed_m_s``.
+    With ``cycles = K``, each of the K grasps closed within that distance of its target at that
+    speed, and all K happened.
+    """
+    params = _plant_model(result)
+    distance = np.hypot(result.x_ee - result.target_x, result.y_ee)
+    velocity = model.gripper_velocity(result.state.T, params)
+    speed = np.hypot(velocity[0], velocity[1])
+    k_min = int(np.argmin(distance))
+    close = (distance <= success_distance_m) & (speed <= success_speed_m_s)
+    energy_steps = motor_energy_per_step(result)
+
+    transfers = []
+    for j, grasp in enumerate(result.grasps):
+        ok = (
+            grasp.target_distance_m <= success_distance_m
+            and grasp.gripper_speed_m_s <= success_speed_m_s
+        )
+        transfers.append(
+            {
+                "index": j + 1,
+                "time_s": grasp.time_s,
+                "target_x_m": grasp.target_x_m,
+                "pivot_x_m": grasp.pivot_x_m,
+                "target_distance_m": grasp.target_distance_m,
+                "gripper_speed_m_s": grasp.gripper_speed_m_s,
+                "energy_input_J": grasp.energy_input_J,
+                "impact_loss_J": grasp.impact_loss_J,
+                "located_in_step": grasp.located,
+                "success": bool(ok),
+            }
+        )
+    if cycles > 0:
+        success = len(transfers) >= cycles and all(t["success"] for t in transfers[:cycles])
+    else:
+        success = bool(np.any(close))
+    stats = result.controller_stats
+    simulated = result.final_time
+    metrics: dict[str, Any] = {
+        "success": bool(success),
+        "success_criterion": {
+            "distance_m": success_distance_m,
+            "speed_m_s": success_speed_m_s,
+            "cycles": cycles,
+        },
+        "min_target_distance_m": float(distance[k_min]),
+        "time_of_min_distance_s": float(result.time[k_min]),
+        "gripper_speed_at_min_m_s": float(speed[k_min]),
+        "gripper_position_at_min_m": [float(result.x_ee[k_min]), float(result.y_ee[k_min])],
+        "first_success_time_s": float(result.time[np.argmax(close)]) if np.any(close) else None,
+        "max_abs_u_Nm": float(np.max(np.abs(result.u))),
+        "energy_input_J": float(np.sum(energy_steps)),
+        "impact_loss_J": float(sum(g.impact_loss_J for g in result.grasps)),
+        "constraint_violations": int(result.constraint_violations),
+        "torque_violations": int(result.torque_violations),
+        "joint_violations": int(result.joint_violations),
+        "max_abs_theta_rad": float(np.max(np.abs(result.state[:, :3]))),
+        "qp_failures": int(stats.qp_failures),
+        "fallbacks": int(stats.fallbacks),
+        "controller_step_ms": _percentile_ms(result.controller_time_s),
+        "samples": int(result.time.size),
+        "sample_time_s": result.sample_time,
+        "simulated_time_s": simulated,
+        "wall_time_s": result.wall_time_s,
+        "real_time_factor": simulated / result.wall_time_s if result.wall_time_s > 0 else None,
+        "target_dx_m": result.target_dx,
+        "tau_max_Nm": result.tau_max,
+        "grasps": transfers,
+        "plant_parameters": result.plant_parameters,
+    }
+    if extra:
+        metrics.update(extra)
+    return metrics
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def _finite_or_none(value: Any) -> Any:
+    """JSON has no NaN: non-finite floats become null."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite_or_none(v) for v in value]
+    return value
+
+
+def write_metrics(metrics: dict[str, Any], path: str | Path) -> Path:
+    """Write metrics.json (non-finite numbers as null)."""
+    path = Path(path)
+    path.write_text(
+        json.dumps(_finite_or_none(metrics), indent=2, default=_json_default) + "\n",
+        encoding="utf-8",
+    )
+    return path
+
+
+def write_trajectory_csv(result: CosimResult, path: str | Path) -> Path:
+    """trajectory.csv: one row per sample (state at ``time``, torque ``u`` from ``time`` on)."""
+    path = Path(path)
+    columns = result.columns()
+    names = list(columns)
+    data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
+    integer_columns = {"grasp_count", "support_arm"}
+    with path.open("w", newline="", encoding="utf-8") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(names)
+        for row in data:
+            writer.writerow(
+                [
+                    str(int(v)) if n in integer_columns else repr(float(v))
+                    for n, v in zip(names, row, strict=True)
+                ]
+            )
+    return path
+
+
+def _new_figure(width: float, height: float):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=FIGURE_DPI)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _world_endpoints(result: CosimResult, k: int, params: model.RobotParameters) -> NDArray:
+    """Stick figure at sample k, world frame: rows pivot, shoulder, gripper; shoulder, body tip."""
+    points = model.link_endpoints(result.state[k, :3], params)
+    offset = np.array([result.x_pivot[k], 0.0])
+    return np.array(
+        [
+            points["pivot"] + offset,
+            points["shoulder"] + offset,
+            points["gripper"] + offset,
+            points["shoulder"] + offset,
+            points["body_tip"] + offset,
+        ]
+    )
+
+
+def _grasp_lines(ax, result: CosimResult) -> None:
+    for grasp in result.grasps:
+        ax.axvline(grasp.time_s, color="0.6", lw=0.8, ls=":")
+
+
+def write_figures(result: CosimResult, out_dir: str | Path, title: str = "") -> list[Path]:
+    """joints.png, xy.png and torque.png (the paper's Fig. 2-4) in ``out_dir``."""
+    out_dir = Path(out_dir)
+    params = _plant_model(result)
+    written = []
+    suffix = f" ({title})" if title else ""
+
+    fig = _new_figure(7.0, 4.0)
+    ax = fig.add_subplot()
+    for i, style in enumerate(("-", "--", "-.")):
+        ax.plot(result.time, result.state[:, i], style, label=f"$\\theta_{i + 1}$")
+    ax.axhline(math.pi, color="0.5", lw=0.8, ls=":")
+    ax.axhline(-math.pi, color="0.5", lw=0.8, ls=":", label="$\\pm\\pi$ (eq. 23)")
+    _grasp_lines(ax, result)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("joint angle [rad]")
+    ax.set_title("Angular position of each joint" + suffix)
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    written.append(out_dir / "joints.png")
+    fig.savefig(written[-1])
+
+    fig = _new_figure(7.0, 4.6)
+    ax = fig.add_subplot()
+    ax.plot(result.x_ee, result.y_ee, color="C0", lw=1.2, label="free gripper path")
+    n = result.time.size
+    instants = np.unique(np.linspace(0, n - 1, 7).round().astype(int))
+    for j, k in enumerate(instants):
+        pts = _world_endpoints(result, k, params)
+        shade = 0.75 - 0.6 * j / max(len(instants) - 1, 1)
+        ax.plot(pts[:3, 0], pts[:3, 1], "-o", color=str(shade), ms=2.5, lw=1.0)
+        ax.plot(pts[3:, 0], pts[3:, 1], "-", color=str(shade), lw=2.5)
+        ax.annotate(
+            f"{result.time[k]:.2f} s", pts[2], fontsize=6, color=str(shade),
+            textcoords="offset points", xytext=(2, 2),
+        )
+    targets = np.unique(np.round(result.target_x, 9))
+    ax.plot(targets, np.zeros_like(targets), "r*", ms=10, label="target")
+    ax.axhline(0.0, color="k", lw=1.5, label="support line")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title("Trajectory on the XY plane" + suffix)
+    ax.legend(loc="lower left", fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    written.append(out_dir / "xy.png")
+    fig.savefig(written[-1])
+
+    fig = _new_figure(7.0, 3.6)
+    ax = fig.add_subplot()
+    ax.step(result.time, result.u, where="post", label="u (commanded)")
+    if np.any(np.abs(result.u_applied - result.u) > 1e-9):
+        ax.step(result.time, result.u_applied, where="post", ls="--", label="u applied (FMU)")
+    peak = float(np.max(np.abs(result.u))) if result.u.size else 0.0
+    if peak >= TORQUE_ZOOM_FRACTION * result.tau_max:
+        ax.axhline(result.tau_max, color="r", lw=0.8, ls=":")
+        ax.axhline(-result.tau_max, color="r", lw=0.8, ls=":", label="$\\pm\\tau_{max}$")
+    else:  # torques far inside the bounds: zoom on them instead of drawing a flat line
+        ax.text(
+            0.01, 0.02, f"$\\pm\\tau_{{max}}$ = {result.tau_max:g} N m is off this scale",
+            transform=ax.transAxes, fontsize=7, color="r",
+        )
+    _grasp_lines(ax, result)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("torque on joint 2 [N m]")
+    ax.set_title("Torque applied on joint 2" + suffix)
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    written.append(out_dir / "torque.png")
+    fig.savefig(written[-1])
+    return written
+
+
+def write_animation(result: CosimResult, path: str | Path) -> Path:
+    """brachiation.gif: a stick-figure animation, at most GIF_MAX_FRAMES frames at GIF_FPS."""
+    from PIL import Image
+
+    path = Path(path)
+    params = _plant_model(result)
+    n = result.time.size
+    frames_idx = np.unique(np.linspace(0, n - 1, min(n, GIF_MAX_FRAMES)).round().astype(int))
+    reach = 3.2 * params.l
+    x_lo = min(float(np.min(result.x_pivot)), float(np.min(result.x_ee))) - 0.3 * params.l
+    x_hi = max(float(np.max(result.x_pivot)), float(np.max(result.target_x))) + 0.3 * params.l
+    fig = _new_figure(5.0, 3.2)
+    fig.set_dpi(72)
+    ax = fig.add_subplot()
+    ax.axhline(0.0, color="k", lw=1.5)
+    targets = np.unique(np.round(result.target_x, 9))
+    ax.plot(targets, np.zeros_like(targets), "r*", ms=9)
+    (arms,) = ax.plot([], [], "-o", color="C0", lw=2.0, ms=3)
+    (body,) = ax.plot([], [], "-", color="C1", lw=4.0)
+    (trace,) = ax.plot([], [], "-", color="C0", lw=0.6, alpha=0.5)
+    label = ax.text(0.02, 0.04, "", transform=ax.transAxes, fontsize=8)
+    ax.set_xlim(x_lo, x_hi)
+    ax.set_ylim(-reach, 0.4 * params.l)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    fig.tight_layout()
+    images = []
+    for k in frames_idx:
+        pts = _world_endpoints(result, int(k), params)
+        arms.set_data(pts[:3, 0], pts[:3, 1])
+        body.set_data(pts[3:, 0], pts[3:, 1])
+        trace.set_data(result.x_ee[: k + 1], result.y_ee[: k + 1])
+        label.set_text(f"t = {result.time[k]:.2f} s   grasps {int(result.grasp_count[k])}")
+        fig.canvas.draw()
+        rgba = np.asarray(fig.canvas.buffer_rgba())
+        images.append(Image.fromarray(rgba[..., :3]).quantize(colors=32))
+    images[0].save(
+        path, save_all=True, append_images=images[1:], duration=int(1000 / GIF_FPS), loop=0,
+        optimize=True,
+    )
+    return path
+
+
+def summary_table(metrics: dict[str, Any]) -> str:
+    """A short plain-text table of the main metrics."""
+    step = metrics["controller_step_ms"]
+    rows = [
+        ("success", str(metrics["success"])),
+        ("min distance to target", f"{metrics['min_target_distance_m']:.4f} m"),
+        ("  at time", f"{metrics['time_of_min_distance_s']:.2f} s"),
+        ("  gripper speed there", f"{metrics['gripper_speed_at_min_m_s']:.3f} m/s"),
+        ("max |u|", f"{metrics['max_abs_u_Nm']:.3f} N m (bound {metrics['tau_max_Nm']:g})"),
+        ("energy input", f"{metrics['energy_input_J']:.4f} J"),
+        ("constraint violations", str(metrics["constraint_violations"])),
+        ("QP failures", str(metrics["qp_failures"])),
+        (
+            "controller step",
+            f"median {step['median']:.3f} ms, p95 {step['p95']:.3f} ms, max {step['max']:.3f} ms",
+        ),
+        ("wall time", f"{metrics['wall_time_s']:.3f} s for {metrics['simulated_time_s']:.2f} s"),
+    ]
+    for grasp in metrics["grasps"]:
+        speed = grasp["gripper_speed_m_s"]
+        speed_text = "n/a" if speed is None or not math.isfinite(speed) else f"{speed:.3f} m/s"
+        rows.append(
+            (
+                f"grasp {grasp['index']}",
+                f"t {grasp['time_s']:.3f} s, {grasp['target_distance_m']:.4f} m from target, "
+                f"{speed_text}, {'ok' if grasp['success'] else 'FAIL'}",
+            )
+        )
+    width = max(len(r[0]) for r in rows)
+    return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
+
+
+def write_outputs(
+    result: CosimResult,
+    metrics: dict[str, Any],
+    out_dir: str | Path,
+    *,
+    animate: bool = False,
+    title: str = "",
+) -> list[Path]:
+    """Write trajectory.csv, metrics.json, the three figures (and the GIF) to ``out_dir``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = [
+        write_trajectory_csv(result, out_dir / "trajectory.csv"),
+        write_metrics(metrics, out_dir / "metrics.json"),
+    ]
+    written += write_figures(result, out_dir, title=title)
+    if animate:
+        written.append(write_animation(result, out_dir / "brachiation.gif"))
+    return written

@@ -1,0 +1,164 @@
+"""``brachiation-cosim run``: a closed-loop co-simulation of the plant FMU and a controller.
+
+Writes trajectory.csv, metrics.json, joints.png, xy.png, torque.png (and brachiation.gif with
+``--animate``) to ``--out`` and prints a short summary table. Bad input (unknown preset, bad
+TOML key, unknown plant parameter...) ends with one line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from .config import RunConfig, available_presets, load_config, resolve_config, with_overrides
+from .errors import ConfigError
+
+__all__ = ["configure_parser", "command", "parse_plant_params", "execute"]
+
+#: Runs with at least this many samples show a progress bar (when stderr is a terminal).
+PROGRESS_MIN_SAMPLES = 1000
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    """Add the options of ``run`` to its sub-parser."""
+    parser.add_argument(
+        "--preset",
+        default=None,
+        help="start from this preset (default: paper; e.g. paper, tuned)",
+    )
+    parser.add_argument("--config", type=Path, default=None, help="TOML file (see config.py)")
+    parser.add_argument("--stop-time", type=float, default=None, help="simulated time, s")
+    parser.add_argument(
+        "--out", type=Path, default=Path("brachiation-run"), help="output directory"
+    )
+    parser.add_argument(
+        "--plant-param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set an FMU parameter (the controller keeps its nominal model); repeatable",
+    )
+    parser.add_argument(
+        "--cycles", type=int, default=None, help="grasp K times (grip on), stop after the K-th"
+    )
+    parser.add_argument("--animate", action="store_true", help="also write brachiation.gif")
+    parser.add_argument(
+        "--noise", type=float, default=None, help="std of measurement noise on the angles, rad"
+    )
+    parser.add_argument("--seed", type=int, default=None, help="seed of the noise")
+    parser.add_argument("--fmu", type=Path, default=None, help="plant FMU (default: built-in)")
+
+
+def parse_plant_params(items: list[str]) -> dict[str, float]:
+    """``["m2=2.2", ...]`` -> ``{"m2": 2.2}``; malformed items raise ConfigError naming them."""
+    values: dict[str, float] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise ConfigError(f"--plant-param {item!r}: expected NAME=VALUE")
+        try:
+            value = float(text)
+        except ValueError:
+            raise ConfigError(f"--plant-param {name}: {text!r} is not a number") from None
+        if not math.isfinite(value):
+            raise ConfigError(f"--plant-param {name}: must be finite, got {text!r}")
+        values[name] = value
+    return values
+
+
+def _config_from_args(args: argparse.Namespace) -> RunConfig:
+    if args.preset is not None and args.preset not in available_presets():
+        known = ", ".join(available_presets())
+        raise ConfigError(f"--preset: unknown preset {args.preset!r} (known: {known})")
+    if args.config is not None:
+        config = load_config(args.config, preset=args.preset)
+        if args.preset is not None and config.preset != args.preset:
+            raise ConfigError(
+                f"--preset {args.preset} conflicts with preset = {config.preset!r} in "
+                f"{args.config}"
+            )
+    else:
+        config = resolve_config(preset=args.preset)
+    changes: dict = {}
+    if args.stop_time is not None:
+        changes["stop_time"] = float(args.stop_time)
+    if args.cycles is not None:
+        changes["cycles"] = int(args.cycles)
+    if args.noise is not None:
+        changes["noise_std"] = float(args.noise)
+    if args.seed is not None:
+        changes["seed"] = int(args.seed)
+    if args.plant_param:
+        changes["plant"] = {**config.plant, **parse_plant_params(args.plant_param)}
+    try:
+        return with_overrides(config, **changes) if changes else config
+    except ConfigError as exc:
+        raise ConfigError(f"command line: {exc}") from None
+
+
+def execute(
+    config: RunConfig,
+    out_dir: str | Path | None = None,
+    *,
+    animate: bool = False,
+    fmu_path: str | Path | None = None,
+    progress: bool = False,
+):
+    """Run a configuration; write the outputs if ``out_dir``. Returns (result, metrics)."""
+    from .cosim import run_closed_loop
+    from .results import compute_metrics, write_outputs
+
+    controller = config.build_controller()
+    result = run_closed_loop(
+        controller,
+        fmu_path=fmu_path,
+        stop_time=config.stop_time,
+        plant_parameters=config.plant,
+        start_state=config.start_state,
+        grip=config.grip_enabled,
+        target_dx=config.target_distance,
+        measurement_noise_std=config.noise_std,
+        seed=config.seed,
+        stop_on_grasps=config.stop_on_grasps,
+        progress=progress,
+    )
+    extra = {
+        "preset": config.preset,
+        "controller": config.controller,
+        "config_source": config.source,
+        "config": config.to_document(),
+    }
+    relaxed = getattr(controller, "relaxed_state_bounds", None)
+    if relaxed is not None:
+        extra["relaxed_state_bounds"] = int(relaxed)
+    metrics = compute_metrics(
+        result,
+        success_distance_m=config.success_distance_m,
+        success_speed_m_s=config.success_speed_m_s,
+        cycles=config.cycles,
+        extra=extra,
+    )
+    if out_dir is not None:
+        write_outputs(result, metrics, out_dir, animate=animate, title=f"preset {config.preset}")
+    return result, metrics
+
+
+def command(args: argparse.Namespace) -> int:
+    """Run the co-simulation and write its outputs; exit status 0 (success is in metrics)."""
+    from .results import summary_table
+
+    config = _config_from_args(args)
+    samples = config.stop_time / getattr(config.settings, "sample_time", 0.01)
+    _, metrics = execute(
+        config,
+        args.out,
+        animate=args.animate,
+        fmu_path=args.fmu,
+        progress=samples >= PROGRESS_MIN_SAMPLES,
+    )
+    print(f"brachiation-cosim run: preset {config.preset}, controller {config.controller}")
+    print(summary_table(metrics))
+    print(f"outputs in {args.out}")
+    return 0

@@ -1,0 +1,982 @@
+/* FMI 2.0 glue of the BrachiationRobot FMU: instances, the state machine, get/set, Model
+ * Exchange and Co-Simulation entry points, FMU state get/set/serialize and logging.
+ *
+ * Written in the spirit of the Modelica Association's Reference FMUs: the model's equations
+ * live in model.c, this file knows nothing about the robot beyond the value references.
+ * There is no global mutable state: everything an instance needs is in its Instance struct.
+ *
+ * Errors: every rejected call returns fmi2Error and logs one message (category
+ * logStatusError) naming the function and the culprit. Argument errors (a bad value, a bad
+ * value reference, a call in the wrong state) leave the instance as it was, so the importer
+ * may go on; an integration failure in fmi2DoStep puts the instance into the error state.
+ */
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi2Functions.h"
+
+#include "config.h"
+#include "model.h"
+
+/* States of the FMI 2.0 state machine, as bit masks for the "allowed in" checks. */
+enum {
+    ST_INSTANTIATED = 1 << 0,
+    ST_INITIALIZATION = 1 << 1,
+    ST_EVENT = 1 << 2,          /* ME */
+    ST_CONTINUOUS_TIME = 1 << 3, /* ME */
+    ST_STEP_COMPLETE = 1 << 4,  /* CS */
+    ST_STEP_FAILED = 1 << 5,    /* CS */
+    ST_TERMINATED = 1 << 6,
+    ST_ERROR = 1 << 7
+};
+#define ST_ANY 0xFF
+#define ST_INITIALIZED (ST_EVENT | ST_CONTINUOUS_TIME | ST_STEP_COMPLETE | ST_STEP_FAILED)
+#define ST_READABLE (ST_INITIALIZATION | ST_INITIALIZED | ST_TERMINATED | ST_ERROR)
+
+#define MESSAGE_SIZE 512
+
+typedef struct {
+    ModelData data;
+    fmi2Type type;
+    int state;
+    char *instance_name;
+    fmi2CallbackFunctions functions;
+    int logging_on;
+    int log_events; /* category logEvents enabled */
+} Instance;
+
+/* Serialized FMU state: a magic tag, the layout size, then the ModelData bytes. */
+static const char SERIAL_MAGIC[8] = {'B', 'R', 'A', 'C', 'H', 'S', 'T', '1'};
+#define SERIAL_HEADER_SIZE (sizeof(SERIAL_MAGIC) + sizeof(unsigned long))
+
+/* ---- logging ----------------------------------------------------------------------------- */
+
+static void log_message(const Instance *c, fmi2Status status, const char *category,
+                        const char *format, ...) {
+    char raw[MESSAGE_SIZE], escaped[2 * MESSAGE_SIZE];
+    va_list args;
+    size_t i, j = 0;
+    if (c == NULL || c->functions.logger == NULL) return;
+    va_start(args, format);
+    vsnprintf(raw, sizeof(raw), format, args);
+    va_end(args);
+    /* the logger takes a printf format: escape '%' so the text arrives as written */
+    for (i = 0; raw[i] != '\0' && j + 2 < sizeof(escaped); i++) {
+        if (raw[i] == '%') escaped[j++] = '%';
+        escaped[j++] = raw[i];
+    }
+    escaped[j] = '\0';
+    c->functions.logger(c->functions.componentEnvironment, c->instance_name, status, category,
+                        escaped);
+}
+
+#define LOG_ERROR(c, ...) log_message((c), fmi2Error, "logStatusError", __VA_ARGS__)
+#define LOG_WARNING(c, ...) log_message((c), fmi2Warning, "logStatusWarning", __VA_ARGS__)
+
+static const char *state_name(int state) {
+    switch (state) {
+    case ST_INSTANTIATED: return "instantiated";
+    case ST_INITIALIZATION: return "initialization mode";
+    case ST_EVENT: return "event mode";
+    case ST_CONTINUOUS_TIME: return "continuous-time mode";
+    case ST_STEP_COMPLETE: return "step complete";
+    case ST_STEP_FAILED: return "step failed";
+    case ST_TERMINATED: return "terminated";
+    case ST_ERROR: return "error";
+    default: return "unknown";
+    }
+}
+
+/* Common entry check: a valid instance in an allowed state (and of the required type). */
+static int not_allowed(Instance *c, const char *function, int allowed_states) {
+    if (c == NULL) return 1; /* nothing to log to */
+    if (!(c->state & allowed_states)) {
+        LOG_ERROR(c, "%s: not allowed in state '%s'", function, state_name(c->state));
+        return 1;
+    }
+    return 0;
+}
+
+static int wrong_type(Instance *c, const char *function, fmi2Type type) {
+    if (c->type != type) {
+        LOG_ERROR(c, "%s: only for %s instances", function,
+                  type == fmi2ModelExchange ? "Model Exchange" : "Co-Simulation");
+        return 1;
+    }
+    return 0;
+}
+
+static int null_arrays(Instance *c, const char *function, size_t n, const void *vr,
+                       const void *value) {
+    if (n > 0 && (vr == NULL || value == NULL)) {
+        LOG_ERROR(c, "%s: NULL value reference or value array", function);
+        return 1;
+    }
+    return 0;
+}
+
+/* Log the saturation warning once per instance. */
+static void check_saturation(Instance *c) {
+    if (!c->data.saturation_warned && fabs(c->data.u) > c->data.tau_max) {
+        LOG_WARNING(c, "u = %g N.m exceeds tau_max = %g N.m and is saturated (u_applied); "
+                    "logged once per instance", c->data.u, c->data.tau_max);
+        c->data.saturation_warned = 1;
+    }
+}
+
+/* ---- common functions -------------------------------------------------------------------- */
+
+const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+
+const char *fmi2GetVersion(void) { return fmi2Version; }
+
+fmi2Status fmi2SetDebugLogging(fmi2Component component, fmi2Boolean loggingOn,
+                               size_t nCategories, const fmi2String categories[]) {
+    Instance *c = (Instance *)component;
+    size_t i;
+    if (not_allowed(c, "fmi2SetDebugLogging", ST_ANY)) return fmi2Error;
+    if (nCategories > 0 && categories == NULL) {
+        LOG_ERROR(c, "fmi2SetDebugLogging: NULL categories");
+        return fmi2Error;
+    }
+    for (i = 0; i < nCategories; i++) {
+        if (categories[i] == NULL ||
+            (strcmp(categories[i], "logEvents") != 0 &&
+             strcmp(categories[i], "logStatusWarning") != 0 &&
+             strcmp(categories[i], "logStatusError") != 0)) {
+            LOG_ERROR(c, "fmi2SetDebugLogging: unknown log category '%s'",
+                      categories[i] ? categories[i] : "(null)");
+            return fmi2Error;
+        }
+    }
+    c->logging_on = loggingOn ? 1 : 0;
+    c->log_events = c->logging_on;
+    if (nCategories > 0) {
+        c->log_events = 0;
+        for (i = 0; i < nCategories; i++)
+            if (strcmp(categories[i], "logEvents") == 0) c->log_events = c->logging_on;
+    }
+    return fmi2OK;
+}
+
+fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                              fmi2String fmuResourceLocation,
+                              const fmi2CallbackFunctions *functions, fmi2Boolean visible,
+                              fmi2Boolean loggingOn) {
+    Instance *c;
+    Instance probe; /* lets us log through the importer's logger before allocating */
+    (void)fmuResourceLocation; /* the model needs no resources */
+    (void)visible;
+    if (functions == NULL || functions->allocateMemory == NULL ||
+        functions->freeMemory == NULL)
+        return NULL;
+    memset(&probe, 0, sizeof(probe));
+    probe.functions = *functions;
+    probe.instance_name = (char *)(instanceName ? instanceName : "?");
+    if (instanceName == NULL || instanceName[0] == '\0') {
+        LOG_ERROR(&probe, "fmi2Instantiate: missing instance name");
+        return NULL;
+    }
+    if (fmuGUID == NULL || strcmp(fmuGUID, MODEL_GUID) != 0) {
+        LOG_ERROR(&probe, "fmi2Instantiate: GUID '%s' does not match %s",
+                  fmuGUID ? fmuGUID : "(null)", MODEL_GUID);
+        return NULL;
+    }
+    if (fmuType != fmi2ModelExchange && fmuType != fmi2CoSimulation) {
+        LOG_ERROR(&probe, "fmi2Instantiate: unknown fmuType %d", (int)fmuType);
+        return NULL;
+    }
+    c = (Instance *)functions->allocateMemory(1, sizeof(Instance));
+    if (c == NULL) {
+        LOG_ERROR(&probe, "fmi2Instantiate: out of memory");
+        return NULL;
+    }
+    memset(c, 0, sizeof(*c));
+    c->instance_name = (char *)functions->allocateMemory(strlen(instanceName) + 1, 1);
+    if (c->instance_name == NULL) {
+        functions->freeMemory(c);
+        LOG_ERROR(&probe, "fmi2Instantiate: out of memory");
+        return NULL;
+    }
+    strcpy(c->instance_name, instanceName);
+    c->functions = *functions;
+    c->type = fmuType;
+    c->logging_on = loggingOn ? 1 : 0;
+    c->log_events = c->logging_on;
+    c->state = ST_INSTANTIATED;
+    model_set_defaults(&c->data);
+    return (fmi2Component)c;
+}
+
+void fmi2FreeInstance(fmi2Component component) {
+    Instance *c = (Instance *)component;
+    fmi2CallbackFreeMemory free_memory;
+    if (c == NULL) return;
+    free_memory = c->functions.freeMemory;
+    free_memory(c->instance_name);
+    free_memory(c);
+}
+
+fmi2Status fmi2SetupExperiment(fmi2Component component, fmi2Boolean toleranceDefined,
+                               fmi2Real tolerance, fmi2Real startTime,
+                               fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
+    Instance *c = (Instance *)component;
+    /* The internal integrator's accuracy is the parameter `tolerance` alone, so that results
+     * do not depend on what an importer passes here (fmpy passes its own default). */
+    (void)toleranceDefined;
+    (void)tolerance;
+    (void)stopTimeDefined;
+    (void)stopTime;
+    if (not_allowed(c, "fmi2SetupExperiment", ST_INSTANTIATED)) return fmi2Error;
+    if (!isfinite(startTime)) {
+        LOG_ERROR(c, "fmi2SetupExperiment: startTime must be finite, got %g", startTime);
+        return fmi2Error;
+    }
+    c->data.time = startTime;
+    return fmi2OK;
+}
+
+fmi2Status fmi2EnterInitializationMode(fmi2Component component) {
+    Instance *c = (Instance *)component;
+    if (not_allowed(c, "fmi2EnterInitializationMode", ST_INSTANTIATED)) return fmi2Error;
+    c->state = ST_INITIALIZATION;
+    return fmi2OK;
+}
+
+fmi2Status fmi2ExitInitializationMode(fmi2Component component) {
+    Instance *c = (Instance *)component;
+    char message[MESSAGE_SIZE];
+    if (not_allowed(c, "fmi2ExitInitializationMode", ST_INITIALIZATION)) return fmi2Error;
+    if (model_check_parameters(&c->data, message, sizeof(message))) {
+        LOG_ERROR(c, "fmi2ExitInitializationMode: %s", message);
+        return fmi2Error;
+    }
+    /* a gripper that starts below the capture band is armed at once */
+    model_update_arming(&c->data, 0.0);
+    c->data.h_next = 0.0;
+    check_saturation(c);
+    c->state = c->type == fmi2ModelExchange ? ST_EVENT : ST_STEP_COMPLETE;
+    return fmi2OK;
+}
+
+fmi2Status fmi2Terminate(fmi2Component component) {
+    Instance *c = (Instance *)component;
+    if (not_allowed(c, "fmi2Terminate", ST_INITIALIZED)) return fmi2Error;
+    c->state = ST_TERMINATED;
+    return fmi2OK;
+}
+
+fmi2Status fmi2Reset(fmi2Component component) {
+    Instance *c = (Instance *)component;
+    if (not_allowed(c, "fmi2Reset", ST_ANY)) return fmi2Error;
+    model_set_defaults(&c->data);
+    c->state = ST_INSTANTIATED;
+    return fmi2OK;
+}
+
+/* ---- get/set ----------------------------------------------------------------------------- */
+
+/* Value of a Real variable; nonzero (and a message) if it cannot be computed. */
+static int get_real(Instance *c, fmi2ValueReference vr, fmi2Real *value, char *message,
+                    size_t size) {
+    const ModelData *d = &c->data;
+    double dx[NX], position[2];
+    switch (vr) {
+    case VR_M1: *value = d->m1; return 0;
+    case VR_M2: *value = d->m2; return 0;
+    case VR_M3: *value = d->m3; return 0;
+    case VR_L: *value = d->l; return 0;
+    case VR_G: *value = d->g; return 0;
+    case VR_FV1: *value = d->fv1; return 0;
+    case VR_FV2: *value = d->fv2; return 0;
+    case VR_FV3: *value = d->fv3; return 0;
+    case VR_TAU_MAX: *value = d->tau_max; return 0;
+    case VR_TOLERANCE: *value = d->tolerance; return 0;
+    case VR_CAPTURE_TOLERANCE: *value = d->capture_tolerance; return 0;
+    case VR_U: *value = d->u; return 0;
+    case VR_THETA1: case VR_THETA2: case VR_THETA3:
+    case VR_OMEGA1: case VR_OMEGA2: case VR_OMEGA3:
+        *value = d->x[vr - VR_THETA1];
+        return 0;
+    case VR_DER_THETA1: case VR_DER_THETA2: case VR_DER_THETA3:
+    case VR_DER_OMEGA1: case VR_DER_OMEGA2: case VR_DER_OMEGA3:
+        if (model_derivatives(d, d->x, dx)) {
+            snprintf(message, size, "%s undefined: non-finite state or invalid parameters",
+                     model_real_name(vr));
+            return 1;
+        }
+        *value = dx[vr - VR_DER_THETA1];
+        return 0;
+    case VR_X_EE: case VR_Y_EE:
+        model_gripper_world(d, d->x, position, NULL);
+        *value = position[vr - VR_X_EE];
+        return 0;
+    case VR_ENERGY: *value = model_energy_world(d, d->x, NULL); return 0;
+    case VR_U_APPLIED: *value = model_applied_torque(d); return 0;
+    case VR_X_PIVOT: *value = d->x_pivot; return 0;
+    case VR_Y_PIVOT: *value = d->y_pivot; return 0;
+    case VR_IMPACT_LOSS: *value = d->impact_loss; return 0;
+    default:
+        snprintf(message, size, "unknown Real value reference %u", (unsigned int)vr);
+        return 1;
+    }
+}
+
+fmi2Status fmi2GetReal(fmi2Component component, const fmi2ValueReference vr[], size_t nvr,
+                       fmi2Real value[]) {
+    Instance *c = (Instance *)component;
+    char message[MESSAGE_SIZE];
+    size_t i;
+    if (not_allowed(c, "fmi2GetReal", ST_READABLE)) return fmi2Error;
+    if (null_arrays(c, "fmi2GetReal", nvr, vr, value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        if (get_real(c, vr[i], &value[i], message, sizeof(message))) {
+            LOG_ERROR(c, "fmi2GetReal: %s", message);
+            return fmi2Error;
+        }
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetInteger(fmi2Component component, const fmi2ValueReference vr[], size_t nvr,
+                          fmi2Integer value[]) {
+    Instance *c = (Instance *)component;
+    size_t i;
+    if (not_allowed(c, "fmi2GetInteger", ST_READABLE)) return fmi2Error;
+    if (null_arrays(c, "fmi2GetInteger", nvr, vr, value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        if (vr[i] == VR_GRASP_COUNT) {
+            value[i] = c->data.grasp_count;
+        } else if (vr[i] == VR_SUPPORT_ARM) {
+            value[i] = c->data.support_arm;
+        } else {
+            LOG_ERROR(c, "fmi2GetInteger: unknown Integer value reference %u",
+                      (unsigned int)vr[i]);
+            return fmi2Error;
+        }
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetBoolean(fmi2Component component, const fmi2ValueReference vr[], size_t nvr,
+                          fmi2Boolean value[]) {
+    Instance *c = (Instance *)component;
+    size_t i;
+    if (not_allowed(c, "fmi2GetBoolean", ST_READABLE)) return fmi2Error;
+    if (null_arrays(c, "fmi2GetBoolean", nvr, vr, value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        if (vr[i] != VR_GRIP) {
+            LOG_ERROR(c, "fmi2GetBoolean: unknown Boolean value reference %u",
+                      (unsigned int)vr[i]);
+            return fmi2Error;
+        }
+        value[i] = c->data.grip ? fmi2True : fmi2False;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetString(fmi2Component component, const fmi2ValueReference vr[], size_t nvr,
+                         fmi2String value[]) {
+    Instance *c = (Instance *)component;
+    if (not_allowed(c, "fmi2GetString", ST_READABLE)) return fmi2Error;
+    if (null_arrays(c, "fmi2GetString", nvr, vr, value)) return fmi2Error;
+    if (nvr > 0) {
+        LOG_ERROR(c, "fmi2GetString: the model has no String variables (value reference %u)",
+                  (unsigned int)vr[0]);
+        return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+static double *real_slot(ModelData *d, fmi2ValueReference vr) {
+    switch (vr) {
+    case VR_M1: return &d->m1;
+    case VR_M2: return &d->m2;
+    case VR_M3: return &d->m3;
+    case VR_L: return &d->l;
+    case VR_G: return &d->g;
+    case VR_FV1: return &d->fv1;
+    case VR_FV2: return &d->fv2;
+    case VR_FV3: return &d->fv3;
+    case VR_TAU_MAX: return &d->tau_max;
+    case VR_TOLERANCE: return &d->tolerance;
+    case VR_CAPTURE_TOLERANCE: return &d->capture_tolerance;
+    case VR_U: return &d->u;
+    default:
+        if (vr >= VR_THETA1 && vr <= VR_OMEGA3) return &d->x[vr - VR_THETA1];
+        return NULL;
+    }
+}
+
+fmi2Status fmi2SetReal(fmi2Component component, const fmi2ValueReference vr[], size_t nvr,
+                       const fmi2Real value[]) {
+    Instance *c = (Instance *)component;
+    char message[MESSAGE_SIZE];
+    size_t i;
+    if (not_allowed(c, "fmi2SetReal", ST_ANY & ~(ST_TERMINATED | ST_ERROR))) return fmi2Error;
+    if (null_arrays(c, "fmi2SetReal", nvr, vr, value)) return fmi2Error;
+    /* check everything first, so that a rejected call changes nothing */
+    for (i = 0; i < nvr; i++) {
+        const char *name = model_real_name(vr[i]);
+        double *slot = real_slot(&c->data, vr[i]);
+        if (name == NULL) {
+            LOG_ERROR(c, "fmi2SetReal: unknown Real value reference %u", (unsigned int)vr[i]);
+            return fmi2Error;
+        }
+        if (slot == NULL) {
+            LOG_ERROR(c, "fmi2SetReal: %s is an output (calculated) and cannot be set", name);
+            return fmi2Error;
+        }
+        if (vr[i] != VR_U && !(c->state & (ST_INSTANTIATED | ST_INITIALIZATION))) {
+            LOG_ERROR(c, "fmi2SetReal: %s can only be set before the end of initialization "
+                      "(state '%s')", name, state_name(c->state));
+            return fmi2Error;
+        }
+        if (model_check_real(vr[i], value[i], message, sizeof(message))) {
+            LOG_ERROR(c, "fmi2SetReal: %s", message);
+            return fmi2Error;
+        }
+    }
+    for (i = 0; i < nvr; i++) *real_slot(&c->data, vr[i]) = value[i];
+    check_saturation(c);
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetInteger(fmi2Component component, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Integer value[]) {
+    Instance *c = (Instance *)component;
+    if (not_allowed(c, "fmi2SetInteger", ST_ANY & ~(ST_TERMINATED | ST_ERROR))) return fmi2Error;
+    if (null_arrays(c, "fmi2SetInteger", nvr, vr, value)) return fmi2Error;
+    if (nvr > 0) {
+        LOG_ERROR(c, "fmi2SetInteger: value reference %u is not settable (grasp_count and "
+                  "support_arm are outputs)", (unsigned int)vr[0]);
+        return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetBoolean(fmi2Component component, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Boolean value[]) {
+    Instance *c = (Instance *)component;
+    size_t i;
+    /* grip is accepted in every mode (also ME continuous-time mode): the capture logic only
+     * reads it at events and step ends, so a change between them is simply seen there. */
+    if (not_allowed(c, "fmi2SetBoolean", ST_ANY & ~(ST_TERMINATED | ST_ERROR))) return fmi2Error;
+    if (null_arrays(c, "fmi2SetBoolean", nvr, vr, value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        if (vr[i] != VR_GRIP) {
+            LOG_ERROR(c, "fmi2SetBoolean: unknown Boolean value reference %u",
+                      (unsigned int)vr[i]);
+            return fmi2Error;
+        }
+    }
+    for (i = 0; i < nvr; i++) c->data.grip = value[i] ? 1 : 0;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetString(fmi2Component component, const fmi2ValueReference vr[], size_t nvr,
+                         const fmi2String value[]) {
+    Instance *c = (Instance *)component;
+    if (not_allowed(c, "fmi2SetString", ST_ANY & ~(ST_TERMINATED | ST_ERROR))) return fmi2Error;
+    if (null_arrays(c, "fmi2SetString", nvr, vr, value)) return fmi2Error;
+    if (nvr > 0) {
+        LOG_ERROR(c, "fmi2SetString: the model has no String variables (value reference %u)",
+                  (unsigned int)vr[0]);
+        return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+/* ---- FMU state --------------------------------------------------------------------------- */
+
+fmi2Status fmi2GetFMUstate(fmi2Component component, fmi2FMUstate *FMUstate) {
+    Instance *c = (Instance *)component;
+    ModelData *copy;
+    if (not_allowed(c, "fmi2GetFMUstate", ST_ANY)) return fmi2Error;
+    if (FMUstate == NULL) {
+        LOG_ERROR(c, "fmi2GetFMUstate: NULL FMUstate pointer");
+        return fmi2Error;
+    }
+    copy = (ModelData *)*FMUstate; /* reuse a state the importer passes back in */
+    if (copy == NULL) {
+        copy = (ModelData *)c->functions.allocateMemory(1, sizeof(ModelData));
+        if (copy == NULL) {
+            LOG_ERROR(c, "fmi2GetFMUstate: out of memory");
+            return fmi2Error;
+        }
+    }
+    memcpy(copy, &c->data, sizeof(ModelData));
+    *FMUstate = (fmi2FMUstate)copy;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetFMUstate(fmi2Component component, fmi2FMUstate FMUstate) {
+    Instance *c = (Instance *)component;
+    int warned;
+    if (not_allowed(c, "fmi2SetFMUstate", ST_ANY)) return fmi2Error;
+    if (FMUstate == NULL) {
+        LOG_ERROR(c, "fmi2SetFMUstate: NULL FMUstate");
+        return fmi2Error;
+    }
+    /* "logged once per instance": the warning flag belongs to the instance, not the state */
+    warned = c->data.saturation_warned;
+    memcpy(&c->data, FMUstate, sizeof(ModelData));
+    c->data.saturation_warned = warned;
+    /* restoring a state saved before a failure is the way out of the error state */
+    if (c->state == ST_ERROR || c->state == ST_STEP_FAILED)
+        c->state = c->type == fmi2ModelExchange ? ST_EVENT : ST_STEP_COMPLETE;
+    return fmi2OK;
+}
+
+fmi2Status fmi2FreeFMUstate(fmi2Component component, fmi2FMUstate *FMUstate) {
+    Instance *c = (Instance *)component;
+    if (not_allowed(c, "fmi2FreeFMUstate", ST_ANY)) return fmi2Error;
+    if (FMUstate == NULL) {
+        LOG_ERROR(c, "fmi2FreeFMUstate: NULL FMUstate pointer");
+        return fmi2Error;
+    }
+    if (*FMUstate != NULL) c->functions.freeMemory(*FMUstate);
+    *FMUstate = NULL;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component component, fmi2FMUstate FMUstate,
+                                      size_t *size) {
+    Instance *c = (Instance *)component;
+    if (not_allowed(c, "fmi2SerializedFMUstateSize", ST_ANY)) return fmi2Error;
+    if (FMUstate == NULL || size == NULL) {
+        LOG_ERROR(c, "fmi2SerializedFMUstateSize: NULL FMUstate or size");
+        return fmi2Error;
+    }
+    *size = SERIAL_HEADER_SIZE + sizeof(ModelData);
+    return fmi2OK;
+}
+
+fmi2Status fmi2SerializeFMUstate(fmi2Component component, fmi2FMUstate FMUstate,
+                                 fmi2Byte serializedState[], size_t size) {
+    Instance *c = (Instance *)component;
+    const unsigned long layout = (unsigned long)sizeof(ModelData);
+    if (not_allowed(c, "fmi2SerializeFMUstate", ST_ANY)) return fmi2Error;
+    if (FMUstate == NULL || serializedState == NULL) {
+        LOG_ERROR(c, "fmi2SerializeFMUstate: NULL FMUstate or buffer");
+        return fmi2Error;
+    }
+    if (size < SERIAL_HEADER_SIZE + sizeof(ModelData)) {
+        LOG_ERROR(c, "fmi2SerializeFMUstate: buffer of %lu bytes too small (need %lu)",
+                  (unsigned long)size, (unsigned long)(SERIAL_HEADER_SIZE + sizeof(ModelData)));
+        return fmi2Error;
+    }
+    memcpy(serializedState, SERIAL_MAGIC, sizeof(SERIAL_MAGIC));
+    memcpy(serializedState + sizeof(SERIAL_MAGIC), &layout, sizeof(layout));
+    memcpy(serializedState + SERIAL_HEADER_SIZE, FMUstate, sizeof(ModelData));
+    return fmi2OK;
+}
+
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component component, const fmi2Byte serializedState[],
+                                   size_t size, fmi2FMUstate *FMUstate) {
+    Instance *c = (Instance *)component;
+    unsigned long layout;
+    ModelData *copy;
+    if (not_allowed(c, "fmi2DeSerializeFMUstate", ST_ANY)) return fmi2Error;
+    if (serializedState == NULL || FMUstate == NULL) {
+        LOG_ERROR(c, "fmi2DeSerializeFMUstate: NULL buffer or FMUstate pointer");
+        return fmi2Error;
+    }
+    if (size != SERIAL_HEADER_SIZE + sizeof(ModelData) ||
+        memcmp(serializedState, SERIAL_MAGIC, sizeof(SERIAL_MAGIC)) != 0) {
+        LOG_ERROR(c, "fmi2DeSerializeFMUstate: not a serialized BrachiationRobot state "
+                  "(%lu bytes)", (unsigned long)size);
+        return fmi2Error;
+    }
+    memcpy(&layout, serializedState + sizeof(SERIAL_MAGIC), sizeof(layout));
+    if (layout != (unsigned long)sizeof(ModelData)) {
+        LOG_ERROR(c, "fmi2DeSerializeFMUstate: state layout of %lu bytes, expected %lu", layout,
+                  (unsigned long)sizeof(ModelData));
+        return fmi2Error;
+    }
+    copy = (ModelData *)*FMUstate;
+    if (copy == NULL) {
+        copy = (ModelData *)c->functions.allocateMemory(1, sizeof(ModelData));
+        if (copy == NULL) {
+            LOG_ERROR(c, "fmi2DeSerializeFMUstate: out of memory");
+            return fmi2Error;
+        }
+    }
+    memcpy(copy, serializedState + SERIAL_HEADER_SIZE, sizeof(ModelData));
+    *FMUstate = (fmi2FMUstate)copy;
+    return fmi2OK;
+}
+
+/* ---- directional derivatives -------------------------------------------------------------- */
+
+/* Knowns: u and the six states; column index in the Jacobian below (or -1). */
+static int known_column(fmi2ValueReference vr) {
+    if (vr == VR_U) return 6;
+    if (vr >= VR_THETA1 && vr <= VR_OMEGA3) return (int)(vr - VR_THETA1);
+    return -1;
+}
+
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component component,
+                                        const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
+                                        const fmi2ValueReference vKnown_ref[], size_t nKnown,
+                                        const fmi2Real dvKnown[], fmi2Real dvUnknown[]) {
+    Instance *c = (Instance *)component;
+    const ModelData *d = &c->data;
+    /* Jacobian rows for the unknowns VR_THETA1 .. VR_IMPACT_LOSS, columns (theta, omega, u) */
+    double jac[VR_IMPACT_LOSS - VR_THETA1 + 1][7];
+    double f_x[NX * NX], f_u[NX], gripper[2], gripper_jac[6], energy_grad[NX];
+    double dknown[7] = {0, 0, 0, 0, 0, 0, 0};
+    size_t i;
+    int r, k;
+    if (not_allowed(c, "fmi2GetDirectionalDerivative", ST_READABLE)) return fmi2Error;
+    if ((nUnknown > 0 && (vUnknown_ref == NULL || dvUnknown == NULL)) ||
+        (nKnown > 0 && (vKnown_ref == NULL || dvKnown == NULL))) {
+        LOG_ERROR(c, "fmi2GetDirectionalDerivative: NULL array");
+        return fmi2Error;
+    }
+    for (i = 0; i < nKnown; i++) {
+        const int col = known_column(vKnown_ref[i]);
+        if (col < 0) {
+            const char *name = model_real_name(vKnown_ref[i]);
+            LOG_ERROR(c, "fmi2GetDirectionalDerivative: %s is not a known (u or a state)",
+                      name ? name : "unknown value reference");
+            return fmi2Error;
+        }
+        if (!isfinite(dvKnown[i])) {
+            LOG_ERROR(c, "fmi2GetDirectionalDerivative: seed for %s is not finite",
+                      model_real_name(vKnown_ref[i]));
+            return fmi2Error;
+        }
+        dknown[col] += dvKnown[i];
+    }
+    for (i = 0; i < nUnknown; i++) {
+        if (vUnknown_ref[i] < VR_THETA1 || vUnknown_ref[i] > VR_IMPACT_LOSS) {
+            const char *name = model_real_name(vUnknown_ref[i]);
+            LOG_ERROR(c, "fmi2GetDirectionalDerivative: %s is not an unknown (a state, "
+                      "derivative or output)", name ? name : "unknown value reference");
+            return fmi2Error;
+        }
+    }
+    if (model_jacobian(d, d->x, f_x, f_u)) {
+        LOG_ERROR(c, "fmi2GetDirectionalDerivative: Jacobian undefined (non-finite state)");
+        return fmi2Error;
+    }
+    model_gripper_world(d, d->x, gripper, gripper_jac);
+    (void)model_energy_world(d, d->x, energy_grad);
+    memset(jac, 0, sizeof(jac));
+    for (r = 0; r < NX; r++) {
+        jac[r][r] = 1.0; /* the states themselves */
+        for (k = 0; k < NX; k++) jac[VR_DER_THETA1 - VR_THETA1 + r][k] = f_x[r * NX + k];
+        jac[VR_DER_THETA1 - VR_THETA1 + r][6] = f_u[r];
+    }
+    for (k = 0; k < 3; k++) {
+        jac[VR_X_EE - VR_THETA1][k] = gripper_jac[k];
+        jac[VR_Y_EE - VR_THETA1][k] = gripper_jac[3 + k];
+    }
+    for (k = 0; k < NX; k++) jac[VR_ENERGY - VR_THETA1][k] = energy_grad[k];
+    jac[VR_U_APPLIED - VR_THETA1][6] = fabs(d->u) < d->tau_max ? 1.0 : 0.0;
+    /* x_pivot, y_pivot, impact_loss_J are discrete: zero rows */
+    for (i = 0; i < nUnknown; i++) {
+        const double *row = jac[vUnknown_ref[i] - VR_THETA1];
+        double sum = 0.0;
+        for (k = 0; k < 7; k++) sum += row[k] * dknown[k];
+        dvUnknown[i] = sum;
+    }
+    return fmi2OK;
+}
+
+/* ---- Model Exchange ---------------------------------------------------------------------- */
+
+fmi2Status fmi2EnterEventMode(fmi2Component component) {
+    Instance *c = (Instance *)component;
+    if (not_allowed(c, "fmi2EnterEventMode", ST_EVENT | ST_CONTINUOUS_TIME)) return fmi2Error;
+    if (wrong_type(c, "fmi2EnterEventMode", fmi2ModelExchange)) return fmi2Error;
+    c->state = ST_EVENT;
+    return fmi2OK;
+}
+
+fmi2Status fmi2NewDiscreteStates(fmi2Component component, fmi2EventInfo *eventInfo) {
+    Instance *c = (Instance *)component;
+    double z[NZ];
+    if (not_allowed(c, "fmi2NewDiscreteStates", ST_EVENT)) return fmi2Error;
+    if (wrong_type(c, "fmi2NewDiscreteStates", fmi2ModelExchange)) return fmi2Error;
+    if (eventInfo == NULL) {
+        LOG_ERROR(c, "fmi2NewDiscreteStates: NULL eventInfo");
+        return fmi2Error;
+    }
+    eventInfo->newDiscreteStatesNeeded = fmi2False;
+    eventInfo->terminateSimulation = fmi2False;
+    eventInfo->nominalsOfContinuousStatesChanged = fmi2False;
+    eventInfo->valuesOfContinuousStatesChanged = fmi2False;
+    eventInfo->nextEventTimeDefined = fmi2False;
+    eventInfo->nextEventTime = 0.0;
+    /* the same logic as in model_advance (CS), with the importer's event location: the
+     * indicators are zero there only to the solver's accuracy, hence ME_EVENT_EPSILON */
+    model_update_arming(&c->data, ME_EVENT_EPSILON);
+    model_event_indicators(&c->data, c->data.x, z);
+    if (c->data.armed && z[0] >= -ME_EVENT_EPSILON) {
+        if (c->data.grip) {
+            double loss;
+            if (model_grasp(&c->data, &loss)) {
+                LOG_ERROR(c, "fmi2NewDiscreteStates: grasp impact system singular at t = %g s",
+                          c->data.time);
+                return fmi2Error;
+            }
+            eventInfo->valuesOfContinuousStatesChanged = fmi2True;
+            if (c->log_events)
+                log_message(c, fmi2OK, "logEvents",
+                            "grasp %d at t = %.12g s: pivot at x = %g m, impact loss %g J",
+                            c->data.grasp_count, c->data.time, c->data.x_pivot, loss);
+        } else {
+            c->data.armed = 0;
+        }
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2EnterContinuousTimeMode(fmi2Component component) {
+    Instance *c = (Instance *)component;
+    if (not_allowed(c, "fmi2EnterContinuousTimeMode", ST_EVENT)) return fmi2Error;
+    if (wrong_type(c, "fmi2EnterContinuousTimeMode", fmi2ModelExchange)) return fmi2Error;
+    c->state = ST_CONTINUOUS_TIME;
+    return fmi2OK;
+}
+
+fmi2Status fmi2CompletedIntegratorStep(fmi2Component component,
+                                       fmi2Boolean noSetFMUStatePriorToCurrentPoint,
+                                       fmi2Boolean *enterEventMode,
+                                       fmi2Boolean *terminateSimulation) {
+    Instance *c = (Instance *)component;
+    double z[NZ];
+    (void)noSetFMUStatePriorToCurrentPoint;
+    if (not_allowed(c, "fmi2CompletedIntegratorStep", ST_CONTINUOUS_TIME)) return fmi2Error;
+    if (wrong_type(c, "fmi2CompletedIntegratorStep", fmi2ModelExchange)) return fmi2Error;
+    if (enterEventMode == NULL || terminateSimulation == NULL) {
+        LOG_ERROR(c, "fmi2CompletedIntegratorStep: NULL output argument");
+        return fmi2Error;
+    }
+    /* a step event if the solver stepped over a change of the capture logic unnoticed */
+    model_event_indicators(&c->data, c->data.x, z);
+    *enterEventMode = ((!c->data.armed && z[1] < 0.0) || (c->data.armed && z[0] >= 0.0))
+                          ? fmi2True
+                          : fmi2False;
+    *terminateSimulation = fmi2False;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetTime(fmi2Component component, fmi2Real time) {
+    Instance *c = (Instance *)component;
+    if (not_allowed(c, "fmi2SetTime", ST_EVENT | ST_CONTINUOUS_TIME)) return fmi2Error;
+    if (wrong_type(c, "fmi2SetTime", fmi2ModelExchange)) return fmi2Error;
+    if (!isfinite(time)) {
+        LOG_ERROR(c, "fmi2SetTime: time must be finite, got %g", time);
+        return fmi2Error;
+    }
+    c->data.time = time;
+    return fmi2OK;
+}
+
+static int check_nx(Instance *c, const char *function, size_t nx, const void *array) {
+    if (nx != NX || array == NULL) {
+        LOG_ERROR(c, "%s: expected %d states, got %lu%s", function, NX, (unsigned long)nx,
+                  array == NULL ? " (NULL array)" : "");
+        return 1;
+    }
+    return 0;
+}
+
+fmi2Status fmi2SetContinuousStates(fmi2Component component, const fmi2Real x[], size_t nx) {
+    Instance *c = (Instance *)component;
+    size_t i;
+    if (not_allowed(c, "fmi2SetContinuousStates", ST_CONTINUOUS_TIME)) return fmi2Error;
+    if (wrong_type(c, "fmi2SetContinuousStates", fmi2ModelExchange)) return fmi2Error;
+    if (check_nx(c, "fmi2SetContinuousStates", nx, x)) return fmi2Error;
+    for (i = 0; i < NX; i++) {
+        if (!isfinite(x[i])) {
+            LOG_ERROR(c, "fmi2SetContinuousStates: %s must be finite, got %g",
+                      model_real_name(VR_THETA1 + (unsigned int)i), x[i]);
+            return fmi2Error;
+        }
+    }
+    memcpy(c->data.x, x, sizeof(c->data.x));
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetDerivatives(fmi2Component component, fmi2Real derivatives[], size_t nx) {
+    Instance *c = (Instance *)component;
+    if (not_allowed(c, "fmi2GetDerivatives", ST_READABLE)) return fmi2Error;
+    if (wrong_type(c, "fmi2GetDerivatives", fmi2ModelExchange)) return fmi2Error;
+    if (check_nx(c, "fmi2GetDerivatives", nx, derivatives)) return fmi2Error;
+    if (model_derivatives(&c->data, c->data.x, derivatives)) {
+        LOG_ERROR(c, "fmi2GetDerivatives: undefined at t = %g s (non-finite state)",
+                  c->data.time);
+        return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetEventIndicators(fmi2Component component, fmi2Real eventIndicators[],
+                                  size_t ni) {
+    Instance *c = (Instance *)component;
+    if (not_allowed(c, "fmi2GetEventIndicators", ST_READABLE)) return fmi2Error;
+    if (wrong_type(c, "fmi2GetEventIndicators", fmi2ModelExchange)) return fmi2Error;
+    if (ni != NZ || eventIndicators == NULL) {
+        LOG_ERROR(c, "fmi2GetEventIndicators: expected %d indicators, got %lu", NZ,
+                  (unsigned long)ni);
+        return fmi2Error;
+    }
+    model_event_indicators(&c->data, c->data.x, eventIndicators);
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetContinuousStates(fmi2Component component, fmi2Real x[], size_t nx) {
+    Instance *c = (Instance *)component;
+    if (not_allowed(c, "fmi2GetContinuousStates", ST_READABLE)) return fmi2Error;
+    if (wrong_type(c, "fmi2GetContinuousStates", fmi2ModelExchange)) return fmi2Error;
+    if (check_nx(c, "fmi2GetContinuousStates", nx, x)) return fmi2Error;
+    memcpy(x, c->data.x, sizeof(c->data.x));
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component component, fmi2Real x_nominal[],
+                                             size_t nx) {
+    Instance *c = (Instance *)component;
+    size_t i;
+    if (not_allowed(c, "fmi2GetNominalsOfContinuousStates", ST_ANY)) return fmi2Error;
+    if (wrong_type(c, "fmi2GetNominalsOfContinuousStates", fmi2ModelExchange)) return fmi2Error;
+    if (check_nx(c, "fmi2GetNominalsOfContinuousStates", nx, x_nominal)) return fmi2Error;
+    for (i = 0; i < NX; i++) x_nominal[i] = 1.0; /* angles ~1 rad, rates ~1 rad/s */
+    return fmi2OK;
+}
+
+/* ---- Co-Simulation ----------------------------------------------------------------------- */
+
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component component, const fmi2ValueReference vr[],
+                                       size_t nvr, const fmi2Integer order[],
+                                       const fmi2Real value[]) {
+    Instance *c = (Instance *)component;
+    (void)vr;
+    (void)order;
+    (void)value;
+    if (not_allowed(c, "fmi2SetRealInputDerivatives", ST_ANY)) return fmi2Error;
+    if (nvr == 0) return fmi2OK;
+    LOG_ERROR(c, "fmi2SetRealInputDerivatives: not supported (canInterpolateInputs=false)");
+    return fmi2Error;
+}
+
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component component, const fmi2ValueReference vr[],
+                                        size_t nvr, const fmi2Integer order[],
+                                        fmi2Real value[]) {
+    Instance *c = (Instance *)component;
+    (void)vr;
+    (void)order;
+    (void)value;
+    if (not_allowed(c, "fmi2GetRealOutputDerivatives", ST_ANY)) return fmi2Error;
+    if (nvr == 0) return fmi2OK;
+    LOG_ERROR(c, "fmi2GetRealOutputDerivatives: not supported (maxOutputDerivativeOrder=0)");
+    return fmi2Error;
+}
+
+fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicationPoint,
+                      fmi2Real communicationStepSize,
+                      fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
+    Instance *c = (Instance *)component;
+    char message[MESSAGE_SIZE];
+    int grasps = 0;
+    double mismatch;
+    (void)noSetFMUStatePriorToCurrentPoint;
+    if (not_allowed(c, "fmi2DoStep", ST_STEP_COMPLETE)) return fmi2Error;
+    if (wrong_type(c, "fmi2DoStep", fmi2CoSimulation)) return fmi2Error;
+    if (!(communicationStepSize > 0.0) || !isfinite(communicationStepSize)) {
+        LOG_ERROR(c, "fmi2DoStep: communicationStepSize must be positive and finite, got %g",
+                  communicationStepSize);
+        return fmi2Error;
+    }
+    if (!isfinite(currentCommunicationPoint)) {
+        LOG_ERROR(c, "fmi2DoStep: currentCommunicationPoint must be finite, got %g",
+                  currentCommunicationPoint);
+        return fmi2Error;
+    }
+    /* Importers accumulate time in their own way (fmpy: a float sum, libcosim: integer ns):
+     * accept a communication point within 1 ns (plus rounding) of the FMU's time. */
+    mismatch = fabs(currentCommunicationPoint - c->data.time);
+    if (mismatch > 1e-9 + 1e-12 * fabs(c->data.time)) {
+        LOG_ERROR(c, "fmi2DoStep: currentCommunicationPoint %.17g s differs from the FMU's "
+                  "time %.17g s", currentCommunicationPoint, c->data.time);
+        return fmi2Error;
+    }
+    c->data.time = currentCommunicationPoint;
+    if (model_advance(&c->data, currentCommunicationPoint + communicationStepSize, &grasps,
+                      message, sizeof(message))) {
+        LOG_ERROR(c, "fmi2DoStep: %s", message);
+        c->state = ST_ERROR;
+        return fmi2Error;
+    }
+    if (grasps > 0 && c->log_events)
+        log_message(c, fmi2OK, "logEvents", "grasp %d in the step ending at t = %.12g s: "
+                    "pivot at x = %g m, total impact loss %g J", c->data.grasp_count,
+                    c->data.time, c->data.x_pivot, c->data.impact_loss);
+    return fmi2OK;
+}
+
+fmi2Status fmi2CancelStep(fmi2Component component) {
+    Instance *c = (Instance *)component;
+    if (not_allowed(c, "fmi2CancelStep", ST_ANY)) return fmi2Error;
+    LOG_ERROR(c, "fmi2CancelStep: doStep is never asynchronous, nothing to cancel");
+    return fmi2Error;
+}
+
+fmi2Status fmi2GetStatus(fmi2Component component, const fmi2StatusKind s, fmi2Status *value) {
+    Instance *c = (Instance *)component;
+    (void)s;
+    (void)value;
+    if (not_allowed(c, "fmi2GetStatus", ST_ANY)) return fmi2Error;
+    LOG_ERROR(c, "fmi2GetStatus: no asynchronous doStep, no status to report");
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetRealStatus(fmi2Component component, const fmi2StatusKind s, fmi2Real *value) {
+    Instance *c = (Instance *)component;
+    if (not_allowed(c, "fmi2GetRealStatus", ST_ANY)) return fmi2Error;
+    if (s != fmi2LastSuccessfulTime || value == NULL) {
+        LOG_ERROR(c, "fmi2GetRealStatus: only fmi2LastSuccessfulTime is available");
+        return fmi2Discard;
+    }
+    *value = c->data.time;
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetIntegerStatus(fmi2Component component, const fmi2StatusKind s,
+                                fmi2Integer *value) {
+    Instance *c = (Instance *)component;
+    (void)s;
+    (void)value;
+    if (not_allowed(c, "fmi2GetIntegerStatus", ST_ANY)) return fmi2Error;
+    LOG_ERROR(c, "fmi2GetIntegerStatus: no Integer status available");
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetBooleanStatus(fmi2Component component, const fmi2StatusKind s,
+                                fmi2Boolean *value) {
+    Instance *c = (Instance *)component;
+    if (not_allowed(c, "fmi2GetBooleanStatus", ST_ANY)) return fmi2Error;
+    if (s != fmi2Terminated || value == NULL) {
+        LOG_ERROR(c, "fmi2GetBooleanStatus: only fmi2Terminated is available");
+        return fmi2Discard;
+    }
+    *value = fmi2False; /* the model never asks to end the simulation */
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetStringStatus(fmi2Component component, const fmi2StatusKind s,
+                               fmi2String *value) {
+    Instance *c = (Instance *)component;
+    (void)s;
+    (void)value;
+    if (not_allowed(c, "fmi2GetStringStatus", ST_ANY)) return fmi2Error;
+    LOG_ERROR(c, "fmi2GetStringStatus: no String status available");
+    return fmi2Discard;
+}

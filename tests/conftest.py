@@ -1,0 +1,118 @@
+"""Shared fixtures of the test suite.
+
+``fmu_path``: the plant FMU, built once per test session into a temporary directory from the
+current sources (or the prebuilt file named by ``$BRACHIATION_FMU``), so every test runs
+against what is in ``fmu/`` now.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+_REPO_ROOT = Path(__file__).resolve().parent.parent
+try:  # a checkout that is not pip-installed: import the package from the repository
+    import brachiation_cosim  # noqa: F401
+except ImportError:
+    sys.path.insert(0, str(_REPO_ROOT))
+
+
+@pytest.fixture(scope="session")
+def fmu_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Path of BrachiationRobot.fmu built from the working tree (once per session)."""
+    from brachiation_cosim.fmu import build_fmu
+
+    prebuilt = os.environ.get("BRACHIATION_FMU")
+    if prebuilt:
+        return Path(prebuilt)
+    return build_fmu(tmp_path_factory.mktemp("fmu") / "BrachiationRobot.fmu")
+
+
+@pytest.fixture(scope="session")
+def fmu_unzipped(fmu_path: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The FMU extracted once per session (fmpy loads the binary from there)."""
+    from fmpy import extract
+
+    return Path(extract(str(fmu_path), str(tmp_path_factory.mktemp("fmu_unzipped"))))
+
+
+@pytest.fixture(scope="session")
+def fmu_vr(fmu_path: Path) -> dict[str, int]:
+    """Value reference of every FMU variable, by name."""
+    from fmpy import read_model_description
+
+    md = read_model_description(str(fmu_path))
+    return {v.name: v.valueReference for v in md.modelVariables}
+
+
+class FMULog:
+    """Messages an FMU instance logged: list of (status, category, message)."""
+
+    def __init__(self) -> None:
+        self.records: list[tuple[int, str, str]] = []
+
+    def messages(self, min_status: int = 0) -> list[str]:
+        return [m for s, _, m in self.records if s >= min_status]
+
+    def callbacks(self):  # noqa: ANN201 - fmpy's ctypes struct
+        """fmi2CallbackFunctions that record into this log (keep a reference while used)."""
+        from fmpy import calloc, free
+        from fmpy.fmi2 import (
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
+
+        def logger(env, name, status, category, message):  # noqa: ANN001
+            self.records.append((int(status), category.decode(), message.decode()))
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(logger)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self._keep = cb  # ctypes callbacks must outlive the instance
+        return cb
+
+
+@pytest.fixture
+def open_fmu(fmu_path: Path, fmu_unzipped: Path, fmu_vr: dict[str, int]):
+    """Factory: open_fmu(kind="cs"|"me", start={name: value}, initialize=True) -> (fmu, log).
+
+    Instances are freed at the end of the test. With initialize=True the instance is set up
+    at t = 0 with the start values and left in step-complete (CS) or event mode (ME).
+    """
+    from fmpy import read_model_description
+    from fmpy.fmi2 import FMU2Model, FMU2Slave
+
+    md = read_model_description(str(fmu_path))
+    opened = []
+
+    def _open(kind: str = "cs", start: dict | None = None, initialize: bool = True):
+        cls = FMU2Slave if kind == "cs" else FMU2Model
+        log = FMULog()
+        fmu = cls(
+            guid=md.guid,
+            unzipDirectory=str(fmu_unzipped),
+            modelIdentifier="BrachiationRobot",
+            instanceName=f"test{len(opened)}",
+        )
+        fmu.instantiate(callbacks=log.callbacks())
+        opened.append(fmu)
+        if initialize:
+            fmu.setupExperiment(startTime=0.0)
+            fmu.enterInitializationMode()
+            for name, value in (start or {}).items():
+                if isinstance(value, bool):
+                    fmu.setBoolean([fmu_vr[name]], [value])
+                else:
+                    fmu.setReal([fmu_vr[name]], [float(value)])
+            fmu.exitInitializationMode()
+        return fmu, log
+
+    yield _open
+    for fmu in opened:
+        fmu.freeInstance()

@@ -1,0 +1,123 @@
+"""Presets, TOML configuration files and their validation."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from brachiation_cosim.config import (
+    PSD_RELATIVE_TOLERANCE,
+    PaperLMPCSettings,
+    available_presets,
+    check_psd,
+    load_config,
+    resolve_config,
+)
+from brachiation_cosim.controllers.paper_lmpc import PaperLMPC
+from brachiation_cosim.errors import ConfigError
+
+
+def test_paper_preset_is_the_paper() -> None:
+    config = resolve_config(preset="paper")
+    assert config.controller == "paper_lmpc"
+    assert config.stop_time == 3.0
+    assert config.start_state == (-math.pi, 0.0, 0.0, 0.0, 0.0, 0.0)
+    assert config.target_distance == pytest.approx(2 * config.model.l)
+    settings = config.settings
+    assert isinstance(settings, PaperLMPCSettings)
+    assert (settings.horizon, settings.sample_time, settings.R) == (2, 0.01, 1.0)
+    np.testing.assert_array_equal(settings.Q, [[5.0, 0.0], [0.0, 150.0]])
+    assert config.model.tau_max == 30.0
+    controller = config.build_controller()
+    assert isinstance(controller, PaperLMPC)
+    assert controller.horizon == 2 and controller.tau_max == 30.0
+    assert controller.target_dx == pytest.approx(1.0)
+    assert "paper" in available_presets()
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "run.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_valid_file_overrides_the_preset(tmp_path: Path) -> None:
+    path = _write(
+        tmp_path,
+        """
+stop_time = 1.5
+target_dx = 0.9
+noise_std = 0.001
+[model]
+m2 = 2.1
+[plant]
+m2 = 2.2
+[paper_lmpc]
+horizon = 5
+Q = [[1, 0], [0, 10]]
+R = 0.5
+""",
+    )
+    config = load_config(path)
+    assert config.stop_time == 1.5
+    assert config.target_distance == 0.9
+    assert config.model.m2 == 2.1 and config.plant == {"m2": 2.2}
+    assert config.settings.horizon == 5 and config.settings.R == 0.5
+    assert config.settings.sample_time == 0.01  # untouched keys keep the preset's value
+    assert config.build_controller().horizon == 5
+
+
+BAD_FILES = [
+    ("colour = 1", "colour: unknown key"),
+    ("stop_time = 'long'", "stop_time: must be a number"),
+    ("stop_time = -1.0", "stop_time: must be > 0"),
+    ("[paper_lmpc]\nhorizon = -2", "paper_lmpc.horizon: must be >= 1"),
+    ("[paper_lmpc]\nhorizon = 0", "paper_lmpc.horizon: must be >= 1"),
+    ("[paper_lmpc]\nhorizon = 2.5", "paper_lmpc.horizon: must be an integer"),
+    ("[paper_lmpc]\nsample_time = 0.0", "paper_lmpc.sample_time: must be > 0"),
+    ("[paper_lmpc]\nQ = [[1, 0], [0, -1]]", "paper_lmpc.Q: not positive semi-definite"),
+    ("[paper_lmpc]\nQ = [[1, 2], [2, 1]]", "paper_lmpc.Q: not positive semi-definite"),
+    ("[paper_lmpc]\nQ = [[1, 0.5], [0, 1]]", "paper_lmpc.Q: must be symmetric"),
+    ("[paper_lmpc]\nQ = [[1, 0, 0], [0, 1, 0]]", "paper_lmpc.Q: must be a 2x2 matrix"),
+    ("[paper_lmpc]\nR = 0", "paper_lmpc.R: must be > 0"),
+    ("[paper_lmpc]\ngain = 3", "paper_lmpc.gain: unknown key"),
+    ("[model]\nm2 = -1", "model: parameter m2 must be positive"),
+    ("[model]\nmass = 1", "model.mass: unknown key"),
+    ("[plant]\nm2 = 'heavy'", "plant.m2: must be a number"),
+    ("start_state = [0, 0, 0]", "start_state: must have 6 entries"),
+    ("grip = 1", "grip: must be true or false"),
+    ("controller = 'fuzzy'", "controller: unknown controller kind 'fuzzy'"),
+    ("preset = 'nope'", "preset: unknown preset 'nope'"),
+    ("stop_time = [", "invalid TOML"),
+]
+
+
+@pytest.mark.parametrize(("text", "message"), BAD_FILES)
+def test_bad_files_name_the_file_and_the_key(tmp_path: Path, text: str, message: str) -> None:
+    path = _write(tmp_path, text)
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    text_of_error = str(info.value)
+    assert message in text_of_error
+    assert str(path) in text_of_error
+    assert "\n" not in text_of_error
+
+
+def test_missing_file_is_a_config_error(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "absent.toml")
+
+
+def test_psd_tolerance_accepts_round_off_and_rejects_more() -> None:
+    # A PSD matrix typed with rounding: smallest eigenvalue ~ -1e-17 relative -> accepted.
+    v = np.array([1.0, 1.0]) / math.sqrt(2)
+    almost = 150.0 * np.outer(v, v)  # eigenvalues 150 and ~0 (round-off either sign)
+    check_psd("Q", almost, 2)
+    negative = almost - 150.0 * 10 * PSD_RELATIVE_TOLERANCE * np.eye(2)
+    with pytest.raises(ConfigError, match="not positive semi-definite"):
+        check_psd("Q", negative, 2)
+    with pytest.raises(ConfigError, match="finite"):
+        check_psd("Q", [[math.inf, 0], [0, 1]], 2)

@@ -1,0 +1,109 @@
+"""``brachiation-cosim run`` end to end, in subprocesses (as a user runs it)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _run_cli(args: list[str], fmu_path: Path | None, cwd: Path) -> subprocess.CompletedProcess:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    env["MPLBACKEND"] = "Agg"
+    if fmu_path is not None:
+        env["BRACHIATION_FMU"] = str(fmu_path)
+    return subprocess.run(
+        [sys.executable, "-m", "brachiation_cosim.cli", "run", *args],
+        cwd=cwd, env=env, capture_output=True, text=True, timeout=300,
+    )
+
+
+@pytest.fixture(scope="module")
+def paper_outputs(fmu_path, tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
+    out = tmp_path_factory.mktemp("paper")
+    done = _run_cli(["--preset", "paper", "--out", str(out), "--animate"], fmu_path, out)
+    return out, done
+
+
+def test_paper_run_writes_all_outputs(paper_outputs) -> None:
+    out, done = paper_outputs
+    assert done.returncode == 0, done.stderr
+    for name in ("trajectory.csv", "metrics.json", "joints.png", "xy.png", "torque.png",
+                 "brachiation.gif"):
+        assert (out / name).stat().st_size > 0, name
+    assert "min distance to target" in done.stdout
+    with (out / "trajectory.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 300
+    for column in ("time", "theta1", "theta2", "theta3", "omega1", "omega2", "omega3", "u",
+                   "x_ee", "y_ee"):
+        assert column in rows[0]
+    assert float(rows[1]["time"]) == pytest.approx(0.01)
+    metrics = json.loads((out / "metrics.json").read_text())
+    for key in ("success", "min_target_distance_m", "time_of_min_distance_s",
+                "gripper_speed_at_min_m_s", "max_abs_u_Nm", "energy_input_J",
+                "constraint_violations", "qp_failures", "controller_step_ms", "grasps"):
+        assert key in metrics, key
+    assert set(metrics["controller_step_ms"]) == {"median", "p95", "max"}
+    assert metrics["success"] is False  # the paper's controller does not reach the target
+    assert metrics["max_abs_u_Nm"] <= 30.0
+    assert metrics["max_abs_u_Nm"] == pytest.approx(
+        max(abs(float(r["u"])) for r in rows), rel=1e-12
+    )
+
+
+def test_plant_param_changes_the_plant_only(fmu_path, tmp_path) -> None:
+    done = _run_cli(
+        ["--stop-time", "0.5", "--out", str(tmp_path), "--plant-param", "m2=2.2"], fmu_path,
+        tmp_path,
+    )
+    assert done.returncode == 0, done.stderr
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["plant_parameters"]["m2"] == 2.2
+    assert metrics["config"]["model"]["m2"] == 2.0  # the controller keeps its nominal model
+    assert metrics["samples"] == 50
+
+
+def _assert_clean_error(done: subprocess.CompletedProcess, *fragments: str) -> None:
+    assert done.returncode == 2, (done.stdout, done.stderr)
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1, done.stderr
+    assert "Traceback" not in done.stderr
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+
+
+BAD_CONFIGS = [
+    ("colour = 1\n", "colour"),
+    ("[paper_lmpc]\nhorizon = -1\n", "paper_lmpc.horizon"),
+    ("[paper_lmpc]\nQ = [[1, 0], [0, -5]]\n", "paper_lmpc.Q"),
+    ("stop_time = 'x'\n", "stop_time"),
+    ("[paper_lmpc]\nsample_time = -0.01\n", "paper_lmpc.sample_time"),
+]
+
+
+@pytest.mark.parametrize(("text", "key"), BAD_CONFIGS)
+def test_bad_config_exits_2_with_one_line(tmp_path: Path, text: str, key: str) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    done = _run_cli(["--config", str(path), "--out", str(tmp_path / "o")], None, tmp_path)
+    _assert_clean_error(done, key, "bad.toml")
+
+
+def test_unknown_plant_parameter_exits_2_naming_it(fmu_path, tmp_path) -> None:
+    done = _run_cli(["--plant-param", "m9=1", "--out", str(tmp_path)], fmu_path, tmp_path)
+    _assert_clean_error(done, "'m9'")
+
+
+def test_malformed_plant_parameter_and_unknown_preset_exit_2(tmp_path) -> None:
+    _assert_clean_error(_run_cli(["--plant-param", "m2"], None, tmp_path), "m2", "NAME=VALUE")
+    _assert_clean_error(_run_cli(["--preset", "nope"], None, tmp_path), "'nope'")
+    _assert_clean_error(_run_cli(["--stop-time", "-1"], None, tmp_path), "stop_time")
