@@ -101,6 +101,7 @@ static int not_allowed(Instance *c, const char *function, int allowed_states) {
 }
 
 static int wrong_type(Instance *c, const char *function, fmi2Type type) {
+    if (c == NULL) return 1;
     if (c->type != type) {
         LOG_ERROR(c, "%s: only for %s instances", function,
                   type == fmi2ModelExchange ? "Model Exchange" : "Co-Simulation");
@@ -692,8 +693,8 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component component,
 
 fmi2Status fmi2EnterEventMode(fmi2Component component) {
     Instance *c = (Instance *)component;
-    if (not_allowed(c, "fmi2EnterEventMode", ST_EVENT | ST_CONTINUOUS_TIME)) return fmi2Error;
     if (wrong_type(c, "fmi2EnterEventMode", fmi2ModelExchange)) return fmi2Error;
+    if (not_allowed(c, "fmi2EnterEventMode", ST_EVENT | ST_CONTINUOUS_TIME)) return fmi2Error;
     c->state = ST_EVENT;
     return fmi2OK;
 }
@@ -701,8 +702,8 @@ fmi2Status fmi2EnterEventMode(fmi2Component component) {
 fmi2Status fmi2NewDiscreteStates(fmi2Component component, fmi2EventInfo *eventInfo) {
     Instance *c = (Instance *)component;
     double z[NZ];
-    if (not_allowed(c, "fmi2NewDiscreteStates", ST_EVENT)) return fmi2Error;
     if (wrong_type(c, "fmi2NewDiscreteStates", fmi2ModelExchange)) return fmi2Error;
+    if (not_allowed(c, "fmi2NewDiscreteStates", ST_EVENT)) return fmi2Error;
     if (eventInfo == NULL) {
         LOG_ERROR(c, "fmi2NewDiscreteStates: NULL eventInfo");
         return fmi2Error;
@@ -739,8 +740,8 @@ fmi2Status fmi2NewDiscreteStates(fmi2Component component, fmi2EventInfo *eventIn
 
 fmi2Status fmi2EnterContinuousTimeMode(fmi2Component component) {
     Instance *c = (Instance *)component;
-    if (not_allowed(c, "fmi2EnterContinuousTimeMode", ST_EVENT)) return fmi2Error;
     if (wrong_type(c, "fmi2EnterContinuousTimeMode", fmi2ModelExchange)) return fmi2Error;
+    if (not_allowed(c, "fmi2EnterContinuousTimeMode", ST_EVENT)) return fmi2Error;
     c->state = ST_CONTINUOUS_TIME;
     return fmi2OK;
 }
@@ -752,8 +753,8 @@ fmi2Status fmi2CompletedIntegratorStep(fmi2Component component,
     Instance *c = (Instance *)component;
     double z[NZ];
     (void)noSetFMUStatePriorToCurrentPoint;
-    if (not_allowed(c, "fmi2CompletedIntegratorStep", ST_CONTINUOUS_TIME)) return fmi2Error;
     if (wrong_type(c, "fmi2CompletedIntegratorStep", fmi2ModelExchange)) return fmi2Error;
+    if (not_allowed(c, "fmi2CompletedIntegratorStep", ST_CONTINUOUS_TIME)) return fmi2Error;
     if (enterEventMode == NULL || terminateSimulation == NULL) {
         LOG_ERROR(c, "fmi2CompletedIntegratorStep: NULL output argument");
         return fmi2Error;
@@ -769,8 +770,8 @@ fmi2Status fmi2CompletedIntegratorStep(fmi2Component component,
 
 fmi2Status fmi2SetTime(fmi2Component component, fmi2Real time) {
     Instance *c = (Instance *)component;
-    if (not_allowed(c, "fmi2SetTime", ST_EVENT | ST_CONTINUOUS_TIME)) return fmi2Error;
     if (wrong_type(c, "fmi2SetTime", fmi2ModelExchange)) return fmi2Error;
+    if (not_allowed(c, "fmi2SetTime", ST_EVENT | ST_CONTINUOUS_TIME)) return fmi2Error;
     if (!isfinite(time)) {
         LOG_ERROR(c, "fmi2SetTime: time must be finite, got %g", time);
         return fmi2Error;
@@ -791,8 +792,8 @@ static int check_nx(Instance *c, const char *function, size_t nx, const void *ar
 fmi2Status fmi2SetContinuousStates(fmi2Component component, const fmi2Real x[], size_t nx) {
     Instance *c = (Instance *)component;
     size_t i;
-    if (not_allowed(c, "fmi2SetContinuousStates", ST_CONTINUOUS_TIME)) return fmi2Error;
     if (wrong_type(c, "fmi2SetContinuousStates", fmi2ModelExchange)) return fmi2Error;
+    if (not_allowed(c, "fmi2SetContinuousStates", ST_CONTINUOUS_TIME)) return fmi2Error;
     if (check_nx(c, "fmi2SetContinuousStates", nx, x)) return fmi2Error;
     for (i = 0; i < NX; i++) {
         if (!isfinite(x[i])) {
@@ -807,8 +808,8 @@ fmi2Status fmi2SetContinuousStates(fmi2Component component, const fmi2Real x[], 
 
 fmi2Status fmi2GetDerivatives(fmi2Component component, fmi2Real derivatives[], size_t nx) {
     Instance *c = (Instance *)component;
-    if (not_allowed(c, "fmi2GetDerivatives", ST_READABLE)) return fmi2Error;
     if (wrong_type(c, "fmi2GetDerivatives", fmi2ModelExchange)) return fmi2Error;
+    if (not_allowed(c, "fmi2GetDerivatives", ST_READABLE)) return fmi2Error;
     if (check_nx(c, "fmi2GetDerivatives", nx, derivatives)) return fmi2Error;
     if (model_derivatives(&c->data, c->data.x, derivatives)) {
         LOG_ERROR(c, "fmi2GetDerivatives: undefined at t = %g s (non-finite state)",
@@ -821,8 +822,8 @@ fmi2Status fmi2GetDerivatives(fmi2Component component, fmi2Real derivatives[], s
 fmi2Status fmi2GetEventIndicators(fmi2Component component, fmi2Real eventIndicators[],
                                   size_t ni) {
     Instance *c = (Instance *)component;
-    if (not_allowed(c, "fmi2GetEventIndicators", ST_READABLE)) return fmi2Error;
     if (wrong_type(c, "fmi2GetEventIndicators", fmi2ModelExchange)) return fmi2Error;
+    if (not_allowed(c, "fmi2GetEventIndicators", ST_READABLE)) return fmi2Error;
     if (ni != NZ || eventIndicators == NULL) {
         LOG_ERROR(c, "fmi2GetEventIndicators: expected %d indicators, got %lu", NZ,
                   (unsigned long)ni);
@@ -834,8 +835,8 @@ fmi2Status fmi2GetEventIndicators(fmi2Component component, fmi2Real eventIndicat
 
 fmi2Status fmi2GetContinuousStates(fmi2Component component, fmi2Real x[], size_t nx) {
     Instance *c = (Instance *)component;
-    if (not_allowed(c, "fmi2GetContinuousStates", ST_READABLE)) return fmi2Error;
     if (wrong_type(c, "fmi2GetContinuousStates", fmi2ModelExchange)) return fmi2Error;
+    if (not_allowed(c, "fmi2GetContinuousStates", ST_READABLE)) return fmi2Error;
     if (check_nx(c, "fmi2GetContinuousStates", nx, x)) return fmi2Error;
     memcpy(x, c->data.x, sizeof(c->data.x));
     return fmi2OK;
@@ -845,8 +846,8 @@ fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component component, fmi2Real x
                                              size_t nx) {
     Instance *c = (Instance *)component;
     size_t i;
-    if (not_allowed(c, "fmi2GetNominalsOfContinuousStates", ST_ANY)) return fmi2Error;
     if (wrong_type(c, "fmi2GetNominalsOfContinuousStates", fmi2ModelExchange)) return fmi2Error;
+    if (not_allowed(c, "fmi2GetNominalsOfContinuousStates", ST_ANY)) return fmi2Error;
     if (check_nx(c, "fmi2GetNominalsOfContinuousStates", nx, x_nominal)) return fmi2Error;
     for (i = 0; i < NX; i++) x_nominal[i] = 1.0; /* angles ~1 rad, rates ~1 rad/s */
     return fmi2OK;
@@ -888,8 +889,8 @@ fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicationPoin
     int grasps = 0;
     double mismatch;
     (void)noSetFMUStatePriorToCurrentPoint;
-    if (not_allowed(c, "fmi2DoStep", ST_STEP_COMPLETE)) return fmi2Error;
     if (wrong_type(c, "fmi2DoStep", fmi2CoSimulation)) return fmi2Error;
+    if (not_allowed(c, "fmi2DoStep", ST_STEP_COMPLETE)) return fmi2Error;
     if (!(communicationStepSize > 0.0) || !isfinite(communicationStepSize)) {
         LOG_ERROR(c, "fmi2DoStep: communicationStepSize must be positive and finite, got %g",
                   communicationStepSize);

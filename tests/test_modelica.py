@@ -13,6 +13,7 @@ pymoca 0.12's CasADi backend needs casadi < 3.8 (it divides with ``MX.__div__``,
 
 from __future__ import annotations
 
+import copy
 import ctypes
 import dataclasses
 import math
@@ -88,8 +89,6 @@ def casadi_model(parsed_tree):
 
 
 def _copy_tree_without_asserts(tree):
-    import copy
-
     tree = copy.deepcopy(tree)
     robot = _robot_class(tree)
     robot.equations = [eq for eq in robot.equations if not _is_assert(eq)]
@@ -99,15 +98,16 @@ def _copy_tree_without_asserts(tree):
 class DaeSolver:
     """Solve the model's DAE residual for der(x) and the algebraic variables.
 
-    Newton's method from a generic guess (all ones): the residual is polynomial in the
-    unknowns (explicit definitions of D, the bias and the outputs, then D*der(omega) = ...),
-    so it converges in a handful of iterations; the tolerance is at rounding level.
+    Newton's method from a generic guess (all ones), as a tool without symbolic
+    manipulation would do it. The unknowns enter as explicit definitions (D, the bias, the
+    outputs) and the bilinear D*der(omega) = ...: the first step makes the definitions exact,
+    the second der(omega), the third confirms (measured: 3 iterations at every sample). The
+    stop test is a step at rounding level (1e-14 relative).
     """
 
     def __init__(self, m):
         import casadi as ca
 
-        self.ca = ca
         self.state_names = [v.symbol.name() for v in m.states]
         self.der_names = [v.symbol.name() for v in m.der_states]
         self.alg_names = [v.symbol.name() for v in m.alg_states]
@@ -314,13 +314,13 @@ def test_interface_matches_fmu_model_description(fmu_file):
             assert float(fv.start) == pytest.approx(expected, rel=1e-15), v.name
 
 
-def test_modelica_equations_match_fmu_derivatives(fmu_file, dae_solver):
+def test_modelica_equations_match_fmu_derivatives(fmu_file, dae_solver, tmp_path):
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Model
 
     md = read_model_description(str(fmu_file))
     vr = {v.name: v.valueReference for v in md.modelVariables}
-    unzipped = extract(str(fmu_file))
+    unzipped = extract(str(fmu_file), str(tmp_path / "unzipped"))
     fmu = FMU2Model(
         guid=md.guid,
         unzipDirectory=unzipped,

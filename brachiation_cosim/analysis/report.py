@@ -293,9 +293,20 @@ def build_document(study: dict, figures: dict[str, Path]) -> list[tuple]:
     start = study["start_pose"]
     hanging = study["equilibria"][0]
     comparison = study["linearization_comparison"]
-    reach_fd = {r["horizon"]: r for r in study["gripper_reach"]["forward_difference"]["rows"]}
     disc = s["disc_at_T"]
     gram = study["gramian"]
+    eqs = study["equilibria"]
+    n_ctrb = sum(e["ctrb_rank"] == 6 for e in eqs)
+    n_stab = sum(bool(e["stabilizable"]) for e in eqs)
+    weak_z = complex(*hanging["weakest_mode"]["eigenvalue"])
+    hanging_freq = abs(np.log(weak_z).imag) / T  # discrete eigenvalue back to rad/s
+    slowest_freq = min(abs(complex(*e)) for e in to_jsonable(hanging["eigenvalues"]))
+    angle = start["null_space_max_principal_angle_rad"]
+    momentum_match = angle is not None and angle < 1e-6
+    target = np.array([2 * params["l"], 0.0])  # the paper preset's target, x = 2 l on the line
+    start_gripper = np.asarray(start["gripper_position_m"])
+    target_distance = float(np.linalg.norm(target - start_gripper))
+    reach_x, reach_y = (float(v) for v in start["two_sample_reach_m"])
     blocks: list[tuple] = [("h", 1, "Controllability and linearization of the brachiation robot")]
 
     worst = max(v for v, _ in comparison.max_disagreement.values())
@@ -325,18 +336,31 @@ def build_document(study: dict, figures: dict[str, Path]) -> list[tuple]:
                 f"({s['gramian_full_rank_from_fastest']} mid-swing).",
                 f"Within the paper's horizon of 2 samples, full torque ({_fmt(tau)} N m) moves "
                 f"the free gripper by at most {_fmt(1e3 * s['reach_fd_max'])} mm in the "
-                f"prediction model (eq. 7; median {_fmt(1e3 * s['reach_fd_median'])} mm), and "
-                "only along one line: with forward differences the reachable set of the "
-                "gripper is a segment (thinnest half-width "
-                f"{_mm(s['reach_fd_thin_max'], s['reach_fd_max'])} mm).",
+                f"prediction model (eq. 7; median {_fmt(1e3 * s['reach_fd_median'])} mm)"
+                + (
+                    ", and only along one line: with forward differences the reachable set of "
+                    "the gripper in 2 samples is a segment."
+                    if _mm(s["reach_fd_thin_max"], s["reach_fd_max"]) == "0"
+                    else f"; the reachable set is at most {_mm(s['reach_fd_thin_max'])} mm thin."
+                ),
                 f"At the start pose (-pi, 0, 0) the linearization has rank "
-                f"{start['ctrb_rank']} of 6: the torque at joint 2 cannot change the momenta "
-                "conjugate to the two passive joints to first order; the pair is not "
-                "stabilizable there and a discrete LQR design fails.",
-                f"All {len(study['equilibria'])} equilibria analysed are controllable "
-                f"(rank 6) and stabilizable; the weakest mode at the hanging pose is the slow "
-                f"whole-body swing (relative PBH sigma "
-                f"{_fmt(hanging['weakest_mode']['pbh_sigma_min'])}).",
+                f"{start['ctrb_rank']} of 6"
+                + (
+                    ": the torque at joint 2 cannot change the momenta conjugate to the two "
+                    "passive joints to first order"
+                    if start["ctrb_rank"] == 4 and momentum_match
+                    else ""
+                )
+                + (
+                    "; the pair is stabilizable there."
+                    if start["stabilizable"]
+                    else "; the pair is not stabilizable there"
+                    + ("." if start["lqr"]["designed"] else " and a discrete LQR design fails.")
+                ),
+                f"Of the {len(eqs)} equilibria analysed, {n_ctrb} are controllable (rank 6) and "
+                f"{n_stab} stabilizable; the weakest mode at the hanging pose oscillates at "
+                f"{_fmt(hanging_freq)} rad/s (the slowest of its modes: {_fmt(slowest_freq)} "
+                f"rad/s), relative PBH sigma {_fmt(hanging['weakest_mode']['pbh_sigma_min'])}.",
             ],
         ),
     ]
@@ -495,12 +519,15 @@ def build_document(study: dict, figures: dict[str, Path]) -> list[tuple]:
             "gripper terms of the cost therefore see one direction, J D^-1 P, of length "
             f"T^2 tau_max |J D^-1 P|. At the start pose D^-1 P = ({accel_text}) rad/s^2 "
             "per N m, and full torque moves the gripper by "
-            f"{_fmt(1e3 * reach_fd[2]['max_reach_m'])} mm in 20 ms, vertically (all links lie "
-            "along the line, so the Jacobian has no x component). Along the whole trajectory "
+            f"{_mm(reach_x, max(reach_x, reach_y))} mm horizontally and "
+            f"{_mm(reach_y)} mm vertically in {_fmt(2 * T)} s (all "
+            "links lie along the line, so the gripper Jacobian has no x component). Along the "
+            "whole trajectory "
             f"the 2-sample reach is at most {_fmt(1e3 * s['reach_fd_max'])} mm (eq. 7) or "
             f"{_fmt(1e3 * s['reach_zoh_max'])} mm (exact ZOH, where the reachable set is a "
             f"parallelogram at most {_fmt(1e3 * s['reach_zoh_thin_max'])} mm thin). The "
-            f"target is {_fmt(4 * params['l'])} m away from the start gripper: the horizon sees "
+            f"target (x = 2 l on the line) is {_fmt(target_distance)} m away from the start "
+            "gripper: the horizon sees "
             "a gradient, never the goal, and it cannot plan the swing that gravity must do.",
         ),
         _table(
@@ -621,7 +648,6 @@ def build_document(study: dict, figures: dict[str, Path]) -> list[tuple]:
     ]
 
     acc = np.asarray(start["acceleration_rad_s2"])
-    angle = start["null_space_max_principal_angle_rad"]
     start_weakest = _complex(start["weakest_mode"]["eigenvalue"])
     blocks += [
         ("h", 2, "At the paper's start pose"),

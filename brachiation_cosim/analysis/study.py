@@ -369,8 +369,18 @@ def start_pose_study(params: RobotParameters, sample_time: float) -> dict:
     )
     # Distance between the subspaces: sines of the principal angles.
     angles = scipy.linalg.subspace_angles(left_null, predicted) if left_null.size else []
+    # What full torque does to the gripper within 2 samples of eq. 7, the pair frozen here.
+    A_fd, B_fd = linear.forward_difference(f_x, f_u, sample_time)
+    generators = linear.gripper_reach_generators(
+        np.stack([A_fd, A_fd]),
+        np.stack([B_fd, B_fd]),
+        gripper_jacobian(PAPER_START_STATE[:3], params),
+        2,
+        params.tau_max,
+    )
     point.update(
         {
+            "two_sample_reach_m": np.abs(generators).sum(axis=1),
             "acceleration_rad_s2": state_derivative(PAPER_START_STATE, 0.0, params)[3:],
             "gripper_position_m": gripper_position(PAPER_START_STATE[:3], params),
             "gripper_jacobian_m_rad": gripper_jacobian(PAPER_START_STATE[:3], params),

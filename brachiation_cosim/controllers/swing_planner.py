@@ -279,6 +279,7 @@ def _terminal_rows(problem: SwingProblem, params: RobotParameters) -> tuple[NDAr
 _HOLD_KP = 200.0
 _HOLD_KD = 20.0
 HOLD_ABS = False
+HOLD_GAINS = (30.0, 5.0)
 TERMINAL_WEIGHT = 1e3
 
 
@@ -292,7 +293,7 @@ def _body_hold_rollout(
     x = start
     for k in range(n):
         if HOLD_ABS:
-            u = -_HOLD_KP * (x[0] + x[1] + np.pi / 2) - _HOLD_KD * (x[3] + x[4])
+            u = -HOLD_GAINS[0] * (x[0] + x[1] + np.pi / 2) - HOLD_GAINS[1] * (x[3] + x[4])
         else:
             u = -_HOLD_KP * (x[1] - start[1]) - _HOLD_KD * x[4]
         u = min(max(u, -limit), limit)
