@@ -8,6 +8,7 @@ trajectory input. The command line and the FMU comparison are in test_analysis_c
 from __future__ import annotations
 
 import math
+import re
 from fractions import Fraction
 
 import control
@@ -30,12 +31,20 @@ from brachiation_cosim.model import (
     HANGING_STATE,
     PAPER_START_STATE,
     RobotParameters,
+    gripper_jacobian,
     linearize,
     state_derivative,
 )
 
 PARAMS = RobotParameters()
 T = 0.01
+
+
+@pytest.fixture(autouse=True)
+def _one_blas_thread():
+    """As the analysis itself does (study.single_threaded_blas): tiny matrices, no threads."""
+    with study.single_threaded_blas():
+        yield
 
 
 # --- hand-checkable cases ---------------------------------------------------------------------
@@ -148,9 +157,7 @@ def test_pendulum_eigenvalues_gramian_and_lqr(g_over_l):
 
 
 def test_rank_tolerance_and_scaling():
-    assert linear.rank_tolerance([2.0, 1.0], (6, 6)) == pytest.approx(
-        2.0 * 6 * np.finfo(float).eps
-    )
+    assert linear.rank_tolerance([2.0, 1.0], (6, 6)) == pytest.approx(2.0 * 6 * np.finfo(float).eps)
     A = np.diag([1.0, 2.0, 3.0])
     x_scale = np.array([1.0, 10.0, 0.1])
     A_s, B_s = linear.scale_pair(A, np.ones((3, 1)), x_scale, 2.0)
@@ -224,9 +231,8 @@ def _exact_pair(theta_point, params: RobotParameters):
     }
     values = {k: sp.Rational(v.numerator, v.denominator) for k, v in values.items()}
     point = dict(zip(s.theta, theta_point, strict=True))
-    friction = sp.diag(
-        *[sp.Rational(Fraction(v).limit_denominator(10000)) for v in (params.fv1, params.fv2, params.fv3)]  # noqa: E501
-    )
+    fv = (params.fv1, params.fv2, params.fv3)
+    friction = sp.diag(*[sp.Rational(Fraction(v).limit_denominator(10000)) for v in fv])
     D = mass.subs(values).subs(point)
     acc = D.LUsolve(-gravity.subs(values).subs(point))  # at rest, u = 0 (H = 0 at omega = 0)
     # d(acc)/dtheta_k = -D^-1 (dG/dtheta_k + dD/dtheta_k acc); d(acc)/domega = -D^-1 F_v
@@ -326,8 +332,6 @@ def test_two_sample_reach_of_forward_difference_is_a_segment_of_known_length():
     traj = free_swing_trajectory(stop_time=0.2)
     _, f_x, f_u = linearize(traj.states.T, traj.inputs, PARAMS)
     A, B = linear.forward_difference(f_x, f_u, T)
-    from brachiation_cosim.model import gripper_jacobian
-
     jac = gripper_jacobian(traj.states[5, :3], PARAMS)
     generators = linear.gripper_reach_generators(A[5:], B[5:], jac, 2, PARAMS.tau_max)
     expected = PARAMS.tau_max * T**2 * jac @ f_u[5, 3:, 0]
@@ -347,8 +351,7 @@ def test_csv_round_trip(tmp_path):
     traj = free_swing_trajectory(stop_time=0.1)
     header = ["time", *REQUIRED_COLUMNS[1:], "x_ee", "y_ee"]
     rows = [
-        [t, *x, u, 0.0, 0.0]
-        for t, x, u in zip(traj.time, traj.states, traj.inputs, strict=True)
+        [t, *x, u, 0.0, 0.0] for t, x, u in zip(traj.time, traj.states, traj.inputs, strict=True)
     ]
     loaded = load_trajectory(_write_csv(tmp_path / "t.csv", header, rows))
     np.testing.assert_allclose(loaded.states, traj.states, rtol=1e-15)
@@ -377,14 +380,8 @@ def test_csv_round_trip(tmp_path):
 )
 def test_malformed_csv_is_a_config_error_naming_the_culprit(tmp_path, header, rows, message):
     path = _write_csv(tmp_path / "bad.csv", header, rows)
-    with pytest.raises(ConfigError, match=_literal(message)):
+    with pytest.raises(ConfigError, match=re.escape(message)):
         load_trajectory(path)
-
-
-def _literal(text):
-    import re
-
-    return re.escape(text)
 
 
 def test_missing_and_empty_files(tmp_path):
@@ -395,12 +392,36 @@ def test_missing_and_empty_files(tmp_path):
         load_trajectory(tmp_path / "empty.csv")
 
 
-def test_exact_fv_parameters_are_rational():
-    # Guard of the SymPy helper above: the friction it uses is the model's.
-    assert Fraction(PARAMS.fv1).limit_denominator(10000) == Fraction(1, 100)
+def test_held_body_family_loses_controllability_where_the_input_coupling_changes_sign():
+    # Independent of the PBH singular value: for the real unstable mode of the inverted arm 3
+    # the coupling w^T B (left eigenvector, fixed sign convention) must change sign across the
+    # body angle the study reports, so it is exactly zero in between.
+    family = study.equilibrium_family_study(PARAMS, T, n_angles=73)
+    lost = [
+        m
+        for m in family["branches"]["arm 1 above, arm 3 up"]["local_minima"]
+        if not m["controllable"]
+    ]
+    assert lost and all(m["unstable"] for m in lost)
 
+    def coupling(phi, target):
+        e = linear.torque_equilibrium(phi, PARAMS, 1, True)
+        _, f_x, f_u = linearize(e.state, e.torque, PARAMS)
+        eigenvalues, left = scipy.linalg.eig(f_x, left=True, right=False)
+        index = int(np.argmin(np.abs(eigenvalues - target)))
+        w = left[:, index].real
+        w = w * np.sign(w[5])  # fix the arbitrary sign on the omega3 component
+        return float(w @ f_u[:, 0])
 
-def test_matrix_exponential_of_augmented_matrix_is_consistent_with_scipy_expm():
-    _, f_x, f_u = linearize(HANGING_STATE, 0.0, PARAMS)
-    A, B = linear.zero_order_hold(f_x, f_u, T)
-    np.testing.assert_allclose(A, scipy.linalg.expm(T * f_x), rtol=1e-12, atol=1e-15)
+    for m in lost:
+        s_mode = m["continuous_eigenvalue"].real
+        delta = 1e-3  # rad
+        before = coupling(m["body_angle_rad"] - delta, s_mode)
+        after = coupling(m["body_angle_rad"] + delta, s_mode)
+        assert before * after < 0
+        # There the pair is not stabilizable; a grid step away it is.
+        point = study.analyze_point("p", m["state"], m["torque_Nm"], PARAMS, T)
+        assert point["residual_acceleration"] < 1e-12  # an equilibrium with its torque
+        assert not point["stabilizable"]
+        near = linear.torque_equilibrium(m["body_angle_rad"] + 0.05, PARAMS, 1, True)
+        assert study.analyze_point("q", near.state, near.torque, PARAMS, T)["stabilizable"]

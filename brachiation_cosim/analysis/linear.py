@@ -232,6 +232,10 @@ class ModeTest:
     dominant_states : tuple of str
         Names of the state components that make up most of the mode's right eigenvector
         (largest magnitudes in scaled units, covering at least 80 % of its squared norm).
+    pbh_defect : int
+        ``n - rank [lambda I - A, B]`` at the PBH threshold: how many independent directions
+        of this eigenvalue the input cannot reach (a repeated eigenvalue is listed once per
+        copy, each copy with the same defect).
     """
 
     eigenvalue: complex
@@ -240,6 +244,7 @@ class ModeTest:
     unstable: bool
     controllable: bool
     dominant_states: tuple[str, ...]
+    pbh_defect: int = 0
 
     def as_dict(self) -> dict:
         return {
@@ -249,6 +254,7 @@ class ModeTest:
             "unstable": self.unstable,
             "controllable": self.controllable,
             "dominant_states": list(self.dominant_states),
+            "pbh_defect": self.pbh_defect,
         }
 
 
@@ -309,6 +315,9 @@ def pbh_test(
                 unstable=unstable,
                 controllable=relative > PBH_RELATIVE_TOLERANCE,
                 dominant_states=_dominant(right[:, index], names),
+                pbh_defect=int(
+                    np.sum(singular_values <= PBH_RELATIVE_TOLERANCE * singular_values[0])
+                ),
             )
         )
     return sorted(modes, key=lambda mode: mode.pbh_sigma_min)

@@ -207,6 +207,8 @@ def analysis_json(study: dict) -> dict:
         result = {key: entry[key] for key in keys}
         for extra in (
             "acceleration_rad_s2",
+            "gripper_position_m",
+            "two_sample_reach_m",
             "unscaled_continuous_ctrb_rank",
             "uncontrollable_left_null_space",
             "predicted_left_null_space",
@@ -296,6 +298,11 @@ def build_document(study: dict, figures: dict[str, Path]) -> list[tuple]:
     disc = s["disc_at_T"]
     gram = study["gramian"]
     eqs = study["equilibria"]
+    family_minima = [
+        m for b in study["equilibrium_family"]["branches"].values() for m in b["local_minima"]
+    ]
+    n_lost = sum(not m["controllable"] for m in family_minima)
+    n_lost_unstable = sum(not m["controllable"] and m["unstable"] for m in family_minima)
     n_ctrb = sum(e["ctrb_rank"] == 6 for e in eqs)
     n_stab = sum(bool(e["stabilizable"]) for e in eqs)
     weak_z = complex(*hanging["weakest_mode"]["eigenvalue"])
@@ -357,8 +364,11 @@ def build_document(study: dict, figures: dict[str, Path]) -> list[tuple]:
                     else "; the pair is not stabilizable there"
                     + ("." if start["lqr"]["designed"] else " and a discrete LQR design fails.")
                 ),
-                f"Of the {len(eqs)} equilibria analysed, {n_ctrb} are controllable (rank 6) and "
-                f"{n_stab} stabilizable; the weakest mode at the hanging pose oscillates at "
+                f"Of the {len(eqs)} equilibria tabulated, {n_ctrb} are controllable (rank 6) and "
+                f"{n_stab} stabilizable; along the held-body family of equilibria "
+                f"{n_lost} isolated points have an uncontrollable mode ({n_lost_unstable} of "
+                f"them unstable, so not stabilizable); the weakest mode at the hanging pose "
+                "oscillates at "
                 f"{_fmt(hanging_freq)} rad/s (the slowest of its modes: {_fmt(slowest_freq)} "
                 f"rad/s), relative PBH sigma {_fmt(hanging['weakest_mode']['pbh_sigma_min'])}.",
             ],
@@ -590,6 +600,13 @@ def build_document(study: dict, figures: dict[str, Path]) -> list[tuple]:
             ]
         )
     gram_h = hanging["continuous_gramian"]
+    lost = [
+        (label, m)
+        for label, branch in family["branches"].items()
+        for m in branch["local_minima"]
+        if not m["controllable"]
+    ]
+    lost_unstable = [entry for entry in lost if entry[1]["unstable"]]
     blocks += [
         ("h", 2, "Equilibria"),
         (
@@ -645,10 +662,43 @@ def build_document(study: dict, figures: dict[str, Path]) -> list[tuple]:
         ),
         _table(["branch", "min rank", "min weakest PBH", "at phi (deg)", "unstable"], fam_rows),
         ("img", figures["equilibrium_family"], "Weakest PBH sigma along the held-body family."),
+        (
+            "p",
+            "Refining every local minimum of that curve between its grid neighbours shows "
+            f"{len(lost)} isolated equilibria where a mode is uncontrollable (relative PBH "
+            f"sigma below sqrt(eps)); {len(lost_unstable)} of them with an unstable mode, "
+            "i.e. not stabilizable. This is generic for a one-parameter family: for a real "
+            "eigenvalue the input coupling w^T B of its left eigenvector is a real function of "
+            "phi, and where it changes sign it passes through zero."
+            if lost
+            else "Refining every local minimum of that curve between its grid neighbours "
+            "finds no equilibrium of the family where a mode becomes uncontrollable.",
+        ),
     ]
+    if lost:
+        blocks.append(
+            _table(
+                ["branch", "phi (deg)", "PBH sigma", "mode s (1/s)", "states", "unstable"],
+                [
+                    [
+                        label,
+                        _fmt(math.degrees(m["body_angle_rad"]), 6),
+                        _fmt(m["pbh_sigma_min"]),
+                        _complex(m["continuous_eigenvalue"]),
+                        "/".join(m["dominant_states"]),
+                        "yes" if m["unstable"] else "no",
+                    ]
+                    for label, m in lost
+                ],
+            )
+        )
 
     acc = np.asarray(start["acceleration_rad_s2"])
     start_weakest = _complex(start["weakest_mode"]["eigenvalue"])
+    weak_value = complex(*start["weakest_mode"]["eigenvalue"])
+    multiplicity = sum(
+        abs(complex(*m["eigenvalue"]) - weak_value) < 1e-6 for m in start["pbh_discrete"]
+    )
     blocks += [
         ("h", 2, "At the paper's start pose"),
         (
@@ -660,8 +710,9 @@ def build_document(study: dict, figures: dict[str, Path]) -> list[tuple]:
             "f_x = [[0, I], [0, -D^-1 F_v]]. The controllability matrix has rank "
             f"{start['ctrb_rank']} (ZOH) / {start['continuous_ctrb_rank']} (continuous) of 6; "
             "singular values (ZOH, scaled): "
-            f"{', '.join(_fmt(v) for v in start['ctrb_singular_values'])}. The two missing "
-            "directions are the left null space of the controllability matrix; theory predicts "
+            f"{', '.join(_fmt(v) for v in start['ctrb_singular_values'])}. "
+            f"The {6 - start['continuous_ctrb_rank']} missing directions are the left null "
+            "space of the controllability matrix; theory predicts "
             "it to be spanned by (fv_i e_i, D e_i) for the passive joints i = 1, 3, i.e. the "
             "quantities p_i + fv_i theta_i with p = D omega, the momenta conjugate to theta1 "
             "and theta3, which an internal torque at joint 2 cannot change. The computed null "
@@ -670,8 +721,10 @@ def build_document(study: dict, figures: dict[str, Path]) -> list[tuple]:
             "and the rates it drives); what it cannot: any change of those two momenta. They "
             "change only through gravity, which here acts as a constant (the affine term), not "
             f"as feedback. The weakest PBH mode is z = {start_weakest}"
-            f" with relative sigma {_fmt(start['weakest_mode']['pbh_sigma_min'])}: on the unit "
-            "circle and uncontrollable, so the pair is not stabilizable and dlqr fails "
+            f" with relative sigma {_fmt(start['weakest_mode']['pbh_sigma_min'])} and PBH "
+            f"defect {start['weakest_mode']['pbh_defect']} (of its multiplicity "
+            f"{multiplicity}): on the unit circle and uncontrollable, so the pair is not "
+            "stabilizable and dlqr fails "
             f"({start['lqr']['message'] or 'no message'}).",
         ),
     ]

@@ -260,7 +260,7 @@ def analyze_point(
     weakest = linear.weakest_mode(modes_d)
     lqr = linear.dlqr_design(As, Bs)
     gramian, gram_method = linear.continuous_gramian(Fs, Gs)
-    eigenvalues = np.linalg.eigvals(f_x)
+    eigenvalues = np.linalg.eigvals(f_x).astype(complex)  # [re, im] in JSON even when real
     order = np.lexsort((eigenvalues.imag, eigenvalues.real))
     return {
         "name": name,
@@ -269,7 +269,7 @@ def analyze_point(
         "residual_acceleration": float(np.abs(f[3:]).max()),
         "eigenvalues": eigenvalues[order],
         "damping": [
-            {"pole": p, "natural_frequency_rad_s": w, "damping_ratio": z}
+            {"pole": complex(p), "natural_frequency_rad_s": w, "damping_ratio": z}
             for w, z, p in zip(wn, zeta, poles, strict=True)
         ],
         "unstable_eigenvalues": int(np.sum(eigenvalues.real > 0)),
@@ -287,7 +287,9 @@ def analyze_point(
             "designed": lqr.gain is not None,
             "message": lqr.message,
             "gain": lqr.gain,
-            "closed_loop_eigenvalues": lqr.closed_loop_eigenvalues,
+            "closed_loop_eigenvalues": None
+            if lqr.closed_loop_eigenvalues is None
+            else lqr.closed_loop_eigenvalues.astype(complex),
             "spectral_radius": lqr.spectral_radius,
             "stable": lqr.stable,
         },
@@ -332,13 +334,73 @@ def equilibrium_family_study(
                 ranks.append(linear.controllability(As, Bs).rank)
                 unstable.append(int(np.sum(np.linalg.eigvals(f_x).real > 0)))
                 torques.append(e.torque)
+            weakest = np.array(weakest)
             branches[label] = {
-                "pbh_weakest_sigma": np.array(weakest),
+                "pbh_weakest_sigma": weakest,
                 "ctrb_rank": np.array(ranks),
                 "unstable_eigenvalues": np.array(unstable),
                 "torque_Nm": np.array(torques),
+                "local_minima": _refine_family_minima(
+                    angles, weakest, params, sample_time, arm1_branch, arm3_up
+                ),
             }
     return {"body_angle_rad": angles, "branches": branches}
+
+
+def _family_weakest(
+    phi: float, params: RobotParameters, sample_time: float, arm1_branch: int, arm3_up: bool
+) -> tuple[linear.ModeTest, linear.Equilibrium]:
+    e = linear.torque_equilibrium(phi, params, arm1_branch, arm3_up)
+    _, f_x, f_u = linearize(e.state, e.torque, params)
+    A, B = linear.zero_order_hold(f_x, f_u, sample_time)
+    As, Bs = linear.scale_pair(A, B, linear.state_scale(), params.tau_max)
+    return linear.weakest_mode(linear.pbh_test(As, Bs, True)), e
+
+
+def _refine_family_minima(
+    angles: NDArray,
+    weakest: NDArray,
+    params: RobotParameters,
+    sample_time: float,
+    arm1_branch: int,
+    arm3_up: bool,
+) -> list[dict]:
+    """Local minima of the weakest PBH sigma over phi, refined between grid neighbours.
+
+    A grid sees only the neighbourhood of a controllability loss at an isolated phi; a
+    bounded scalar minimization (xatol 1e-10 rad) within one grid step on either side finds
+    how deep the dip goes. Minima at the ends of the grid are skipped (phi wraps around).
+    """
+    from scipy.optimize import minimize_scalar
+
+    step = angles[1] - angles[0]
+    minima = []
+    for i in range(1, len(angles) - 1):
+        if not (weakest[i] <= weakest[i - 1] and weakest[i] <= weakest[i + 1]):
+            continue
+        found = minimize_scalar(
+            lambda phi: (
+                _family_weakest(phi, params, sample_time, arm1_branch, arm3_up)[0].pbh_sigma_min
+            ),
+            bounds=(angles[i] - step, angles[i] + step),
+            method="bounded",
+            options={"xatol": 1e-10},
+        )
+        mode, equilibrium = _family_weakest(found.x, params, sample_time, arm1_branch, arm3_up)
+        continuous = np.log(complex(mode.eigenvalue)) / sample_time  # z = exp(s T)
+        minima.append(
+            {
+                "body_angle_rad": float(found.x),
+                "state": equilibrium.state,
+                "torque_Nm": equilibrium.torque,
+                "pbh_sigma_min": mode.pbh_sigma_min,
+                "controllable": mode.controllable,
+                "unstable": mode.unstable,
+                "continuous_eigenvalue": continuous,
+                "dominant_states": list(mode.dominant_states),
+            }
+        )
+    return minima
 
 
 def start_pose_study(params: RobotParameters, sample_time: float) -> dict:

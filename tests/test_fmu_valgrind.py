@@ -1,0 +1,54 @@
+"""Memory: 1000 instantiate/initialize/step/free cycles and every bad-input case under
+valgrind memcheck report no leak and no invalid access (issue 2).
+
+The driver (fmu/drivers/memcheck.c) is compiled together with the FMU sources, so valgrind
+sees the FMU's code with debug information; it also fails by itself if a bad input is
+accepted or a good call is rejected.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+
+import pytest
+
+from brachiation_cosim.fmu import FMU_SOURCE_DIR, fmi_include_dir, source_files
+
+
+def _compile_driver(tmp_path, name: str, optimisation: str):
+    if shutil.which("gcc") is None:
+        pytest.skip("gcc not found")
+    sources = source_files()
+    binary = tmp_path / name
+    cmd = [
+        "gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-g", optimisation,
+        f"-I{fmi_include_dir()}", f"-I{FMU_SOURCE_DIR}", f"-I{FMU_SOURCE_DIR / 'generated'}",
+        str(FMU_SOURCE_DIR / "drivers" / f"{name}.c"),
+        *(str(p) for n, p in sources.items() if n.endswith(".c")),
+        "-lm", "-o", str(binary),
+    ]
+    subprocess.run(cmd, check=True, capture_output=True, text=True)
+    return binary
+
+
+def test_memcheck_driver_passes_without_valgrind(tmp_path):
+    binary = _compile_driver(tmp_path, "memcheck", "-O1")
+    result = subprocess.run([str(binary), "50"], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert "0 failures" in result.stdout
+
+
+def test_valgrind_reports_no_leak_and_no_invalid_access(tmp_path):
+    if shutil.which("valgrind") is None:
+        pytest.skip("valgrind not installed (apt-get install valgrind)")
+    binary = _compile_driver(tmp_path, "memcheck", "-O1")
+    cmd = [
+        "valgrind", "--error-exitcode=99", "--leak-check=full", "--show-leak-kinds=all",
+        "--errors-for-leak-kinds=all", "--track-origins=yes", str(binary), "1000",
+    ]
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-4000:]
+    assert "ERROR SUMMARY: 0 errors" in result.stderr
+    assert "All heap blocks were freed -- no leaks are possible" in result.stderr
+    assert "1000 cycles" in result.stdout and "0 failures" in result.stdout
