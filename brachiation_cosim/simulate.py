@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -94,8 +95,9 @@ def simulate_free_swing(
     ndarray
         Structured array with fields ``time`` and :data:`OUTPUTS`.
     """
-    from fmpy import simulate_fmu
+    from fmpy import extract, read_model_description, simulate_fmu
     from fmpy.fmi1 import FMICallException
+    from fmpy.fmi2 import FMU2Model, FMU2Slave
 
     if not (stop_time > 0 and math.isfinite(stop_time)):
         raise ConfigError(f"--stop-time must be positive and finite, got {stop_time}")
@@ -104,25 +106,62 @@ def simulate_free_swing(
     if interface not in ("cs", "me"):
         raise ConfigError(f"--interface must be cs or me, got {interface!r}")
     errors: list[str] = []
+    # Our own instance with our own callbacks: passing `logger=` to simulate_fmu would
+    # re-point fmpy's process-wide logger proxy at a callback that is freed when the call
+    # returns, and crash later FMU instances that log (seen with fmpy 0.3.32).
+    callbacks = _recording_callbacks(errors)
+    md = read_model_description(str(fmu_path))
+    with tempfile.TemporaryDirectory(prefix="brachiation-simulate-") as tmp:
+        unzipdir = extract(str(fmu_path), tmp)
+        cls = FMU2Slave if interface == "cs" else FMU2Model
+        fmu = cls(
+            guid=md.guid,
+            unzipDirectory=unzipdir,
+            modelIdentifier="BrachiationRobot",
+            instanceName="simulate",
+        )
+        try:
+            fmu.instantiate(callbacks=callbacks)
+            return simulate_fmu(
+                unzipdir,
+                fmu_instance=fmu,
+                model_description=md,
+                fmi_type="CoSimulation" if interface == "cs" else "ModelExchange",
+                stop_time=stop_time,
+                output_interval=output_interval,
+                start_values=dict(start_values or {}),
+                output=list(OUTPUTS),
+            )
+        except FMICallException as exc:
+            detail = "; ".join(errors) or str(exc)
+            raise FMUError(f"simulation failed: {detail}") from exc
+        finally:
+            if getattr(fmu, "component", None) is not None:
+                fmu.freeInstance()
+            else:
+                fmu.freeLibrary()
+
+
+def _recording_callbacks(errors: list[str]):  # noqa: ANN202 - fmpy's ctypes struct
+    """fmi2CallbackFunctions whose logger keeps the FMU's error messages in `errors`."""
+    from fmpy import calloc, free
+    from fmpy.fmi2 import (
+        fmi2CallbackAllocateMemoryTYPE,
+        fmi2CallbackFreeMemoryTYPE,
+        fmi2CallbackFunctions,
+        fmi2CallbackLoggerTYPE,
+    )
 
     def logger(component, instance_name, status, category, message) -> None:  # noqa: ANN001
-        # keep the FMU's error messages: they name the culprit (fmpy's exception does not)
-        if status >= 3:  # fmi2Error, fmi2Fatal
-            errors.append(message.decode("utf-8", "replace"))
+        # the FMU escapes '%' for printf-style loggers; this one does not format
+        if status >= 3:  # fmi2Error, fmi2Fatal: the message names the culprit
+            errors.append(message.decode("utf-8", "replace").replace("%%", "%"))
 
-    try:
-        return simulate_fmu(
-            str(fmu_path),
-            logger=logger,
-            fmi_type="CoSimulation" if interface == "cs" else "ModelExchange",
-            stop_time=stop_time,
-            output_interval=output_interval,
-            start_values=dict(start_values or {}),
-            output=list(OUTPUTS),
-        )
-    except FMICallException as exc:
-        detail = "; ".join(errors) or str(exc)
-        raise FMUError(f"simulation failed: {detail}") from exc
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    return callbacks
 
 
 def _settable_names(fmu_path: Path) -> set[str]:

@@ -234,3 +234,46 @@ def test_fmu_state_restores_the_discrete_state(open_fmu, fmu_vr):
     assert _discrete(fmu, fmu_vr) == after_grasp[0]
     np.testing.assert_array_equal(_state(fmu, fmu_vr), after_grasp[1])
     fmu.freeFMUstate(saved)
+
+
+def test_repeated_grasps_conserve_energy_plus_impact_loss(fmu_path):
+    """From the paper's pose with grip on and friction off the robot falls, swings and grasps
+    several times; T + V + (cumulative impact loss) stays constant, and ME agrees with CS."""
+    runs = {}
+    for interface in ("CoSimulation", "ModelExchange"):
+        runs[interface] = simulate_fmu(
+            str(fmu_path),
+            fmi_type=interface,
+            stop_time=5.0,
+            output_interval=0.01,
+            start_values={"grip": True, **NO_FRICTION},
+            output=["energy", "impact_loss_J", "grasp_count", "support_arm", "x_pivot"],
+            relative_tolerance=1e-10,  # CVode (ME); CS uses the FMU's own default
+        )
+    cs, me = runs["CoSimulation"], runs["ModelExchange"]
+    assert cs["grasp_count"][-1] >= 3  # several transfers, both arms holding in turn
+    assert set(cs["support_arm"]) == {1, 3}
+    invariant = cs["energy"] + cs["impact_loss_J"]
+    assert np.max(np.abs(invariant - invariant[0])) < 1e-7
+    assert cs["impact_loss_J"][-1] > 1.0
+    assert me["grasp_count"][-1] == cs["grasp_count"][-1]
+    assert me["x_pivot"][-1] == pytest.approx(cs["x_pivot"][-1], abs=1e-6)
+
+
+def test_grasp_is_located_inside_the_step_whatever_the_communication_step(open_fmu, fmu_vr):
+    """The event is found on the integrator's dense output, not at a communication point:
+    10 ms steps, 1 ms steps and one 0.3 s step give the same pivot and post-grasp state."""
+    results = []
+    for steps in ([0.01] * 30, [0.001] * 300, [0.3]):
+        fmu, _ = open_fmu("cs", {**RISING, "grip": True})
+        t = 0.0
+        for h in steps:
+            fmu.doStep(t, h)
+            t += h
+        results.append((_discrete(fmu, fmu_vr), _state(fmu, fmu_vr)))
+    (reference, reference_state), *others = results
+    assert reference[3] == 1
+    for discrete, state in others:
+        assert discrete[3:] == reference[3:]
+        np.testing.assert_allclose(discrete[:3], reference[:3], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(state, reference_state, rtol=0, atol=1e-8)

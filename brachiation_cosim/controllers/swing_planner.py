@@ -271,31 +271,45 @@ def _terminal_rows(problem: SwingProblem, params: RobotParameters) -> tuple[NDAr
     return np.array(rows), np.array(values)
 
 
-#: Gains of the body-holding PD that seeds the planner (N m/rad, N m s/rad): stiff enough
-#: to keep the body near its start angle relative to the arm, so the robot first swings
-#: roughly like one rigid pendulum (the free arm follows loosely), a physically sensible
-#: start for the SQP. A kinematic interpolation of the joints is not (the passive joints
-#: cannot follow it), and the free swing (u = 0) is chaotic.
+#: Gains of the body PD that seeds the planner (N m/rad, N m s/rad): stiff enough to keep
+#: the body near its planned relative angle, so that the robot first swings roughly like one
+#: rigid pendulum (the free arm follows loosely), a physically sensible start for the SQP. A
+#: kinematic interpolation of all joints is not (the passive joints cannot follow it), and the
+#: free swing (u = 0) is chaotic.
 _HOLD_KP = 200.0
 _HOLD_KD = 20.0
-HOLD_ABS = False
-HOLD_GAINS = (30.0, 5.0)
-TERMINAL_WEIGHT = 1e3
+
+
+def _terminal_body_relative(problem: SwingProblem, params: RobotParameters) -> float | None:
+    """The planned terminal theta2 (relative body angle), rad, if the terminal fixes it."""
+    if problem.terminal_state is not None:
+        return float(problem.terminal_state[1])
+    if problem.terminal_body_angle is None:
+        return None
+    return problem.terminal_body_angle - grasp_pose(problem.target_dx, params)[0]
 
 
 def _body_hold_rollout(
-    start: NDArray, n: int, h: float, limit: float, params: RobotParameters
+    problem: SwingProblem, n: int, params: RobotParameters
 ) -> tuple[NDArray, NDArray]:
-    """Rollout with a PD holding theta2 at its start value: the planner's initial iterate."""
+    """Rollout with a PD moving theta2 smoothly from its start to its terminal value.
+
+    The planner's initial iterate (dynamically consistent: a rollout of the RK4 model).
+    """
+    start = np.asarray(problem.start_state, dtype=float)
+    h = problem.sample_time_s
+    limit = problem.torque_limit
+    end = _terminal_body_relative(problem, params)
+    end = start[1] if end is None else end
     states = np.empty((6, n + 1))
     torques = np.empty(n)
     states[:, 0] = start
     x = start
     for k in range(n):
-        if HOLD_ABS:
-            u = -HOLD_GAINS[0] * (x[0] + x[1] + np.pi / 2) - HOLD_GAINS[1] * (x[3] + x[4])
-        else:
-            u = -_HOLD_KP * (x[1] - start[1]) - _HOLD_KD * x[4]
+        s = k / n
+        desired = start[1] + (end - start[1]) * (3 * s**2 - 2 * s**3)
+        rate = (end - start[1]) * (6 * s - 6 * s**2) / problem.duration_s
+        u = -_HOLD_KP * (x[1] - desired) - _HOLD_KD * (x[4] - rate)
         u = min(max(u, -limit), limit)
         torques[k] = u
         x = rk4_step(x, u, h, params)
@@ -382,7 +396,7 @@ def plan_swing(
     # Penalty weights: large enough that the terminal residual and bound violations of the
     # optimum are far below the controller's tolerances (rad, rad/s), small enough to keep
     # the Gauss-Newton Hessian well conditioned.
-    terminal_weight = TERMINAL_WEIGHT
+    terminal_weight = 1e4
     # Augmented-Lagrangian shift of the terminal target: the penalty alone would leave a
     # residual of order (effort gradient) / terminal_weight; updating the shift by the
     # residual drives it to zero with a moderate, well-conditioned weight.
@@ -419,7 +433,7 @@ def plan_swing(
         return value, residual
 
     if initial_states is None or initial_torques is None:
-        states, torques = _body_hold_rollout(start, n, h, limit, params)
+        states, torques = _body_hold_rollout(problem, n, params)
     else:
         states = np.asarray(initial_states, dtype=float)
         torques = np.asarray(initial_torques, dtype=float)

@@ -1,0 +1,349 @@
+"""The ``tuned`` controller: a planned swing, tracked by a long-horizon time-varying LMPC.
+
+Why not the paper's LMPC: with N = 2 and T = 10 ms it sees 20 ms ahead, far less than the
+~1 s swing, and it cannot plan the passive arm's motion; with friction the swing falls short.
+This controller keeps the paper's successive-linearisation idea at two time scales:
+
+1. **Offline** (at construction), :mod:`.swing_planner` finds the swing by sequential
+   linearisation (ProxQP subproblems): the first swing from the start pose, and a periodic
+   swing from the post-grasp state back to the same grasp state (see
+   :func:`.swing_planner.plan_gait`). The grasp state is fixed in joint space (regular even at
+   the stretched pose of target_dx = 2 l), with the body hanging at ``terminal_body_angle``
+   so that after relabelling the body is again away from the joint limits, and with a slow
+   upward gripper speed ``terminal_speed`` so the FMU's capture fires at the end of the swing.
+2. **Online**, every sample, a time-varying linear MPC over ``horizon`` samples tracks the
+   planned swing. It is re-linearised each sample along its own previous prediction, shifted
+   by one sample (the paper's successive linearisation, along the horizon instead of at one
+   point), with a second-order discretisation ``A = I + T f_x + T^2/2 f_x^2``, ``B = (T +
+   T^2/2 f_x) f_u`` and the affine term from ``x + T f + T^2/2 f_x f`` (one batched
+   :func:`brachiation_cosim.model.linearize` call per sample). The cost weights the state
+   error to the reference with Q and the torque error with R; the last stage is weighted by
+   the time-varying LQR cost-to-go ``P`` of the reference (Riccati recursion, computed once),
+   so the finite horizon behaves like the infinite one. The QP is the condensed LTV-MPC of
+   :mod:`.lmpc_core` on ProxSuite (built once, updated and warm-started every sample), with
+   ``|u| <= tau_max`` and ``|theta_i| <= pi``.
+
+After a grasp (``grasp_count`` increases), the controller switches to the periodic swing,
+restarting its clock at that sample; the swing is the same in every later cycle because its
+end state maps onto its start state through the grasp. If a QP fails, the fallback is the
+time-varying LQR law ``u = u_ref + K (x - x_ref)`` of the same reference, clipped to tau_max
+(counted in ``stats.qp_failures``/``stats.fallbacks``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .. import model
+from ..errors import ConfigError
+from ..model import RobotParameters
+from .base import ControllerStats, Measurement
+from .lmpc_core import LinearTimeVaryingMPC
+from .swing_planner import SwingPlan, SwingProblem, plan_gait, rk4_step_with_jacobians
+
+__all__ = ["PRESETS", "TunedController", "TunedSettings", "SwingReference"]
+
+
+@dataclass(frozen=True)
+class TunedSettings:
+    """Keys of the ``[tuned]`` table.
+
+    Attributes
+    ----------
+    sample_time : float
+        T, s.
+    horizon : int
+        MPC prediction horizon, samples (>= 2).
+    swing_duration : float
+        Planned duration of every swing, s (release to grasp; <= 3 s).
+    terminal_speed : float
+        Planned upward gripper speed at the grasp, m/s (0 < v < 0.1).
+    terminal_body_angle : float
+        Absolute body angle planned at the grasp, rad (-pi/2: hanging straight down).
+    plan_torque_limit : float
+        Torque bound of the planned swing, N m (below tau_max: room for feedback).
+    q_angle, q_rate : float
+        MPC/LQR weights of the angle (1/rad^2) and rate (s^2/rad^2) errors.
+    r_torque : float
+        Weight of the torque error, 1/(N m)^2, > 0.
+    terminal_scale : float
+        Multiplier of the Riccati cost-to-go used as the MPC's terminal weight (>= 0).
+    max_iter : int
+        ProxSuite iteration limit.
+    """
+
+    sample_time: float = 0.01
+    horizon: int = 30
+    swing_duration: float = 1.0
+    terminal_speed: float = 0.04
+    terminal_body_angle: float = -0.6
+    plan_torque_limit: float = 20.0
+    q_angle: float = 100.0
+    q_rate: float = 1.0
+    r_torque: float = 0.01
+    terminal_scale: float = 1.0
+    max_iter: int = 1000
+
+    def validate(self) -> None:
+        """Raise ConfigError naming the first bad key."""
+        if not self.sample_time > 0:
+            raise ConfigError(f"sample_time: must be > 0, got {self.sample_time}")
+        if self.horizon < 2:
+            raise ConfigError(f"horizon: must be >= 2, got {self.horizon}")
+        if not 10 * self.sample_time <= self.swing_duration <= 3.0:
+            raise ConfigError(
+                f"swing_duration: must be in [10 T, 3 s], got {self.swing_duration}"
+            )
+        if not 0 < self.terminal_speed < 0.1:
+            raise ConfigError(f"terminal_speed: must be in (0, 0.1) m/s, got {self.terminal_speed}")
+        if not -math.pi < self.terminal_body_angle < math.pi:
+            raise ConfigError("terminal_body_angle: must be in (-pi, pi)")
+        if not self.plan_torque_limit > 0:
+            raise ConfigError(f"plan_torque_limit: must be > 0, got {self.plan_torque_limit}")
+        for name in ("q_angle", "q_rate", "terminal_scale"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
+        if not self.r_torque > 0:
+            raise ConfigError(f"r_torque: must be > 0, got {self.r_torque}")
+        if self.max_iter < 1:
+            raise ConfigError(f"max_iter: must be >= 1, got {self.max_iter}")
+
+    def build(self, model_params: RobotParameters, run) -> TunedController:  # noqa: ANN001
+        """The controller for a run (``run`` is a :class:`brachiation_cosim.config.RunConfig`)."""
+        if self.plan_torque_limit > model_params.tau_max:
+            raise ConfigError(
+                f"plan_torque_limit: {self.plan_torque_limit} exceeds tau_max "
+                f"{model_params.tau_max}"
+            )
+        return TunedController(
+            model_params,
+            self,
+            target_dx=run.target_distance,
+            start_state=np.asarray(run.start_state, dtype=float),
+        )
+
+
+#: The ``tuned`` preset (merged into config.available_presets()).
+PRESETS = {
+    "tuned": {
+        "controller": "tuned",
+        "stop_time": 3.0,
+        "start_state": [float(v) for v in model.PAPER_START_STATE],
+        "grip": True,
+        "cycles": 1,
+        "tuned": {},
+    },
+}
+
+
+@dataclass(frozen=True)
+class SwingReference:
+    """A planned swing with what the tracking MPC needs along it (sample resolution).
+
+    Attributes
+    ----------
+    plan : SwingPlan
+        The planned swing.
+    lqr_cost : ndarray, shape (n + 1, 6, 6)
+        Riccati cost-to-go P_k of the tracking LQR along the swing.
+    lqr_gain : ndarray, shape (n, 1, 6)
+        Its gain K_k (u = u_ref + K (x - x_ref)), the QP-failure fallback.
+    params : RobotParameters
+        The model (labelling) the swing was planned with.
+    """
+
+    plan: SwingPlan
+    lqr_cost: NDArray
+    lqr_gain: NDArray
+    params: RobotParameters
+
+    @property
+    def length(self) -> int:
+        return int(self.plan.torques.size)
+
+    def states(self, index: NDArray) -> NDArray:
+        """Reference states at sample indices (held at the last beyond the end), (6, len)."""
+        return self.plan.states[:, np.minimum(index, self.length)]
+
+    def torques(self, index: NDArray) -> NDArray:
+        return self.plan.torques[np.minimum(index, self.length - 1)]
+
+
+def _reference(plan: SwingPlan, params: RobotParameters, settings: TunedSettings) -> SwingReference:
+    """Riccati recursion of the tracking LQR along a planned swing."""
+    _, a_mat, b_mat = rk4_step_with_jacobians(plan.states[:, :-1], plan.torques,
+                                              plan.sample_time, params)
+    q = np.diag([settings.q_angle] * 3 + [settings.q_rate] * 3)
+    r = settings.r_torque
+    n = plan.torques.size
+    cost = np.empty((n + 1, 6, 6))
+    gain = np.empty((n, 1, 6))
+    # The end of the swing is the grasp: weight it as one second of stage costs (a
+    # deliberate choice: the reference ends there, there is no cost-to-go beyond it).
+    cost[n] = q * (1.0 / plan.sample_time)
+    for k in range(n - 1, -1, -1):
+        a, b, p = a_mat[k], b_mat[k], cost[k + 1]
+        pb = p @ b
+        gain[k] = -np.linalg.solve(r + b.T @ pb, pb.T @ a)
+        a_cl = a + b @ gain[k]
+        cost[k] = q + r * gain[k].T @ gain[k] + a_cl.T @ p @ a_cl
+        cost[k] = 0.5 * (cost[k] + cost[k].T)
+    return SwingReference(plan=plan, lqr_cost=cost, lqr_gain=gain, params=params)
+
+
+@lru_cache(maxsize=16)
+def _gait(
+    params: RobotParameters, settings: TunedSettings, target_dx: float, start: tuple[float, ...]
+) -> tuple[SwingReference, SwingReference]:
+    """Plan (once per parameter set) the first and the periodic swing, with their LQRs."""
+    problem = SwingProblem(
+        start_state=start,
+        target_dx=target_dx,
+        duration_s=settings.swing_duration,
+        sample_time_s=settings.sample_time,
+        torque_limit=settings.plan_torque_limit,
+        terminal_speed=settings.terminal_speed,
+        terminal_body_angle=settings.terminal_body_angle,
+    )
+    gait = plan_gait(problem, params)
+    post_params = params.with_values(m1=params.m3, m3=params.m1)
+    return (
+        _reference(gait.first, params, settings),
+        _reference(gait.periodic, post_params, settings),
+    )
+
+
+class TunedController:
+    """Swing planned offline, tracked by a long-horizon LTV-MPC (see the module docstring).
+
+    Parameters
+    ----------
+    params : RobotParameters
+        The controller's model (nominal parameters; tau_max is the torque bound).
+    settings : TunedSettings
+        Configuration (defaults: the ``tuned`` preset).
+    target_dx : float
+        Spacing of the grasps along the line, m (1.6 l .. 2 l supported).
+    start_state : array, shape (6,)
+        The nominal state at the release (the first swing is planned from it).
+    """
+
+    def __init__(
+        self,
+        params: RobotParameters | None = None,
+        settings: TunedSettings | None = None,
+        *,
+        target_dx: float | None = None,
+        start_state: NDArray | None = None,
+    ) -> None:
+        self.params = RobotParameters() if params is None else params
+        self.settings = TunedSettings() if settings is None else settings
+        self.settings.validate()
+        self.target_dx = 2.0 * self.params.l if target_dx is None else float(target_dx)
+        if not 0 < self.target_dx <= 2.0 * self.params.l:
+            raise ConfigError(f"target_dx: must be in (0, 2 l], got {self.target_dx}")
+        start = model.PAPER_START_STATE if start_state is None else np.asarray(start_state)
+        started = time.perf_counter()
+        self.first, self.periodic = _gait(
+            self.params, self.settings, self.target_dx, tuple(float(v) for v in start)
+        )
+        #: wall time of the (possibly cached) planning, s
+        self.planning_time_s = time.perf_counter() - started
+        self.sample_time = self.settings.sample_time
+        self.stats = ControllerStats()
+        n = self.settings.horizon
+        tau = self.params.tau_max
+        self._mpc = LinearTimeVaryingMPC(
+            6, 1, 6, n, u_min=-tau, u_max=tau,
+            x_min=[-math.pi] * 3 + [-np.inf] * 3, x_max=[math.pi] * 3 + [np.inf] * 3,
+            max_iter=self.settings.max_iter,
+        )
+        self._q = np.diag([self.settings.q_angle] * 3 + [self.settings.q_rate] * 3)
+        self._r = np.array([[self.settings.r_torque]])
+        self._eye = np.eye(6)
+        self._reset_swing(self.first, 0.0)
+        self._grasps = 0
+
+    # -- bookkeeping ---------------------------------------------------------------------
+    def _reset_swing(self, reference: SwingReference, start_time: float) -> None:
+        self._reference = reference
+        self._swing_start = start_time
+        idx = np.arange(self.settings.horizon + 1)
+        self._x_bar = reference.states(idx)  # linearisation points x_bar_0..x_bar_N
+        self._u_bar = reference.torques(idx[:-1])
+        self._mpc.reset_warm_start()
+
+    def reset(self, measurement: Measurement) -> None:
+        """Start (or restart) the first swing at this measurement."""
+        self.stats = ControllerStats()
+        self._grasps = measurement.grasp_count
+        reference = self.first if measurement.grasp_count == 0 else self.periodic
+        self._reset_swing(reference, measurement.time)
+
+    # -- the control law -----------------------------------------------------------------
+    def _fallback(self, x: NDArray, index: int) -> float:
+        ref = self._reference
+        k = min(index, ref.length - 1)
+        u = ref.torques(np.array([k]))[0] + float(ref.lqr_gain[k, 0] @ (x - ref.states(
+            np.array([k]))[:, 0]))
+        return float(np.clip(u, -self.params.tau_max, self.params.tau_max))
+
+    def compute(self, measurement: Measurement) -> float:
+        """Torque for the next sample period, N m (finite, within +-tau_max)."""
+        tic = time.perf_counter()
+        if measurement.grasp_count > self._grasps:
+            self._grasps = measurement.grasp_count
+            self._reset_swing(self.periodic, measurement.time)
+        ref = self._reference
+        params = ref.params
+        x = np.asarray(measurement.state, dtype=float)
+        n = self.settings.horizon
+        T = self.sample_time
+        index = int(round((measurement.time - self._swing_start) / T))
+        stages = index + np.arange(1, n + 1)
+
+        # Successive linearisation along the shifted previous prediction (one batch call).
+        x_bar = self._x_bar[:, :n]
+        u_bar = self._u_bar
+        f, f_x, f_u = model.linearize(x_bar, u_bar, params)
+        half = 0.5 * T * T
+        a = self._eye + T * f_x + half * (f_x @ f_x)
+        b = T * f_u + half * (f_x @ f_u)
+        x_next = x_bar.T + T * f + half * (f_x @ f[..., None])[..., 0]
+        c = x_next - (a @ x_bar.T[..., None])[..., 0] - (b @ u_bar[:, None, None])[..., 0]
+
+        q = np.broadcast_to(self._q, (n, 6, 6)).copy()
+        last = min(stages[-1], ref.length)
+        q[-1] = self.settings.terminal_scale * ref.lqr_cost[last] + self._q
+        solution = self._mpc.solve(
+            x, a, b, c, self._eye, np.zeros(6), ref.states(stages).T, q, self._r,
+            u_ref=ref.torques(stages - 1)[:, None],
+        )
+        if solution.solved:
+            u_seq = solution.u[:, 0]
+            u = float(np.clip(u_seq[0], -self.params.tau_max, self.params.tau_max))
+            # Next linearisation points: this prediction, shifted by one sample.
+            self._x_bar = np.concatenate([solution.x[1:].T, solution.x[-1:].T], axis=1)
+            self._u_bar = np.concatenate([u_seq[1:], ref.torques(stages[-1:])])
+        else:
+            self.stats.qp_failures += 1
+            self.stats.fallbacks += 1
+            u = self._fallback(x, index)
+            shifted = index + 1 + np.arange(n + 1)
+            self._x_bar = ref.states(shifted)
+            self._u_bar = ref.torques(shifted[:-1])
+        self.stats.solve_times_s.append(time.perf_counter() - tic)
+        return u
+
+
+def tuned_settings(**changes: float) -> TunedSettings:
+    """The default settings with some keys changed (validated)."""
+    settings = replace(TunedSettings(), **changes)
+    settings.validate()
+    return settings
