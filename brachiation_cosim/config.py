@@ -119,7 +119,7 @@ class PaperLMPCSettings:
     theta_min, theta_max : float
         Joint bounds of eq. 23, rad.
     max_iter : int
-        ProxSuite iteration limit, >= 1.
+        ProxSuite's limit of outer iterations, >= 1 (see controllers/lmpc_core.py).
     """
 
     horizon: int = 2
@@ -129,7 +129,7 @@ class PaperLMPCSettings:
     R: float = 1.0
     theta_min: float = -math.pi
     theta_max: float = math.pi
-    max_iter: int = 1000
+    max_iter: int = 100
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad key."""
@@ -137,8 +137,7 @@ class PaperLMPCSettings:
             raise ConfigError(f"horizon: must be >= 1, got {self.horizon}")
         if not 0 <= self.control_horizon <= self.horizon:
             raise ConfigError(
-                f"control_horizon: must be in 0..horizon={self.horizon}, got "
-                f"{self.control_horizon}"
+                f"control_horizon: must be in 0..horizon={self.horizon}, got {self.control_horizon}"
             )
         if self.sample_time <= 0:
             raise ConfigError(f"sample_time: must be > 0, got {self.sample_time}")
@@ -285,9 +284,7 @@ def _plain(value: Any) -> Any:
     return value
 
 
-_TOP_LEVEL = {
-    f.name for f in dataclasses.fields(RunConfig) if f.name not in ("settings", "source")
-}
+_TOP_LEVEL = {f.name for f in dataclasses.fields(RunConfig) if f.name not in ("settings", "source")}
 
 
 def _coerce(value: Any, annotation: Any, key: str) -> Any:

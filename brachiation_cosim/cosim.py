@@ -522,7 +522,10 @@ def _run(
             state[:3] += rng.normal(0.0, noise_std, 3)
         measured[k] = state
         meas = Measurement(
-            time=t, state=state, pivot_x=float(reals[i_pivot]), grasp_count=ints[0],
+            time=t,
+            state=state,
+            pivot_x=float(reals[i_pivot]),
+            grasp_count=ints[0],
             support_arm=ints[1],
         )
         if k == 0:
@@ -550,8 +553,17 @@ def _run(
         if grasped:
             grasps.append(
                 _grasp_event(
-                    plant, saved, t, T, u, ints[0], reals, new_reals, target_x[k],
-                    transfer_energy, plant_model,
+                    plant,
+                    saved,
+                    t,
+                    T,
+                    u,
+                    ints[0],
+                    reals,
+                    new_reals,
+                    target_x[k],
+                    transfer_energy,
+                    plant_model,
                 )
             )
             transfer_energy = 0.0

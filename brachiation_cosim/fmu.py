@@ -52,7 +52,10 @@ def _find_source_dir() -> Path:
 #: Directory with modelDescription.xml and the C sources.
 FMU_SOURCE_DIR = _find_source_dir()
 
-#: gcc flags: strict C99, all warnings as errors, position-independent shared object.
+#: gcc flags: strict C99, all warnings as errors, position-independent shared object that
+#: exports only the fmi2 functions (``-fvisibility=hidden``; fmi2Functions.h marks those
+#: visible), so the FMU's internal functions can neither clash with nor be interposed by
+#: another library's symbols of the same name in the importing process.
 COMPILE_FLAGS = (
     "-std=c99",
     "-Wall",
@@ -61,6 +64,7 @@ COMPILE_FLAGS = (
     "-pedantic",
     "-O2",
     "-fPIC",
+    "-fvisibility=hidden",
     "-shared",
 )
 

@@ -270,8 +270,12 @@ def write_figures(result: CosimResult, out_dir: str | Path, title: str = "") -> 
         ax.plot(pts[:3, 0], pts[:3, 1], "-o", color=str(shade), ms=2.5, lw=1.0)
         ax.plot(pts[3:, 0], pts[3:, 1], "-", color=str(shade), lw=2.5)
         ax.annotate(
-            f"{result.time[k]:.2f} s", pts[2], fontsize=6, color=str(shade),
-            textcoords="offset points", xytext=(2, 2),
+            f"{result.time[k]:.2f} s",
+            pts[2],
+            fontsize=6,
+            color=str(shade),
+            textcoords="offset points",
+            xytext=(2, 2),
         )
     targets = np.unique(np.round(result.target_x, 9))
     ax.plot(targets, np.zeros_like(targets), "r*", ms=10, label="target")
@@ -297,8 +301,12 @@ def write_figures(result: CosimResult, out_dir: str | Path, title: str = "") -> 
         ax.axhline(-result.tau_max, color="r", lw=0.8, ls=":", label="$\\pm\\tau_{max}$")
     else:  # torques far inside the bounds: zoom on them instead of drawing a flat line
         ax.text(
-            0.01, 0.02, f"$\\pm\\tau_{{max}}$ = {result.tau_max:g} N m is off this scale",
-            transform=ax.transAxes, fontsize=7, color="r",
+            0.01,
+            0.02,
+            f"$\\pm\\tau_{{max}}$ = {result.tau_max:g} N m is off this scale",
+            transform=ax.transAxes,
+            fontsize=7,
+            color="r",
         )
     _grasp_lines(ax, result)
     ax.set_xlabel("time [s]")
@@ -350,7 +358,11 @@ def write_animation(result: CosimResult, path: str | Path) -> Path:
         rgba = np.asarray(fig.canvas.buffer_rgba())
         images.append(Image.fromarray(rgba[..., :3]).quantize(colors=32))
     images[0].save(
-        path, save_all=True, append_images=images[1:], duration=int(1000 / GIF_FPS), loop=0,
+        path,
+        save_all=True,
+        append_images=images[1:],
+        duration=int(1000 / GIF_FPS),
+        loop=0,
         optimize=True,
     )
     return path

@@ -76,8 +76,7 @@ def _config_from_args(args: argparse.Namespace) -> RunConfig:
         config = load_config(args.config, preset=args.preset)
         if args.preset is not None and config.preset != args.preset:
             raise ConfigError(
-                f"--preset {args.preset} conflicts with preset = {config.preset!r} in "
-                f"{args.config}"
+                f"--preset {args.preset} conflicts with preset = {config.preset!r} in {args.config}"
             )
     else:
         config = resolve_config(preset=args.preset)

@@ -2,7 +2,7 @@
  * instance's plain-data state.
  *
  * The value references here and the ScalarVariables of modelDescription.xml are one contract
- * (tests/test_fmu_sources.py checks that they agree). Every value reference is unique across
+ * (tests/test_fmu_build.py checks that they agree). Every value reference is unique across
  * all types, which some importers assume.
  */
 #ifndef BRACHIATION_CONFIG_H

@@ -12,6 +12,7 @@
  */
 #include <math.h>
 #include <stdarg.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -44,13 +45,33 @@ typedef struct {
     int state;
     char *instance_name;
     fmi2CallbackFunctions functions;
-    int logging_on;
-    int log_events; /* category logEvents enabled */
+    int log_events;   /* category logEvents enabled */
+    int log_warnings; /* category logStatusWarning enabled */
+    /* fmi2SetupExperiment's stop time: fmi2DoStep must not compute past it */
+    int stop_time_defined;
+    double stop_time;
 } Instance;
 
-/* Serialized FMU state: a magic tag, the layout size, then the ModelData bytes. */
-static const char SERIAL_MAGIC[8] = {'B', 'R', 'A', 'C', 'H', 'S', 'T', '1'};
-#define SERIAL_HEADER_SIZE (sizeof(SERIAL_MAGIC) + sizeof(unsigned long))
+/* An FMU state handed to the importer: a tag (so that a pointer that is not one of ours, or a
+ * freed one, is refused instead of copied) and the model data. */
+#define SAVED_STATE_TAG 0x42525354u /* "BRST" */
+typedef struct {
+    uint32_t tag;
+    ModelData data;
+} SavedState;
+
+/* Serialized FMU state: a magic tag (format version in its last byte), the payload size and an
+ * FNV-1a checksum of the payload (both uint32, native byte order), then the ModelData bytes.
+ * The payload is this build's memory layout: a state moves between instances and processes of
+ * the same binary, not between platforms. */
+static const char SERIAL_MAGIC[8] = {'B', 'R', 'A', 'C', 'H', 'S', 'T', '2'};
+#define SERIAL_HEADER_SIZE (sizeof(SERIAL_MAGIC) + 2 * sizeof(uint32_t))
+#define SERIAL_SIZE (SERIAL_HEADER_SIZE + sizeof(ModelData))
+
+/* A communication point or stop time within this of the FMU's time counts as equal: importers
+ * accumulate time their own way (fmpy: a float sum compared with math.isclose's relative 1e-9;
+ * libcosim: integer nanoseconds). */
+static double time_slack(double t) { return 1e-9 * fmax(1.0, fabs(t)); }
 
 /* ---- logging ----------------------------------------------------------------------------- */
 
@@ -73,8 +94,13 @@ static void log_message(const Instance *c, fmi2Status status, const char *catego
                         escaped);
 }
 
+/* Errors are always logged: the message is the only explanation an importer gets of an
+ * fmi2Error. Warnings and events follow fmi2Instantiate's loggingOn / fmi2SetDebugLogging. */
 #define LOG_ERROR(c, ...) log_message((c), fmi2Error, "logStatusError", __VA_ARGS__)
-#define LOG_WARNING(c, ...) log_message((c), fmi2Warning, "logStatusWarning", __VA_ARGS__)
+#define LOG_WARNING(c, ...)                                                                   \
+    do {                                                                                      \
+        if ((c)->log_warnings) log_message((c), fmi2Warning, "logStatusWarning", __VA_ARGS__); \
+    } while (0)
 
 static const char *state_name(int state) {
     switch (state) {
@@ -134,9 +160,16 @@ const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 
 const char *fmi2GetVersion(void) { return fmi2Version; }
 
+/* FMI 2.0: "If loggingOn = fmi2True, debug logging is enabled for the log categories specified
+ * in categories, otherwise it is disabled"; with nCategories = 0 the switch applies to all
+ * categories. Enabling a list enables exactly those (only messages of the listed categories
+ * are output); disabling a list disables those and leaves the others as they were.
+ * logStatusError is accepted but errors are always logged (see LOG_ERROR). */
 fmi2Status fmi2SetDebugLogging(fmi2Component component, fmi2Boolean loggingOn,
                                size_t nCategories, const fmi2String categories[]) {
     Instance *c = (Instance *)component;
+    const int on = loggingOn ? 1 : 0;
+    int events = 0, warnings = 0;
     size_t i;
     if (not_allowed(c, "fmi2SetDebugLogging", ST_ANY)) return fmi2Error;
     if (nCategories > 0 && categories == NULL) {
@@ -148,17 +181,23 @@ fmi2Status fmi2SetDebugLogging(fmi2Component component, fmi2Boolean loggingOn,
             (strcmp(categories[i], "logEvents") != 0 &&
              strcmp(categories[i], "logStatusWarning") != 0 &&
              strcmp(categories[i], "logStatusError") != 0)) {
-            LOG_ERROR(c, "fmi2SetDebugLogging: unknown log category '%s'",
+            LOG_ERROR(c, "fmi2SetDebugLogging: unknown log category '%s' (known: logEvents, "
+                      "logStatusWarning, logStatusError)",
                       categories[i] ? categories[i] : "(null)");
             return fmi2Error;
         }
+        if (strcmp(categories[i], "logEvents") == 0) events = 1;
+        if (strcmp(categories[i], "logStatusWarning") == 0) warnings = 1;
     }
-    c->logging_on = loggingOn ? 1 : 0;
-    c->log_events = c->logging_on;
-    if (nCategories > 0) {
-        c->log_events = 0;
-        for (i = 0; i < nCategories; i++)
-            if (strcmp(categories[i], "logEvents") == 0) c->log_events = c->logging_on;
+    if (nCategories == 0) {
+        c->log_events = on;
+        c->log_warnings = on;
+    } else if (on) {
+        c->log_events = events;
+        c->log_warnings = warnings;
+    } else {
+        if (events) c->log_events = 0;
+        if (warnings) c->log_warnings = 0;
     }
     return fmi2OK;
 }
@@ -171,12 +210,15 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     Instance probe; /* lets us log through the importer's logger before allocating */
     (void)fmuResourceLocation; /* the model needs no resources */
     (void)visible;
-    if (functions == NULL || functions->allocateMemory == NULL ||
-        functions->freeMemory == NULL)
-        return NULL;
+    if (functions == NULL) return NULL; /* no logger to say why */
     memset(&probe, 0, sizeof(probe));
     probe.functions = *functions;
     probe.instance_name = (char *)(instanceName ? instanceName : "?");
+    if (functions->allocateMemory == NULL || functions->freeMemory == NULL) {
+        LOG_ERROR(&probe, "fmi2Instantiate: allocateMemory and freeMemory callbacks are required "
+                  "(canNotUseMemoryManagementFunctions=false)");
+        return NULL;
+    }
     if (instanceName == NULL || instanceName[0] == '\0') {
         LOG_ERROR(&probe, "fmi2Instantiate: missing instance name");
         return NULL;
@@ -205,8 +247,8 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     strcpy(c->instance_name, instanceName);
     c->functions = *functions;
     c->type = fmuType;
-    c->logging_on = loggingOn ? 1 : 0;
-    c->log_events = c->logging_on;
+    c->log_events = loggingOn ? 1 : 0;
+    c->log_warnings = 1; /* saturation is worth a word even without debug logging */
     c->state = ST_INSTANTIATED;
     model_set_defaults(&c->data);
     return (fmi2Component)c;
@@ -229,14 +271,19 @@ fmi2Status fmi2SetupExperiment(fmi2Component component, fmi2Boolean toleranceDef
      * do not depend on what an importer passes here (fmpy passes its own default). */
     (void)toleranceDefined;
     (void)tolerance;
-    (void)stopTimeDefined;
-    (void)stopTime;
     if (not_allowed(c, "fmi2SetupExperiment", ST_INSTANTIATED)) return fmi2Error;
     if (!isfinite(startTime)) {
         LOG_ERROR(c, "fmi2SetupExperiment: startTime must be finite, got %g", startTime);
         return fmi2Error;
     }
+    if (stopTimeDefined && !(isfinite(stopTime) && stopTime >= startTime)) {
+        LOG_ERROR(c, "fmi2SetupExperiment: stopTime (%g) must be finite and not before "
+                  "startTime (%g)", stopTime, startTime);
+        return fmi2Error;
+    }
     c->data.time = startTime;
+    c->stop_time_defined = stopTimeDefined ? 1 : 0;
+    c->stop_time = stopTime;
     return fmi2OK;
 }
 
@@ -274,6 +321,7 @@ fmi2Status fmi2Reset(fmi2Component component) {
     Instance *c = (Instance *)component;
     if (not_allowed(c, "fmi2Reset", ST_ANY)) return fmi2Error;
     model_set_defaults(&c->data);
+    c->stop_time_defined = 0;
     c->state = ST_INSTANTIATED;
     return fmi2OK;
 }
@@ -281,9 +329,8 @@ fmi2Status fmi2Reset(fmi2Component component) {
 /* ---- get/set ----------------------------------------------------------------------------- */
 
 /* Value of a Real variable; nonzero (and a message) if it cannot be computed. */
-static int get_real(Instance *c, fmi2ValueReference vr, fmi2Real *value, char *message,
+static int get_real(const ModelData *d, fmi2ValueReference vr, fmi2Real *value, char *message,
                     size_t size) {
-    const ModelData *d = &c->data;
     double dx[NX], position[2];
     switch (vr) {
     case VR_M1: *value = d->m1; return 0;
@@ -334,7 +381,7 @@ fmi2Status fmi2GetReal(fmi2Component component, const fmi2ValueReference vr[], s
     if (not_allowed(c, "fmi2GetReal", ST_READABLE)) return fmi2Error;
     if (null_arrays(c, "fmi2GetReal", nvr, vr, value)) return fmi2Error;
     for (i = 0; i < nvr; i++) {
-        if (get_real(c, vr[i], &value[i], message, sizeof(message))) {
+        if (get_real(&c->data, vr[i], &value[i], message, sizeof(message))) {
             LOG_ERROR(c, "fmi2GetReal: %s", message);
             return fmi2Error;
         }
@@ -493,38 +540,57 @@ fmi2Status fmi2SetString(fmi2Component component, const fmi2ValueReference vr[],
 
 /* ---- FMU state --------------------------------------------------------------------------- */
 
+/* One of our FMU states, or NULL (with a logged error) for a pointer that is not. */
+static SavedState *saved_state(Instance *c, const char *function, fmi2FMUstate FMUstate) {
+    SavedState *saved = (SavedState *)FMUstate;
+    if (saved == NULL) {
+        LOG_ERROR(c, "%s: NULL FMUstate", function);
+        return NULL;
+    }
+    if (saved->tag != SAVED_STATE_TAG) {
+        LOG_ERROR(c, "%s: not an FMU state of BrachiationRobot (or one already freed)", function);
+        return NULL;
+    }
+    return saved;
+}
+
+static SavedState *new_saved_state(Instance *c, const char *function) {
+    SavedState *saved = (SavedState *)c->functions.allocateMemory(1, sizeof(SavedState));
+    if (saved == NULL) LOG_ERROR(c, "%s: out of memory", function);
+    return saved;
+}
+
 fmi2Status fmi2GetFMUstate(fmi2Component component, fmi2FMUstate *FMUstate) {
     Instance *c = (Instance *)component;
-    ModelData *copy;
+    SavedState *saved;
     if (not_allowed(c, "fmi2GetFMUstate", ST_ANY)) return fmi2Error;
     if (FMUstate == NULL) {
         LOG_ERROR(c, "fmi2GetFMUstate: NULL FMUstate pointer");
         return fmi2Error;
     }
-    copy = (ModelData *)*FMUstate; /* reuse a state the importer passes back in */
-    if (copy == NULL) {
-        copy = (ModelData *)c->functions.allocateMemory(1, sizeof(ModelData));
-        if (copy == NULL) {
-            LOG_ERROR(c, "fmi2GetFMUstate: out of memory");
-            return fmi2Error;
-        }
+    if (*FMUstate != NULL) { /* the importer hands back a state of ours to be overwritten */
+        saved = saved_state(c, "fmi2GetFMUstate", *FMUstate);
+        if (saved == NULL) return fmi2Error;
+    } else {
+        saved = new_saved_state(c, "fmi2GetFMUstate");
+        if (saved == NULL) return fmi2Error;
     }
-    memcpy(copy, &c->data, sizeof(ModelData));
-    *FMUstate = (fmi2FMUstate)copy;
+    saved->tag = SAVED_STATE_TAG;
+    memcpy(&saved->data, &c->data, sizeof(ModelData));
+    *FMUstate = (fmi2FMUstate)saved;
     return fmi2OK;
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component component, fmi2FMUstate FMUstate) {
     Instance *c = (Instance *)component;
+    const SavedState *saved;
     int warned;
     if (not_allowed(c, "fmi2SetFMUstate", ST_ANY)) return fmi2Error;
-    if (FMUstate == NULL) {
-        LOG_ERROR(c, "fmi2SetFMUstate: NULL FMUstate");
-        return fmi2Error;
-    }
+    saved = saved_state(c, "fmi2SetFMUstate", FMUstate);
+    if (saved == NULL) return fmi2Error;
     /* "logged once per instance": the warning flag belongs to the instance, not the state */
     warned = c->data.saturation_warned;
-    memcpy(&c->data, FMUstate, sizeof(ModelData));
+    memcpy(&c->data, &saved->data, sizeof(ModelData));
     c->data.saturation_warned = warned;
     /* restoring a state saved before a failure is the way out of the error state */
     if (c->state == ST_ERROR || c->state == ST_STEP_FAILED)
@@ -534,90 +600,158 @@ fmi2Status fmi2SetFMUstate(fmi2Component component, fmi2FMUstate FMUstate) {
 
 fmi2Status fmi2FreeFMUstate(fmi2Component component, fmi2FMUstate *FMUstate) {
     Instance *c = (Instance *)component;
+    SavedState *saved;
     if (not_allowed(c, "fmi2FreeFMUstate", ST_ANY)) return fmi2Error;
     if (FMUstate == NULL) {
         LOG_ERROR(c, "fmi2FreeFMUstate: NULL FMUstate pointer");
         return fmi2Error;
     }
-    if (*FMUstate != NULL) c->functions.freeMemory(*FMUstate);
+    if (*FMUstate == NULL) return fmi2OK; /* nothing to free */
+    saved = saved_state(c, "fmi2FreeFMUstate", *FMUstate);
+    if (saved == NULL) return fmi2Error;
+    saved->tag = 0; /* a second free or a use after free is then refused, not executed */
+    c->functions.freeMemory(saved);
     *FMUstate = NULL;
     return fmi2OK;
+}
+
+/* FNV-1a, 32 bit: detects a corrupted or truncated byte array before it is trusted. */
+static uint32_t checksum(const unsigned char *bytes, size_t n) {
+    uint32_t hash = 2166136261u;
+    size_t i;
+    for (i = 0; i < n; i++) {
+        hash ^= bytes[i];
+        hash *= 16777619u;
+    }
+    return hash;
 }
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component component, fmi2FMUstate FMUstate,
                                       size_t *size) {
     Instance *c = (Instance *)component;
     if (not_allowed(c, "fmi2SerializedFMUstateSize", ST_ANY)) return fmi2Error;
-    if (FMUstate == NULL || size == NULL) {
-        LOG_ERROR(c, "fmi2SerializedFMUstateSize: NULL FMUstate or size");
+    if (saved_state(c, "fmi2SerializedFMUstateSize", FMUstate) == NULL) return fmi2Error;
+    if (size == NULL) {
+        LOG_ERROR(c, "fmi2SerializedFMUstateSize: NULL size");
         return fmi2Error;
     }
-    *size = SERIAL_HEADER_SIZE + sizeof(ModelData);
+    *size = SERIAL_SIZE;
     return fmi2OK;
 }
 
 fmi2Status fmi2SerializeFMUstate(fmi2Component component, fmi2FMUstate FMUstate,
                                  fmi2Byte serializedState[], size_t size) {
     Instance *c = (Instance *)component;
-    const unsigned long layout = (unsigned long)sizeof(ModelData);
+    const SavedState *saved;
+    const uint32_t payload = (uint32_t)sizeof(ModelData);
+    uint32_t sum;
     if (not_allowed(c, "fmi2SerializeFMUstate", ST_ANY)) return fmi2Error;
-    if (FMUstate == NULL || serializedState == NULL) {
-        LOG_ERROR(c, "fmi2SerializeFMUstate: NULL FMUstate or buffer");
+    saved = saved_state(c, "fmi2SerializeFMUstate", FMUstate);
+    if (saved == NULL) return fmi2Error;
+    if (serializedState == NULL) {
+        LOG_ERROR(c, "fmi2SerializeFMUstate: NULL buffer");
         return fmi2Error;
     }
-    if (size < SERIAL_HEADER_SIZE + sizeof(ModelData)) {
+    if (size < SERIAL_SIZE) {
         LOG_ERROR(c, "fmi2SerializeFMUstate: buffer of %lu bytes too small (need %lu)",
-                  (unsigned long)size, (unsigned long)(SERIAL_HEADER_SIZE + sizeof(ModelData)));
+                  (unsigned long)size, (unsigned long)SERIAL_SIZE);
         return fmi2Error;
     }
+    sum = checksum((const unsigned char *)&saved->data, sizeof(ModelData));
     memcpy(serializedState, SERIAL_MAGIC, sizeof(SERIAL_MAGIC));
-    memcpy(serializedState + sizeof(SERIAL_MAGIC), &layout, sizeof(layout));
-    memcpy(serializedState + SERIAL_HEADER_SIZE, FMUstate, sizeof(ModelData));
+    memcpy(serializedState + sizeof(SERIAL_MAGIC), &payload, sizeof(payload));
+    memcpy(serializedState + sizeof(SERIAL_MAGIC) + sizeof(payload), &sum, sizeof(sum));
+    memcpy(serializedState + SERIAL_HEADER_SIZE, &saved->data, sizeof(ModelData));
     return fmi2OK;
 }
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component component, const fmi2Byte serializedState[],
                                    size_t size, fmi2FMUstate *FMUstate) {
     Instance *c = (Instance *)component;
-    unsigned long layout;
-    ModelData *copy;
+    char message[MESSAGE_SIZE];
+    uint32_t payload, sum;
+    ModelData data;
+    SavedState *saved;
     if (not_allowed(c, "fmi2DeSerializeFMUstate", ST_ANY)) return fmi2Error;
     if (serializedState == NULL || FMUstate == NULL) {
         LOG_ERROR(c, "fmi2DeSerializeFMUstate: NULL buffer or FMUstate pointer");
         return fmi2Error;
     }
-    if (size != SERIAL_HEADER_SIZE + sizeof(ModelData) ||
+    if (size < SERIAL_HEADER_SIZE ||
         memcmp(serializedState, SERIAL_MAGIC, sizeof(SERIAL_MAGIC)) != 0) {
         LOG_ERROR(c, "fmi2DeSerializeFMUstate: not a serialized BrachiationRobot state "
                   "(%lu bytes)", (unsigned long)size);
         return fmi2Error;
     }
-    memcpy(&layout, serializedState + sizeof(SERIAL_MAGIC), sizeof(layout));
-    if (layout != (unsigned long)sizeof(ModelData)) {
-        LOG_ERROR(c, "fmi2DeSerializeFMUstate: state layout of %lu bytes, expected %lu", layout,
+    memcpy(&payload, serializedState + sizeof(SERIAL_MAGIC), sizeof(payload));
+    memcpy(&sum, serializedState + sizeof(SERIAL_MAGIC) + sizeof(payload), sizeof(sum));
+    if (payload != (uint32_t)sizeof(ModelData) || size != SERIAL_SIZE) {
+        LOG_ERROR(c, "fmi2DeSerializeFMUstate: state of %lu bytes with a payload of %lu, "
+                  "expected %lu and %lu (another build of the FMU?)", (unsigned long)size,
+                  (unsigned long)payload, (unsigned long)SERIAL_SIZE,
                   (unsigned long)sizeof(ModelData));
         return fmi2Error;
     }
-    copy = (ModelData *)*FMUstate;
-    if (copy == NULL) {
-        copy = (ModelData *)c->functions.allocateMemory(1, sizeof(ModelData));
-        if (copy == NULL) {
-            LOG_ERROR(c, "fmi2DeSerializeFMUstate: out of memory");
-            return fmi2Error;
-        }
+    memcpy(&data, serializedState + SERIAL_HEADER_SIZE, sizeof(ModelData));
+    if (checksum((const unsigned char *)&data, sizeof(ModelData)) != sum) {
+        LOG_ERROR(c, "fmi2DeSerializeFMUstate: checksum mismatch (corrupted state)");
+        return fmi2Error;
     }
-    memcpy(copy, serializedState + SERIAL_HEADER_SIZE, sizeof(ModelData));
-    *FMUstate = (fmi2FMUstate)copy;
+    if (model_check_data(&data, message, sizeof(message))) { /* defence in depth */
+        LOG_ERROR(c, "fmi2DeSerializeFMUstate: invalid state: %s", message);
+        return fmi2Error;
+    }
+    if (*FMUstate != NULL) {
+        saved = saved_state(c, "fmi2DeSerializeFMUstate", *FMUstate);
+        if (saved == NULL) return fmi2Error;
+    } else {
+        saved = new_saved_state(c, "fmi2DeSerializeFMUstate");
+        if (saved == NULL) return fmi2Error;
+    }
+    saved->tag = SAVED_STATE_TAG;
+    memcpy(&saved->data, &data, sizeof(ModelData));
+    *FMUstate = (fmi2FMUstate)saved;
     return fmi2OK;
 }
 
 /* ---- directional derivatives -------------------------------------------------------------- */
 
-/* Knowns: u and the six states; column index in the Jacobian below (or -1). */
+/* Knowns with analytic partial derivatives: u and the six states; column index below (or -1). */
 static int known_column(fmi2ValueReference vr) {
     if (vr == VR_U) return 6;
     if (vr >= VR_THETA1 && vr <= VR_OMEGA3) return (int)(vr - VR_THETA1);
     return -1;
+}
+
+static int is_parameter(fmi2ValueReference vr) { return vr <= VR_CAPTURE_TOLERANCE; }
+
+/* d(unknown)/d(parameter vr), by central differences (one-sided where the parameter's domain
+ * ends): parameters are knowns only in Initialization Mode (they are fixed), where the
+ * InitialUnknowns depend on them. Step 1e-6 max(|p|, 1): truncation ~1e-12 and rounding
+ * ~1e-10 relative (central), far below anything an initialization solver needs. */
+static int parameter_partial(const ModelData *d, fmi2ValueReference vr,
+                             fmi2ValueReference unknown, double *partial, char *message,
+                             size_t size) {
+    ModelData plus = *d, minus = *d;
+    double *const slots_plus[] = {&plus.m1, &plus.m2, &plus.m3, &plus.l, &plus.g, &plus.fv1,
+                                  &plus.fv2, &plus.fv3, &plus.tau_max, &plus.tolerance,
+                                  &plus.capture_tolerance};
+    double *const slots_minus[] = {&minus.m1, &minus.m2, &minus.m3, &minus.l, &minus.g,
+                                   &minus.fv1, &minus.fv2, &minus.fv3, &minus.tau_max,
+                                   &minus.tolerance, &minus.capture_tolerance};
+    double *const slot_plus = slots_plus[vr], *const slot_minus = slots_minus[vr];
+    const double value = *slot_plus, step = 1e-6 * fmax(fabs(value), 1.0);
+    /* stay in the domain: masses and l positive, the others non-negative */
+    const int positive = vr == VR_M1 || vr == VR_M2 || vr == VR_M3 || vr == VR_L;
+    const int central = positive ? value - step > 0.0 : value - step >= 0.0;
+    double up, down;
+    *slot_plus = value + step;
+    *slot_minus = central ? value - step : value;
+    if (get_real(&plus, unknown, &up, message, size) ||
+        get_real(&minus, unknown, &down, message, size))
+        return 1;
+    *partial = (up - down) / (*slot_plus - *slot_minus);
+    return 0;
 }
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component component,
@@ -625,33 +759,47 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component component,
                                         const fmi2ValueReference vKnown_ref[], size_t nKnown,
                                         const fmi2Real dvKnown[], fmi2Real dvUnknown[]) {
     Instance *c = (Instance *)component;
-    const ModelData *d = &c->data;
+    const ModelData *d;
+    char message[MESSAGE_SIZE];
     /* Jacobian rows for the unknowns VR_THETA1 .. VR_IMPACT_LOSS, columns (theta, omega, u) */
     double jac[VR_IMPACT_LOSS - VR_THETA1 + 1][7];
     double f_x[NX * NX], f_u[NX], gripper[2], gripper_jac[6], energy_grad[NX];
     double dknown[7] = {0, 0, 0, 0, 0, 0, 0};
+    double dparameter[VR_CAPTURE_TOLERANCE + 1];
     size_t i;
-    int r, k;
+    int r, k, any_parameter = 0;
     if (not_allowed(c, "fmi2GetDirectionalDerivative", ST_READABLE)) return fmi2Error;
+    d = &c->data;
     if ((nUnknown > 0 && (vUnknown_ref == NULL || dvUnknown == NULL)) ||
         (nKnown > 0 && (vKnown_ref == NULL || dvKnown == NULL))) {
         LOG_ERROR(c, "fmi2GetDirectionalDerivative: NULL array");
         return fmi2Error;
     }
+    memset(dparameter, 0, sizeof(dparameter));
     for (i = 0; i < nKnown; i++) {
         const int col = known_column(vKnown_ref[i]);
-        if (col < 0) {
-            const char *name = model_real_name(vKnown_ref[i]);
-            LOG_ERROR(c, "fmi2GetDirectionalDerivative: %s is not a known (u or a state)",
+        const char *name = model_real_name(vKnown_ref[i]);
+        if (col < 0 && !is_parameter(vKnown_ref[i])) {
+            LOG_ERROR(c, "fmi2GetDirectionalDerivative: %s is not a known (u, a state, or a "
+                      "parameter in Initialization Mode)",
                       name ? name : "unknown value reference");
             return fmi2Error;
         }
-        if (!isfinite(dvKnown[i])) {
-            LOG_ERROR(c, "fmi2GetDirectionalDerivative: seed for %s is not finite",
-                      model_real_name(vKnown_ref[i]));
+        if (col < 0 && c->state != ST_INITIALIZATION) {
+            LOG_ERROR(c, "fmi2GetDirectionalDerivative: %s is a fixed parameter, a known only "
+                      "in Initialization Mode (state '%s')", name, state_name(c->state));
             return fmi2Error;
         }
-        dknown[col] += dvKnown[i];
+        if (!isfinite(dvKnown[i])) {
+            LOG_ERROR(c, "fmi2GetDirectionalDerivative: seed for %s is not finite", name);
+            return fmi2Error;
+        }
+        if (col >= 0) {
+            dknown[col] += dvKnown[i];
+        } else {
+            dparameter[vKnown_ref[i]] += dvKnown[i];
+            any_parameter = 1;
+        }
     }
     for (i = 0; i < nUnknown; i++) {
         if (vUnknown_ref[i] < VR_THETA1 || vUnknown_ref[i] > VR_IMPACT_LOSS) {
@@ -685,6 +833,21 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component component,
         double sum = 0.0;
         for (k = 0; k < 7; k++) sum += row[k] * dknown[k];
         dvUnknown[i] = sum;
+    }
+    if (any_parameter) {
+        fmi2ValueReference vr;
+        for (vr = 0; vr <= VR_CAPTURE_TOLERANCE; vr++) {
+            if (dparameter[vr] == 0.0) continue;
+            for (i = 0; i < nUnknown; i++) {
+                double partial;
+                if (parameter_partial(d, vr, vUnknown_ref[i], &partial, message,
+                                      sizeof(message))) {
+                    LOG_ERROR(c, "fmi2GetDirectionalDerivative: %s", message);
+                    return fmi2Error;
+                }
+                dvUnknown[i] += partial * dparameter[vr];
+            }
+        }
     }
     return fmi2OK;
 }
@@ -855,6 +1018,8 @@ fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component component, fmi2Real x
 
 /* ---- Co-Simulation ----------------------------------------------------------------------- */
 
+/* Not declared (canInterpolateInputs=false): a clean fmi2Error. An empty call asks for nothing
+ * and succeeds. */
 fmi2Status fmi2SetRealInputDerivatives(fmi2Component component, const fmi2ValueReference vr[],
                                        size_t nvr, const fmi2Integer order[],
                                        const fmi2Real value[]) {
@@ -862,23 +1027,69 @@ fmi2Status fmi2SetRealInputDerivatives(fmi2Component component, const fmi2ValueR
     (void)vr;
     (void)order;
     (void)value;
+    if (wrong_type(c, "fmi2SetRealInputDerivatives", fmi2CoSimulation)) return fmi2Error;
     if (not_allowed(c, "fmi2SetRealInputDerivatives", ST_ANY)) return fmi2Error;
     if (nvr == 0) return fmi2OK;
     LOG_ERROR(c, "fmi2SetRealInputDerivatives: not supported (canInterpolateInputs=false)");
     return fmi2Error;
 }
 
+/* First time derivatives of the Real outputs at the current communication point, with the
+ * input held (maxOutputDerivativeOrder=1): the states' from the model, the gripper's J(theta)
+ * omega, the energy's the power grad E . f (= u omega2 - friction losses), zero for u_applied
+ * (the input is held) and for the discrete outputs. */
 fmi2Status fmi2GetRealOutputDerivatives(fmi2Component component, const fmi2ValueReference vr[],
                                         size_t nvr, const fmi2Integer order[],
                                         fmi2Real value[]) {
     Instance *c = (Instance *)component;
-    (void)vr;
-    (void)order;
-    (void)value;
-    if (not_allowed(c, "fmi2GetRealOutputDerivatives", ST_ANY)) return fmi2Error;
+    const ModelData *d;
+    double dx[NX], position[2], jacobian[6], gradient[NX];
+    size_t i;
+    int k;
+    if (wrong_type(c, "fmi2GetRealOutputDerivatives", fmi2CoSimulation)) return fmi2Error;
+    if (not_allowed(c, "fmi2GetRealOutputDerivatives", ST_INITIALIZED | ST_TERMINATED | ST_ERROR))
+        return fmi2Error;
     if (nvr == 0) return fmi2OK;
-    LOG_ERROR(c, "fmi2GetRealOutputDerivatives: not supported (maxOutputDerivativeOrder=0)");
-    return fmi2Error;
+    if (vr == NULL || order == NULL || value == NULL) {
+        LOG_ERROR(c, "fmi2GetRealOutputDerivatives: NULL array");
+        return fmi2Error;
+    }
+    d = &c->data;
+    for (i = 0; i < nvr; i++) {
+        const char *name = model_real_name(vr[i]);
+        const int output = (vr[i] >= VR_THETA1 && vr[i] <= VR_OMEGA3) ||
+                           (vr[i] >= VR_X_EE && vr[i] <= VR_IMPACT_LOSS);
+        if (!output) {
+            LOG_ERROR(c, "fmi2GetRealOutputDerivatives: %s is not a Real output",
+                      name ? name : "unknown value reference");
+            return fmi2Error;
+        }
+        if (order[i] != 1) {
+            LOG_ERROR(c, "fmi2GetRealOutputDerivatives: order %d of %s not available "
+                      "(maxOutputDerivativeOrder=1)", (int)order[i], name);
+            return fmi2Error;
+        }
+    }
+    if (model_derivatives(d, d->x, dx)) {
+        LOG_ERROR(c, "fmi2GetRealOutputDerivatives: undefined (non-finite state)");
+        return fmi2Error;
+    }
+    model_gripper_world(d, d->x, position, jacobian);
+    (void)model_energy_world(d, d->x, gradient);
+    for (i = 0; i < nvr; i++) {
+        const fmi2ValueReference r = vr[i];
+        double v = 0.0;
+        if (r >= VR_THETA1 && r <= VR_OMEGA3) {
+            v = dx[r - VR_THETA1];
+        } else if (r == VR_X_EE || r == VR_Y_EE) {
+            const double *row = jacobian + 3 * (r - VR_X_EE);
+            for (k = 0; k < 3; k++) v += row[k] * d->x[3 + k];
+        } else if (r == VR_ENERGY) {
+            for (k = 0; k < NX; k++) v += gradient[k] * dx[k];
+        }
+        value[i] = v;
+    }
+    return fmi2OK;
 }
 
 fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicationPoint,
@@ -887,7 +1098,8 @@ fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicationPoin
     Instance *c = (Instance *)component;
     char message[MESSAGE_SIZE];
     int grasps = 0;
-    double mismatch;
+    double mismatch, t_end;
+    ModelData work;
     (void)noSetFMUStatePriorToCurrentPoint;
     if (wrong_type(c, "fmi2DoStep", fmi2CoSimulation)) return fmi2Error;
     if (not_allowed(c, "fmi2DoStep", ST_STEP_COMPLETE)) return fmi2Error;
@@ -901,21 +1113,30 @@ fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicationPoin
                   currentCommunicationPoint);
         return fmi2Error;
     }
-    /* Importers accumulate time in their own way (fmpy: a float sum, libcosim: integer ns):
-     * accept a communication point within 1 ns (plus rounding) of the FMU's time. */
+    /* accept a communication point within time_slack of the FMU's time */
     mismatch = fabs(currentCommunicationPoint - c->data.time);
-    if (mismatch > 1e-9 + 1e-12 * fabs(c->data.time)) {
+    if (mismatch > time_slack(c->data.time)) {
         LOG_ERROR(c, "fmi2DoStep: currentCommunicationPoint %.17g s differs from the FMU's "
                   "time %.17g s", currentCommunicationPoint, c->data.time);
         return fmi2Error;
     }
-    c->data.time = currentCommunicationPoint;
-    if (model_advance(&c->data, currentCommunicationPoint + communicationStepSize, &grasps,
-                      message, sizeof(message))) {
+    t_end = currentCommunicationPoint + communicationStepSize;
+    if (c->stop_time_defined && t_end > c->stop_time + time_slack(c->stop_time)) {
+        /* FMI 2.0, fmi2SetupExperiment: computing past a defined stopTime is an error */
+        LOG_ERROR(c, "fmi2DoStep: the step to %.17g s goes past stopTime %.17g s", t_end,
+                  c->stop_time);
+        return fmi2Error;
+    }
+    /* integrate a copy: a failure leaves the FMU at the last communication point
+     * (fmi2LastSuccessfulTime), not half-way through a step */
+    work = c->data;
+    work.time = currentCommunicationPoint;
+    if (model_advance(&work, t_end, &grasps, message, sizeof(message))) {
         LOG_ERROR(c, "fmi2DoStep: %s", message);
         c->state = ST_ERROR;
         return fmi2Error;
     }
+    c->data = work;
     if (grasps > 0 && c->log_events)
         log_message(c, fmi2OK, "logEvents", "grasp %d in the step ending at t = %.12g s: "
                     "pivot at x = %g m, total impact loss %g J", c->data.grasp_count,
@@ -925,49 +1146,60 @@ fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicationPoin
 
 fmi2Status fmi2CancelStep(fmi2Component component) {
     Instance *c = (Instance *)component;
+    if (wrong_type(c, "fmi2CancelStep", fmi2CoSimulation)) return fmi2Error;
     if (not_allowed(c, "fmi2CancelStep", ST_ANY)) return fmi2Error;
-    LOG_ERROR(c, "fmi2CancelStep: doStep is never asynchronous, nothing to cancel");
+    LOG_ERROR(c, "fmi2CancelStep: fmi2DoStep never returns fmi2Pending "
+              "(canRunAsynchronuously=false), there is no step to cancel");
     return fmi2Error;
+}
+
+/* The status inquiries (CS). Only fmi2LastSuccessfulTime and fmi2Terminated exist for this
+ * FMU; any other kind gives fmi2Discard ("not available"), as the Reference FMUs do. They are
+ * allowed after initialization, in the error state too (for a look after a failed step). */
+#define ST_STATUS (ST_INITIALIZED | ST_TERMINATED | ST_ERROR)
+
+static int status_call_rejected(Instance *c, const char *function, const void *value) {
+    if (wrong_type(c, function, fmi2CoSimulation)) return 1;
+    if (not_allowed(c, function, ST_STATUS)) return 1;
+    if (value == NULL) {
+        LOG_ERROR(c, "%s: NULL value pointer", function);
+        return 1;
+    }
+    return 0;
+}
+
+static fmi2Status status_not_available(Instance *c, const char *function, fmi2StatusKind s) {
+    LOG_ERROR(c, "%s: status kind %d not available (fmi2DoStep never returns fmi2Pending or "
+              "fmi2Discard)", function, (int)s);
+    return fmi2Discard;
 }
 
 fmi2Status fmi2GetStatus(fmi2Component component, const fmi2StatusKind s, fmi2Status *value) {
     Instance *c = (Instance *)component;
-    (void)s;
-    (void)value;
-    if (not_allowed(c, "fmi2GetStatus", ST_ANY)) return fmi2Error;
-    LOG_ERROR(c, "fmi2GetStatus: no asynchronous doStep, no status to report");
-    return fmi2Discard;
+    if (status_call_rejected(c, "fmi2GetStatus", value)) return fmi2Error;
+    return status_not_available(c, "fmi2GetStatus", s);
 }
 
 fmi2Status fmi2GetRealStatus(fmi2Component component, const fmi2StatusKind s, fmi2Real *value) {
     Instance *c = (Instance *)component;
-    if (not_allowed(c, "fmi2GetRealStatus", ST_ANY)) return fmi2Error;
-    if (s != fmi2LastSuccessfulTime || value == NULL) {
-        LOG_ERROR(c, "fmi2GetRealStatus: only fmi2LastSuccessfulTime is available");
-        return fmi2Discard;
-    }
-    *value = c->data.time;
+    if (status_call_rejected(c, "fmi2GetRealStatus", value)) return fmi2Error;
+    if (s != fmi2LastSuccessfulTime) return status_not_available(c, "fmi2GetRealStatus", s);
+    *value = c->data.time; /* a failed step leaves the time at its start */
     return fmi2OK;
 }
 
 fmi2Status fmi2GetIntegerStatus(fmi2Component component, const fmi2StatusKind s,
                                 fmi2Integer *value) {
     Instance *c = (Instance *)component;
-    (void)s;
-    (void)value;
-    if (not_allowed(c, "fmi2GetIntegerStatus", ST_ANY)) return fmi2Error;
-    LOG_ERROR(c, "fmi2GetIntegerStatus: no Integer status available");
-    return fmi2Discard;
+    if (status_call_rejected(c, "fmi2GetIntegerStatus", value)) return fmi2Error;
+    return status_not_available(c, "fmi2GetIntegerStatus", s);
 }
 
 fmi2Status fmi2GetBooleanStatus(fmi2Component component, const fmi2StatusKind s,
                                 fmi2Boolean *value) {
     Instance *c = (Instance *)component;
-    if (not_allowed(c, "fmi2GetBooleanStatus", ST_ANY)) return fmi2Error;
-    if (s != fmi2Terminated || value == NULL) {
-        LOG_ERROR(c, "fmi2GetBooleanStatus: only fmi2Terminated is available");
-        return fmi2Discard;
-    }
+    if (status_call_rejected(c, "fmi2GetBooleanStatus", value)) return fmi2Error;
+    if (s != fmi2Terminated) return status_not_available(c, "fmi2GetBooleanStatus", s);
     *value = fmi2False; /* the model never asks to end the simulation */
     return fmi2OK;
 }
@@ -975,9 +1207,6 @@ fmi2Status fmi2GetBooleanStatus(fmi2Component component, const fmi2StatusKind s,
 fmi2Status fmi2GetStringStatus(fmi2Component component, const fmi2StatusKind s,
                                fmi2String *value) {
     Instance *c = (Instance *)component;
-    (void)s;
-    (void)value;
-    if (not_allowed(c, "fmi2GetStringStatus", ST_ANY)) return fmi2Error;
-    LOG_ERROR(c, "fmi2GetStringStatus: no String status available");
-    return fmi2Discard;
+    if (status_call_rejected(c, "fmi2GetStringStatus", value)) return fmi2Error;
+    return status_not_available(c, "fmi2GetStringStatus", s);
 }

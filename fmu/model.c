@@ -98,6 +98,31 @@ int model_check_parameters(const ModelData *d, char *message, size_t size) {
     return 0;
 }
 
+int model_check_data(const ModelData *d, char *message, size_t size) {
+    const double values[] = {d->m1,  d->m2,  d->m3,      d->l,         d->g,
+                             d->fv1, d->fv2, d->fv3,     d->tau_max,   d->tolerance,
+                             d->capture_tolerance, d->u};
+    unsigned int vr;
+    int i;
+    for (vr = 0; vr <= VR_U; vr++)
+        if (model_check_real(vr, values[vr], message, size)) return 1;
+    for (i = 0; i < NX; i++)
+        if (model_check_real(VR_THETA1 + i, d->x[i], message, size)) return 1;
+    if (!(isfinite(d->time) && isfinite(d->x_pivot) && isfinite(d->y_pivot) &&
+          isfinite(d->impact_loss) && isfinite(d->h_next) && d->h_next >= 0.0)) {
+        snprintf(message, size, "non-finite time, pivot, impact loss or step size");
+        return 1;
+    }
+    if (d->grasp_count < 0 || (d->support_arm != 1 && d->support_arm != 3) ||
+        (d->grip != 0 && d->grip != 1) || (d->armed != 0 && d->armed != 1) ||
+        (d->saturation_warned != 0 && d->saturation_warned != 1)) {
+        snprintf(message, size, "inconsistent discrete state (grasp_count %d, support_arm %d)",
+                 d->grasp_count, d->support_arm);
+        return 1;
+    }
+    return 0;
+}
+
 void model_physical_parameters(const ModelData *d, BrachiationParameters *p) {
     /* After each grasp the physical arms swap roles: the holding arm is always "arm 1" of the
      * equations. Friction stays with the joint role (pivot joint, body joint, free joint). */
@@ -423,6 +448,8 @@ int model_advance(ModelData *d, double t_end, int *grasps, char *message, size_t
     double h = d->h_next, error_norm;
     const double rtol = d->tolerance, atol = d->tolerance;
     long steps = 0;
+    const double step_limit =
+        (double)MAX_INTERNAL_STEPS_PER_DO_STEP + ceil((t_end - t) / MAX_INTERNAL_STEP);
 
     *grasps = 0;
     memcpy(y, d->x, sizeof(y));
@@ -492,7 +519,7 @@ int model_advance(ModelData *d, double t_end, int *grasps, char *message, size_t
         } else {
             h = h_try * dopri5_step_factor(error_norm);
         }
-        if (h < 1e-14 * fmax(1.0, fabs(t)) || ++steps > MAX_INTERNAL_STEPS_PER_DO_STEP) {
+        if (h < 1e-14 * fmax(1.0, fabs(t)) || (double)++steps > step_limit) {
             snprintf(message, size,
                      "integrator failed at t = %g s (step size %g s, %ld steps): the state "
                      "is not finite or the tolerance cannot be met",

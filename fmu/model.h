@@ -20,7 +20,8 @@
  * step ends (where it is checked) even at loose tolerances. */
 #define MAX_INTERNAL_STEP 0.01
 
-/* Upper bound of internal steps per doStep (a stiff or broken setup fails instead of hanging). */
+/* Internal steps a doStep may take beyond the span / MAX_INTERNAL_STEP that a long step needs
+ * anyway (a stiff or broken setup fails instead of hanging; a long doStep is no failure). */
 #define MAX_INTERNAL_STEPS_PER_DO_STEP 1000000L
 
 void model_set_defaults(ModelData *d);
@@ -33,6 +34,10 @@ int model_check_real(unsigned int vr, double value, char *message, size_t size);
 
 /* Check the parameters as a whole (at the end of initialization). */
 int model_check_parameters(const ModelData *d, char *message, size_t size);
+
+/* Check a whole ModelData (a de-serialized FMU state) value by value: every parameter and
+ * state valid on its own, the discrete state consistent. Writes a message, nonzero if bad. */
+int model_check_data(const ModelData *d, char *message, size_t size);
 
 /* The generated functions' parameters in the current labelling (m1, m3 swap by support arm). */
 void model_physical_parameters(const ModelData *d, BrachiationParameters *p);

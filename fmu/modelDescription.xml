@@ -33,7 +33,7 @@
     needsExecutionTool="false"
     canHandleVariableCommunicationStepSize="true"
     canInterpolateInputs="false"
-    maxOutputDerivativeOrder="0"
+    maxOutputDerivativeOrder="1"
     canRunAsynchronuously="false"
     canBeInstantiatedOnlyOncePerProcess="false"
     canNotUseMemoryManagementFunctions="false"
@@ -56,15 +56,15 @@
     <Unit name="kg"><BaseUnit kg="1"/></Unit>
     <Unit name="m"><BaseUnit m="1"/></Unit>
     <Unit name="m/s2"><BaseUnit m="1" s="-2"/></Unit>
-    <Unit name="rad"><BaseUnit rad="1"/></Unit>
-    <Unit name="rad/s"><BaseUnit s="-1" rad="1"/></Unit>
-    <Unit name="rad/s2"><BaseUnit s="-2" rad="1"/></Unit>
+    <Unit name="rad"><BaseUnit rad="1"/><DisplayUnit name="deg" factor="57.29577951308232"/></Unit>
+    <Unit name="rad/s"><BaseUnit s="-1" rad="1"/><DisplayUnit name="deg/s" factor="57.29577951308232"/></Unit>
+    <Unit name="rad/s2"><BaseUnit s="-2" rad="1"/><DisplayUnit name="deg/s2" factor="57.29577951308232"/></Unit>
   </UnitDefinitions>
 
   <TypeDefinitions>
-    <SimpleType name="Angle"><Real quantity="Angle" unit="rad"/></SimpleType>
-    <SimpleType name="AngularVelocity"><Real quantity="AngularVelocity" unit="rad/s"/></SimpleType>
-    <SimpleType name="AngularAcceleration"><Real quantity="AngularAcceleration" unit="rad/s2"/></SimpleType>
+    <SimpleType name="Angle"><Real quantity="Angle" unit="rad" displayUnit="deg"/></SimpleType>
+    <SimpleType name="AngularVelocity"><Real quantity="AngularVelocity" unit="rad/s" displayUnit="deg/s"/></SimpleType>
+    <SimpleType name="AngularAcceleration"><Real quantity="AngularAcceleration" unit="rad/s2" displayUnit="deg/s2"/></SimpleType>
     <SimpleType name="Mass"><Real quantity="Mass" unit="kg" min="0"/></SimpleType>
     <SimpleType name="Length"><Real quantity="Length" unit="m"/></SimpleType>
     <SimpleType name="Acceleration"><Real quantity="Acceleration" unit="m/s2"/></SimpleType>
@@ -194,13 +194,19 @@
   </ModelVariables>
 
   <ModelStructure>
+    <!-- Indices (1-based, ModelVariables order): 1..9 m1 m2 m3 l g fv1 fv2 fv3 tau_max,
+         10 tolerance, 11 capture_tolerance, 12 u, 13..15 theta1..3, 16..18 omega1..3,
+         19..24 der(theta1..omega3), 25 x_ee, 26 y_ee, 27 energy, 28 u_applied, 29 x_pivot,
+         30 y_pivot, 31 impact_loss_J, 32 grasp_count, 33 support_arm, 34 grip.
+         tests/test_fmu_structure.py checks every dependency against the Jacobian the FMU
+         computes (fmi2GetDirectionalDerivative). -->
     <Outputs>
-      <Unknown index="13" dependencies="13" dependenciesKind="dependent"/>
-      <Unknown index="14" dependencies="14" dependenciesKind="dependent"/>
-      <Unknown index="15" dependencies="15" dependenciesKind="dependent"/>
-      <Unknown index="16" dependencies="16" dependenciesKind="dependent"/>
-      <Unknown index="17" dependencies="17" dependenciesKind="dependent"/>
-      <Unknown index="18" dependencies="18" dependenciesKind="dependent"/>
+      <Unknown index="13" dependencies="13" dependenciesKind="constant"/>
+      <Unknown index="14" dependencies="14" dependenciesKind="constant"/>
+      <Unknown index="15" dependencies="15" dependenciesKind="constant"/>
+      <Unknown index="16" dependencies="16" dependenciesKind="constant"/>
+      <Unknown index="17" dependencies="17" dependenciesKind="constant"/>
+      <Unknown index="18" dependencies="18" dependenciesKind="constant"/>
       <Unknown index="25" dependencies="13 15" dependenciesKind="dependent dependent"/>
       <Unknown index="26" dependencies="13 15" dependenciesKind="dependent dependent"/>
       <Unknown index="27" dependencies="13 14 15 16 17 18" dependenciesKind="dependent dependent dependent dependent dependent dependent"/>
@@ -212,29 +218,30 @@
       <Unknown index="33" dependencies=""/>
     </Outputs>
     <Derivatives>
-      <Unknown index="19" dependencies="16" dependenciesKind="dependent"/>
-      <Unknown index="20" dependencies="17" dependenciesKind="dependent"/>
-      <Unknown index="21" dependencies="18" dependenciesKind="dependent"/>
+      <Unknown index="19" dependencies="16" dependenciesKind="constant"/>
+      <Unknown index="20" dependencies="17" dependenciesKind="constant"/>
+      <Unknown index="21" dependencies="18" dependenciesKind="constant"/>
       <Unknown index="22" dependencies="12 13 14 15 16 17 18" dependenciesKind="dependent dependent dependent dependent dependent dependent dependent"/>
       <Unknown index="23" dependencies="12 13 14 15 16 17 18" dependenciesKind="dependent dependent dependent dependent dependent dependent dependent"/>
       <Unknown index="24" dependencies="12 13 14 15 16 17 18" dependenciesKind="dependent dependent dependent dependent dependent dependent dependent"/>
     </Derivatives>
+    <!-- In Initialization Mode the knowns are also the parameters (initial="exact") -->
     <InitialUnknowns>
-      <Unknown index="19"/>
-      <Unknown index="20"/>
-      <Unknown index="21"/>
-      <Unknown index="22"/>
-      <Unknown index="23"/>
-      <Unknown index="24"/>
-      <Unknown index="25"/>
-      <Unknown index="26"/>
-      <Unknown index="27"/>
-      <Unknown index="28"/>
-      <Unknown index="29"/>
-      <Unknown index="30"/>
-      <Unknown index="31"/>
-      <Unknown index="32"/>
-      <Unknown index="33"/>
+      <Unknown index="19" dependencies="16" dependenciesKind="constant"/>
+      <Unknown index="20" dependencies="17" dependenciesKind="constant"/>
+      <Unknown index="21" dependencies="18" dependenciesKind="constant"/>
+      <Unknown index="22" dependencies="1 2 3 4 5 6 7 8 9 12 13 14 15 16 17 18"/>
+      <Unknown index="23" dependencies="1 2 3 4 5 6 7 8 9 12 13 14 15 16 17 18"/>
+      <Unknown index="24" dependencies="1 2 3 4 5 6 7 8 9 12 13 14 15 16 17 18"/>
+      <Unknown index="25" dependencies="4 13 15"/>
+      <Unknown index="26" dependencies="4 13 15"/>
+      <Unknown index="27" dependencies="1 2 3 4 5 13 14 15 16 17 18"/>
+      <Unknown index="28" dependencies="9 12"/>
+      <Unknown index="29" dependencies=""/>
+      <Unknown index="30" dependencies=""/>
+      <Unknown index="31" dependencies=""/>
+      <Unknown index="32" dependencies=""/>
+      <Unknown index="33" dependencies=""/>
     </InitialUnknowns>
   </ModelStructure>
 </fmiModelDescription>

@@ -107,8 +107,10 @@ def test_fmu_directional_derivatives_match_controller_jacobians(fmu_path, paper_
             fmu.setContinuousStates((ctypes.c_double * 6)(*x), 6)
             fmu.setReal([variables["u"]], [u])
             jac_fmu = np.column_stack(
-                [fmu.getDirectionalDerivative(derivative_vrs, known_vrs, list(np.eye(7)[j]))
-                 for j in range(7)]
+                [
+                    fmu.getDirectionalDerivative(derivative_vrs, known_vrs, list(np.eye(7)[j]))
+                    for j in range(7)
+                ]
             )
             _, f_x, f_u = model.linearize(x, u, params)
             jac_model = np.hstack([f_x, f_u])
@@ -187,20 +189,35 @@ def test_plant_parameters_reach_the_fmu_not_the_controller(plant) -> None:
 
 
 def test_measurement_noise_is_seeded_and_only_on_angles(plant) -> None:
+    controllers = [ConstantTorque() for _ in range(3)]
     runs = [
-        run_closed_loop(ConstantTorque(), plant=plant, stop_time=0.5, measurement_noise_std=1e-3,
-                        seed=seed)
-        for seed in (7, 7, 8)
+        run_closed_loop(
+            controller, plant=plant, stop_time=0.5, measurement_noise_std=1e-3, seed=seed
+        )
+        for controller, seed in zip(controllers, (7, 7, 8), strict=True)
     ]
     noise = runs[0].measured_state - runs[0].state
     np.testing.assert_array_equal(noise[:, 3:], 0.0)
     assert 0.7e-3 < np.std(noise[:, :3]) < 1.3e-3
     np.testing.assert_array_equal(runs[0].measured_state, runs[1].measured_state)
     assert not np.array_equal(runs[0].measured_state, runs[2].measured_state)
+    # What the controller received is the noisy measurement.
+    seen = np.array([m.state for m in controllers[0].seen])
+    np.testing.assert_array_equal(seen, runs[0].measured_state)
+
+
+def test_rows_hold_the_state_at_time_and_the_torque_after_it(plant, paper_run) -> None:
+    # Row k: the state at time[k] and the torque held on [time[k], time[k] + T). Stepping the
+    # FMU from row k's state with row k's torque must give row k + 1's state, to the FMU
+    # integrator's tolerance (default 1e-10; a restart changes its internal step sequence,
+    # observed differences ~1e-12).
+    for k in (0, 50, 120, 250):
+        x_next = _fmu_step(plant, paper_run.state[k], float(paper_run.u[k]), 0.01)
+        np.testing.assert_allclose(x_next, paper_run.state[k + 1], atol=1e-9)
 
 
 def test_grasp_is_recorded_located_and_stops_the_run(plant) -> None:
-    # The unactuated swing from the paper's pose comes back up through the line near x = 0.8 m
+    # The unactuated swing from the paper's pose comes back up through the line near x = 0.94 m
     # after ~0.9 s (see docs/paper_reproduction.md): with grip on, it grasps there.
     result = run_closed_loop(
         ConstantTorque(0.0), plant=plant, stop_time=3.0, grip=True, stop_on_grasps=1

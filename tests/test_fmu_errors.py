@@ -159,7 +159,11 @@ def test_bad_value_references_are_rejected(open_fmu, fmu_vr):
         (lambda: fmu.getString([0]), "no String variables"),
         (
             lambda: fmu.getDirectionalDerivative([fmu_vr["energy"]], [fmu_vr["m1"]], [1.0]),
-            "m1 is not a known",
+            "m1 is a fixed parameter, a known only in Initialization Mode",
+        ),
+        (
+            lambda: fmu.getDirectionalDerivative([fmu_vr["energy"]], [fmu_vr["x_ee"]], [1.0]),
+            "x_ee is not a known",
         ),
         (
             lambda: fmu.getDirectionalDerivative([fmu_vr["m2"]], [fmu_vr["u"]], [1.0]),

@@ -8,6 +8,7 @@ accepted or a good call is rejected.
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 
@@ -16,19 +17,22 @@ import pytest
 from brachiation_cosim.fmu import FMU_SOURCE_DIR, fmi_include_dir, source_files
 
 
-def _compile_driver(tmp_path, name: str, optimisation: str):
+def _compile_driver(tmp_path, name: str, optimisation: str, extra: tuple[str, ...] = ()):
     if shutil.which("gcc") is None:
         pytest.skip("gcc not found")
     sources = source_files()
     binary = tmp_path / name
     cmd = [
-        "gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-g", optimisation,
+        "gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-g", optimisation, *extra,
         f"-I{fmi_include_dir()}", f"-I{FMU_SOURCE_DIR}", f"-I{FMU_SOURCE_DIR / 'generated'}",
         str(FMU_SOURCE_DIR / "drivers" / f"{name}.c"),
         *(str(p) for n, p in sources.items() if n.endswith(".c")),
         "-lm", "-o", str(binary),
     ]
-    subprocess.run(cmd, check=True, capture_output=True, text=True)
+    result = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if result.returncode != 0 and extra and "sanitize" in result.stderr:
+        pytest.skip(f"this gcc cannot build with {' '.join(extra)}: {result.stderr[-300:]}")
+    assert result.returncode == 0, result.stderr
     return binary
 
 
@@ -52,3 +56,18 @@ def test_valgrind_reports_no_leak_and_no_invalid_access(tmp_path):
     assert "ERROR SUMMARY: 0 errors" in result.stderr
     assert "All heap blocks were freed -- no leaks are possible" in result.stderr
     assert "1000 cycles" in result.stdout and "0 failures" in result.stdout
+
+
+def test_address_and_undefined_behaviour_sanitizers_report_nothing(tmp_path):
+    """The same driver built with AddressSanitizer and UndefinedBehaviorSanitizer (which
+    valgrind does not cover: e.g. a member access through a NULL instance pointer, signed
+    overflow, misaligned loads); any finding aborts with a non-zero exit."""
+    flags = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all",
+             "-fno-omit-frame-pointer")
+    binary = _compile_driver(tmp_path, "memcheck", "-O1", flags)
+    env = {"ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0", "UBSAN_OPTIONS": "print_stacktrace=1"}
+    result = subprocess.run([str(binary), "100"], capture_output=True, text=True, timeout=120,
+                            env={**os.environ, **env})
+    assert result.returncode == 0, result.stderr[-4000:]
+    assert "runtime error" not in result.stderr and "Sanitizer" not in result.stderr
+    assert "0 failures" in result.stdout

@@ -28,8 +28,14 @@ KKT_TOL = 1e-7
 def _scalar_problem(horizon: int, u_max: float, x_max: float = np.inf):
     """x_{k+1} = a x + b u + c, y = x, target r: small enough to solve by hand."""
     qp = LinearTimeVaryingMPC(
-        n_state=1, n_input=1, n_output=1, horizon=horizon, u_min=-u_max, u_max=u_max,
-        x_min=-x_max, x_max=x_max,
+        n_state=1,
+        n_input=1,
+        n_output=1,
+        horizon=horizon,
+        u_min=-u_max,
+        u_max=u_max,
+        x_min=-x_max,
+        x_max=x_max,
     )
     data = dict(A=[[0.9]], B=[[0.5]], c=[0.1], C=[[1.0]], d=[0.0], r=[2.0], Q=[[3.0]], R=[[0.2]])
     return qp, data
@@ -83,8 +89,10 @@ def _brute_force(data: dict, x0: float, horizon: int, u_max: float, x_max: float
     c0 = cost(np.zeros(n))
     grad = np.array([(cost(eye[i]) - cost(-eye[i])) / 2 for i in range(n)])
     hess = np.array(
-        [[cost(eye[i] + eye[j]) - cost(eye[i]) - cost(eye[j]) + c0 for j in range(n)]
-         for i in range(n)]
+        [
+            [cost(eye[i] + eye[j]) - cost(eye[i]) - cost(eye[j]) + c0 for j in range(n)]
+            for i in range(n)
+        ]
     )
     # rows G u <= h: u <= u_max, -u <= u_max, x_k <= x_max, -x_k <= x_max
     x_free = states(np.zeros(n))
@@ -154,6 +162,23 @@ def test_unreachable_state_bound_is_lifted_not_infeasible() -> None:
     assert abs(solution.u[0, 0]) <= 1 + 1e-9
 
 
+def test_jointly_infeasible_bounds_are_reported_after_a_cold_retry() -> None:
+    # x1' = u, x2' = -u with x1, x2 >= 0.5 and |u| <= 1: each row alone is reachable (so none
+    # is lifted), together they are not. The warm solve fails, the cold retry detects it.
+    qp = LinearTimeVaryingMPC(2, 1, 1, horizon=1, u_min=-1, u_max=1, x_min=0.5, x_max=np.inf)
+    A = np.zeros((2, 2))
+    B = np.array([[1.0], [-1.0]])
+    solution = qp.solve([0.0, 0.0], A, B, [0.0, 0.0], [[1.0, 0.0]], [0.0], [0.0], [[1.0]], [[1.0]])
+    assert solution.relaxed_state_bounds == 0
+    assert not solution.solved
+    assert solution.cold_retry
+    assert solution.status in ("PROXQP_PRIMAL_INFEASIBLE", "PROXQP_MAX_ITER_REACHED")
+    assert np.all(np.isnan(solution.u))
+    # The next, feasible problem is solved again (the solver is usable after the retry).
+    feasible = qp.solve([0.0, 0.0], A, B, [1.0, 1.0], [[1.0, 0.0]], [0.0], [0.0], [[1.0]], [[1.0]])
+    assert feasible.solved
+
+
 def test_max_iter_one_reports_failure() -> None:
     qp, data = _scalar_problem(horizon=2, u_max=0.8, x_max=1.2)
     qp.settings.max_iter = 1
@@ -182,14 +207,21 @@ def test_prediction_model_is_the_euler_step_of_the_linearization() -> None:
     np.testing.assert_allclose(A @ x_r + B[:, 0] * u_r + c, x_r + T * f, atol=1e-12)
     # ... and its input sensitivity is T f_u: compare with a central difference of f.
     h = 1e-4
-    fd = (model.state_derivative(x_r, u_r + h, params) - model.state_derivative(x_r, u_r - h,
-                                                                                  params)) / (2 * h)
+    fd = (
+        model.state_derivative(x_r, u_r + h, params) - model.state_derivative(x_r, u_r - h, params)
+    ) / (2 * h)
     np.testing.assert_allclose(B[:, 0], T * fd, rtol=1e-6, atol=1e-10)
 
 
 def _step_true(x, u, T, params):
-    sol = solve_ivp(lambda t, y: model.state_derivative(y, u, params), (0.0, T), x,
-                    method="DOP853", rtol=1e-12, atol=1e-12)
+    sol = solve_ivp(
+        lambda t, y: model.state_derivative(y, u, params),
+        (0.0, T),
+        x,
+        method="DOP853",
+        rtol=1e-12,
+        atol=1e-12,
+    )
     return sol.y[:, -1]
 
 
@@ -257,9 +289,14 @@ def test_forced_status_failure_with_monkeypatch(monkeypatch: pytest.MonkeyPatch)
 
     def broken(*args, **kwargs):
         solution = original(*args, **kwargs)
-        return type(solution)(**{**solution.__dict__, "solved": False,
-                                 "status": "PROXQP_PRIMAL_INFEASIBLE",
-                                 "u": np.full_like(solution.u, np.nan)})
+        return type(solution)(
+            **{
+                **solution.__dict__,
+                "solved": False,
+                "status": "PROXQP_PRIMAL_INFEASIBLE",
+                "u": np.full_like(solution.u, np.nan),
+            }
+        )
 
     monkeypatch.setattr(controller.qp, "solve", broken)
     u = controller.compute(_meas(x))
@@ -282,3 +319,17 @@ def test_paper_controller_on_the_python_model_barely_acts() -> None:
         x = _step_true(x, u, 0.01, params)
     assert np.max(np.abs(torques)) < 0.1
     assert controller.stats.qp_failures == 0
+
+
+def test_after_a_grasp_the_controller_model_swaps_the_arm_masses() -> None:
+    # Arm 3 holding (support_arm = 3): the FMU relabels with m1 <-> m3, so must the controller.
+    params = model.RobotParameters(m1=1.0, m3=1.5)
+    controller = PaperLMPC(params)
+    x = np.array([-2.0, 0.5, 0.3, 1.5, -1.0, 2.0])
+    A3, B3, _ = controller.prediction_model(x, 0.0, support_arm=3)
+    swapped = params.with_values(m1=1.5, m3=1.0)
+    _, f_x, f_u = model.linearize(x, 0.0, swapped)
+    np.testing.assert_allclose(A3, np.eye(6) + 0.01 * f_x, atol=1e-14)
+    np.testing.assert_allclose(B3, 0.01 * f_u, atol=1e-14)
+    A1, _, _ = controller.prediction_model(x, 0.0, support_arm=1)
+    assert not np.allclose(A1, A3)

@@ -22,7 +22,11 @@ def _run_cli(args: list[str], fmu_path: Path | None, cwd: Path) -> subprocess.Co
         env["BRACHIATION_FMU"] = str(fmu_path)
     return subprocess.run(
         [sys.executable, "-m", "brachiation_cosim.cli", "run", *args],
-        cwd=cwd, env=env, capture_output=True, text=True, timeout=300,
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
 
 
@@ -36,21 +40,46 @@ def paper_outputs(fmu_path, tmp_path_factory) -> tuple[Path, subprocess.Complete
 def test_paper_run_writes_all_outputs(paper_outputs) -> None:
     out, done = paper_outputs
     assert done.returncode == 0, done.stderr
-    for name in ("trajectory.csv", "metrics.json", "joints.png", "xy.png", "torque.png",
-                 "brachiation.gif"):
+    for name in (
+        "trajectory.csv",
+        "metrics.json",
+        "joints.png",
+        "xy.png",
+        "torque.png",
+        "brachiation.gif",
+    ):
         assert (out / name).stat().st_size > 0, name
     assert "min distance to target" in done.stdout
     with (out / "trajectory.csv").open() as handle:
         rows = list(csv.DictReader(handle))
     assert len(rows) == 300
-    for column in ("time", "theta1", "theta2", "theta3", "omega1", "omega2", "omega3", "u",
-                   "x_ee", "y_ee"):
+    for column in (
+        "time",
+        "theta1",
+        "theta2",
+        "theta3",
+        "omega1",
+        "omega2",
+        "omega3",
+        "u",
+        "x_ee",
+        "y_ee",
+    ):
         assert column in rows[0]
     assert float(rows[1]["time"]) == pytest.approx(0.01)
     metrics = json.loads((out / "metrics.json").read_text())
-    for key in ("success", "min_target_distance_m", "time_of_min_distance_s",
-                "gripper_speed_at_min_m_s", "max_abs_u_Nm", "energy_input_J",
-                "constraint_violations", "qp_failures", "controller_step_ms", "grasps"):
+    for key in (
+        "success",
+        "min_target_distance_m",
+        "time_of_min_distance_s",
+        "gripper_speed_at_min_m_s",
+        "max_abs_u_Nm",
+        "energy_input_J",
+        "constraint_violations",
+        "qp_failures",
+        "controller_step_ms",
+        "grasps",
+    ):
         assert key in metrics, key
     assert set(metrics["controller_step_ms"]) == {"median", "p95", "max"}
     assert metrics["success"] is False  # the paper's controller does not reach the target
@@ -62,7 +91,8 @@ def test_paper_run_writes_all_outputs(paper_outputs) -> None:
 
 def test_plant_param_changes_the_plant_only(fmu_path, tmp_path) -> None:
     done = _run_cli(
-        ["--stop-time", "0.5", "--out", str(tmp_path), "--plant-param", "m2=2.2"], fmu_path,
+        ["--stop-time", "0.5", "--out", str(tmp_path), "--plant-param", "m2=2.2"],
+        fmu_path,
         tmp_path,
     )
     assert done.returncode == 0, done.stderr
@@ -107,3 +137,25 @@ def test_malformed_plant_parameter_and_unknown_preset_exit_2(tmp_path) -> None:
     _assert_clean_error(_run_cli(["--plant-param", "m2"], None, tmp_path), "m2", "NAME=VALUE")
     _assert_clean_error(_run_cli(["--preset", "nope"], None, tmp_path), "'nope'")
     _assert_clean_error(_run_cli(["--stop-time", "-1"], None, tmp_path), "stop_time")
+
+
+def test_cycles_enable_grip_and_report_the_grasp(fmu_path, tmp_path) -> None:
+    # The paper controller's swing crosses the line ~6 cm short of the target after ~0.89 s:
+    # with --cycles 1 the gripper closes there; the transfer is recorded and fails the criterion.
+    done = _run_cli(["--cycles", "1", "--out", str(tmp_path)], fmu_path, tmp_path)
+    assert done.returncode == 0, done.stderr
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert len(metrics["grasps"]) == 1
+    grasp = metrics["grasps"][0]
+    for key in (
+        "time_s",
+        "target_distance_m",
+        "gripper_speed_m_s",
+        "energy_input_J",
+        "impact_loss_J",
+    ):
+        assert key in grasp, key
+    assert 0.8 < grasp["time_s"] < 1.0
+    assert 0.03 < grasp["target_distance_m"] < 0.1
+    assert grasp["success"] is False and metrics["success"] is False
+    assert metrics["samples"] < 100  # the run stopped at the grasp

@@ -25,9 +25,20 @@ Design choices (numerics)
   call) and then only updated; each solve is warm-started from the previous optimal input
   sequence shifted by one sample (last input repeated), which is what the receding horizon
   predicts for the new sample.
-* Solver accuracy ``eps_abs = 1e-9`` (absolute, on primal and dual residuals): the problems are
-  tiny and well scaled (inputs of tens of N m), so a tight tolerance costs only a few iterations
-  and keeps the KKT conditions checkable to ~1e-8.
+* Solver accuracy ``eps_abs = eps_rel = 1e-9`` (on primal and dual residuals; the relative
+  part scales with the norms of H v, g and C^T z): the problems are small, so a tight tolerance
+  costs only a few iterations and keeps the KKT conditions checkable to ~1e-8. A purely
+  absolute 1e-9 (eps_rel = 0) was tried and rejected: with gradients of order 1e2 the dual
+  residual stalls near 1e-8 and N = 50 problems ran to the iteration limit.
+* Iteration limit ``max_iter = 100`` outer ProxSuite iterations. Solved problems of the paper
+  preset take 2 outer iterations (at most 9 with N = 20, measured over 3 s runs), so the limit
+  only bounds the time spent on a problem that will fail anyway.
+* Cold retry: warm-started from the previous sample (with the preconditioner of the first
+  problem), ProxSuite was seen to miss the infeasibility of a jointly infeasible QP and to run
+  for tens of thousands of inner iterations (18 s for one N = 50 sample). A fresh ``init``
+  detects the same infeasibility in about 10 iterations. So a failed warm solve is retried once
+  from a fresh init (``cold_retry``, default on), and only a failed retry is reported as a
+  failure.
 * A state-bound row that no input inside the box can satisfy (the prediction lies beyond
   the bound whatever the input, e.g. an angle measured a hair below -pi, or an angle whose
   next value is fixed by the current velocity, since Euler's theta(k+1) = theta(k) + T
@@ -50,12 +61,21 @@ import numpy as np
 import proxsuite
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["LTVMPCSolution", "LinearTimeVaryingMPC", "QPData", "input_blocking_matrix"]
+__all__ = [
+    "DEFAULT_EPS_ABS",
+    "DEFAULT_EPS_REL",
+    "DEFAULT_MAX_ITER",
+    "LTVMPCSolution",
+    "LinearTimeVaryingMPC",
+    "QPData",
+    "input_blocking_matrix",
+]
 
-#: Default absolute tolerance of ProxSuite (see the module docstring).
+#: Default absolute and relative tolerances of ProxSuite (see the module docstring).
 DEFAULT_EPS_ABS = 1e-9
-#: Default iteration limit: far above the ~10-30 iterations these problems take.
-DEFAULT_MAX_ITER = 1000
+DEFAULT_EPS_REL = 1e-9
+#: Default limit of ProxSuite's outer iterations (see the module docstring).
+DEFAULT_MAX_ITER = 100
 
 
 @dataclass(frozen=True)
@@ -83,6 +103,8 @@ class LTVMPCSolution:
     multipliers : ndarray
         ProxSuite's multipliers z of the inequality rows of the solved QP
         (``LinearTimeVaryingMPC.last_problem``; z > 0: upper bound active, z < 0: lower).
+    cold_retry : bool
+        The warm-started solve failed and the QP was solved again from a fresh init.
     """
 
     u: NDArray[np.float64]
@@ -94,6 +116,7 @@ class LTVMPCSolution:
     objective: float
     relaxed_state_bounds: int
     multipliers: NDArray[np.float64]
+    cold_retry: bool = False
 
 
 def input_blocking_matrix(horizon: int, control_horizon: int, n_input: int) -> NDArray:
@@ -151,7 +174,11 @@ class LinearTimeVaryingMPC:
     eps_abs : float
         ProxSuite's absolute tolerance.
     max_iter : int
-        ProxSuite's iteration limit.
+        ProxSuite's iteration limit (outer iterations).
+    eps_rel : float
+        ProxSuite's relative tolerance.
+    cold_retry : bool
+        Retry a failed warm-started solve once from a fresh init (see the module docstring).
 
     Notes
     -----
@@ -172,6 +199,8 @@ class LinearTimeVaryingMPC:
         control_horizon: int | None = None,
         eps_abs: float = DEFAULT_EPS_ABS,
         max_iter: int = DEFAULT_MAX_ITER,
+        eps_rel: float = DEFAULT_EPS_REL,
+        cold_retry: bool = True,
     ) -> None:
         if horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {horizon}")
@@ -195,7 +224,8 @@ class LinearTimeVaryingMPC:
         self.n_in = self.n_var + self.horizon * self._bounded.size
         self._qp = proxsuite.proxqp.dense.QP(self.n_var, 0, self.n_in)
         self._qp.settings.eps_abs = eps_abs
-        self._qp.settings.eps_rel = 0.0
+        self._qp.settings.eps_rel = eps_rel
+        self.cold_retry = bool(cold_retry)
         self._qp.settings.max_iter = int(max_iter)
         self._qp.settings.verbose = False
         self._initialised = False
@@ -210,6 +240,10 @@ class LinearTimeVaryingMPC:
         self._eye_stages = np.eye(self.horizon)
         self._c_in = np.zeros((self.n_in, self.n_var))
         self._c_in[: self.n_var] = np.eye(self.n_var)
+        self._u_centre = 0.5 * (self._u_lo + self._u_hi)
+        self._u_half = 0.5 * (self._u_hi - self._u_lo)
+        self._l_in = np.concatenate([self._u_lo, np.zeros(self.n_in - self.n_var)])
+        self._u_in = np.concatenate([self._u_hi, np.zeros(self.n_in - self.n_var)])
 
     @property
     def settings(self) -> proxsuite.proxqp.Settings:
@@ -292,7 +326,10 @@ class LinearTimeVaryingMPC:
         # Outputs at stages 1..N (matmul broadcasts shared (p, n) or stacked (N, p, n) data).
         nv = self.n_var
         y_gain = (C @ gamma_v[1:]).reshape(N * p, nv)
-        y_err_free = ((C @ x_free[1:, :, None])[..., 0] + d - r).reshape(N * p)
+        if C.ndim == 2:
+            y_err_free = (x_free[1:] @ C.T + d - r).reshape(N * p)
+        else:
+            y_err_free = ((C @ x_free[1:, :, None])[..., 0] + d - r).reshape(N * p)
         if Q.ndim == 2:
             q_y = (Q @ y_gain.reshape(N, p, nv)).reshape(N * p, nv)
             q_err = (y_err_free.reshape(N, p) @ Q.T).reshape(N * p)
@@ -325,30 +362,31 @@ class LinearTimeVaryingMPC:
         state_free = x_free[1:, idx].reshape(N * idx.size)
         lo_x = self._x_lo_rows - state_free
         hi_x = self._x_hi_rows - state_free
-        # Reachable range of each state row for V inside its box (see module docstring).
-        row_lo = state_rows * self._u_lo
-        row_hi = state_rows * self._u_hi
-        reach_lo = np.minimum(row_lo, row_hi).sum(axis=1)
-        reach_hi = np.maximum(row_lo, row_hi).sum(axis=1)
-        unreachable = (hi_x < reach_lo) | (lo_x > reach_hi)
-        relaxed = int(np.count_nonzero(unreachable))
+        # Reachable range of each state row for V inside its box (see module docstring):
+        # centre +- spread, with the box's centre and half-widths.
+        reach_centre = state_rows @ self._u_centre
+        reach_spread = np.abs(state_rows) @ self._u_half
+        unreachable = (hi_x < reach_centre - reach_spread) | (lo_x > reach_centre + reach_spread)
+        relaxed = int(unreachable.sum())
         if relaxed:
             hi_x[unreachable] = np.inf
             lo_x[unreachable] = -np.inf
         c_in = self._c_in
-        c_in[self.n_var :] = state_rows
-        l_in = np.concatenate([self._u_lo, lo_x])
-        u_in = np.concatenate([self._u_hi, hi_x])
+        c_in[nv:] = state_rows
+        l_in = self._l_in
+        u_in = self._u_in
+        l_in[nv:] = lo_x
+        u_in[nv:] = hi_x
 
         #: the last QP as solved: 0.5 v'Hv + g'v s.t. l <= C v <= u (for checks and tests)
-        self.last_problem = QPData(hessian, gradient, c_in.copy(), l_in, u_in)
+        self.last_problem = QPData(hessian, gradient, c_in.copy(), l_in.copy(), u_in.copy())
         qp = self._qp
         if not self._initialised:
             qp.init(hessian, gradient, None, None, c_in, l_in, u_in)
             qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
             self._initialised = True
         else:
-            qp.update(H=hessian, g=gradient, C=c_in, l=l_in, u=u_in)
+            qp.update(H=hessian, g=gradient, C=c_in, l=l_in, u=u_in, update_preconditioner=False)
         if self._previous_v is not None:
             start = np.concatenate([self._previous_v[m:], self._previous_v[-m:]])
         else:
@@ -357,10 +395,29 @@ class LinearTimeVaryingMPC:
         info = qp.results.info
         v = np.array(qp.results.x, dtype=float)
         status = info.status.name
-        solved = status == "PROXQP_SOLVED" and bool(np.all(np.isfinite(v)))
+        solved = status == "PROXQP_SOLVED" and bool(np.isfinite(v).all())
+        iterations = int(info.iter)
+        cold_retry = False
+        if not solved and self.cold_retry:
+            # See the module docstring: a warm-started solve of an infeasible or hard problem
+            # can stall; a fresh init (new preconditioner, no initial guess) either solves it
+            # or detects infeasibility within a few iterations.
+            cold_retry = True
+            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
+            qp.init(hessian, gradient, None, None, c_in, l_in, u_in)
+            qp.solve()
+            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
+            info = qp.results.info
+            v = np.array(qp.results.x, dtype=float)
+            status = info.status.name
+            solved = status == "PROXQP_SOLVED" and bool(np.isfinite(v).all())
+            iterations += int(info.iter)
         u_seq = (self._blocking @ v).reshape(N, m) if solved else np.full((N, m), np.nan)
         x_pred = x_free + (gamma_v @ v if solved else np.nan)
-        y_pred = (C @ x_pred[1:, :, None])[..., 0] + d
+        if C.ndim == 2:
+            y_pred = x_pred[1:] @ C.T + d
+        else:
+            y_pred = (C @ x_pred[1:, :, None])[..., 0] + d
         objective = float(v @ (0.5 * hessian @ v + gradient) + constant) if solved else np.nan
         self._previous_v = v if solved else None
         return LTVMPCSolution(
@@ -369,8 +426,9 @@ class LinearTimeVaryingMPC:
             y=y_pred,
             solved=solved,
             status=status,
-            iterations=int(info.iter),
+            iterations=iterations,
             objective=objective,
             relaxed_state_bounds=relaxed,
             multipliers=np.array(qp.results.z, dtype=float),
+            cold_retry=cold_retry,
         )

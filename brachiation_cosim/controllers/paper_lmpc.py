@@ -9,8 +9,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .. import model
+from ..generated import robot_equations as eq
 from .base import ControllerStats, Measurement
-from .lmpc_core import LinearTimeVaryingMPC, LTVMPCSolution
+from .lmpc_core import DEFAULT_MAX_ITER, LinearTimeVaryingMPC, LTVMPCSolution
 
 __all__ = ["PaperLMPC"]
 
@@ -86,7 +87,8 @@ class PaperLMPC:
     theta_min, theta_max : float
         Bounds of eq. 23, rad.
     max_iter : int
-        ProxSuite's iteration limit (lower it to force failures in tests).
+        ProxSuite's limit of outer iterations (default 100, see lmpc_core; lower it to force
+        failures in tests).
     """
 
     def __init__(
@@ -101,7 +103,7 @@ class PaperLMPC:
         control_horizon: int | None = None,
         theta_min: float = -math.pi,
         theta_max: float = math.pi,
-        max_iter: int = 1000,
+        max_iter: int = DEFAULT_MAX_ITER,
     ) -> None:
         self.params = model.RobotParameters() if params is None else params
         if sample_time <= 0:
@@ -132,6 +134,7 @@ class PaperLMPC:
             3: self.params.with_values(m1=self.params.m3, m3=self.params.m1),
         }
         self._eye = np.eye(6)
+        self._output_map = np.zeros((2, 6))  # [J(theta_r), 0], refilled every sample
         self._r_matrix = np.array([[self.R]])
         self.stats = ControllerStats()
         self.last_solution: LTVMPCSolution | None = None
@@ -177,9 +180,10 @@ class PaperLMPC:
         params = self._params_by_arm[arm]
         u_r = self._u_previous
         A, B, c = self.prediction_model(x_r, u_r, arm)
-        jac = model.gripper_jacobian(x_r[:3], params)
-        pos = model.gripper_position(x_r[:3], params)
-        C = np.zeros((2, 6))
+        # Gripper position and Jacobian from one call of the generated kinematics (what
+        # model.gripper_position / gripper_jacobian return, without evaluating it twice).
+        _, pos, _, jac = eq.kinematics(params.physical, x_r[:3])
+        C = self._output_map
         C[:, :3] = jac
         d = pos - jac @ x_r[:3]
         solution = self.qp.solve(x_r, A, B, c, C, d, self.target, self.Q, self._r_matrix)

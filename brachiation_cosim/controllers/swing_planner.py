@@ -42,17 +42,19 @@ from numpy.typing import ArrayLike, NDArray
 from proxsuite import proxqp
 
 from .. import model
+from ..generated import robot_equations as eq
 from ..model import RobotParameters
 
 __all__ = [
     "SwingProblem",
     "SwingPlan",
-    "GaitPlan",
     "rk4_step",
     "rk4_step_with_jacobians",
     "grasp_pose",
     "plan_swing",
-    "plan_gait",
+    "plan_first_swing",
+    "plan_cycles",
+    "unwrap_to",
     "simulate_open_loop",
 ]
 
@@ -81,6 +83,11 @@ class SwingProblem:
         Upward gripper speed at the end of the swing, m/s.
     terminal_state : tuple of 6 floats or None
         If given, the complete terminal state (overrides the joint-space terminal condition).
+    approach_samples, approach_weight : int, float
+        Over the last ``approach_samples`` samples the gripper velocity is pulled towards
+        ``(0, terminal_speed)`` with weight ``approach_weight`` (s^2/m^2): the FMU captures the
+        gripper ``capture_tolerance`` below the line, i.e. a few samples before the end, so the
+        approach must be slow for a while, not only at the last sample.
     effort_weight, terminal_rate_weight, prox_weight : float
         Cost weights (see the module docstring).
     max_iterations : int
@@ -99,6 +106,8 @@ class SwingProblem:
     terminal_speed: float = 0.04
     terminal_body_angle: float | None = -math.pi / 2
     terminal_state: tuple[float, ...] | None = None
+    approach_samples: int = 0
+    approach_weight: float = 1e3
     effort_weight: float = 1.0
     terminal_rate_weight: float = 1.0
     prox_weight: float = 1e-3
@@ -149,19 +158,6 @@ class SwingPlan:
     @property
     def final_state(self) -> NDArray[np.float64]:
         return self.states[:, -1]
-
-
-@dataclass
-class GaitPlan:
-    """The swings of a brachiation gait: the first from the start pose, then a periodic one.
-
-    ``periodic`` starts from the post-grasp state of ``first``'s end and ends in the same
-    terminal state as ``first``, so (up to tracking errors) every later swing starts where
-    ``periodic`` starts.
-    """
-
-    first: SwingPlan
-    periodic: SwingPlan
 
 
 def rk4_step(x: ArrayLike, u: ArrayLike, h: float, params: RobotParameters) -> NDArray:
@@ -290,26 +286,40 @@ def _terminal_body_relative(problem: SwingProblem, params: RobotParameters) -> f
 
 
 def _body_hold_rollout(
-    problem: SwingProblem, n: int, params: RobotParameters
+    problem: SwingProblem, n: int, params: RobotParameters, absolute: bool = False
 ) -> tuple[NDArray, NDArray]:
-    """Rollout with a PD moving theta2 smoothly from its start to its terminal value.
+    """Rollout with a PD moving the body smoothly from its start to its terminal angle.
 
-    The planner's initial iterate (dynamically consistent: a rollout of the RK4 model).
+    The planner's initial iterate (dynamically consistent: a rollout of the RK4 model). The
+    PD acts on the relative angle theta2 (``absolute=False``, suits the start pose, where the
+    body lies along arm 1) or on the absolute body angle theta1 + theta2 (``absolute=True``,
+    suits a post-grasp start, where the body must keep its direction while arm 1 turns).
     """
     start = np.asarray(problem.start_state, dtype=float)
     h = problem.sample_time_s
     limit = problem.torque_limit
     end = _terminal_body_relative(problem, params)
     end = start[1] if end is None else end
+    if absolute:
+        theta1_end = (
+            problem.terminal_state[0] if problem.terminal_state is not None
+            else grasp_pose(problem.target_dx, params)[0]
+        )
+        first, last = start[0] + start[1], theta1_end + end
+    else:
+        first, last = start[1], end
     states = np.empty((6, n + 1))
     torques = np.empty(n)
     states[:, 0] = start
     x = start
     for k in range(n):
         s = k / n
-        desired = start[1] + (end - start[1]) * (3 * s**2 - 2 * s**3)
-        rate = (end - start[1]) * (6 * s - 6 * s**2) / problem.duration_s
-        u = -_HOLD_KP * (x[1] - desired) - _HOLD_KD * (x[4] - rate)
+        desired = first + (last - first) * (3 * s**2 - 2 * s**3)
+        rate = (last - first) * (6 * s - 6 * s**2) / problem.duration_s
+        if absolute:
+            u = -_HOLD_KP * (x[0] + x[1] - desired) - _HOLD_KD * (x[3] + x[4] - rate)
+        else:
+            u = -_HOLD_KP * (x[1] - desired) - _HOLD_KD * (x[4] - rate)
         u = min(max(u, -limit), limit)
         torques[k] = u
         x = rk4_step(x, u, h, params)
@@ -345,6 +355,7 @@ def plan_swing(
     params: RobotParameters,
     initial_states: NDArray | None = None,
     initial_torques: NDArray | None = None,
+    absolute_guess: bool = False,
 ) -> SwingPlan:
     """Plan a swing by sequential linearisation with ProxQP subproblems.
 
@@ -376,8 +387,10 @@ def plan_swing(
     params : RobotParameters
         The controller's model of the robot.
     initial_states, initial_torques : ndarray, optional
-        A previous plan to start from (states (6, n + 1) and torques (n,), e.g. the periodic
-        swing when replanning after a grasp); default: track the kinematic guess.
+        A previous plan to start from (states (6, n + 1) and torques (n,)); its torques are
+        replayed open loop from the problem's start. Default: the body-PD rollout.
+    absolute_guess : bool
+        Which body-PD rollout seeds the planner (see :func:`_body_hold_rollout`).
 
     Returns
     -------
@@ -403,6 +416,13 @@ def plan_swing(
     shift = np.zeros(term_values.size)
     penalty_weight = 1e4
     limit = problem.torque_limit
+    n_approach = min(problem.approach_samples, n)
+    approach_target = np.array([0.0, problem.terminal_speed])[:, None]
+
+    def approach_residual(states_: NDArray) -> NDArray:
+        window = states_[:, n + 1 - n_approach :]
+        return model.gripper_velocity(window, params) - approach_target  # (2, L)
+
     p_end = 100.0 * _ROLLOUT_Q
 
     def rollout(nominal: NDArray, torques_: NDArray, gains_: NDArray) -> tuple[NDArray, NDArray]:
@@ -430,10 +450,12 @@ def plan_swing(
         )
         if free_terminal:
             value += problem.terminal_rate_weight * float(states_[3:, -1] @ states_[3:, -1])
+        if n_approach:
+            value += problem.approach_weight * float(np.sum(approach_residual(states_) ** 2))
         return value, residual
 
     if initial_states is None or initial_torques is None:
-        states, torques = _body_hold_rollout(problem, n, params)
+        states, torques = _body_hold_rollout(problem, n, params, absolute_guess)
     else:
         states = np.asarray(initial_states, dtype=float)
         torques = np.asarray(initial_torques, dtype=float)
@@ -445,7 +467,8 @@ def plan_swing(
     n_in = n + 3 * n + (n - 1)
     qp = proxqp.dense.QP(n, 0, n_in, True)  # box constraints (the trust region) built in
     qp.settings.eps_abs = 1e-9
-    qp.settings.max_iter = 5_000
+    # An unfinished QP still gives a trial step; the ratio test below judges it.
+    qp.settings.max_iter = 300
     qp.settings.verbose = False
     qp_ready = False
     history: list[float] = []
@@ -471,6 +494,20 @@ def plan_swing(
             s_rate = sens[n, 3:]
             hess += 2.0 * problem.terminal_rate_weight * s_rate.T @ s_rate
             grad += 2.0 * problem.terminal_rate_weight * s_rate.T @ states[3:, -1]
+        if n_approach:
+            window = states[:, n + 1 - n_approach :]
+            jac_w = model.gripper_jacobian(window[:3], params)  # (2, 3, L)
+            hess_w = eq.gripper_position_hessian(params.physical, window[:3]).reshape(
+                2, 3, 3, n_approach
+            )
+            dv_dtheta = np.einsum("ikjl,kl->ijl", hess_w, window[3:])
+            dv_dx = np.concatenate([dv_dtheta, jac_w], axis=1)  # (2, 6, L)
+            s_v = np.einsum("ijl,lja->lia", dv_dx, sens[n + 1 - n_approach :]).reshape(
+                2 * n_approach, n
+            )
+            r_v = approach_residual(states).T.reshape(2 * n_approach)
+            hess += 2.0 * problem.approach_weight * s_v.T @ s_v
+            grad += 2.0 * problem.approach_weight * s_v.T @ r_v
         thetas = states[:3, 1:]
         s_theta = sens[1:, :3]  # (n, 3, n)
         jac_y = model.gripper_jacobian(states[:3, 1:-1], params)[1]  # (3, n - 1)
@@ -550,26 +587,109 @@ def plan_swing(
     )
 
 
-def plan_gait(problem: SwingProblem, params: RobotParameters) -> GaitPlan:
-    """The first swing from ``problem.start_state`` and the periodic swing after a grasp.
+#: Step of the continuation in the terminal body angle for the first swing, rad: the SQP
+#: converges reliably from the body-PD seed only for a body angle near the one the free
+#: terminal gives (about 0 at the start pose), and then in steps of this size (measured:
+#: 5-6 iterations per step at 0.1 rad; steps of 0.3 rad fail beyond 0.6 rad).
+CONTINUATION_STEP_RAD = 0.1
 
-    The periodic swing starts from ``grasp_transition`` of the first swing's final state (in
-    the relabelled frame, with m1 and m3 swapped) and ends in exactly the first swing's final
-    state, so that its own post-grasp state is its start: a fixed point of swing + grasp.
+
+def plan_first_swing(problem: SwingProblem, params: RobotParameters) -> SwingPlan:
+    """The swing from the start pose, by continuation in the terminal body angle.
+
+    First with the body angle free; then the terminal body angle is moved from where that
+    swing ends to ``problem.terminal_body_angle`` in steps of ``CONTINUATION_STEP_RAD``, each
+    plan warm-started from the previous one.
     """
-    first = plan_swing(problem, params)
-    post, post_params, _ = model.grasp_transition(first.final_state, params)
-    periodic_problem = _replace(
-        problem, start_state=tuple(post), terminal_state=tuple(first.final_state)
-    )
-    periodic = plan_swing(periodic_problem, post_params)
-    return GaitPlan(first=first, periodic=periodic)
-
-
-def _replace(problem: SwingProblem, **changes: object) -> SwingProblem:
     from dataclasses import replace
 
-    return replace(problem, **changes)
+    started = time.perf_counter()
+    plan = plan_swing(replace(problem, terminal_body_angle=None), params)
+    if problem.terminal_body_angle is None or problem.terminal_state is not None:
+        return plan
+    th1 = grasp_pose(problem.target_dx, params)[0]
+    reached = float(plan.final_state[0] + plan.final_state[1])
+    goal = problem.terminal_body_angle
+    steps = max(1, int(math.ceil(abs(goal - reached) / CONTINUATION_STEP_RAD)))
+    iterations = plan.iterations
+    for value in np.linspace(reached, goal, steps + 1)[1:]:
+        plan = plan_swing(
+            replace(problem, terminal_body_angle=float(value)), params, plan.states, plan.torques
+        )
+        iterations += plan.iterations
+    del th1
+    plan = _settle(problem, params, plan)
+    plan.iterations += iterations
+    plan.solve_time_s = time.perf_counter() - started
+    return plan
+
+
+#: Continuation of the terminal-rate weight after a swing is found (weights, s^2/rad^2):
+#: the grasp is planned nearly at rest, which keeps the impact loss small and makes the
+#: post-grasp state (the next swing's start) a slow one. Started directly with a large
+#: weight, the planner fails more often (measured); warm-started step by step it does not.
+SETTLE_WEIGHTS = (10.0, 100.0)
+
+
+def _settle(problem: SwingProblem, params: RobotParameters, plan: SwingPlan) -> SwingPlan:
+    """Re-plan with growing terminal-rate weights, each warm-started; keep converged plans."""
+    from dataclasses import replace
+
+    if problem.terminal_state is not None:
+        return plan
+    iterations = plan.iterations
+    for weight in SETTLE_WEIGHTS:
+        if weight <= problem.terminal_rate_weight:
+            continue
+        trial = plan_swing(
+            replace(problem, terminal_rate_weight=weight), params, plan.states, plan.torques
+        )
+        iterations += trial.iterations
+        if not trial.converged:
+            break
+        plan = trial
+    plan.iterations = iterations
+    return plan
+
+
+def plan_cycles(problem: SwingProblem, params: RobotParameters, cycles: int) -> list[SwingPlan]:
+    """The swings of ``cycles`` consecutive transfers, each from the previous one's grasp.
+
+    Swing 1 starts at ``problem.start_state`` (:func:`plan_first_swing`); swing i + 1 starts
+    from :func:`brachiation_cosim.model.grasp_transition` of swing i's final state (in the
+    relabelled frame, m1 and m3 swapped) and ends in the same grasp pose (joint angles and
+    upward gripper speed; the rates are free). The post-grasp states of these swings are not
+    identical (the rates at the grasp differ), so every cycle has its own plan.
+    """
+    from dataclasses import replace
+
+    plans = [plan_first_swing(problem, params)]
+    labelled = params
+    for _ in range(1, cycles):
+        post, labelled, _loss = model.grasp_transition(plans[-1].final_state, labelled)
+        post = unwrap_to(post, model.PAPER_START_STATE)
+        following = replace(problem, start_state=tuple(float(v) for v in post))
+        plan = plan_swing(following, labelled, absolute_guess=True)
+        if not plan.converged and len(plans) > 1:
+            # Second seed: the previous cycle's torques (same pose, similar rates).
+            retry = plan_swing(following, labelled, plans[-1].states, plans[-1].torques)
+            plan = retry if retry.max_defect < plan.max_defect else plan
+        plans.append(_settle(following, labelled, plan) if plan.converged else plan)
+    return plans
+
+
+def unwrap_to(state: ArrayLike, reference: ArrayLike) -> NDArray:
+    """The state with its angles shifted by multiples of 2 pi to lie nearest the reference's.
+
+    The relabelling at a grasp wraps the angles to [-pi, pi); at the stretched grasp pose
+    (target_dx = 2 l) the new theta1 is pi up to round-off and may land on either side. The
+    controller and the planner work with continuous angles, so they take the representation
+    nearest to the planned one (the physical configuration is the same).
+    """
+    state = np.array(state, dtype=float)
+    reference = np.asarray(reference, dtype=float)
+    state[:3] = reference[:3] + (state[:3] - reference[:3] + np.pi) % (2 * np.pi) - np.pi
+    return state
 
 
 def simulate_open_loop(

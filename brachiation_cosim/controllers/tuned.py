@@ -45,9 +45,20 @@ from ..errors import ConfigError
 from ..model import RobotParameters
 from .base import ControllerStats, Measurement
 from .lmpc_core import LinearTimeVaryingMPC
-from .swing_planner import SwingPlan, SwingProblem, plan_gait, rk4_step_with_jacobians
+from .swing_planner import (
+    SwingPlan,
+    SwingProblem,
+    plan_cycles,
+    rk4_step,
+    rk4_step_with_jacobians,
+    unwrap_to,
+)
 
 __all__ = ["PRESETS", "TunedController", "TunedSettings", "SwingReference"]
+
+#: Length of the reference's continuation past the planned grasp, beyond the MPC horizon, s:
+#: covers a grasp that comes late by up to this much.
+CONTINUATION_S = 0.3
 
 
 @dataclass(frozen=True)
@@ -85,7 +96,7 @@ class TunedSettings:
     terminal_body_angle: float = -0.6
     plan_torque_limit: float = 20.0
     q_angle: float = 100.0
-    q_rate: float = 1.0
+    q_rate: float = 0.1
     r_torque: float = 0.01
     terminal_scale: float = 1.0
     max_iter: int = 1000
@@ -126,6 +137,7 @@ class TunedSettings:
             self,
             target_dx=run.target_distance,
             start_state=np.asarray(run.start_state, dtype=float),
+            cycles=max(1, run.cycles),
         )
 
 
@@ -146,47 +158,66 @@ PRESETS = {
 class SwingReference:
     """A planned swing with what the tracking MPC needs along it (sample resolution).
 
+    The planned swing ends at the grasp, but the MPC looks ``horizon`` samples ahead and the
+    gripper may reach the line a little late. The reference is therefore continued past the
+    plan's end by a rollout of the model with the last planned torque held (dynamically
+    consistent, so the MPC is not pulled towards an unreachable held state; the gripper goes
+    on rising through the line there).
+
     Attributes
     ----------
     plan : SwingPlan
-        The planned swing.
-    lqr_cost : ndarray, shape (n + 1, 6, 6)
-        Riccati cost-to-go P_k of the tracking LQR along the swing.
-    lqr_gain : ndarray, shape (n, 1, 6)
+        The planned swing (n samples).
+    states : ndarray, shape (6, n + extra + 1)
+        Reference states: the plan, then its continuation.
+    torques : ndarray, shape (n + extra,)
+        Reference torques, N m.
+    lqr_cost : ndarray, shape (n + extra + 1, 6, 6)
+        Riccati cost-to-go P_k of the tracking LQR along the reference.
+    lqr_gain : ndarray, shape (n + extra, 1, 6)
         Its gain K_k (u = u_ref + K (x - x_ref)), the QP-failure fallback.
     params : RobotParameters
         The model (labelling) the swing was planned with.
     """
 
     plan: SwingPlan
+    states: NDArray
+    torques: NDArray
     lqr_cost: NDArray
     lqr_gain: NDArray
     params: RobotParameters
 
     @property
     def length(self) -> int:
-        return int(self.plan.torques.size)
+        """Samples of the reference (plan and continuation)."""
+        return int(self.torques.size)
 
-    def states(self, index: NDArray) -> NDArray:
+    def state_at(self, index: NDArray) -> NDArray:
         """Reference states at sample indices (held at the last beyond the end), (6, len)."""
-        return self.plan.states[:, np.minimum(index, self.length)]
+        return self.states[:, np.minimum(index, self.length)]
 
-    def torques(self, index: NDArray) -> NDArray:
-        return self.plan.torques[np.minimum(index, self.length - 1)]
+    def torque_at(self, index: NDArray) -> NDArray:
+        """Reference torques at sample indices (held at the last beyond the end), N m."""
+        return self.torques[np.minimum(index, self.length - 1)]
 
 
 def _reference(plan: SwingPlan, params: RobotParameters, settings: TunedSettings) -> SwingReference:
-    """Riccati recursion of the tracking LQR along a planned swing."""
-    _, a_mat, b_mat = rk4_step_with_jacobians(plan.states[:, :-1], plan.torques,
-                                              plan.sample_time, params)
+    """Continue a planned swing and run the tracking LQR's Riccati recursion along it."""
+    extra = settings.horizon + int(round(CONTINUATION_S / plan.sample_time))
+    tail_torque = float(plan.torques[-1])
+    tail = np.empty((6, extra + 1))
+    tail[:, 0] = plan.final_state
+    for k in range(extra):
+        tail[:, k + 1] = rk4_step(tail[:, k], tail_torque, plan.sample_time, params)
+    states = np.concatenate([plan.states, tail[:, 1:]], axis=1)
+    torques = np.concatenate([plan.torques, np.full(extra, tail_torque)])
+    _, a_mat, b_mat = rk4_step_with_jacobians(states[:, :-1], torques, plan.sample_time, params)
     q = np.diag([settings.q_angle] * 3 + [settings.q_rate] * 3)
     r = settings.r_torque
-    n = plan.torques.size
+    n = torques.size
     cost = np.empty((n + 1, 6, 6))
     gain = np.empty((n, 1, 6))
-    # The end of the swing is the grasp: weight it as one second of stage costs (a
-    # deliberate choice: the reference ends there, there is no cost-to-go beyond it).
-    cost[n] = q * (1.0 / plan.sample_time)
+    cost[n] = q
     for k in range(n - 1, -1, -1):
         a, b, p = a_mat[k], b_mat[k], cost[k + 1]
         pb = p @ b
@@ -194,14 +225,20 @@ def _reference(plan: SwingPlan, params: RobotParameters, settings: TunedSettings
         a_cl = a + b @ gain[k]
         cost[k] = q + r * gain[k].T @ gain[k] + a_cl.T @ p @ a_cl
         cost[k] = 0.5 * (cost[k] + cost[k].T)
-    return SwingReference(plan=plan, lqr_cost=cost, lqr_gain=gain, params=params)
+    return SwingReference(
+        plan=plan, states=states, torques=torques, lqr_cost=cost, lqr_gain=gain, params=params
+    )
 
 
 @lru_cache(maxsize=16)
 def _gait(
-    params: RobotParameters, settings: TunedSettings, target_dx: float, start: tuple[float, ...]
-) -> tuple[SwingReference, SwingReference]:
-    """Plan (once per parameter set) the first and the periodic swing, with their LQRs."""
+    params: RobotParameters,
+    settings: TunedSettings,
+    target_dx: float,
+    start: tuple[float, ...],
+    cycles: int,
+) -> tuple[SwingReference, ...]:
+    """Plan (once per parameter set) the swings of ``cycles`` transfers, with their LQRs."""
     problem = SwingProblem(
         start_state=start,
         target_dx=target_dx,
@@ -211,12 +248,13 @@ def _gait(
         terminal_speed=settings.terminal_speed,
         terminal_body_angle=settings.terminal_body_angle,
     )
-    gait = plan_gait(problem, params)
-    post_params = params.with_values(m1=params.m3, m3=params.m1)
-    return (
-        _reference(gait.first, params, settings),
-        _reference(gait.periodic, post_params, settings),
-    )
+    plans = plan_cycles(problem, params, cycles)
+    references = []
+    labelled = params
+    for plan in plans:
+        references.append(_reference(plan, labelled, settings))
+        labelled = labelled.with_values(m1=labelled.m3, m3=labelled.m1)
+    return tuple(references)
 
 
 class TunedController:
@@ -232,6 +270,8 @@ class TunedController:
         Spacing of the grasps along the line, m (1.6 l .. 2 l supported).
     start_state : array, shape (6,)
         The nominal state at the release (the first swing is planned from it).
+    cycles : int
+        Transfers to plan for (offline, at construction); a later grasp reuses the last plan.
     """
 
     def __init__(
@@ -241,6 +281,7 @@ class TunedController:
         *,
         target_dx: float | None = None,
         start_state: NDArray | None = None,
+        cycles: int = 1,
     ) -> None:
         self.params = RobotParameters() if params is None else params
         self.settings = TunedSettings() if settings is None else settings
@@ -250,8 +291,9 @@ class TunedController:
             raise ConfigError(f"target_dx: must be in (0, 2 l], got {self.target_dx}")
         start = model.PAPER_START_STATE if start_state is None else np.asarray(start_state)
         started = time.perf_counter()
-        self.first, self.periodic = _gait(
-            self.params, self.settings, self.target_dx, tuple(float(v) for v in start)
+        self.swings = _gait(
+            self.params, self.settings, self.target_dx, tuple(float(v) for v in start),
+            max(1, int(cycles)),
         )
         #: wall time of the (possibly cached) planning, s
         self.planning_time_s = time.perf_counter() - started
@@ -267,7 +309,7 @@ class TunedController:
         self._q = np.diag([self.settings.q_angle] * 3 + [self.settings.q_rate] * 3)
         self._r = np.array([[self.settings.r_torque]])
         self._eye = np.eye(6)
-        self._reset_swing(self.first, 0.0)
+        self._reset_swing(self.swings[0], 0.0)
         self._grasps = 0
 
     # -- bookkeeping ---------------------------------------------------------------------
@@ -275,22 +317,24 @@ class TunedController:
         self._reference = reference
         self._swing_start = start_time
         idx = np.arange(self.settings.horizon + 1)
-        self._x_bar = reference.states(idx)  # linearisation points x_bar_0..x_bar_N
-        self._u_bar = reference.torques(idx[:-1])
+        self._x_bar = reference.state_at(idx)  # linearisation points x_bar_0..x_bar_N
+        self._u_bar = reference.torque_at(idx[:-1])
         self._mpc.reset_warm_start()
 
     def reset(self, measurement: Measurement) -> None:
         """Start (or restart) the first swing at this measurement."""
         self.stats = ControllerStats()
         self._grasps = measurement.grasp_count
-        reference = self.first if measurement.grasp_count == 0 else self.periodic
-        self._reset_swing(reference, measurement.time)
+        self._reset_swing(self._swing_for(measurement.grasp_count), measurement.time)
+
+    def _swing_for(self, grasps: int) -> SwingReference:
+        return self.swings[min(grasps, len(self.swings) - 1)]
 
     # -- the control law -----------------------------------------------------------------
     def _fallback(self, x: NDArray, index: int) -> float:
         ref = self._reference
         k = min(index, ref.length - 1)
-        u = ref.torques(np.array([k]))[0] + float(ref.lqr_gain[k, 0] @ (x - ref.states(
+        u = ref.torque_at(np.array([k]))[0] + float(ref.lqr_gain[k, 0] @ (x - ref.state_at(
             np.array([k]))[:, 0]))
         return float(np.clip(u, -self.params.tau_max, self.params.tau_max))
 
@@ -299,13 +343,14 @@ class TunedController:
         tic = time.perf_counter()
         if measurement.grasp_count > self._grasps:
             self._grasps = measurement.grasp_count
-            self._reset_swing(self.periodic, measurement.time)
+            self._reset_swing(self._swing_for(self._grasps), measurement.time)
         ref = self._reference
         params = ref.params
-        x = np.asarray(measurement.state, dtype=float)
         n = self.settings.horizon
         T = self.sample_time
         index = int(round((measurement.time - self._swing_start) / T))
+        # Continuous angles: the representation nearest the reference (see unwrap_to).
+        x = unwrap_to(measurement.state, ref.state_at(np.array([index]))[:, 0])
         stages = index + np.arange(1, n + 1)
 
         # Successive linearisation along the shifted previous prediction (one batch call).
@@ -322,22 +367,22 @@ class TunedController:
         last = min(stages[-1], ref.length)
         q[-1] = self.settings.terminal_scale * ref.lqr_cost[last] + self._q
         solution = self._mpc.solve(
-            x, a, b, c, self._eye, np.zeros(6), ref.states(stages).T, q, self._r,
-            u_ref=ref.torques(stages - 1)[:, None],
+            x, a, b, c, self._eye, np.zeros(6), ref.state_at(stages).T, q, self._r,
+            u_ref=ref.torque_at(stages - 1)[:, None],
         )
         if solution.solved:
             u_seq = solution.u[:, 0]
             u = float(np.clip(u_seq[0], -self.params.tau_max, self.params.tau_max))
             # Next linearisation points: this prediction, shifted by one sample.
             self._x_bar = np.concatenate([solution.x[1:].T, solution.x[-1:].T], axis=1)
-            self._u_bar = np.concatenate([u_seq[1:], ref.torques(stages[-1:])])
+            self._u_bar = np.concatenate([u_seq[1:], ref.torque_at(stages[-1:])])
         else:
             self.stats.qp_failures += 1
             self.stats.fallbacks += 1
             u = self._fallback(x, index)
             shifted = index + 1 + np.arange(n + 1)
-            self._x_bar = ref.states(shifted)
-            self._u_bar = ref.torques(shifted[:-1])
+            self._x_bar = ref.state_at(shifted)
+            self._u_bar = ref.torque_at(shifted[:-1])
         self.stats.solve_times_s.append(time.perf_counter() - tic)
         return u
 

@@ -146,6 +146,122 @@ static void me_cycle(void) {
     fmi2FreeInstance(c);
 }
 
+/* Every function with a NULL instance: fmi2Error (there is nobody to log to), never a crash. */
+static void null_component_calls(void) {
+    const fmi2ValueReference vr = VR_M1;
+    double value = 0.0, x[NX] = {0};
+    fmi2Integer integer = 0;
+    fmi2Boolean boolean = 0, b2 = 0;
+    fmi2String string = NULL;
+    fmi2Status status;
+    fmi2FMUstate state = NULL;
+    fmi2EventInfo info;
+    fmi2Byte byte = 0;
+    size_t size = 0;
+    const fmi2Status results[] = {
+        fmi2SetDebugLogging(NULL, fmi2True, 0, NULL),
+        fmi2SetupExperiment(NULL, fmi2False, 0.0, 0.0, fmi2False, 0.0),
+        fmi2EnterInitializationMode(NULL), fmi2ExitInitializationMode(NULL),
+        fmi2Terminate(NULL), fmi2Reset(NULL),
+        fmi2GetReal(NULL, &vr, 1, &value), fmi2GetInteger(NULL, &vr, 1, &integer),
+        fmi2GetBoolean(NULL, &vr, 1, &boolean), fmi2GetString(NULL, &vr, 1, &string),
+        fmi2SetReal(NULL, &vr, 1, &value), fmi2SetInteger(NULL, &vr, 1, &integer),
+        fmi2SetBoolean(NULL, &vr, 1, &boolean), fmi2SetString(NULL, &vr, 1, &string),
+        fmi2GetFMUstate(NULL, &state), fmi2SetFMUstate(NULL, state),
+        fmi2FreeFMUstate(NULL, &state), fmi2SerializedFMUstateSize(NULL, state, &size),
+        fmi2SerializeFMUstate(NULL, state, &byte, 1),
+        fmi2DeSerializeFMUstate(NULL, &byte, 1, &state),
+        fmi2GetDirectionalDerivative(NULL, &vr, 1, &vr, 1, &value, &value),
+        fmi2EnterEventMode(NULL), fmi2NewDiscreteStates(NULL, &info),
+        fmi2EnterContinuousTimeMode(NULL),
+        fmi2CompletedIntegratorStep(NULL, fmi2True, &boolean, &b2), fmi2SetTime(NULL, 0.0),
+        fmi2SetContinuousStates(NULL, x, NX), fmi2GetDerivatives(NULL, x, NX),
+        fmi2GetEventIndicators(NULL, x, NZ), fmi2GetContinuousStates(NULL, x, NX),
+        fmi2GetNominalsOfContinuousStates(NULL, x, NX),
+        fmi2SetRealInputDerivatives(NULL, &vr, 1, &integer, &value),
+        fmi2GetRealOutputDerivatives(NULL, &vr, 1, &integer, &value),
+        fmi2DoStep(NULL, 0.0, 0.01, fmi2True), fmi2CancelStep(NULL),
+        fmi2GetStatus(NULL, fmi2DoStepStatus, &status),
+        fmi2GetRealStatus(NULL, fmi2LastSuccessfulTime, &value),
+        fmi2GetIntegerStatus(NULL, fmi2DoStepStatus, &integer),
+        fmi2GetBooleanStatus(NULL, fmi2Terminated, &boolean),
+        fmi2GetStringStatus(NULL, fmi2PendingStatus, &string)};
+    size_t i;
+    for (i = 0; i < sizeof(results) / sizeof(results[0]); i++) {
+        if (results[i] != fmi2Error) {
+            fprintf(stderr, "NULL instance call %lu returned %d\n", (unsigned long)i,
+                    (int)results[i]);
+            failures++;
+        }
+    }
+    fmi2FreeInstance(NULL);
+}
+
+/* Serialized states that are corrupted, truncated or from elsewhere; pointers that are not
+ * FMU states; a defined stop time; parameters as knowns. */
+static void bad_states(void) {
+    const fmi2ValueReference unknown = VR_DER_OMEGA1, m1 = VR_M1, u = VR_U;
+    const double seed = 1.0;
+    double value = 0.0;
+    fmi2FMUstate state = NULL, restored = NULL;
+    fmi2Byte *buffer, *longer;
+    size_t size = 0, i;
+    struct { unsigned int tag; double junk[40]; } not_a_state;
+    fmi2Status status;
+    fmi2Component c = instantiate(fmi2CoSimulation);
+    memset(&not_a_state, 0, sizeof(not_a_state));
+    CHECK_OK(fmi2SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2True, 0.02));
+    CHECK_OK(fmi2EnterInitializationMode(c));
+    CHECK_OK(fmi2GetDirectionalDerivative(c, &unknown, 1, &m1, 1, &seed, &value));
+    CHECK_OK(fmi2ExitInitializationMode(c));
+    CHECK_ERROR(fmi2GetDirectionalDerivative(c, &unknown, 1, &m1, 1, &seed, &value));
+    CHECK_OK(fmi2GetDirectionalDerivative(c, &unknown, 1, &u, 1, &seed, &value));
+    CHECK_OK(fmi2DoStep(c, 0.0, 0.02, fmi2True));
+    {
+        const fmi2ValueReference outputs[3] = {VR_THETA1, VR_X_EE, VR_ENERGY};
+        const fmi2Integer first[3] = {1, 1, 1}, second[3] = {1, 2, 1};
+        double derivatives[3];
+        CHECK_OK(fmi2GetRealOutputDerivatives(c, outputs, 3, first, derivatives));
+        CHECK_ERROR(fmi2GetRealOutputDerivatives(c, outputs, 3, second, derivatives));
+        CHECK_ERROR(fmi2GetRealOutputDerivatives(c, &m1, 1, first, derivatives));
+        CHECK_ERROR(fmi2GetRealOutputDerivatives(c, outputs, 3, NULL, derivatives));
+    }
+    CHECK_ERROR(fmi2DoStep(c, 0.02, 0.01, fmi2True)); /* past stopTime */
+    CHECK_OK(fmi2GetRealStatus(c, fmi2LastSuccessfulTime, &value));
+    CHECK_ERROR(fmi2GetRealStatus(c, fmi2LastSuccessfulTime, NULL));
+    CHECK_ERROR(fmi2CancelStep(c));
+    status = fmi2GetStatus(c, fmi2DoStepStatus, &status);
+    if (status != fmi2Discard) {
+        fprintf(stderr, "fmi2GetStatus returned %d\n", (int)status);
+        failures++;
+    }
+    CHECK_OK(fmi2GetFMUstate(c, &state));
+    CHECK_OK(fmi2SerializedFMUstateSize(c, state, &size));
+    buffer = (fmi2Byte *)malloc(size);
+    longer = (fmi2Byte *)calloc(size + 8, 1);
+    CHECK_OK(fmi2SerializeFMUstate(c, state, buffer, size));
+    CHECK_ERROR(fmi2SerializeFMUstate(c, state, buffer, size - 1));
+    for (i = 0; i < size; i += 7) { /* one flipped bit anywhere is refused */
+        buffer[i] ^= 0x10;
+        CHECK_ERROR(fmi2DeSerializeFMUstate(c, buffer, size, &restored));
+        buffer[i] ^= 0x10;
+    }
+    for (i = 0; i < size; i += 13) CHECK_ERROR(fmi2DeSerializeFMUstate(c, buffer, i, &restored));
+    memcpy(longer, buffer, size);
+    CHECK_ERROR(fmi2DeSerializeFMUstate(c, longer, size + 8, &restored));
+    CHECK_OK(fmi2DeSerializeFMUstate(c, buffer, size, &restored));
+    CHECK_OK(fmi2SetFMUstate(c, restored));
+    CHECK_ERROR(fmi2SetFMUstate(c, (fmi2FMUstate)&not_a_state));
+    CHECK_ERROR(fmi2SerializedFMUstateSize(c, (fmi2FMUstate)&not_a_state, &size));
+    CHECK_ERROR(fmi2SerializeFMUstate(c, (fmi2FMUstate)&not_a_state, buffer, size));
+    CHECK_OK(fmi2FreeFMUstate(c, &restored));
+    CHECK_OK(fmi2FreeFMUstate(c, &restored)); /* NULL now: nothing to do */
+    CHECK_OK(fmi2FreeFMUstate(c, &state));
+    free(buffer);
+    free(longer);
+    fmi2FreeInstance(c);
+}
+
 static void bad_inputs(void) {
     const fmi2ValueReference m1 = VR_M1, l = VR_L, fv2 = VR_FV2, tau = VR_TAU_MAX, g = VR_G;
     const fmi2ValueReference theta1 = VR_THETA1, tol = VR_TOLERANCE, u = VR_U, x_ee = VR_X_EE;
@@ -159,12 +275,28 @@ static void bad_inputs(void) {
     fmi2Byte garbage[16] = {0};
     fmi2Component c, me;
 
-    /* instantiation: wrong GUID, missing callbacks */
-    if (fmi2Instantiate("bad", fmi2CoSimulation, "{wrong}", "", &CALLBACKS, 0, 0) != NULL ||
-        fmi2Instantiate("bad", fmi2CoSimulation, MODEL_GUID, "", NULL, 0, 0) != NULL) {
-        fprintf(stderr, "bad instantiation accepted\n");
-        failures++;
+    /* instantiation: wrong GUID, wrong type, missing callbacks, no resource location (fine) */
+    {
+        const fmi2CallbackFunctions no_memory = {logger, NULL, free, NULL, NULL};
+        fmi2Component ok;
+        if (fmi2Instantiate("bad", fmi2CoSimulation, "{wrong}", "", &CALLBACKS, 0, 0) != NULL ||
+            fmi2Instantiate("bad", (fmi2Type)7, MODEL_GUID, "", &CALLBACKS, 0, 0) != NULL ||
+            fmi2Instantiate(NULL, fmi2CoSimulation, MODEL_GUID, "", &CALLBACKS, 0, 0) != NULL ||
+            fmi2Instantiate("bad", fmi2CoSimulation, MODEL_GUID, "", NULL, 0, 0) != NULL ||
+            fmi2Instantiate("bad", fmi2CoSimulation, MODEL_GUID, "", &no_memory, 0, 0) !=
+                NULL) {
+            fprintf(stderr, "bad instantiation accepted\n");
+            failures++;
+        }
+        ok = fmi2Instantiate("no_resources", fmi2ModelExchange, MODEL_GUID, NULL, &CALLBACKS,
+                             0, 0);
+        if (ok == NULL) {
+            fprintf(stderr, "instantiation without resource location refused\n");
+            failures++;
+        }
+        fmi2FreeInstance(ok);
     }
+    null_component_calls();
 
     c = instantiate(fmi2CoSimulation);
     /* bad values */
@@ -241,6 +373,7 @@ int main(int argc, char **argv) {
         if (i % 5 == 0) me_cycle();
     }
     bad_inputs();
+    bad_states();
     printf("memcheck: %d cycles, %d errors logged, %d failures\n", cycles, logged_errors,
            failures);
     return failures == 0 ? 0 : 1;
