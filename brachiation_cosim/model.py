@@ -149,6 +149,8 @@ def linearize(
     """
     theta, omega = _split(x)
     p = params.physical
+    if theta.ndim == 1:
+        return _linearize_single(p, theta, omega, float(u))
     mass = _batch_first(eq.mass_matrix(p, theta), 2)
     bias = eq.bias_forces(p, theta, omega)
     dmass = eq.mass_matrix_partials(p, theta)  # (3 k, 9) + batch
@@ -174,6 +176,26 @@ def linearize(
     f_u[..., 3:, :] = solved[..., 6:7]
     f = np.concatenate([np.moveaxis(omega, 0, -1), acc], axis=-1)
     return f, f_x, f_u
+
+
+def _linearize_single(
+    p: tuple[float, ...], theta: NDArray, omega: NDArray, u: float
+) -> tuple[NDArray, NDArray, NDArray]:
+    """:func:`linearize` for one state: the same algebra with one 3x3 inverse instead of
+    batched solves (a controller calls this every sample; it is ~3x faster)."""
+    mass_inv = np.linalg.inv(eq.mass_matrix(p, theta))
+    rhs = -eq.bias_forces(p, theta, omega)
+    rhs[1] += u
+    acc = mass_inv @ rhs
+    dmass = eq.mass_matrix_partials(p, theta).reshape(3, 3, 3)  # [k, i, j]
+    db_dtheta, db_domega = eq.bias_partials(p, theta, omega)
+    f_x = np.zeros((6, 6))
+    f_x[:3, 3:] = np.eye(3)
+    f_x[3:, :3] = -mass_inv @ (db_dtheta + (dmass @ acc).T)
+    f_x[3:, 3:] = -mass_inv @ db_domega
+    f_u = np.zeros((6, 1))
+    f_u[3:, 0] = mass_inv[:, 1]
+    return np.concatenate([omega, acc]), f_x, f_u
 
 
 def gripper_position(theta: ArrayLike, params: RobotParameters) -> NDArray:
