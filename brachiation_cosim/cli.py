@@ -30,7 +30,11 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    parser = _Parser(prog="brachiation-cosim", description=__doc__.splitlines()[0])
+    parser = _Parser(
+        prog="brachiation-cosim",
+        description="Simulate and control the three-link brachiation robot: a plant FMU, "
+        "linear MPC controllers on ProxSuite, and a controllability analysis.",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for name, (module_name, help_text) in COMMANDS.items():

@@ -172,6 +172,9 @@ def build_fmu(output_path: str | os.PathLike[str], compiler: str | None = None) 
             zf.write(binary, f"binaries/{_binary_dir()}/{binary_name}")
             for name, path in sorted(files.items()):
                 zf.write(path, f"sources/{name}")
+            readme = FMU_SOURCE_DIR / "README.md"
+            if readme.is_file():  # FMI 2.0: documentation/index.html is the entry point
+                zf.writestr("documentation/index.html", _documentation_html(readme))
         # write next to the target, then rename: readers never see a half-written archive
         fd, partial = tempfile.mkstemp(dir=output_path.parent, suffix=".fmu.partial")
         os.close(fd)
@@ -180,12 +183,25 @@ def build_fmu(output_path: str | os.PathLike[str], compiler: str | None = None) 
     return output_path
 
 
+def _documentation_html(readme: Path) -> str:
+    """fmu/README.md as a self-contained HTML page (the text, preformatted)."""
+    import html
+
+    return (
+        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+        f"<title>{MODEL_IDENTIFIER} FMU</title></head>\n<body><pre>\n"
+        f"{html.escape(readme.read_text(encoding='utf-8'))}</pre></body></html>\n"
+    )
+
+
 def sources_hash() -> str:
     """SHA-256 (hex, 16 digits) of everything the FMU is built from, and the build flags."""
     digest = hashlib.sha256()
     digest.update(" ".join(COMPILE_FLAGS).encode())
     files = dict(source_files())
     files["modelDescription.xml"] = FMU_SOURCE_DIR / "modelDescription.xml"
+    if (FMU_SOURCE_DIR / "README.md").is_file():  # the archive's documentation/index.html
+        files["README.md"] = FMU_SOURCE_DIR / "README.md"
     for name in sorted(files):
         digest.update(name.encode())
         digest.update(files[name].read_bytes())

@@ -8,6 +8,11 @@
 
 #define DOPRI_MAX_N 6
 
+/* External names carry the model identifier (see model.h). */
+#define dopri5_step        BrachiationRobot_dopri5_step
+#define dopri5_dense       BrachiationRobot_dopri5_dense
+#define dopri5_step_factor BrachiationRobot_dopri5_step_factor
+
 /* Right-hand side dy/dt = f(t, y); returns 0 on success, nonzero if f is undefined there. */
 typedef int (*OdeRhs)(void *context, double t, const double *y, double *dydt);
 

@@ -12,6 +12,25 @@
 #include "config.h"
 #include "robot_equations.h"
 
+/* The external names of this file carry the model identifier, so that the sources of several
+ * FMUs can be compiled into one binary (a source-code FMU linked statically, with the fmi2
+ * functions prefixed by FMI2_FUNCTION_PREFIX) without clashing names. */
+#define model_set_defaults        BrachiationRobot_model_set_defaults
+#define model_real_name           BrachiationRobot_model_real_name
+#define model_check_real          BrachiationRobot_model_check_real
+#define model_check_parameters    BrachiationRobot_model_check_parameters
+#define model_check_data          BrachiationRobot_model_check_data
+#define model_physical_parameters BrachiationRobot_model_physical_parameters
+#define model_applied_torque      BrachiationRobot_model_applied_torque
+#define model_derivatives         BrachiationRobot_model_derivatives
+#define model_jacobian            BrachiationRobot_model_jacobian
+#define model_gripper_world       BrachiationRobot_model_gripper_world
+#define model_energy_world        BrachiationRobot_model_energy_world
+#define model_event_indicators    BrachiationRobot_model_event_indicators
+#define model_update_arming       BrachiationRobot_model_update_arming
+#define model_grasp               BrachiationRobot_model_grasp
+#define model_advance             BrachiationRobot_model_advance
+
 /* Tolerance of the ME event conditions, m: at an event located by the importer's solver the
  * indicator is zero only to the solver's root-finding accuracy (~1e-12 m for CVode). */
 #define ME_EVENT_EPSILON 1e-9

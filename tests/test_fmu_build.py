@@ -123,6 +123,15 @@ def test_source_files_listed_in_the_model_description_are_packaged(fmu_path):
     assert {f"sources/{n}" for n in fmu_module.source_files()} <= names
 
 
+def test_the_archive_carries_its_documentation(fmu_path):
+    """FMI 2.0: documentation/index.html is the entry point of the FMU's documentation."""
+    with zipfile.ZipFile(fmu_path) as zf:
+        page = zf.read("documentation/index.html").decode("utf-8")
+    assert page.startswith("<!DOCTYPE html>") and "BrachiationRobot FMU" in page
+    assert "Directional derivatives" in page
+    assert "&lt;hash of the sources&gt;" in page  # the README's text, escaped
+
+
 def test_missing_compiler_is_a_clear_error(tmp_path):
     with pytest.raises(FMUError, match="not-a-compiler.*not found"):
         fmu_module.build_fmu(tmp_path / "x.fmu", compiler="not-a-compiler")

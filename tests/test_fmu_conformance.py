@@ -26,6 +26,8 @@ import pytest
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 
+from brachiation_cosim.fmu import FMU_SOURCE_DIR
+
 STATES = ("theta1", "theta2", "theta3", "omega1", "omega2", "omega3")
 PARAMETERS = (
     "m1",
@@ -396,6 +398,12 @@ def test_co_simulation_functions_refuse_a_model_exchange_instance(open_fmu):
             [c_void_p, c_int, c_void_p, c_void_p],
             (None, 0, None, None),
         ),
+        (
+            "fmi2GetRealOutputDerivatives",
+            [c_void_p, c_int, c_void_p, c_void_p],
+            (None, 0, None, None),
+        ),
+        ("fmi2DoStep", [c_double, c_double, c_int], (0.0, 0.01, 1)),
     ]:
         assert _raw(fmu, function, argtypes, *args) == FMI2_ERROR, function
         assert "only for Co-Simulation" in log.messages(3)[-1]
@@ -638,3 +646,73 @@ def test_life_cycle_functions_in_every_state(fmu_path, fmu_unzipped, fmu_vr, kin
                 fmu.doStep(0.0, 0.01)
         fmu.freeInstance()
         fmu.freeLibrary()
+
+
+def test_declared_capabilities(model_description):
+    """The capability flags match what the C code does (each is exercised by a test here or
+    in test_fmu*.py); fmpy's validate_fmu (test_fmu.py) checks the causality / variability /
+    initial combinations, start values and the set of InitialUnknowns."""
+    config = (FMU_SOURCE_DIR / "config.h").read_text()
+    assert f"#define NZ {model_description.numberOfEventIndicators}" in config
+    for interface in (model_description.modelExchange, model_description.coSimulation):
+        assert interface.modelIdentifier == "BrachiationRobot"
+        assert not interface.needsExecutionTool
+        assert not interface.canBeInstantiatedOnlyOncePerProcess
+        assert not interface.canNotUseMemoryManagementFunctions
+        assert interface.canGetAndSetFMUstate and interface.canSerializeFMUstate
+        assert interface.providesDirectionalDerivative
+    cs = model_description.coSimulation
+    assert cs.canHandleVariableCommunicationStepSize and not cs.canInterpolateInputs
+    assert not cs.canRunAsynchronuously and cs.maxOutputDerivativeOrder == 1
+    assert not model_description.modelExchange.completedIntegratorStepNotNeeded
+    experiment = model_description.defaultExperiment
+    assert float(experiment.startTime) == 0.0 and float(experiment.stepSize) == 0.01
+
+
+def test_instances_run_in_parallel_threads(open_fmu, fmu_vr):
+    """No global state, so instances in concurrent threads (ctypes releases the GIL during
+    each FMI call, so the C code does run in parallel) give what each gives alone."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    torques = [-6.0, -2.0, 2.0, 6.0]
+    instances = [open_fmu("cs", {"theta1": -2.5})[0] for _ in torques]
+
+    def run(index: int) -> np.ndarray:
+        fmu = instances[index]
+        rows = []
+        for k in range(300):
+            fmu.setReal([fmu_vr["u"]], [torques[index] * math.sin(0.05 * k)])
+            fmu.doStep(k * 0.01, 0.01)
+            rows.append(fmu.getReal([fmu_vr[n] for n in STATES]))
+        return np.array(rows)
+
+    with ThreadPoolExecutor(max_workers=len(torques)) as pool:
+        parallel = list(pool.map(run, range(len(torques))))
+    instances[:] = [open_fmu("cs", {"theta1": -2.5})[0] for _ in torques]
+    for index in range(len(torques)):
+        np.testing.assert_array_equal(parallel[index], run(index))
+
+
+def test_external_names_of_the_sources_carry_the_model_identifier(tmp_path):
+    """A source-code FMU may be linked statically with others (fmi2 functions prefixed by
+    FMI2_FUNCTION_PREFIX): every other external name of its objects carries the model
+    identifier (BrachiationRobot_..., or brachiation_... for the generated equations), so two
+    FMUs' internals cannot clash."""
+    from brachiation_cosim.fmu import fmi_include_dir, source_files
+
+    if shutil.which("gcc") is None or shutil.which("nm") is None:
+        pytest.skip("gcc or nm not found")
+    names = set()
+    for name, path in source_files().items():
+        if not name.endswith(".c"):
+            continue
+        obj = tmp_path / (name + ".o")
+        cmd = ["gcc", "-std=c99", "-O2", "-c", f"-I{fmi_include_dir()}", f"-I{FMU_SOURCE_DIR}",
+               f"-I{FMU_SOURCE_DIR / 'generated'}", str(path), "-o", str(obj)]  # fmt: skip
+        subprocess.run(cmd, check=True, capture_output=True)
+        listing = subprocess.run(["nm", "-g", "--defined-only", str(obj)], check=True,
+                                 capture_output=True, text=True).stdout  # fmt: skip
+        names |= {line.split()[-1] for line in listing.splitlines() if len(line.split()) == 3}
+    foreign = sorted(n for n in names if not n.startswith(("fmi2", "BrachiationRobot_",
+                                                            "brachiation_")))  # fmt: skip
+    assert not foreign and "BrachiationRobot_model_advance" in names, foreign

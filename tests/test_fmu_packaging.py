@@ -110,3 +110,24 @@ def test_an_installed_package_builds_the_fmu_without_the_checkout(wheel, tmp_pat
     assert result.returncode == 0, result.stderr[-3000:]
     with zipfile.ZipFile(out) as zf:
         assert "binaries/linux64/BrachiationRobot.so" in zf.namelist()
+
+
+def test_the_explicit_package_list_names_every_sub_package():
+    """setuptools cannot combine packages.find with a sub-package mapped to another folder,
+    so pyproject.toml lists the packages: a new sub-package must be added there."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
+
+    config = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
+    listed = set(config.get("packages", []))
+    on_disk = {
+        ".".join(p.parent.relative_to(REPO).parts)
+        for p in (REPO / "brachiation_cosim").rglob("__init__.py")
+    }
+    assert on_disk | {"brachiation_cosim.fmu_sources"} == listed, (
+        f"pyproject.toml [tool.setuptools] packages must be exactly {sorted(on_disk)} "
+        "plus brachiation_cosim.fmu_sources (see fmu/README.md)"
+    )
+    assert config["package-dir"]["brachiation_cosim.fmu_sources"] == "fmu"

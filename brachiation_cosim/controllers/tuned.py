@@ -56,6 +56,8 @@ from .swing_planner import (
 
 __all__ = ["PRESETS", "TunedController", "TunedSettings", "SwingReference"]
 
+#: ProxQP inner-iteration limit per outer iteration (see TunedController.__init__).
+MAX_INNER_ITERATIONS = 100
 #: Length of the reference's continuation past the planned grasp, beyond the MPC horizon, s:
 #: covers a grasp that comes late by up to this much.
 CONTINUATION_S = 0.3
@@ -99,7 +101,7 @@ class TunedSettings:
     q_rate: float = 0.1
     r_torque: float = 0.01
     terminal_scale: float = 1.0
-    max_iter: int = 1000
+    max_iter: int = 200
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad key."""
@@ -306,6 +308,10 @@ class TunedController:
             x_min=[-math.pi] * 3 + [-np.inf] * 3, x_max=[math.pi] * 3 + [np.inf] * 3,
             max_iter=self.settings.max_iter,
         )
+        # ProxQP's max_iter bounds its outer iterations only; on a nearly infeasible QP the
+        # inner loop (default 1500 per outer step) ran for seconds (measured: 160,000
+        # iterations, 6 s). Bound it so a bad sample costs at most a few ms and falls back.
+        self._mpc.settings.max_iter_in = MAX_INNER_ITERATIONS
         self._q = np.diag([self.settings.q_angle] * 3 + [self.settings.q_rate] * 3)
         self._r = np.array([[self.settings.r_torque]])
         self._eye = np.eye(6)
