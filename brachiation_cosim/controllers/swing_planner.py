@@ -1,34 +1,41 @@
-"""Offline swing planning by sequential linearisation (an SQP whose QPs ProxSuite solves).
+"""Offline swing planning by sequential linearisation (convex subproblems solved by ProxQP).
 
 The paper's successive-linearisation idea, applied to the whole swing instead of a 20 ms
-window: the swing from the post-release state to the grasp is a direct multiple-shooting
-problem over nodes ``x_0 .. x_M`` (one per control interval of ``substeps`` samples) and
-piecewise-constant torques ``u_0 .. u_{M-1}``. Each interval is integrated with ``substeps``
-classical RK4 steps of the controller's sample time (so the reference exists at every sample
-and matches a zero-order-hold plant). Every SQP iteration linearises the interval maps exactly
-(chain rule through the RK4 stages, batched over all intervals with
-:func:`brachiation_cosim.model.linearize`) and solves the convex subproblem with ProxSuite's
-dense ProxQP:
-
-* cost: ``effort_weight * sum(u_k^2) * h`` (the integral of u^2, N^2 m^2 s) plus, when the
-  terminal velocity is not fixed, ``terminal_rate_weight * |omega_M|^2``, plus a proximal term
-  ``prox_weight * |step|^2`` that keeps the Gauss-Newton steps short;
-* equalities: the initial state, the linearised shooting defects, the terminal condition;
-* inequalities: ``|u| <= torque_limit``, joint angles within ``[-pi, pi]`` (body and free arm
-  ``joint_margin`` inside that), and the free gripper not above the support line at the inner
-  nodes (linearised through the kinematics Jacobian).
+window. A swing (release to grasp, ``duration_s``) is a torque sequence, one value per
+controller sample T, held between samples; the model is the controller's own nonlinear model
+integrated by classical RK4 with step T (so the plan is exactly what a zero-order-hold plant
+does, up to RK4's error). :func:`plan_swing` finds it by *pre-stabilised single shooting*, the
+idea of iterative LQR with a QP in place of the unconstrained backward pass: each iterate is a
+rollout under ``u_k = U_k + dv_k + K_k (x_k - xbar_k)`` (``K`` a time-varying LQR gain along
+the previous iterate), the rollout's exact RK4 Jacobians (chain rule through the stages,
+batched with :func:`brachiation_cosim.model.linearize`) give the closed-loop sensitivities,
+and the Gauss-Newton QP in ``dv`` is solved by ProxQP's dense backend inside a trust region.
+The feedback keeps rollouts of this chaotic system (two passive joints) near the linear
+prediction, which plain single shooting and a multiple-shooting SQP from a kinematic guess
+did not achieve here (both tried: the first stalled, the second's QPs were infeasible from the
+start and took seconds each).
 
 Terminal condition. At ``target_dx = 2 l`` the grasp pose is the stretched arm
 ``(theta1, theta3) = (0, 0)``, a singularity of the gripper position (its x-derivative
-vanishes), so a linearised position constraint would be degenerate. The terminal condition is
-therefore posed in joint space: ``theta1 = -alpha``, ``theta3 = 2 alpha`` with
-``alpha = arccos(target_dx / (2 l))`` (shoulder below the line, both arm tips on it), which is
-the same point for every spacing and regular everywhere. The gripper velocity there is
-required to be ``(0, +terminal_speed)``: a slow upward approach, so that the FMU's capture
-(``y_ee`` crossing ``-capture_tolerance`` upwards) happens at the end of the swing even with
-small tracking errors, with an impact speed well inside the 0.1 m/s success bound. The body
-angle ``theta2`` is left free (``free`` terminal) or fixed together with all velocities
-(``fixed`` terminal, used for the periodic swing: see :func:`plan_gait`).
+vanishes), so a linearised position condition would be degenerate. It is posed in joint space:
+``theta1 = -alpha``, ``theta3 = 2 alpha`` with ``alpha = arccos(target_dx / (2 l))``
+(shoulder below the line, both arm tips on it): regular for every spacing. The gripper's
+vertical speed there is ``+terminal_speed`` (a slow upward approach, so that the FMU's
+capture, ``y_ee`` crossing ``-capture_tolerance`` upwards, fires), and over the last
+``approach_samples`` samples the gripper velocity is pulled towards ``(0, terminal_speed)``:
+the capture fires a few samples before the planned end, where the plain plan still moved at
+0.15-0.25 m/s. The absolute body angle at the grasp is ``terminal_body_angle``: after the
+relabelling the body angle becomes ``theta2 - theta3 - pi``, so a body ending along the arm
+(theta2 ~ 0, what the free terminal gives) would start the next swing folded at the joint
+limit (theta2 ~ +-pi). The terminal condition is a heavy quadratic penalty with an
+augmented-Lagrangian shift (exact at convergence, and the QP is always feasible).
+
+Globalisation. Seed: a rollout with a PD moving the body smoothly to its terminal angle (a
+physically sensible swing; the free swing is chaotic). The body angle is reached by
+continuation (:func:`plan_first_swing`), and the terminal rates are settled by continuation
+in their weight (:func:`_settle`): started directly, the planner fails more often (measured).
+The method converges to *a* local optimum; from other seeds or for other settings it may not
+converge at all, which :attr:`SwingPlan.converged` reports.
 """
 
 from __future__ import annotations
@@ -72,15 +79,15 @@ class SwingProblem:
     duration_s : float
         Swing duration, s (fixed; choose it near the natural half swing, see the docs).
     sample_time_s : float
-        The controller's sample time, s: the RK4 step, and the reference's resolution.
-    substeps : int
-        Samples per control interval (torque held over ``substeps * sample_time_s``).
+        The controller's sample time, s: the RK4 step, one torque per sample.
     torque_limit : float
         Bound on the planned torque, N m (below tau_max leaves room for feedback).
     joint_margin : float
         theta2 and theta3 are kept within ``pi - joint_margin``, rad.
     terminal_speed : float
         Upward gripper speed at the end of the swing, m/s.
+    terminal_body_angle : float or None
+        Absolute body angle theta1 + theta2 at the grasp, rad (None: free).
     terminal_state : tuple of 6 floats or None
         If given, the complete terminal state (overrides the joint-space terminal condition).
     approach_samples, approach_weight : int, float
@@ -88,8 +95,10 @@ class SwingProblem:
         ``(0, terminal_speed)`` with weight ``approach_weight`` (s^2/m^2): the FMU captures the
         gripper ``capture_tolerance`` below the line, i.e. a few samples before the end, so the
         approach must be slow for a while, not only at the last sample.
-    effort_weight, terminal_rate_weight, prox_weight : float
-        Cost weights (see the module docstring).
+    effort_weight : float
+        Weight of the integral of u^2, 1/(N^2 m^2 s).
+    terminal_rate_weight : float
+        Weight of |omega|^2 at the grasp (free terminal only), s^2/rad^2.
     max_iterations : int
         SQP iteration limit.
     tolerance : float
@@ -100,17 +109,15 @@ class SwingProblem:
     target_dx: float = 1.0
     duration_s: float = 1.4
     sample_time_s: float = 0.01
-    substeps: int = 2
     torque_limit: float = 20.0
     joint_margin: float = 0.05
     terminal_speed: float = 0.04
-    terminal_body_angle: float | None = -math.pi / 2
+    terminal_body_angle: float | None = -0.6
     terminal_state: tuple[float, ...] | None = None
-    approach_samples: int = 0
+    approach_samples: int = 10
     approach_weight: float = 1e3
     effort_weight: float = 1.0
     terminal_rate_weight: float = 1.0
-    prox_weight: float = 1e-3
     max_iterations: int = 60
     tolerance: float = 1e-4
 
@@ -475,7 +482,7 @@ def plan_swing(
     converged = False
     iteration = 0
     eye_n = np.eye(n)
-    for iteration in range(1, problem.max_iterations + 1):
+    for iteration in range(1, problem.max_iterations + 1):  # noqa: B007 - reported below
         _, a_mat, b_mat = rk4_step_with_jacobians(states[:, :-1], torques, h, params)
         gains = _lqr_gains(a_mat, b_mat, _ROLLOUT_Q, _ROLLOUT_R, p_end)
         # Closed-loop sensitivities: dx_k = S_k dv, du_k = (K_k S_k + e_k) dv.

@@ -4,13 +4,14 @@ Why not the paper's LMPC: with N = 2 and T = 10 ms it sees 20 ms ahead, far less
 ~1 s swing, and it cannot plan the passive arm's motion; with friction the swing falls short.
 This controller keeps the paper's successive-linearisation idea at two time scales:
 
-1. **Offline** (at construction), :mod:`.swing_planner` finds the swing by sequential
-   linearisation (ProxQP subproblems): the first swing from the start pose, and a periodic
-   swing from the post-grasp state back to the same grasp state (see
-   :func:`.swing_planner.plan_gait`). The grasp state is fixed in joint space (regular even at
-   the stretched pose of target_dx = 2 l), with the body hanging at ``terminal_body_angle``
-   so that after relabelling the body is again away from the joint limits, and with a slow
-   upward gripper speed ``terminal_speed`` so the FMU's capture fires at the end of the swing.
+1. **Offline** (at construction), :mod:`.swing_planner` finds the swings by sequential
+   linearisation (ProxQP subproblems): the first from the start pose, and one per further
+   transfer from the predicted post-grasp state (:func:`.swing_planner.plan_cycles`). The
+   grasp pose is fixed in joint space (regular even at the stretched pose of
+   target_dx = 2 l), with the body at ``terminal_body_angle`` so that after relabelling the
+   body is away from the joint limits, and with a slow upward gripper approach
+   (``terminal_speed``, ``approach_samples``) so the FMU's capture fires at the end of the
+   swing with a small impact speed.
 2. **Online**, every sample, a time-varying linear MPC over ``horizon`` samples tracks the
    planned swing. It is re-linearised each sample along its own previous prediction, shifted
    by one sample (the paper's successive linearisation, along the horizon instead of at one
@@ -23,11 +24,16 @@ This controller keeps the paper's successive-linearisation idea at two time scal
    :mod:`.lmpc_core` on ProxSuite (built once, updated and warm-started every sample), with
    ``|u| <= tau_max`` and ``|theta_i| <= pi``.
 
-After a grasp (``grasp_count`` increases), the controller switches to the periodic swing,
-restarting its clock at that sample; the swing is the same in every later cycle because its
-end state maps onto its start state through the grasp. If a QP fails, the fallback is the
-time-varying LQR law ``u = u_ref + K (x - x_ref)`` of the same reference, clipped to tau_max
-(counted in ``stats.qp_failures``/``stats.fallbacks``).
+After a grasp (``grasp_count`` increases) the controller re-plans the next swing from the
+measured post-grasp state, warm-started from the precomputed one with a small iteration budget
+(``replan_iterations``), and restarts its clock at that sample. If a QP fails, the fallback is
+the time-varying LQR law ``u = u_ref + K (x - x_ref)`` of the same reference, clipped to
+tau_max (counted in ``stats.qp_failures``/``stats.fallbacks``). Measured angles are taken in
+the 2 pi-representation nearest the reference (the FMU wraps them at a grasp).
+
+Status (see docs/tuned_controller.md): the single transfer meets the issue's criteria with
+the defaults; consecutive transfers do not yet (the second swing starts from a fast
+post-grasp state that the planner does not handle reliably).
 """
 
 from __future__ import annotations
@@ -42,6 +48,7 @@ from numpy.typing import NDArray
 
 from .. import model
 from ..errors import ConfigError
+from ..generated import robot_equations as eq
 from ..model import RobotParameters
 from .base import ControllerStats, Measurement
 from .lmpc_core import LinearTimeVaryingMPC
@@ -49,6 +56,7 @@ from .swing_planner import (
     SwingPlan,
     SwingProblem,
     plan_cycles,
+    plan_swing,
     rk4_step,
     rk4_step_with_jacobians,
     unwrap_to,
@@ -57,7 +65,10 @@ from .swing_planner import (
 __all__ = ["PRESETS", "TunedController", "TunedSettings", "SwingReference"]
 
 #: ProxQP inner-iteration limit per outer iteration (see TunedController.__init__).
-MAX_INNER_ITERATIONS = 100
+MAX_INNER_ITERATIONS = 50
+#: A re-planned swing is used when its terminal residual (rad, rad/s) is below this: the
+#: tracking MPC absorbs residuals of this size (the gripper error it implies is ~l times it).
+REPLAN_ACCEPT_DEFECT = 5e-3
 #: Length of the reference's continuation past the planned grasp, beyond the MPC horizon, s:
 #: covers a grasp that comes late by up to this much.
 CONTINUATION_S = 0.3
@@ -89,6 +100,15 @@ class TunedSettings:
         Multiplier of the Riccati cost-to-go used as the MPC's terminal weight (>= 0).
     max_iter : int
         ProxSuite iteration limit.
+    replan_iterations : int
+        SQP iteration budget of the re-planning at a grasp (0: use the precomputed swing).
+    approach_samples, approach_weight : int, float
+        Slow final approach of the planned swing (see :class:`.swing_planner.SwingProblem`).
+    grasp_window : int
+        Samples before the planned grasp from which the gripper's position and velocity are
+        weighted as outputs of the MPC (and on past the planned end).
+    q_gripper_position, q_gripper_velocity : float
+        Their weights, 1/m^2 and s^2/m^2.
     """
 
     sample_time: float = 0.01
@@ -101,7 +121,13 @@ class TunedSettings:
     q_rate: float = 0.1
     r_torque: float = 0.01
     terminal_scale: float = 1.0
-    max_iter: int = 200
+    max_iter: int = 60
+    replan_iterations: int = 15
+    approach_samples: int = 10
+    approach_weight: float = 1e3
+    grasp_window: int = 20
+    q_gripper_position: float = 1e4
+    q_gripper_velocity: float = 1e2
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad key."""
@@ -126,6 +152,15 @@ class TunedSettings:
             raise ConfigError(f"r_torque: must be > 0, got {self.r_torque}")
         if self.max_iter < 1:
             raise ConfigError(f"max_iter: must be >= 1, got {self.max_iter}")
+        if self.approach_samples < 0:
+            raise ConfigError(f"approach_samples: must be >= 0, got {self.approach_samples}")
+        if self.approach_weight < 0:
+            raise ConfigError(f"approach_weight: must be >= 0, got {self.approach_weight}")
+        for name in ("grasp_window", "q_gripper_position", "q_gripper_velocity"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
+        if self.replan_iterations < 0:
+            raise ConfigError(f"replan_iterations: must be >= 0, got {self.replan_iterations}")
 
     def build(self, model_params: RobotParameters, run) -> TunedController:  # noqa: ANN001
         """The controller for a run (``run`` is a :class:`brachiation_cosim.config.RunConfig`)."""
@@ -198,6 +233,14 @@ class SwingReference:
         """Reference states at sample indices (held at the last beyond the end), (6, len)."""
         return self.states[:, np.minimum(index, self.length)]
 
+    def gripper_at(self, index: NDArray) -> NDArray:
+        """Reference gripper position and velocity (m, m/s) at sample indices, (4, len)."""
+        states = self.state_at(index)
+        return np.concatenate(
+            [model.gripper_position(states[:3], self.params),
+             model.gripper_velocity(states, self.params)]
+        )
+
     def torque_at(self, index: NDArray) -> NDArray:
         """Reference torques at sample indices (held at the last beyond the end), N m."""
         return self.torques[np.minimum(index, self.length - 1)]
@@ -232,6 +275,23 @@ def _reference(plan: SwingPlan, params: RobotParameters, settings: TunedSettings
     )
 
 
+def swing_problem(
+    settings: TunedSettings, target_dx: float, start: tuple[float, ...]
+) -> SwingProblem:
+    """The planning problem of a swing with these settings, from ``start``."""
+    return SwingProblem(
+        start_state=start,
+        target_dx=target_dx,
+        duration_s=settings.swing_duration,
+        sample_time_s=settings.sample_time,
+        torque_limit=settings.plan_torque_limit,
+        terminal_speed=settings.terminal_speed,
+        terminal_body_angle=settings.terminal_body_angle,
+        approach_samples=settings.approach_samples,
+        approach_weight=settings.approach_weight,
+    )
+
+
 @lru_cache(maxsize=16)
 def _gait(
     params: RobotParameters,
@@ -241,16 +301,7 @@ def _gait(
     cycles: int,
 ) -> tuple[SwingReference, ...]:
     """Plan (once per parameter set) the swings of ``cycles`` transfers, with their LQRs."""
-    problem = SwingProblem(
-        start_state=start,
-        target_dx=target_dx,
-        duration_s=settings.swing_duration,
-        sample_time_s=settings.sample_time,
-        torque_limit=settings.plan_torque_limit,
-        terminal_speed=settings.terminal_speed,
-        terminal_body_angle=settings.terminal_body_angle,
-    )
-    plans = plan_cycles(problem, params, cycles)
+    plans = plan_cycles(swing_problem(settings, target_dx, start), params, cycles)
     references = []
     labelled = params
     for plan in plans:
@@ -304,7 +355,7 @@ class TunedController:
         n = self.settings.horizon
         tau = self.params.tau_max
         self._mpc = LinearTimeVaryingMPC(
-            6, 1, 6, n, u_min=-tau, u_max=tau,
+            6, 1, 10, n, u_min=-tau, u_max=tau,
             x_min=[-math.pi] * 3 + [-np.inf] * 3, x_max=[math.pi] * 3 + [np.inf] * 3,
             max_iter=self.settings.max_iter,
         )
@@ -315,6 +366,8 @@ class TunedController:
         self._q = np.diag([self.settings.q_angle] * 3 + [self.settings.q_rate] * 3)
         self._r = np.array([[self.settings.r_torque]])
         self._eye = np.eye(6)
+        #: plans made at the grasps (for the report)
+        self.replans: list[SwingPlan] = []
         self._reset_swing(self.swings[0], 0.0)
         self._grasps = 0
 
@@ -333,6 +386,30 @@ class TunedController:
         self._grasps = measurement.grasp_count
         self._reset_swing(self._swing_for(measurement.grasp_count), measurement.time)
 
+    def _replan(self, measurement: Measurement) -> SwingReference:
+        """The next swing, re-planned from the measured post-grasp state.
+
+        The grasp rarely happens exactly at the planned instant, so the post-grasp state
+        differs from the start of the precomputed swing. The planner is warm-started from that
+        swing (its torques replayed from the measured state) with a small iteration budget
+        (``replan_iterations``); the result replaces the precomputed swing when its terminal
+        residual is smaller. This sample's computation is then the planning time (measured in
+        the benchmark: a few hundred ms).
+        """
+        stored = self._swing_for(self._grasps)
+        if self.settings.replan_iterations == 0:
+            return stored
+        start = unwrap_to(measurement.state, stored.plan.states[:, 0])
+        problem = replace(
+            swing_problem(self.settings, self.target_dx, tuple(float(v) for v in start)),
+            max_iterations=self.settings.replan_iterations,
+        )
+        plan = plan_swing(problem, stored.params, stored.plan.states, stored.plan.torques)
+        self.replans.append(plan)
+        if plan.max_defect < REPLAN_ACCEPT_DEFECT:
+            return _reference(plan, stored.params, self.settings)
+        return stored
+
     def _swing_for(self, grasps: int) -> SwingReference:
         return self.swings[min(grasps, len(self.swings) - 1)]
 
@@ -349,7 +426,7 @@ class TunedController:
         tic = time.perf_counter()
         if measurement.grasp_count > self._grasps:
             self._grasps = measurement.grasp_count
-            self._reset_swing(self._swing_for(self._grasps), measurement.time)
+            self._reset_swing(self._replan(measurement), measurement.time)
         ref = self._reference
         params = ref.params
         n = self.settings.horizon
@@ -369,11 +446,34 @@ class TunedController:
         x_next = x_bar.T + T * f + half * (f_x @ f[..., None])[..., 0]
         c = x_next - (a @ x_bar.T[..., None])[..., 0] - (b @ u_bar[:, None, None])[..., 0]
 
-        q = np.broadcast_to(self._q, (n, 6, 6)).copy()
+        # Outputs: the state, and the gripper's position and velocity linearised at the
+        # prediction (rows weighted only near the grasp, where they decide success).
+        points = self._x_bar[:, 1 : n + 1]
+        jac = model.gripper_jacobian(points[:3], params)  # (2, 3, N)
+        hess = eq.gripper_position_hessian(params.physical, points[:3]).reshape(2, 3, 3, n)
+        c_out = np.zeros((n, 10, 6))
+        c_out[:, :6] = self._eye
+        c_out[:, 6:8, :3] = np.moveaxis(jac, -1, 0)
+        c_out[:, 8:10, :3] = np.moveaxis(np.einsum("ikjl,kl->ijl", hess, points[3:]), -1, 0)
+        c_out[:, 8:10, 3:] = np.moveaxis(jac, -1, 0)
+        position = model.gripper_position(points[:3], params).T
+        velocity = model.gripper_velocity(points, params).T
+        d_out = np.zeros((n, 10))
+        d_out[:, 6:8] = position - np.einsum("kij,jk->ki", c_out[:, 6:8], points)
+        d_out[:, 8:10] = velocity - np.einsum("kij,jk->ki", c_out[:, 8:10], points)
+        ref_states = ref.state_at(stages)
+        r_out = np.concatenate(
+            [ref_states.T, ref.gripper_at(stages).T], axis=1
+        )  # (N, 10): state, position, velocity
+        q = np.zeros((n, 10, 10))
+        q[:, :6, :6] = self._q
+        near = stages >= ref.plan.torques.size - self.settings.grasp_window
+        q[near, 6:8, 6:8] = self.settings.q_gripper_position * np.eye(2)
+        q[near, 8:10, 8:10] = self.settings.q_gripper_velocity * np.eye(2)
         last = min(stages[-1], ref.length)
-        q[-1] = self.settings.terminal_scale * ref.lqr_cost[last] + self._q
+        q[-1, :6, :6] += self.settings.terminal_scale * ref.lqr_cost[last]
         solution = self._mpc.solve(
-            x, a, b, c, self._eye, np.zeros(6), ref.state_at(stages).T, q, self._r,
+            x, a, b, c, c_out, d_out, r_out, q, self._r,
             u_ref=ref.torque_at(stages - 1)[:, None],
         )
         if solution.solved:

@@ -1,0 +1,208 @@
+"""Robustness of the ``tuned`` controller to plant/model mismatch (issue 4), written as a table.
+
+The controller keeps its nominal model (the project's defaults); the plant FMU gets the
+changed parameters (``plant_parameters`` of the master) or the measured angles get Gaussian
+noise (seeded). For every case a single transfer and a run of ``--cycles`` transfers are
+simulated; a transfer succeeds when the gripper closes within 0.01 m of its target with a
+speed of at most 0.1 m/s (the master's grasp events), the torque never exceeds tau_max and no
+joint leaves [-pi, pi].
+
+Usage::
+
+    python benchmarks/robustness.py [--out docs/robustness.md] [--cycles 5] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from brachiation_cosim import cosim, model
+from brachiation_cosim.controllers.tuned import TunedController, TunedSettings
+
+#: Success thresholds of issue 4.
+SUCCESS_DISTANCE_M = 0.01
+SUCCESS_SPEED_M_S = 0.1
+
+
+@dataclass(frozen=True)
+class Case:
+    """One row of the table: a plant change or measurement noise."""
+
+    name: str
+    plant: dict[str, float]
+    noise_std: float = 0.0
+
+
+def cases() -> list[Case]:
+    """The issue's cases: each mass +-10 %, friction x0 and x3, length +-5 %, angle noise."""
+    nominal = model.RobotParameters()
+    rows = [Case("nominal", {})]
+    for name in ("m1", "m2", "m3"):
+        for factor in (0.9, 1.1):
+            rows.append(Case(f"{name} x{factor:g}", {name: getattr(nominal, name) * factor}))
+    for factor in (0.0, 3.0):
+        rows.append(
+            Case(
+                f"friction x{factor:g}",
+                {f"fv{i}": getattr(nominal, f"fv{i}") * factor for i in (1, 2, 3)},
+            )
+        )
+    for factor in (0.95, 1.05):
+        rows.append(Case(f"l x{factor:g}", {"l": nominal.l * factor}))
+    rows.append(Case("noise 1e-3 rad (seed 0)", {}, noise_std=1e-3))
+    return rows
+
+
+@dataclass
+class Outcome:
+    """Result of one run."""
+
+    grasps: list[cosim.GraspEvent]
+    wanted: int
+    max_abs_u: float
+    torque_violations: int
+    joint_violations: int
+    qp_failures: int
+
+    @property
+    def transfers_ok(self) -> int:
+        ok = 0
+        for grasp in self.grasps:
+            if (
+                grasp.target_distance_m <= SUCCESS_DISTANCE_M
+                and grasp.gripper_speed_m_s <= SUCCESS_SPEED_M_S
+            ):
+                ok += 1
+            else:
+                break
+        return ok
+
+    @property
+    def success(self) -> bool:
+        return (
+            self.transfers_ok >= self.wanted
+            and self.torque_violations == 0
+            and self.joint_violations == 0
+        )
+
+    def describe(self) -> str:
+        if not self.grasps:
+            return "no grasp"
+        first_bad = next(
+            (
+                g
+                for g in self.grasps
+                if not (
+                    g.target_distance_m <= SUCCESS_DISTANCE_M
+                    and g.gripper_speed_m_s <= SUCCESS_SPEED_M_S
+                )
+            ),
+            None,
+        )
+        text = f"{self.transfers_ok}/{self.wanted} ok"
+        if first_bad is not None:
+            text += (
+                f"; first failure: {first_bad.target_distance_m * 1e3:.1f} mm, "
+                f"{first_bad.gripper_speed_m_s:.2f} m/s"
+            )
+        if self.joint_violations:
+            text += f"; {self.joint_violations} samples beyond +-pi"
+        return text
+
+
+def run_case(case: Case, cycles: int, plant: cosim.FMUPlant, settings: TunedSettings) -> Outcome:
+    """Closed loop through the FMU for one case."""
+    params = model.RobotParameters()
+    controller = TunedController(params, settings, target_dx=2 * params.l, cycles=cycles)
+    result = cosim.run_closed_loop(
+        controller,
+        plant=plant,
+        stop_time=1.3 * cycles + 0.7,
+        plant_parameters=case.plant,
+        grip=True,
+        target_dx=2 * params.l,
+        measurement_noise_std=case.noise_std,
+        seed=0,
+        stop_on_grasps=cycles,
+    )
+    return Outcome(
+        grasps=list(result.grasps),
+        wanted=cycles,
+        max_abs_u=float(np.max(np.abs(result.u))),
+        torque_violations=result.torque_violations,
+        joint_violations=result.joint_violations,
+        qp_failures=controller.stats.qp_failures,
+    )
+
+
+def table(rows: list[tuple[Case, Outcome, Outcome | None]], cycles: int) -> str:
+    """The markdown table."""
+    lines = [
+        "| case | single transfer | distance, speed at grasp | max abs u (N m) | "
+        f"{cycles} cycles |",
+        "|---|---|---|---|---|",
+    ]
+    for case, single, multi in rows:
+        grasp = single.grasps[0] if single.grasps else None
+        where = (
+            f"{grasp.target_distance_m * 1e3:.1f} mm, {grasp.gripper_speed_m_s:.3f} m/s"
+            if grasp is not None
+            else "-"
+        )
+        multi_text = "not run" if multi is None else (
+            ("ok" if multi.success else "FAIL") + f" ({multi.describe()})"
+        )
+        lines.append(
+            f"| {case.name} | {'ok' if single.success else 'FAIL'} | {where} | "
+            f"{single.max_abs_u:.1f} | {multi_text} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("docs/robustness.md"))
+    parser.add_argument("--cycles", type=int, default=5)
+    parser.add_argument("--quick", action="store_true", help="single transfers only")
+    args = parser.parse_args(argv)
+    settings = TunedSettings()
+    plant = cosim.FMUPlant(None)
+    rows = []
+    started = time.perf_counter()
+    try:
+        for case in cases():
+            single = run_case(case, 1, plant, settings)
+            multi = None if args.quick else run_case(case, args.cycles, plant, settings)
+            rows.append((case, single, multi))
+            print(
+                f"{case.name:28s} single {'ok' if single.success else 'FAIL':4s} "
+                f"{single.describe():40s} "
+                + ("" if multi is None else f"{args.cycles} cycles: {multi.describe()}"),
+                flush=True,
+            )
+    finally:
+        plant.close()
+    text = table(rows, args.cycles)
+    header = (
+        "# Robustness of the `tuned` controller\n\n"
+        "Generated by `python benchmarks/robustness.py` "
+        f"({time.perf_counter() - started:.0f} s). The controller keeps the nominal model "
+        "(m1 = m3 = 1 kg, m2 = 2 kg, l = 0.5 m, fv = 0.01 N m s/rad); the plant FMU gets the "
+        "change. Target spacing 2 l; success: gripper closes within 0.01 m of the target at "
+        "<= 0.1 m/s, |u| <= 30 N m, joints within +-pi.\n\n"
+    )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(header + text + "\n")
+    print(f"wrote {args.out}")
+    return 0 if all(math.isfinite(r[1].max_abs_u) for r in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,94 @@
+"""The offline swing planner: discretisation, terminal pose, and a planned swing checked
+against the nonlinear model integrated independently (scipy DOP853)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from brachiation_cosim import model
+from brachiation_cosim.controllers import swing_planner as sp
+from brachiation_cosim.controllers.tuned import TunedSettings, swing_problem
+
+PARAMS = model.RobotParameters()
+
+
+def test_rk4_jacobians_match_finite_differences() -> None:
+    rng = np.random.default_rng(3)
+    x = rng.normal(0.0, 1.0, (6, 4))
+    u = rng.normal(0.0, 5.0, 4)
+    h = 0.01
+    _, a, b = sp.rk4_step_with_jacobians(x, u, h, PARAMS)
+    eps = 1e-6
+    for j in range(6):
+        dx = np.zeros((6, 1))
+        dx[j] = eps
+        fd = (sp.rk4_step(x + dx, u, h, PARAMS) - sp.rk4_step(x - dx, u, h, PARAMS)) / (2 * eps)
+        np.testing.assert_allclose(a[:, :, j], fd.T, rtol=1e-6, atol=1e-8)
+    fd_u = (sp.rk4_step(x, u + eps, h, PARAMS) - sp.rk4_step(x, u - eps, h, PARAMS)) / (2 * eps)
+    np.testing.assert_allclose(b[:, :, 0], fd_u.T, rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize("spacing_in_l", [1.6, 1.8, 2.0])
+def test_grasp_pose_puts_both_arm_tips_on_the_line(spacing_in_l: float) -> None:
+    dx = spacing_in_l * PARAMS.l
+    th1, th3 = sp.grasp_pose(dx, PARAMS)
+    gripper = model.gripper_position(np.array([th1, 0.3, th3]), PARAMS)
+    np.testing.assert_allclose(gripper, [dx, 0.0], atol=1e-12)
+    shoulder = model.link_endpoints(np.array([th1, 0.3, th3]), PARAMS)["shoulder"]
+    assert shoulder[1] <= 0.0  # the shoulder hangs below the line
+
+
+def test_grasp_pose_rejects_unreachable_spacing() -> None:
+    with pytest.raises(ValueError, match="target_dx"):
+        sp.grasp_pose(2.1 * PARAMS.l, PARAMS)
+
+
+def test_unwrap_to_picks_the_nearest_representation() -> None:
+    state = np.array([math.pi - 1e-4, 0.2, -0.1, 1.0, 2.0, 3.0])
+    reference = model.PAPER_START_STATE
+    unwrapped = sp.unwrap_to(state, reference)
+    np.testing.assert_allclose(unwrapped[0], -math.pi - 1e-4)
+    np.testing.assert_allclose(unwrapped[1:], state[1:])
+
+
+@pytest.fixture(scope="module")
+def first_swing() -> tuple[sp.SwingProblem, sp.SwingPlan]:
+    problem = swing_problem(TunedSettings(), 2 * PARAMS.l, tuple(model.PAPER_START_STATE))
+    return problem, sp.plan_first_swing(problem, PARAMS)
+
+
+def test_planner_converges_to_the_terminal_condition(first_swing) -> None:
+    problem, plan = first_swing
+    assert plan.converged, plan.history[-5:]
+    assert plan.max_defect < problem.tolerance
+    th1, th3 = sp.grasp_pose(problem.target_dx, PARAMS)
+    final = plan.final_state
+    assert abs(final[0] - th1) < 1e-3 and abs(final[2] - th3) < 1e-3
+    assert abs(final[0] + final[1] - problem.terminal_body_angle) < 1e-3
+
+
+def test_planned_swing_respects_bounds(first_swing) -> None:
+    problem, plan = first_swing
+    assert np.max(np.abs(plan.torques)) <= problem.torque_limit + 1e-9
+    # theta1 starts exactly on -pi (the paper's pose): allow round-off there only.
+    assert np.max(np.abs(plan.states[:3])) <= math.pi + 1e-6
+    assert np.max(np.abs(plan.states[1:3])) <= math.pi - problem.joint_margin + 1e-6
+    # The free gripper does not rise above the support line before the grasp.
+    height = model.gripper_position(plan.states[:3, 1:-1], PARAMS)[1]
+    assert np.max(height) < 1e-4
+
+
+def test_planned_swing_reaches_the_target_in_the_nonlinear_model(first_swing) -> None:
+    """The plan's torques, held per sample, drive scipy's DOP853 integration of the model to
+    the target: distance <= 0.01 m, speed <= 0.1 m/s (the issue's criteria), open loop."""
+    problem, plan = first_swing
+    states = sp.simulate_open_loop(plan, PARAMS, rtol=1e-9, atol=1e-9)
+    # RK4 at 10 ms is close to the exact flow: the two agree to well below a millimetre.
+    assert np.max(np.abs(states - plan.states)) < 1e-3
+    final = states[:, -1]
+    gripper = model.gripper_position(final[:3], PARAMS)
+    assert np.hypot(gripper[0] - problem.target_dx, gripper[1]) <= 0.01
+    assert np.linalg.norm(model.gripper_velocity(final, PARAMS)) <= 0.1

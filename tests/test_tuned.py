@@ -1,0 +1,150 @@
+"""The ``tuned`` controller: configuration, single transfer against the nonlinear model (scipy)
+and against the FMU through the master, robustness cases, bounds and the QP fallback."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from brachiation_cosim import config, cosim, model
+from brachiation_cosim.controllers.base import Measurement
+from brachiation_cosim.controllers.lmpc_core import LTVMPCSolution
+from brachiation_cosim.controllers.tuned import TunedController, TunedSettings
+from brachiation_cosim.errors import ConfigError
+
+PARAMS = model.RobotParameters()
+TARGET_DX = 2 * PARAMS.l
+#: Success criteria of issue 4.
+DISTANCE_M = 0.01
+SPEED_M_S = 0.1
+#: The FMU's default capture tolerance (m): the gripper closes when y_ee rises through -tol.
+CAPTURE_TOLERANCE_M = 1e-3
+
+
+@pytest.fixture(scope="module")
+def controller_factory():
+    """Controllers share the (cached) plan; each test gets a fresh controller state."""
+
+    def make(**changes) -> TunedController:
+        return TunedController(PARAMS, TunedSettings(**changes), target_dx=TARGET_DX)
+
+    return make
+
+
+def test_bad_settings_name_the_key() -> None:
+    for key, value in (("horizon", 1), ("terminal_speed", 0.2), ("r_torque", 0.0),
+                       ("swing_duration", 5.0), ("replan_iterations", -1)):
+        with pytest.raises(ConfigError, match=key):
+            TunedSettings(**{key: value}).validate()
+
+
+def test_tuned_preset_builds_the_controller() -> None:
+    run = config.resolve_config(preset="tuned")
+    assert run.controller == "tuned"
+    assert run.grip_enabled
+    controller = run.build_controller()
+    assert isinstance(controller, TunedController)
+    assert controller.target_dx == pytest.approx(run.target_distance)
+
+
+def _simulate_with_scipy(controller: TunedController, stop_time: float = 1.6):
+    """Closed loop against the nonlinear model (DOP853), zero-order hold, with the FMU's
+    capture event (gripper height rising through -capture tolerance) located by scipy."""
+    x = model.PAPER_START_STATE.copy()
+    T = controller.sample_time
+    torques = []
+    controller.reset(Measurement(time=0.0, state=x.copy()))
+
+    def capture(_t, y, _u=0.0):
+        return model.gripper_position(y[:3], PARAMS)[1] + CAPTURE_TOLERANCE_M
+
+    capture.terminal = True
+    capture.direction = 1.0
+    for k in range(int(round(stop_time / T))):
+        t = k * T
+        u = controller.compute(Measurement(time=t, state=x.copy()))
+        torques.append(u)
+        sol = solve_ivp(
+            lambda _t, y, u=u: model.state_derivative(y, u, PARAMS), (t, t + T), x,
+            method="DOP853", rtol=1e-10, atol=1e-10, events=capture, args=(),
+        )
+        if sol.status == 1:
+            return sol.t_events[0][0], sol.y_events[0][0], np.array(torques)
+        x = sol.y[:, -1]
+    return None, x, np.array(torques)
+
+
+def test_single_transfer_against_the_nonlinear_model(controller_factory) -> None:
+    controller = controller_factory()
+    t_grasp, x_grasp, torques = _simulate_with_scipy(controller)
+    assert t_grasp is not None, "the gripper never came back to the line"
+    assert t_grasp <= 3.0
+    gripper = model.gripper_position(x_grasp[:3], PARAMS)
+    assert math.hypot(gripper[0] - TARGET_DX, gripper[1]) <= DISTANCE_M
+    assert np.linalg.norm(model.gripper_velocity(x_grasp, PARAMS)) <= SPEED_M_S
+    assert np.max(np.abs(torques)) <= PARAMS.tau_max
+    assert controller.stats.qp_failures == 0
+
+
+def _transfer(fmu_path, controller, **kwargs) -> cosim.CosimResult:
+    return cosim.run_closed_loop(
+        controller, fmu_path=fmu_path, stop_time=2.0, grip=True, target_dx=TARGET_DX,
+        stop_on_grasps=1, **kwargs,
+    )
+
+
+def _assert_transfer_succeeded(result: cosim.CosimResult) -> None:
+    assert len(result.grasps) == 1
+    grasp = result.grasps[0]
+    assert grasp.located
+    assert grasp.time_s <= 3.0
+    assert grasp.target_distance_m <= DISTANCE_M
+    assert grasp.gripper_speed_m_s <= SPEED_M_S
+    assert np.max(np.abs(result.u)) <= 30.0
+    assert result.torque_violations == 0
+    assert result.joint_violations == 0
+
+
+def test_single_transfer_through_the_fmu(fmu_path, controller_factory) -> None:
+    controller = controller_factory()
+    result = _transfer(fmu_path, controller)
+    _assert_transfer_succeeded(result)
+    assert controller.stats.qp_failures == 0
+
+
+@pytest.mark.parametrize(
+    ("plant", "noise"),
+    [({"fv1": 0.03, "fv2": 0.03, "fv3": 0.03}, 0.0), ({"m2": 1.8}, 0.0)],
+    ids=["friction x3", "m2 x0.9"],
+)
+def test_robustness_cases_that_pass(fmu_path, controller_factory, plant, noise) -> None:
+    """Two rows of docs/robustness.md (the controller keeps its nominal model)."""
+    result = _transfer(
+        fmu_path, controller_factory(), plant_parameters=plant, measurement_noise_std=noise,
+        seed=0,
+    )
+    _assert_transfer_succeeded(result)
+
+
+def test_qp_failure_takes_the_lqr_fallback_within_bounds(controller_factory) -> None:
+    controller = controller_factory()
+    controller.reset(Measurement(time=0.0, state=model.PAPER_START_STATE.copy()))
+
+    def failing_solve(*_args, **_kwargs) -> LTVMPCSolution:
+        n = controller.settings.horizon
+        return LTVMPCSolution(
+            u=np.full((n, 1), np.nan), x=np.full((n + 1, 6), np.nan),
+            y=np.full((n, 10), np.nan), solved=False, status="PROXQP_MAX_ITER_REACHED",
+            iterations=0, objective=np.nan, relaxed_state_bounds=0,
+            multipliers=np.zeros(0),
+        )
+
+    controller._mpc.solve = failing_solve  # force the failure path
+    far_off = model.PAPER_START_STATE + np.array([0.5, -1.0, 0.8, 5.0, -9.0, 7.0])
+    for k, state in enumerate((model.PAPER_START_STATE, far_off)):
+        u = controller.compute(Measurement(time=0.01 * k, state=state))
+        assert math.isfinite(u) and abs(u) <= PARAMS.tau_max
+    assert controller.stats.qp_failures == 2 and controller.stats.fallbacks == 2
