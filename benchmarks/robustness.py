@@ -92,6 +92,17 @@ class Outcome:
             and self.joint_violations == 0
         )
 
+    def failure_mode(self) -> str:
+        """Why the first failed transfer failed: 'miss', 'off target', 'too fast' or ''."""
+        for grasp in self.grasps:
+            if grasp.target_distance_m > 0.1:
+                return "miss (the gripper did not reach the line near the target)"
+            if grasp.target_distance_m > SUCCESS_DISTANCE_M:
+                return "off target (closed near, but beyond 0.01 m)"
+            if grasp.gripper_speed_m_s > SUCCESS_SPEED_M_S:
+                return "too fast (on target, speed > 0.1 m/s)"
+        return "no grasp" if len(self.grasps) < self.wanted else ""
+
     def describe(self) -> str:
         if not self.grasps:
             return "no grasp"
@@ -145,9 +156,9 @@ def run_case(case: Case, cycles: int, plant: cosim.FMUPlant, settings: TunedSett
 def table(rows: list[tuple[Case, Outcome, Outcome | None]], cycles: int) -> str:
     """The markdown table."""
     lines = [
-        "| case | single transfer | distance, speed at grasp | max abs u (N m) | "
+        "| case | single transfer | distance, speed at grasp | max abs u (N m) | failure mode | "
         f"{cycles} cycles |",
-        "|---|---|---|---|---|",
+        "|---|---|---|---|---|---|",
     ]
     for case, single, multi in rows:
         grasp = single.grasps[0] if single.grasps else None
@@ -161,7 +172,7 @@ def table(rows: list[tuple[Case, Outcome, Outcome | None]], cycles: int) -> str:
         )
         lines.append(
             f"| {case.name} | {'ok' if single.success else 'FAIL'} | {where} | "
-            f"{single.max_abs_u:.1f} | {multi_text} |"
+            f"{single.max_abs_u:.1f} | {single.failure_mode() or '-'} | {multi_text} |"
         )
     return "\n".join(lines)
 
@@ -199,7 +210,21 @@ def main(argv: list[str] | None = None) -> int:
         "<= 0.1 m/s, |u| <= 30 N m, joints within +-pi.\n\n"
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(header + text + "\n")
+    footer = (
+        "\n\n## Why cases fail\n\n"
+        "* **too fast / off target**: the planned approach (0.04-0.05 m/s over the last 0.1 s) "
+        "leaves little margin; with a model error the tracking error at the end of the swing "
+        "is a few mm and a few 0.01 rad/s, enough to close the gripper above 0.1 m/s (the "
+        "capture fires 1 mm below the line, where the plan is still moving).\n"
+        "* **miss**: the swing falls short of (or overshoots) the line at the target, the "
+        "gripper swings back and closes somewhere else later (distance ~1-2 m). A length "
+        "error of 5 % moves the reachable grasp pose by ~5 cm: the nominal plan cannot reach "
+        "the target with the plant's arm.\n"
+        "* **cycles**: the second transfer fails even with the nominal plant (see "
+        "docs/tuned_controller.md, 'What falls short'); the samples beyond +-pi in the cycle "
+        "column come from the runs after that failure.\n"
+    )
+    args.out.write_text(header + text + footer)
     print(f"wrote {args.out}")
     return 0 if all(math.isfinite(r[1].max_abs_u) for r in rows) else 1
 

@@ -179,6 +179,7 @@ def build_fmu(output_path: str | os.PathLike[str], compiler: str | None = None) 
         fd, partial = tempfile.mkstemp(dir=output_path.parent, suffix=".fmu.partial")
         os.close(fd)
         shutil.copyfile(archive, partial)
+        os.chmod(partial, 0o644)  # mkstemp makes it private; an FMU is meant to be shared
         os.replace(partial, output_path)
     return output_path
 

@@ -5,8 +5,9 @@ Why not the paper's LMPC: with N = 2 and T = 10 ms it sees 20 ms ahead, far less
 This controller keeps the paper's successive-linearisation idea at two time scales:
 
 1. **Offline** (at construction), :mod:`.swing_planner` finds the swings by sequential
-   linearisation (ProxQP subproblems): the first from the start pose, and one per further
-   transfer from the predicted post-grasp state (:func:`.swing_planner.plan_cycles`). The
+   linearisation (ProxQP subproblems): the first from the start pose and, for runs of
+   several transfers, the second from the predicted post-grasp state
+   (:func:`.swing_planner.plan_cycles`, ``MAX_OFFLINE_SWINGS``). The
    grasp pose is fixed in joint space (regular even at the stretched pose of
    target_dx = 2 l), with the body at ``terminal_body_angle`` so that after relabelling the
    body is away from the joint limits, and with a slow upward gripper approach
@@ -64,6 +65,11 @@ from .swing_planner import (
 
 __all__ = ["PRESETS", "TunedController", "TunedSettings", "SwingReference"]
 
+#: Swings planned offline at construction: the first, and one from the predicted post-grasp
+#: state; every later swing is re-planned at its grasp (warm-started from the last offline
+#: one). Planning all of them offline cost up to 100 s for five (measured) for no benefit,
+#: since each is re-planned from the measured post-grasp state anyway.
+MAX_OFFLINE_SWINGS = 2
 #: ProxQP inner-iteration limit per outer iteration (see TunedController.__init__).
 MAX_INNER_ITERATIONS = 50
 #: A re-planned swing is used when its terminal residual (rad, rad/s) is below this: the
@@ -215,6 +221,8 @@ class SwingReference:
         Its gain K_k (u = u_ref + K (x - x_ref)), the QP-failure fallback.
     params : RobotParameters
         The model (labelling) the swing was planned with.
+    gripper : ndarray, shape (4, n + extra + 1)
+        Reference gripper position and velocity (m, m/s) along the states.
     """
 
     plan: SwingPlan
@@ -223,6 +231,7 @@ class SwingReference:
     lqr_cost: NDArray
     lqr_gain: NDArray
     params: RobotParameters
+    gripper: NDArray
 
     @property
     def length(self) -> int:
@@ -232,14 +241,6 @@ class SwingReference:
     def state_at(self, index: NDArray) -> NDArray:
         """Reference states at sample indices (held at the last beyond the end), (6, len)."""
         return self.states[:, np.minimum(index, self.length)]
-
-    def gripper_at(self, index: NDArray) -> NDArray:
-        """Reference gripper position and velocity (m, m/s) at sample indices, (4, len)."""
-        states = self.state_at(index)
-        return np.concatenate(
-            [model.gripper_position(states[:3], self.params),
-             model.gripper_velocity(states, self.params)]
-        )
 
     def torque_at(self, index: NDArray) -> NDArray:
         """Reference torques at sample indices (held at the last beyond the end), N m."""
@@ -270,8 +271,12 @@ def _reference(plan: SwingPlan, params: RobotParameters, settings: TunedSettings
         a_cl = a + b @ gain[k]
         cost[k] = q + r * gain[k].T @ gain[k] + a_cl.T @ p @ a_cl
         cost[k] = 0.5 * (cost[k] + cost[k].T)
+    gripper = np.concatenate(
+        [model.gripper_position(states[:3], params), model.gripper_velocity(states, params)]
+    )
     return SwingReference(
-        plan=plan, states=states, torques=torques, lqr_cost=cost, lqr_gain=gain, params=params
+        plan=plan, states=states, torques=torques, lqr_cost=cost, lqr_gain=gain, params=params,
+        gripper=gripper,
     )
 
 
@@ -324,7 +329,8 @@ class TunedController:
     start_state : array, shape (6,)
         The nominal state at the release (the first swing is planned from it).
     cycles : int
-        Transfers to plan for (offline, at construction); a later grasp reuses the last plan.
+        Transfers of the run: up to ``MAX_OFFLINE_SWINGS`` swings are planned offline (at
+        construction); later swings are re-planned at their grasp from the last one.
     """
 
     def __init__(
@@ -346,7 +352,7 @@ class TunedController:
         started = time.perf_counter()
         self.swings = _gait(
             self.params, self.settings, self.target_dx, tuple(float(v) for v in start),
-            max(1, int(cycles)),
+            min(max(1, int(cycles)), MAX_OFFLINE_SWINGS),
         )
         #: wall time of the (possibly cached) planning, s
         self.planning_time_s = time.perf_counter() - started
@@ -366,6 +372,11 @@ class TunedController:
         self._q = np.diag([self.settings.q_angle] * 3 + [self.settings.q_rate] * 3)
         self._r = np.array([[self.settings.r_torque]])
         self._eye = np.eye(6)
+        # Output map buffers (state rows fixed; gripper rows filled near the grasp).
+        self._c_out = np.zeros((n, 10, 6))
+        self._c_out[:, :6] = self._eye
+        self._d_out = np.zeros((n, 10))
+        self._r_out = np.zeros((n, 10))
         #: plans made at the grasps (for the report)
         self.replans: list[SwingPlan] = []
         self._reset_swing(self.swings[0], 0.0)
@@ -447,27 +458,31 @@ class TunedController:
         c = x_next - (a @ x_bar.T[..., None])[..., 0] - (b @ u_bar[:, None, None])[..., 0]
 
         # Outputs: the state, and the gripper's position and velocity linearised at the
-        # prediction (rows weighted only near the grasp, where they decide success).
-        points = self._x_bar[:, 1 : n + 1]
-        jac = model.gripper_jacobian(points[:3], params)  # (2, 3, N)
-        hess = eq.gripper_position_hessian(params.physical, points[:3]).reshape(2, 3, 3, n)
-        c_out = np.zeros((n, 10, 6))
-        c_out[:, :6] = self._eye
-        c_out[:, 6:8, :3] = np.moveaxis(jac, -1, 0)
-        c_out[:, 8:10, :3] = np.moveaxis(np.einsum("ikjl,kl->ijl", hess, points[3:]), -1, 0)
-        c_out[:, 8:10, 3:] = np.moveaxis(jac, -1, 0)
-        position = model.gripper_position(points[:3], params).T
-        velocity = model.gripper_velocity(points, params).T
-        d_out = np.zeros((n, 10))
-        d_out[:, 6:8] = position - np.einsum("kij,jk->ki", c_out[:, 6:8], points)
-        d_out[:, 8:10] = velocity - np.einsum("kij,jk->ki", c_out[:, 8:10], points)
-        ref_states = ref.state_at(stages)
-        r_out = np.concatenate(
-            [ref_states.T, ref.gripper_at(stages).T], axis=1
-        )  # (N, 10): state, position, velocity
+        # prediction (rows weighted only near the grasp, where they decide success; elsewhere
+        # they stay zero and are not computed).
+        near = stages >= ref.plan.torques.size - self.settings.grasp_window
+        c_out = self._c_out
+        d_out = self._d_out
+        r_out = self._r_out
+        r_out[:, :6] = ref.state_at(stages).T
+        if near.any():
+            points = self._x_bar[:, 1 : n + 1]
+            jac = np.moveaxis(model.gripper_jacobian(points[:3], params), -1, 0)  # (N, 2, 3)
+            hess = eq.gripper_position_hessian(params.physical, points[:3]).reshape(2, 3, 3, n)
+            c_out[:, 6:8, :3] = jac
+            c_out[:, 8:10, :3] = np.moveaxis(np.einsum("ikjl,kl->ijl", hess, points[3:]), -1, 0)
+            c_out[:, 8:10, 3:] = jac
+            position = model.gripper_position(points[:3], params).T
+            velocity = np.einsum("kij,jk->ki", jac, points[3:])
+            d_out[:, 6:8] = position - np.einsum("kij,jk->ki", c_out[:, 6:8], points)
+            d_out[:, 8:10] = velocity - np.einsum("kij,jk->ki", c_out[:, 8:10], points)
+            r_out[:, 6:] = ref.gripper[:, np.minimum(stages, ref.length)].T
+        else:
+            c_out[:, 6:] = 0.0
+            d_out[:, 6:] = 0.0
+            r_out[:, 6:] = 0.0
         q = np.zeros((n, 10, 10))
         q[:, :6, :6] = self._q
-        near = stages >= ref.plan.torques.size - self.settings.grasp_window
         q[near, 6:8, 6:8] = self.settings.q_gripper_position * np.eye(2)
         q[near, 8:10, 8:10] = self.settings.q_gripper_velocity * np.eye(2)
         last = min(stages[-1], ref.length)
