@@ -63,6 +63,7 @@ __all__ = [
     "check_psd",
     "controller_settings_class",
     "load_config",
+    "parse_assignments",
     "resolve_config",
 ]
 
@@ -73,6 +74,44 @@ PSD_RELATIVE_TOLERANCE = 1e-10
 #: Asymmetry allowed in a weight matrix, relative to its largest entry.
 SYMMETRY_TOLERANCE = 1e-12
 
+
+
+def parse_assignments(
+    items: list[str], option: str, allowed: set[str] | None = None
+) -> dict[str, float]:
+    """Parse command-line ``NAME=VALUE`` items (``--plant-param m2=2.2``) into floats.
+
+    Parameters
+    ----------
+    items : list of str
+        ``name=value`` strings, value a float in the SI unit of the variable.
+    option : str
+        The option they came from, for the error messages (e.g. ``"--plant-param"``).
+    allowed : set of str, optional
+        Names that may be set; any name if None (the caller checks later).
+
+    Raises
+    ------
+    ConfigError
+        One line naming the item that is malformed, unknown or not a finite number.
+    """
+    values: dict[str, float] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise ConfigError(f"{option} {item!r}: expected NAME=VALUE")
+        if allowed is not None and name not in allowed:
+            choices = ", ".join(sorted(allowed))
+            raise ConfigError(f"{option}: {name!r} is not settable (choose from {choices})")
+        try:
+            value = float(text)
+        except ValueError:
+            raise ConfigError(f"{option} {name}: {text!r} is not a number") from None
+        if not math.isfinite(value):
+            raise ConfigError(f"{option} {name}: must be finite, got {text!r}")
+        values[name] = value
+    return values
 
 def check_psd(name: str, matrix: Any, size: int) -> np.ndarray:
     """Return ``matrix`` as a (size, size) array, or raise ConfigError naming ``name``.

@@ -8,10 +8,16 @@ TOML key, unknown plant parameter...) ends with one line on stderr and exit stat
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
-from .config import RunConfig, available_presets, load_config, resolve_config, with_overrides
+from .config import (
+    RunConfig,
+    available_presets,
+    load_config,
+    parse_assignments,
+    resolve_config,
+    with_overrides,
+)
 from .errors import ConfigError
 
 __all__ = ["configure_parser", "command", "parse_plant_params", "execute"]
@@ -51,21 +57,11 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def parse_plant_params(items: list[str]) -> dict[str, float]:
-    """``["m2=2.2", ...]`` -> ``{"m2": 2.2}``; malformed items raise ConfigError naming them."""
-    values: dict[str, float] = {}
-    for item in items:
-        name, sep, text = item.partition("=")
-        name = name.strip()
-        if not sep or not name:
-            raise ConfigError(f"--plant-param {item!r}: expected NAME=VALUE")
-        try:
-            value = float(text)
-        except ValueError:
-            raise ConfigError(f"--plant-param {name}: {text!r} is not a number") from None
-        if not math.isfinite(value):
-            raise ConfigError(f"--plant-param {name}: must be finite, got {text!r}")
-        values[name] = value
-    return values
+    """``["m2=2.2", ...]`` -> ``{"m2": 2.2}``; malformed items raise ConfigError naming them.
+
+    Names are checked against the FMU's parameters later, when the plant is opened.
+    """
+    return parse_assignments(items, "--plant-param")
 
 
 def _config_from_args(args: argparse.Namespace) -> RunConfig:

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from .config import parse_assignments
 from .errors import ConfigError, FMUError
 
 __all__ = ["OUTPUTS", "parse_start_values", "simulate_free_swing", "configure_parser", "command"]
@@ -49,23 +50,7 @@ def parse_start_values(items: list[str], settable: set[str]) -> dict[str, float]
     ConfigError
         Naming the item that is malformed, unknown or not a finite number.
     """
-    values: dict[str, float] = {}
-    for item in items:
-        name, sep, text = item.partition("=")
-        name = name.strip()
-        if not sep or not name:
-            raise ConfigError(f"--start-values item {item!r} is not of the form name=value")
-        if name not in settable:
-            choices = ", ".join(sorted(settable))
-            raise ConfigError(f"--start-values: {name!r} is not settable (choose from {choices})")
-        try:
-            value = float(text)
-        except ValueError:
-            raise ConfigError(f"--start-values: {name}={text!r} is not a number") from None
-        if not math.isfinite(value):
-            raise ConfigError(f"--start-values: {name} must be finite, got {text!r}")
-        values[name] = value
-    return values
+    return parse_assignments(items, "--start-values", settable)
 
 
 def simulate_free_swing(

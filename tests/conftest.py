@@ -116,3 +116,32 @@ def open_fmu(fmu_path: Path, fmu_unzipped: Path, fmu_vr: dict[str, int]):
     yield _open
     for fmu in opened:
         fmu.freeInstance()
+
+
+@pytest.fixture
+def run_notebook(fmu_path, monkeypatch, tmp_path):
+    """Execute ``notebooks/NAME`` top to bottom in a fresh kernel; return its code outputs.
+
+    The kernel inherits this environment: the session's FMU, the checkout on the path, a
+    headless matplotlib backend; it runs in ``tmp_path`` so its files land there. An error in
+    any cell fails the test with the cell's traceback (nbclient raises CellExecutionError).
+    """
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    repo = Path(__file__).resolve().parent.parent
+    monkeypatch.setenv("BRACHIATION_FMU", str(fmu_path))
+    monkeypatch.setenv("PYTHONPATH", str(repo) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+
+    def _run(name: str, timeout: int = 300) -> list:
+        notebook = nbformat.read(repo / "notebooks" / name, as_version=4)
+        client = nbclient.NotebookClient(
+            notebook, timeout=timeout, kernel_name="python3",
+            resources={"metadata": {"path": tmp_path}},
+        )
+        client.execute()
+        outputs = [o for cell in notebook.cells if cell.cell_type == "code" for o in cell.outputs]
+        assert not [o for o in outputs if o.get("output_type") == "error"]
+        return outputs
+
+    return _run

@@ -181,7 +181,7 @@ def test_simulate_command_prints_a_summary_and_writes_csv(fmu_path, tmp_path, ca
 @pytest.mark.parametrize(
     ("values", "culprit"),
     [(["m1=-1"], "m1 must be positive"), (["foo=1"], "'foo' is not settable"),
-     (["theta1"], "name=value"), (["l=abc"], "l='abc' is not a number")],
+     (["theta1"], "'theta1': expected NAME=VALUE"), (["l=abc"], "l: 'abc' is not a number")],
 )
 def test_simulate_command_rejects_bad_start_values(fmu_path, capsys, values, culprit):
     argv = ["simulate", "--fmu", str(fmu_path), "--stop-time", "0.1", "--start-values", *values]
