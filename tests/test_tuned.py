@@ -148,3 +148,27 @@ def test_qp_failure_takes_the_lqr_fallback_within_bounds(controller_factory) -> 
         u = controller.compute(Measurement(time=0.01 * k, state=state))
         assert math.isfinite(u) and abs(u) <= PARAMS.tau_max
     assert controller.stats.qp_failures == 2 and controller.stats.fallbacks == 2
+
+
+def test_two_transfers_through_the_fmu(fmu_path) -> None:
+    """Two consecutive transfers (``--cycles 2``): the second swing, found offline by
+    continuation in the start state from the first, tracked from the measured post-grasp
+    state. Budget: ~25 s (offline planning of both swings ~20 s, the run ~2 s)."""
+    controller = TunedController(PARAMS, TunedSettings(), target_dx=TARGET_DX, cycles=2)
+    assert len(controller.swings) == 2
+    assert all(swing.plan.converged for swing in controller.swings)
+    result = cosim.run_closed_loop(
+        controller, fmu_path=fmu_path, stop_time=2.6, grip=True, target_dx=TARGET_DX,
+        stop_on_grasps=2,
+    )
+    assert len(result.grasps) == 2
+    release = 0.0
+    for grasp in result.grasps:
+        assert grasp.located
+        assert grasp.time_s - release <= 3.0
+        assert grasp.target_distance_m <= DISTANCE_M
+        assert grasp.gripper_speed_m_s <= SPEED_M_S
+        release = grasp.time_s
+    assert np.max(np.abs(result.u)) <= PARAMS.tau_max
+    assert result.torque_violations == 0
+    assert result.joint_violations == 0

@@ -61,6 +61,7 @@ __all__ = [
     "plan_swing",
     "plan_first_swing",
     "plan_cycles",
+    "continue_start",
     "unwrap_to",
     "simulate_open_loop",
 ]
@@ -90,6 +91,11 @@ class SwingProblem:
         Absolute body angle theta1 + theta2 at the grasp, rad (None: free).
     terminal_state : tuple of 6 floats or None
         If given, the complete terminal state (overrides the joint-space terminal condition).
+    terminal_height : float
+        Height of the gripper above the support line at the end of the swing, m (0: on it).
+        The FMU captures at a fixed world height (``-capture_tolerance``) and the new pivot
+        holds there, so from the second swing on the capture height is the support line
+        itself; those swings end ``capture_tolerance`` above it, the same margin as the first.
     approach_samples, approach_weight : int, float
         Over the last ``approach_samples`` samples the gripper velocity is pulled towards
         ``(0, terminal_speed)`` with weight ``approach_weight`` (s^2/m^2): the FMU captures the
@@ -114,6 +120,7 @@ class SwingProblem:
     terminal_speed: float = 0.04
     terminal_body_angle: float | None = -0.6
     terminal_state: tuple[float, ...] | None = None
+    terminal_height: float = 0.0
     approach_samples: int = 10
     approach_weight: float = 1e3
     effort_weight: float = 1.0
@@ -226,19 +233,30 @@ def rk4_step_with_jacobians(
     return x_next, a, b
 
 
-def grasp_pose(target_dx: float, params: RobotParameters) -> tuple[float, float]:
-    """(theta1, theta3) with both arm tips on the line ``target_dx`` apart, shoulder below, rad.
+def grasp_pose(
+    target_dx: float, params: RobotParameters, height: float = 0.0
+) -> tuple[float, float]:
+    """(theta1, theta3) with the free arm tip ``target_dx`` ahead and ``height`` above the pivot.
+
+    Shoulder below the line, rad. With ``height`` = 0 both arm tips are on the line. A small
+    positive ``height`` (metres, of the order of the FMU's capture tolerance) tilts the pose
+    up; if the point is out of reach (``hypot(dx, height) > 2 l``, e.g. at dx = 2 l), the tip
+    is moved back along the line to the reach, at most ``height^2 / (4 l)`` (0.5 um for 1 mm).
 
     Raises
     ------
     ValueError
-        If the spacing is not in (0, 2 l].
+        If the spacing is not in (0, 2 l], or the height is not below l.
     """
     ratio = target_dx / (2.0 * params.l)
     if not 0.0 < ratio <= 1.0 + 1e-12:
         raise ValueError(f"target_dx={target_dx} m must lie in (0, 2 l = {2 * params.l} m]")
-    alpha = math.acos(min(ratio, 1.0))
-    return -alpha, 2.0 * alpha
+    if not abs(height) < params.l:
+        raise ValueError(f"height={height} m must be smaller than l = {params.l} m")
+    reach = min(math.hypot(target_dx, height), 2.0 * params.l)
+    alpha = math.acos(min(reach / (2.0 * params.l), 1.0))
+    tilt = math.asin(height / reach)
+    return tilt - alpha, 2.0 * alpha
 
 
 def _rollout(
@@ -258,7 +276,7 @@ def _terminal_rows(problem: SwingProblem, params: RobotParameters) -> tuple[NDAr
     """Terminal condition as linear rows on the final state: ``rows @ x_n = values``."""
     if problem.terminal_state is not None:
         return np.eye(6), np.asarray(problem.terminal_state, dtype=float)
-    th1, th3 = grasp_pose(problem.target_dx, params)
+    th1, th3 = grasp_pose(problem.target_dx, params, problem.terminal_height)
     jac = model.gripper_jacobian(np.array([th1, 0.0, th3]), params)  # (2, 3), fixed pose
     rows = [np.eye(6)[0], np.eye(6)[2]]
     values = [th1, th3]
@@ -289,7 +307,8 @@ def _terminal_body_relative(problem: SwingProblem, params: RobotParameters) -> f
         return float(problem.terminal_state[1])
     if problem.terminal_body_angle is None:
         return None
-    return problem.terminal_body_angle - grasp_pose(problem.target_dx, params)[0]
+    th1 = grasp_pose(problem.target_dx, params, problem.terminal_height)[0]
+    return problem.terminal_body_angle - th1
 
 
 def _body_hold_rollout(
@@ -310,7 +329,7 @@ def _body_hold_rollout(
     if absolute:
         theta1_end = (
             problem.terminal_state[0] if problem.terminal_state is not None
-            else grasp_pose(problem.target_dx, params)[0]
+            else grasp_pose(problem.target_dx, params, problem.terminal_height)[0]
         )
         first, last = start[0] + start[1], theta1_end + end
     else:
@@ -449,7 +468,9 @@ def plan_swing(
         residual = term_rows @ states_[:, -1] - term_values
         shifted = residual + shift
         over = np.maximum(np.abs(states_[:3, 1:]) - theta_high[:, None], 0.0)
-        height = np.maximum(model.gripper_position(states_[:3, 1:-1], params)[1], 0.0)
+        height = np.maximum(
+            model.gripper_position(states_[:3, 1:-1], params)[1] - problem.terminal_height, 0.0
+        )
         value = (
             problem.effort_weight * h * float(torques_ @ torques_)
             + terminal_weight * float(shifted @ shifted)
@@ -476,6 +497,9 @@ def plan_swing(
     qp.settings.eps_abs = 1e-9
     # An unfinished QP still gives a trial step; the ratio test below judges it.
     qp.settings.max_iter = 300
+    # ProxQP bounds only its outer iterations by max_iter; the inner loop (default 1500 per
+    # outer step) once ran for 40 s on one nearly infeasible subproblem (measured).
+    qp.settings.max_iter_in = 100
     qp.settings.verbose = False
     qp_ready = False
     history: list[float] = []
@@ -518,7 +542,8 @@ def plan_swing(
         thetas = states[:3, 1:]
         s_theta = sens[1:, :3]  # (n, 3, n)
         jac_y = model.gripper_jacobian(states[:3, 1:-1], params)[1]  # (3, n - 1)
-        height = model.gripper_position(states[:3, 1:-1], params)[1]
+        # (measured from the planned end height: the gripper stays below it until the end)
+        height = model.gripper_position(states[:3, 1:-1], params)[1] - problem.terminal_height
         s_height = np.einsum("ik,kij->kj", jac_y, sens[1:-1, :3])
         # Bound violations: penalised (Gauss-Newton) and their rows relaxed (below).
         over_i, over_k = np.nonzero(np.abs(thetas) > theta_high[:, None])
@@ -659,29 +684,110 @@ def _settle(problem: SwingProblem, params: RobotParameters, plan: SwingPlan) -> 
     return plan
 
 
-def plan_cycles(problem: SwingProblem, params: RobotParameters, cycles: int) -> list[SwingPlan]:
+#: Start-state continuation (:func:`continue_start`): first step and its bounds (fractions of
+#: the way from the old start to the new one). Measured on the second swing (default
+#: settings): from the first swing's start to its post-grasp state the planner fails for steps
+#: beyond ~0.15 in places and converges in 0.1-0.2 steps, so the step grows by 1.5 after a
+#: converged plan, halves after a failed one, and the walk gives up below the smallest step.
+START_CONTINUATION_FIRST_STEP = 0.1
+START_CONTINUATION_MAX_STEP = 0.25
+START_CONTINUATION_MIN_STEP = 0.005
+#: Two successive post-grasp states closer than this (rad, rad/s, largest component) are
+#: taken as the fixed point of the gait: every later swing repeats the last plan.
+PERIODIC_TOLERANCE = 1e-2
+
+
+def continue_start(
+    problem: SwingProblem,
+    params: RobotParameters,
+    plan: SwingPlan,
+    new_start: ArrayLike,
+) -> tuple[SwingPlan, float]:
+    """Move a converged plan's start state to ``new_start`` by continuation.
+
+    The planner converges from a warm start only when the start moves a little (the swing
+    from the post-grasp state, planned directly, did not converge: residual 0.36-1.7 rad,
+    measured). The start is walked along ``s(lam) = (1 - lam) s_old + lam s_new`` with an
+    adaptive step (``START_CONTINUATION_*``), each plan warm-started from the last converged
+    one, with the problem's terminal condition (free rates).
+
+    Returns
+    -------
+    plan : SwingPlan
+        The last converged plan (from ``new_start`` if the walk arrived).
+    reached : float
+        How far the walk got, 0..1 (1: the plan starts at ``new_start``).
+    """
+    from dataclasses import replace
+
+    old = np.asarray(plan.states[:, 0], dtype=float)
+    new = np.asarray(new_start, dtype=float)
+    reached = 0.0
+    step = 1.0 if np.max(np.abs(new - old)) < 0.3 else START_CONTINUATION_FIRST_STEP
+    while reached < 1.0 and step >= START_CONTINUATION_MIN_STEP:
+        trial_lam = min(1.0, reached + step)
+        start = (1.0 - trial_lam) * old + trial_lam * new
+        trial = plan_swing(
+            replace(problem, start_state=tuple(float(v) for v in start)),
+            params, plan.states, plan.torques,
+        )
+        if trial.converged:
+            plan, reached = trial, trial_lam
+            step = min(1.5 * step, START_CONTINUATION_MAX_STEP)
+        else:
+            step *= 0.5
+    return plan, reached
+
+
+def plan_cycles(
+    problem: SwingProblem,
+    params: RobotParameters,
+    cycles: int,
+    capture_tolerance: float = 0.0,
+) -> list[SwingPlan]:
     """The swings of ``cycles`` consecutive transfers, each from the previous one's grasp.
 
-    Swing 1 starts at ``problem.start_state`` (:func:`plan_first_swing`); swing i + 1 starts
+    Swing 1 starts at ``problem.start_state`` (:func:`plan_first_swing`). Swing i + 1 starts
     from :func:`brachiation_cosim.model.grasp_transition` of swing i's final state (in the
-    relabelled frame, m1 and m3 swapped) and ends in the same grasp pose (joint angles and
-    upward gripper speed; the rates are free). The post-grasp states of these swings are not
-    identical (the rates at the grasp differ), so every cycle has its own plan.
+    relabelled frame, m1 and m3 swapped) and ends in the same grasp pose (joint angles, body
+    angle and upward gripper speed; the rates are free). It is found by continuation in the
+    start state (:func:`continue_start`) from swing i. The post-grasp states converge to a
+    fixed point (measured with the defaults: swing 4 starts within 3e-3 of swing 3's start, swing 5
+    within 1e-3 of swing 4's), a periodic gait: once two successive starts agree within
+    ``PERIODIC_TOLERANCE`` the list stops early, and swing k > len uses the last plan.
+    If a walk does not arrive, the list ends with a plan from the new start that is not
+    converged (``converged`` False).
+
+    ``capture_tolerance`` (m) is the plant's: it captures the gripper when it rises through
+    ``-capture_tolerance`` in the world, and the new pivot holds there, so the first swing's
+    capture height is ``-capture_tolerance`` and every later one's is the support line; the
+    swings after the first therefore end ``capture_tolerance`` above their line (see
+    :attr:`SwingProblem.terminal_height`; planned to end on the line, the later grasps came
+    late or not at all, measured).
     """
     from dataclasses import replace
 
     plans = [plan_first_swing(problem, params)]
     labelled = params
+    problem = replace(problem, terminal_height=capture_tolerance)
     for _ in range(1, cycles):
-        post, labelled, _loss = model.grasp_transition(plans[-1].final_state, labelled)
-        post = unwrap_to(post, model.PAPER_START_STATE)
-        following = replace(problem, start_state=tuple(float(v) for v in post))
-        plan = plan_swing(following, labelled, absolute_guess=True)
-        if not plan.converged and len(plans) > 1:
-            # Second seed: the previous cycle's torques (same pose, similar rates).
-            retry = plan_swing(following, labelled, plans[-1].states, plans[-1].torques)
-            plan = retry if retry.max_defect < plan.max_defect else plan
-        plans.append(_settle(following, labelled, plan) if plan.converged else plan)
+        # The grasp is predicted at the planned end. Predicted where the planned gripper
+        # crosses the capture height instead (2-3 samples earlier, located by bisection),
+        # the post-grasp state had the arms 0.1 rad before the stretched pose and 2-3 rad/s
+        # slower, a start from which the continuation failed (measured), while the closed
+        # loop grasps within a sample or two of the planned end.
+        grasp = plans[-1].final_state
+        post, labelled, _loss = model.grasp_transition(grasp, labelled)
+        post = unwrap_to(post, plans[-1].states[:, 0])
+        previous_start = plans[-1].states[:, 0]
+        plan, reached = continue_start(problem, labelled, plans[-1], post)
+        if reached < 1.0:
+            following = replace(problem, start_state=tuple(float(v) for v in post))
+            plans.append(plan_swing(following, labelled, plan.states, plan.torques))
+            break
+        plans.append(plan)
+        if np.max(np.abs(post - previous_start)) < PERIODIC_TOLERANCE and len(plans) > 2:
+            break
     return plans
 
 

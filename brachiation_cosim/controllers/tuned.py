@@ -6,7 +6,8 @@ This controller keeps the paper's successive-linearisation idea at two time scal
 
 1. **Offline** (at construction), :mod:`.swing_planner` finds the swings by sequential
    linearisation (ProxQP subproblems): the first from the start pose and, for runs of
-   several transfers, the second from the predicted post-grasp state
+   several transfers, each next one from the predicted post-grasp state by continuation in
+   the start state, until the gait is periodic
    (:func:`.swing_planner.plan_cycles`, ``MAX_OFFLINE_SWINGS``). The
    grasp pose is fixed in joint space (regular even at the stretched pose of
    target_dx = 2 l), with the body at ``terminal_body_angle`` so that after relabelling the
@@ -32,9 +33,9 @@ the time-varying LQR law ``u = u_ref + K (x - x_ref)`` of the same reference, cl
 tau_max (counted in ``stats.qp_failures``/``stats.fallbacks``). Measured angles are taken in
 the 2 pi-representation nearest the reference (the FMU wraps them at a grasp).
 
-Status (see docs/tuned_controller.md): the single transfer meets the issue's criteria with
-the defaults; consecutive transfers do not yet (the second swing starts from a fast
-post-grasp state that the planner does not handle reliably).
+Status (see docs/tuned_controller.md): one and two transfers meet the issue's criteria with
+the defaults (the later swings are found by continuation in the start state,
+:func:`.swing_planner.continue_start`); five do not yet (the 4th grasp arrives too fast).
 """
 
 from __future__ import annotations
@@ -56,6 +57,7 @@ from .lmpc_core import LinearTimeVaryingMPC
 from .swing_planner import (
     SwingPlan,
     SwingProblem,
+    continue_start,
     plan_cycles,
     plan_swing,
     rk4_step,
@@ -65,11 +67,11 @@ from .swing_planner import (
 
 __all__ = ["PRESETS", "TunedController", "TunedSettings", "SwingReference"]
 
-#: Swings planned offline at construction: the first, and one from the predicted post-grasp
-#: state; every later swing is re-planned at its grasp (warm-started from the last offline
-#: one). Planning all of them offline cost up to 100 s for five (measured) for no benefit,
-#: since each is re-planned from the measured post-grasp state anyway.
-MAX_OFFLINE_SWINGS = 2
+#: Swings planned offline at construction, at most: the first, then each from the predicted
+#: post-grasp state of the previous one by continuation in the start state, until the
+#: post-grasp states reach their fixed point (a periodic gait; with the defaults swing 4
+#: repeats swing 3 to 3e-3, measured); later transfers repeat the last plan.
+MAX_OFFLINE_SWINGS = 6
 #: ProxQP inner-iteration limit per outer iteration (see TunedController.__init__).
 MAX_INNER_ITERATIONS = 50
 #: A re-planned swing is used when its terminal residual (rad, rad/s) is below this: the
@@ -115,6 +117,12 @@ class TunedSettings:
         weighted as outputs of the MPC (and on past the planned end).
     q_gripper_position, q_gripper_velocity : float
         Their weights, 1/m^2 and s^2/m^2.
+    capture_tolerance : float
+        The plant's capture tolerance, m (the FMU's default): the FMU closes the gripper when
+        it rises through this depth below the world line and the new pivot holds there, so
+        the second and later swings are planned to end this high above their support line
+        (the same margin as the first swing has; planned to end on the line they were
+        captured late or not at all, measured).
     """
 
     sample_time: float = 0.01
@@ -134,6 +142,7 @@ class TunedSettings:
     grasp_window: int = 20
     q_gripper_position: float = 1e4
     q_gripper_velocity: float = 1e2
+    capture_tolerance: float = 1e-3
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad key."""
@@ -165,6 +174,10 @@ class TunedSettings:
         for name in ("grasp_window", "q_gripper_position", "q_gripper_velocity"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
+        if not 0 <= self.capture_tolerance < 0.01:
+            raise ConfigError(
+                f"capture_tolerance: must be in [0, 0.01) m, got {self.capture_tolerance}"
+            )
         if self.replan_iterations < 0:
             raise ConfigError(f"replan_iterations: must be >= 0, got {self.replan_iterations}")
 
@@ -281,9 +294,13 @@ def _reference(plan: SwingPlan, params: RobotParameters, settings: TunedSettings
 
 
 def swing_problem(
-    settings: TunedSettings, target_dx: float, start: tuple[float, ...]
+    settings: TunedSettings, target_dx: float, start: tuple[float, ...], first: bool = True
 ) -> SwingProblem:
-    """The planning problem of a swing with these settings, from ``start``."""
+    """The planning problem of a swing with these settings, from ``start``.
+
+    ``first``: the first swing of the run (its capture height is below the line; see
+    ``TunedSettings.capture_tolerance``).
+    """
     return SwingProblem(
         start_state=start,
         target_dx=target_dx,
@@ -294,6 +311,7 @@ def swing_problem(
         terminal_body_angle=settings.terminal_body_angle,
         approach_samples=settings.approach_samples,
         approach_weight=settings.approach_weight,
+        terminal_height=0.0 if first else settings.capture_tolerance,
     )
 
 
@@ -306,7 +324,9 @@ def _gait(
     cycles: int,
 ) -> tuple[SwingReference, ...]:
     """Plan (once per parameter set) the swings of ``cycles`` transfers, with their LQRs."""
-    plans = plan_cycles(swing_problem(settings, target_dx, start), params, cycles)
+    plans = plan_cycles(
+        swing_problem(settings, target_dx, start), params, cycles, settings.capture_tolerance
+    )
     references = []
     labelled = params
     for plan in plans:
@@ -412,13 +432,27 @@ class TunedController:
             return stored
         start = unwrap_to(measurement.state, stored.plan.states[:, 0])
         problem = replace(
-            swing_problem(self.settings, self.target_dx, tuple(float(v) for v in start)),
+            swing_problem(
+                self.settings, self.target_dx, tuple(float(v) for v in start), first=False
+            ),
             max_iterations=self.settings.replan_iterations,
         )
         plan = plan_swing(problem, stored.params, stored.plan.states, stored.plan.torques)
         self.replans.append(plan)
         if plan.max_defect < REPLAN_ACCEPT_DEFECT:
             return _reference(plan, stored.params, self.settings)
+        # The quick re-plan did not converge (the swing is chaotic: measured residuals of
+        # 1-20 rad from starts a few hundredths of a rad/s off, and tracking the stored swing
+        # from there then missed by metres). Walk the stored swing's start over to the
+        # measured one instead (continuation, full iteration budget): slower, but it
+        # converged in the runs measured.
+        walked, reached = continue_start(
+            replace(problem, max_iterations=SwingProblem.max_iterations), stored.params,
+            stored.plan, start,
+        )
+        self.replans.append(walked)
+        if reached >= 1.0 and walked.converged:
+            return _reference(walked, stored.params, self.settings)
         return stored
 
     def _swing_for(self, grasps: int) -> SwingReference:
