@@ -56,6 +56,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fmu", type=Path, default=None, help="plant FMU (default: built-in)")
 
 
+#: Time a transfer may take from its release to its grasp, s (the success window of issue 4).
+TRANSFER_TIME_S = 3.0
+
+
 def parse_plant_params(items: list[str]) -> dict[str, float]:
     """``["m2=2.2", ...]`` -> ``{"m2": 2.2}``; malformed items raise ConfigError naming them.
 
@@ -81,6 +85,10 @@ def _config_from_args(args: argparse.Namespace) -> RunConfig:
         changes["stop_time"] = float(args.stop_time)
     if args.cycles is not None:
         changes["cycles"] = int(args.cycles)
+        if args.stop_time is None:
+            # Each transfer may take up to TRANSFER_TIME_S after its release (issue 4), so a
+            # K-cycle run needs K of them; the run stops at the K-th grasp anyway.
+            changes["stop_time"] = max(config.stop_time, int(args.cycles) * TRANSFER_TIME_S)
     if args.noise is not None:
         changes["noise_std"] = float(args.noise)
     if args.seed is not None:
