@@ -100,12 +100,32 @@ class RobotExpressions:
         return self.coriolis + self.gravity + self.friction
 
 
-def _rod_energy(mass, length, base, base_velocity, angle, angular_rate):
-    """Kinetic energy of a uniform rod hinged at ``base``, pointing along ``angle``."""
+def _speed_squared(pivot_velocity, terms) -> sp.Expr:
+    """|v|^2 of v = pivot_velocity + sum_k c_k n(a_k), with n(a) = (-sin a, cos a).
+
+    Written with n(a).n(b) = cos(a - b), so the kinetic energy needs no trigonometric
+    simplification (SymPy's simplify of the whole energy is slow and its run time depends
+    on the hash seed).
+    """
+    vx, vy = pivot_velocity
+    total = vx**2 + vy**2
+    for c, a in terms:
+        total += 2 * c * (-vx * sp.sin(a) + vy * sp.cos(a))
+    for c1, a1 in terms:
+        for c2, a2 in terms:
+            total += c1 * c2 * sp.cos(a1 - a2)
+    return total
+
+
+def _rod(mass, length, base, base_terms, pivot_velocity, angle, angular_rate):
+    """Kinetic energy, centre and far end of a uniform rod hinged at ``base``.
+
+    ``base_terms`` is the velocity of the base as (coefficient, angle) terms on top of the
+    pivot's velocity (see :func:`_speed_squared`).
+    """
     direction = sp.Matrix([sp.cos(angle), sp.sin(angle)])
-    normal = sp.Matrix([-sp.sin(angle), sp.cos(angle)])
-    centre_velocity = base_velocity + normal * angular_rate * length / 2
-    translational = mass * (centre_velocity.T * centre_velocity)[0, 0] / 2
+    centre_terms = [*base_terms, (angular_rate * length / 2, angle)]
+    translational = mass * _speed_squared(pivot_velocity, centre_terms) / 2
     rotational = mass * length**2 / 12 * angular_rate**2 / 2
     centre = base + direction * length / 2
     return translational + rotational, centre, base + direction * length
@@ -116,11 +136,11 @@ def _lagrangian_parts(s: Symbols, pivot, pivot_velocity, rates):
     w1, w2, w3 = rates
     a1, a2, a3 = th1, th1 + th2, th1 + th3
     r1, r2, r3 = w1, w1 + w2, w1 + w3
-    t1, c1, shoulder = _rod_energy(s.m1, s.l, pivot, pivot_velocity, a1, r1)
-    shoulder_velocity = pivot_velocity + sp.Matrix([-sp.sin(a1), sp.cos(a1)]) * s.l * r1
-    t2, c2, body_tip = _rod_energy(s.m2, s.l, shoulder, shoulder_velocity, a2, r2)
-    t3, c3, gripper = _rod_energy(s.m3, s.l, shoulder, shoulder_velocity, a3, r3)
-    kinetic = sp.expand(sp.simplify(t1 + t2 + t3))
+    t1, c1, shoulder = _rod(s.m1, s.l, pivot, [], pivot_velocity, a1, r1)
+    shoulder_terms = [(s.l * r1, a1)]
+    t2, c2, body_tip = _rod(s.m2, s.l, shoulder, shoulder_terms, pivot_velocity, a2, r2)
+    t3, c3, gripper = _rod(s.m3, s.l, shoulder, shoulder_terms, pivot_velocity, a3, r3)
+    kinetic = sp.expand(t1 + t2 + t3)
     potential = s.g * (s.m1 * c1[1] + s.m2 * c2[1] + s.m3 * c3[1])
     return kinetic, potential, shoulder, body_tip, gripper
 
@@ -174,7 +194,7 @@ def derive() -> RobotExpressions:
         body_tip_position=body_tip.applyfunc(sp.simplify),
         gripper_velocity=(gripper_jacobian * sp.Matrix(omega)).applyfunc(sp.simplify),
         gripper_jacobian=gripper_jacobian,
-        kinetic_energy=sp.simplify(kinetic),
+        kinetic_energy=sp.factor_terms(kinetic),
         potential_energy=sp.simplify(potential),
         extended_mass_matrix=extended_mass,
         extended_gripper_jacobian=extended_jacobian,
