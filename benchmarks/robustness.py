@@ -220,9 +220,10 @@ def main(argv: list[str] | None = None) -> int:
         "gripper swings back and closes somewhere else later (distance ~1-2 m). A length "
         "error of 5 % moves the reachable grasp pose by ~5 cm: the nominal plan cannot reach "
         "the target with the plant's arm.\n"
-        "* **cycles**: the second transfer fails even with the nominal plant (see "
-        "docs/tuned_controller.md, 'What falls short'); the samples beyond +-pi in the cycle "
-        "column come from the runs after that failure.\n"
+        "* **cycles**: with the nominal plant transfers 1-3 succeed and the 4th closes too "
+        "fast (see docs/tuned_controller.md, 'What falls short'); with a model error the "
+        "chain breaks earlier. The samples beyond +-pi in the cycle column come from the runs "
+        "after the first failure.\n"
     )
     args.out.write_text(header + text + footer)
     print(f"wrote {args.out}")
