@@ -145,3 +145,23 @@ def run_notebook(fmu_path, monkeypatch, tmp_path):
         return outputs
 
     return _run
+
+
+def random_parameters(rng, *, with_tau_max: bool = False):
+    """Random but physical RobotParameters for property tests (masses 0.5-3 kg, l 0.2-1 m,
+    g 9-10 m/s^2, friction 0-0.1 N m s/rad, and tau_max 5-40 N m if asked for)."""
+    from brachiation_cosim.model import RobotParameters
+
+    values = dict(
+        m1=rng.uniform(0.5, 3.0),
+        m2=rng.uniform(0.5, 3.0),
+        m3=rng.uniform(0.5, 3.0),
+        l=rng.uniform(0.2, 1.0),
+        g=rng.uniform(9.0, 10.0),
+        fv1=rng.uniform(0.0, 0.1),
+        fv2=rng.uniform(0.0, 0.1),
+        fv3=rng.uniform(0.0, 0.1),
+    )
+    if with_tau_max:
+        values["tau_max"] = rng.uniform(5.0, 40.0)
+    return RobotParameters(**values)

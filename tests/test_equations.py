@@ -19,6 +19,7 @@ import math
 import numpy as np
 import pytest
 import sympy as sp
+from conftest import random_parameters
 from scipy.integrate import solve_ivp
 
 from brachiation_cosim import model
@@ -35,16 +36,7 @@ def e():
 
 
 def _random_parameters(rng: np.random.Generator) -> model.RobotParameters:
-    return model.RobotParameters(
-        m1=rng.uniform(0.5, 3.0),
-        m2=rng.uniform(0.5, 3.0),
-        m3=rng.uniform(0.5, 3.0),
-        l=rng.uniform(0.2, 1.0),
-        g=rng.uniform(9.0, 10.0),
-        fv1=rng.uniform(0.0, 0.1),
-        fv2=rng.uniform(0.0, 0.1),
-        fv3=rng.uniform(0.0, 0.1),
-    )
+    return random_parameters(rng)
 
 
 def _random_state(rng: np.random.Generator, max_rate: float = 5.0) -> np.ndarray:

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import sympy as sp
+from conftest import random_parameters
 
 from brachiation_cosim import model
 from brachiation_cosim.codegen import check_generated
@@ -152,17 +153,7 @@ def _random_cases(seed: int, n: int):
     """Random states, inputs (a third beyond the torque limit) and parameters."""
     rng = np.random.default_rng(seed)
     for _ in range(n):
-        params = model.RobotParameters(
-            m1=rng.uniform(0.5, 3.0),
-            m2=rng.uniform(0.5, 3.0),
-            m3=rng.uniform(0.5, 3.0),
-            l=rng.uniform(0.2, 1.0),
-            g=rng.uniform(9.0, 10.0),
-            fv1=rng.uniform(0.0, 0.1),
-            fv2=rng.uniform(0.0, 0.1),
-            fv3=rng.uniform(0.0, 0.1),
-            tau_max=rng.uniform(5.0, 40.0),
-        )
+        params = random_parameters(rng, with_tau_max=True)
         theta = rng.uniform(-math.pi, math.pi, 3)
         omega = rng.uniform(-6.0, 6.0, 3)
         u = rng.uniform(-1.5, 1.5) * params.tau_max
