@@ -70,6 +70,8 @@ class Outcome:
     torque_violations: int
     joint_violations: int
     qp_failures: int
+    #: largest excursion of a joint angle beyond +-pi, rad (0 if none)
+    max_beyond_pi: float = 0.0
 
     @property
     def transfers_ok(self) -> int:
@@ -124,7 +126,10 @@ class Outcome:
                 f"{first_bad.gripper_speed_m_s:.2f} m/s"
             )
         if self.joint_violations:
-            text += f"; {self.joint_violations} samples beyond +-pi"
+            text += (
+                f"; {self.joint_violations} samples beyond +-pi (by up to "
+                f"{self.max_beyond_pi:.2g} rad)"
+            )
         return text
 
 
@@ -150,6 +155,8 @@ def run_case(case: Case, cycles: int, plant: cosim.FMUPlant, settings: TunedSett
         torque_violations=result.torque_violations,
         joint_violations=result.joint_violations,
         qp_failures=controller.stats.qp_failures,
+        max_beyond_pi=float(np.max(np.abs(result.state[:, :3])) - math.pi)
+        if result.joint_violations else 0.0,
     )
 
 

@@ -332,11 +332,11 @@ static int solve_dense(int n, double *A, double *b) {
     return 0;
 }
 
-static double wrap_angle(double angle) {
-    /* to [-pi, pi), as brachiation_cosim.model.grasp_transition does */
-    double w = fmod(angle + PI, 2.0 * PI);
+static double wrap_angle(double angle, double centre) {
+    /* to [centre - pi, centre + pi), as brachiation_cosim.model.grasp_transition does */
+    double w = fmod(angle - centre + PI, 2.0 * PI);
     if (w < 0.0) w += 2.0 * PI;
-    return w - PI;
+    return w - PI + centre;
 }
 
 int model_grasp(ModelData *d, double *energy_loss) {
@@ -388,13 +388,15 @@ int model_grasp(ModelData *d, double *energy_loss) {
     d->y_pivot = gripper[1];
 
     /* relabel: the old arm 3 holds, its absolute angle reversed; the body's relative angle
-     * is measured from the new arm 1; the old arm 1 is the new free arm */
+     * is measured from the new arm 1; the old arm 1 is the new free arm. The holding arm's
+     * angle is wrapped around the hanging pose (-pi/2), so a swing below the line, from
+     * about -pi to about 0, never crosses the cut; the relative angles around 0. */
     w1 = rhs[2];
     w2 = rhs[3];
     w3 = rhs[4];
-    d->x[0] = wrap_angle(th1 + th3 + PI);
-    d->x[1] = wrap_angle(th2 - th3 - PI);
-    d->x[2] = wrap_angle(-th3);
+    d->x[0] = wrap_angle(th1 + th3 + PI, -0.5 * PI);
+    d->x[1] = wrap_angle(th2 - th3 - PI, 0.0);
+    d->x[2] = wrap_angle(-th3, 0.0);
     d->x[3] = w1 + w3;
     d->x[4] = w2 - w3;
     d->x[5] = -w3;

@@ -225,7 +225,9 @@ def test_grasp_transition_keeps_end_points_and_angular_momentum():
         x_new, params_new, loss = model.grasp_transition(x, params)
         assert params_new.m1 == params.m3 and params_new.m3 == params.m1
         assert params_new.m2 == params.m2 and params_new.l == params.l
-        assert np.all(np.abs(x_new[:3]) <= math.pi)
+        # The holding arm's angle around the hanging pose, the relative angles around 0.
+        assert -1.5 * math.pi <= x_new[0] < 0.5 * math.pi
+        assert np.all(np.abs(x_new[1:3]) <= math.pi)
 
         before = _rods(x, params, pivot=np.zeros(2))
         old_gripper = before[2][2]
@@ -295,3 +297,13 @@ def test_energy_rate_is_the_power_balance(e):
         friction = np.array([params.fv1, params.fv2, params.fv3])
         power = u * x[4] - float(np.sum(friction * x[3:] ** 2))
         assert rate == pytest.approx(power, rel=1e-9, abs=1e-9)
+
+
+def test_relabelled_holding_angle_is_centred_on_the_hanging_pose():
+    """A grasp at the stretched pose gives the new holding arm an angle near -pi on either
+    side of the line (never +pi), so the next swing, from about -pi to 0, stays continuous."""
+    params = model.RobotParameters()
+    for arm3_angle in (-0.01, 0.0, 0.01):  # old arm 3 slightly down, level, slightly up
+        x = np.array([0.02, -0.6, arm3_angle - 0.02, 0.0, 0.0, 0.0])
+        x_new, _, _ = model.grasp_transition(x, params)
+        assert x_new[0] == pytest.approx(-math.pi + arm3_angle, abs=1e-12)

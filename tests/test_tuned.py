@@ -12,7 +12,11 @@ from scipy.integrate import solve_ivp
 from brachiation_cosim import config, cosim, model
 from brachiation_cosim.controllers.base import Measurement
 from brachiation_cosim.controllers.lmpc_core import LTVMPCSolution
-from brachiation_cosim.controllers.tuned import TunedController, TunedSettings
+from brachiation_cosim.controllers.tuned import (
+    REPLAN_ACCEPT_DEFECT,
+    TunedController,
+    TunedSettings,
+)
 from brachiation_cosim.errors import ConfigError
 
 PARAMS = model.RobotParameters()
@@ -150,18 +154,20 @@ def test_qp_failure_takes_the_lqr_fallback_within_bounds(controller_factory) -> 
     assert controller.stats.qp_failures == 2 and controller.stats.fallbacks == 2
 
 
-def test_two_transfers_through_the_fmu(fmu_path) -> None:
-    """Two consecutive transfers (``--cycles 2``): the second swing, found offline by
-    continuation in the start state from the first, tracked from the measured post-grasp
-    state. Budget: ~25 s (offline planning of both swings ~20 s, the run ~2 s)."""
-    controller = TunedController(PARAMS, TunedSettings(), target_dx=TARGET_DX, cycles=2)
-    assert len(controller.swings) == 2
+def test_five_transfers_through_the_fmu(fmu_path) -> None:
+    """Five consecutive transfers (``--cycles 5``): the later swings, found offline by
+    continuation in the start state until the gait is periodic, each re-planned from the
+    measured post-grasp state and tracked. Budget: ~20 s (offline planning ~15 s, the run
+    ~1 s)."""
+    cycles = 5
+    controller = TunedController(PARAMS, TunedSettings(), target_dx=TARGET_DX, cycles=cycles)
+    assert len(controller.swings) >= 2
     assert all(swing.plan.converged for swing in controller.swings)
     result = cosim.run_closed_loop(
-        controller, fmu_path=fmu_path, stop_time=2.6, grip=True, target_dx=TARGET_DX,
-        stop_on_grasps=2,
+        controller, fmu_path=fmu_path, stop_time=1.3 * cycles + 0.7, grip=True,
+        target_dx=TARGET_DX, stop_on_grasps=cycles,
     )
-    assert len(result.grasps) == 2
+    assert len(result.grasps) == cycles
     release = 0.0
     for grasp in result.grasps:
         assert grasp.located
@@ -169,6 +175,13 @@ def test_two_transfers_through_the_fmu(fmu_path) -> None:
         assert grasp.target_distance_m <= DISTANCE_M
         assert grasp.gripper_speed_m_s <= SPEED_M_S
         release = grasp.time_s
+    # each transfer moved the pivot one spacing ahead
+    pivots = np.array([grasp.pivot_x_m for grasp in result.grasps])
+    np.testing.assert_allclose(np.diff(pivots), TARGET_DX, atol=DISTANCE_M)
     assert np.max(np.abs(result.u)) <= PARAMS.tau_max
     assert result.torque_violations == 0
     assert result.joint_violations == 0
+    # every grasp but the last (the run stops there) was re-planned from its measured state
+    # by the quick warm-started re-plan, whose result was accepted
+    assert len(controller.replans) == cycles - 1
+    assert all(plan.max_defect < REPLAN_ACCEPT_DEFECT for plan in controller.replans)

@@ -95,7 +95,8 @@ class SwingProblem:
         Height of the gripper above the support line at the end of the swing, m (0: on it).
         The FMU captures at a fixed world height (``-capture_tolerance``) and the new pivot
         holds there, so from the second swing on the capture height is the support line
-        itself; those swings end ``capture_tolerance`` above it, the same margin as the first.
+        itself; those swings end a little above it (``later_end_height`` of the tuned
+        controller's settings).
     approach_samples, approach_weight : int, float
         Over the last ``approach_samples`` samples the gripper velocity is pulled towards
         ``(0, terminal_speed)`` with weight ``approach_weight`` (s^2/m^2): the FMU captures the
@@ -382,6 +383,7 @@ def plan_swing(
     initial_states: NDArray | None = None,
     initial_torques: NDArray | None = None,
     absolute_guess: bool = False,
+    warm_start_feedback: bool = False,
 ) -> SwingPlan:
     """Plan a swing by sequential linearisation with ProxQP subproblems.
 
@@ -417,6 +419,11 @@ def plan_swing(
         replayed open loop from the problem's start. Default: the body-PD rollout.
     absolute_guess : bool
         Which body-PD rollout seeds the planner (see :func:`_body_hold_rollout`).
+    warm_start_feedback : bool
+        Replay the previous plan's torques with its LQR feedback ``K (x - x_prev)`` instead of
+        open loop. From a start a little off the previous plan's (a re-plan at a grasp) the
+        open-loop replay drifts far from it within the swing; the feedback keeps the first
+        iterate near it, so fewer iterations are needed.
 
     Returns
     -------
@@ -487,7 +494,12 @@ def plan_swing(
     else:
         states = np.asarray(initial_states, dtype=float)
         torques = np.asarray(initial_torques, dtype=float)
-        states, torques = rollout(states, torques, np.zeros((n, 1, 6)))
+        if warm_start_feedback:
+            _, a_mat, b_mat = rk4_step_with_jacobians(states[:, :-1], torques, h, params)
+            initial_gains = _lqr_gains(a_mat, b_mat, _ROLLOUT_Q, _ROLLOUT_R, p_end)
+        else:
+            initial_gains = np.zeros((n, 1, 6))
+        states, torques = rollout(states, torques, initial_gains)
     value, residual = evaluate(states, torques)
 
     lm = 1e-3
@@ -743,7 +755,7 @@ def plan_cycles(
     problem: SwingProblem,
     params: RobotParameters,
     cycles: int,
-    capture_tolerance: float = 0.0,
+    later_end_height: float = 0.0,
 ) -> list[SwingPlan]:
     """The swings of ``cycles`` consecutive transfers, each from the previous one's grasp.
 
@@ -758,18 +770,17 @@ def plan_cycles(
     If a walk does not arrive, the list ends with a plan from the new start that is not
     converged (``converged`` False).
 
-    ``capture_tolerance`` (m) is the plant's: it captures the gripper when it rises through
-    ``-capture_tolerance`` in the world, and the new pivot holds there, so the first swing's
-    capture height is ``-capture_tolerance`` and every later one's is the support line; the
-    swings after the first therefore end ``capture_tolerance`` above their line (see
-    :attr:`SwingProblem.terminal_height`; planned to end on the line, the later grasps came
-    late or not at all, measured).
+    The plant captures the gripper when it rises through ``-capture_tolerance`` in the world,
+    and the new pivot holds there, so the first swing's capture height is below its line and
+    every later one's is the support line itself; the swings after the first therefore end
+    ``later_end_height`` (m) above their line (see :attr:`SwingProblem.terminal_height`;
+    planned to end on the line, the later grasps came late or not at all, measured).
     """
     from dataclasses import replace
 
     plans = [plan_first_swing(problem, params)]
     labelled = params
-    problem = replace(problem, terminal_height=capture_tolerance)
+    problem = replace(problem, terminal_height=later_end_height)
     for _ in range(1, cycles):
         # The grasp is predicted at the planned end. Predicted where the planned gripper
         # crosses the capture height instead (2-3 samples earlier, located by bisection),
@@ -794,10 +805,10 @@ def plan_cycles(
 def unwrap_to(state: ArrayLike, reference: ArrayLike) -> NDArray:
     """The state with its angles shifted by multiples of 2 pi to lie nearest the reference's.
 
-    The relabelling at a grasp wraps the angles to [-pi, pi); at the stretched grasp pose
-    (target_dx = 2 l) the new theta1 is pi up to round-off and may land on either side. The
-    controller and the planner work with continuous angles, so they take the representation
-    nearest to the planned one (the physical configuration is the same).
+    The relabelling at a grasp wraps the angles (see
+    :func:`brachiation_cosim.model.grasp_transition`); the controller and the planner work
+    with continuous angles, so they take the representation nearest to the planned one (the
+    physical configuration is the same).
     """
     state = np.array(state, dtype=float)
     reference = np.asarray(reference, dtype=float)

@@ -77,6 +77,8 @@ MAX_INNER_ITERATIONS = 50
 #: A re-planned swing is used when its terminal residual (rad, rad/s) is below this: the
 #: tracking MPC absorbs residuals of this size (the gripper error it implies is ~l times it).
 REPLAN_ACCEPT_DEFECT = 5e-3
+#: Re-planned swings kept as warm starts for later grasps.
+REPLAN_MEMORY = 3
 #: Length of the reference's continuation past the planned grasp, beyond the MPC horizon, s:
 #: covers a grasp that comes late by up to this much.
 CONTINUATION_S = 0.3
@@ -117,12 +119,16 @@ class TunedSettings:
         weighted as outputs of the MPC (and on past the planned end).
     q_gripper_position, q_gripper_velocity : float
         Their weights, 1/m^2 and s^2/m^2.
-    capture_tolerance : float
-        The plant's capture tolerance, m (the FMU's default): the FMU closes the gripper when
-        it rises through this depth below the world line and the new pivot holds there, so
-        the second and later swings are planned to end this high above their support line
-        (the same margin as the first swing has; planned to end on the line they were
-        captured late or not at all, measured).
+    later_end_height : float
+        End height of the second and later swings above their support line, m. The FMU
+        closes the gripper when it rises through ``-capture_tolerance`` (1 mm) in the world
+        frame and the new pivot holds there, so from the second swing on the capture height
+        is the support line itself; a swing planned to end on it was captured late or not at
+        all (measured). Planned to end this high above it, the gripper (rising at
+        ``terminal_speed``) is captured about one sample before the planned end. With 1 mm
+        (25 ms early, the first swing's margin) the arms, which pass the stretched pose at
+        ~5 rad/s, were captured 2-3 samples early in a state the 4th swing could not recover
+        from; with 0.4 mm all five grasps succeeded (measured, docs/tuned_controller.md).
     """
 
     sample_time: float = 0.01
@@ -136,13 +142,13 @@ class TunedSettings:
     r_torque: float = 0.01
     terminal_scale: float = 1.0
     max_iter: int = 60
-    replan_iterations: int = 15
+    replan_iterations: int = 10
     approach_samples: int = 10
     approach_weight: float = 1e3
     grasp_window: int = 20
     q_gripper_position: float = 1e4
     q_gripper_velocity: float = 1e2
-    capture_tolerance: float = 1e-3
+    later_end_height: float = 4e-4
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad key."""
@@ -174,9 +180,9 @@ class TunedSettings:
         for name in ("grasp_window", "q_gripper_position", "q_gripper_velocity"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
-        if not 0 <= self.capture_tolerance < 0.01:
+        if not 0 <= self.later_end_height < 0.01:
             raise ConfigError(
-                f"capture_tolerance: must be in [0, 0.01) m, got {self.capture_tolerance}"
+                f"later_end_height: must be in [0, 0.01) m, got {self.later_end_height}"
             )
         if self.replan_iterations < 0:
             raise ConfigError(f"replan_iterations: must be >= 0, got {self.replan_iterations}")
@@ -299,7 +305,7 @@ def swing_problem(
     """The planning problem of a swing with these settings, from ``start``.
 
     ``first``: the first swing of the run (its capture height is below the line; see
-    ``TunedSettings.capture_tolerance``).
+    ``TunedSettings.later_end_height``).
     """
     return SwingProblem(
         start_state=start,
@@ -311,7 +317,7 @@ def swing_problem(
         terminal_body_angle=settings.terminal_body_angle,
         approach_samples=settings.approach_samples,
         approach_weight=settings.approach_weight,
-        terminal_height=0.0 if first else settings.capture_tolerance,
+        terminal_height=0.0 if first else settings.later_end_height,
     )
 
 
@@ -325,7 +331,7 @@ def _gait(
 ) -> tuple[SwingReference, ...]:
     """Plan (once per parameter set) the swings of ``cycles`` transfers, with their LQRs."""
     plans = plan_cycles(
-        swing_problem(settings, target_dx, start), params, cycles, settings.capture_tolerance
+        swing_problem(settings, target_dx, start), params, cycles, settings.later_end_height
     )
     references = []
     labelled = params
@@ -370,9 +376,11 @@ class TunedController:
             raise ConfigError(f"target_dx: must be in (0, 2 l], got {self.target_dx}")
         start = model.PAPER_START_STATE if start_state is None else np.asarray(start_state)
         started = time.perf_counter()
+        # Runs of several transfers all plan the whole list (it ends early at the periodic
+        # gait), so they share one cached plan whatever their number of cycles.
         self.swings = _gait(
             self.params, self.settings, self.target_dx, tuple(float(v) for v in start),
-            min(max(1, int(cycles)), MAX_OFFLINE_SWINGS),
+            1 if int(cycles) <= 1 else MAX_OFFLINE_SWINGS,
         )
         #: wall time of the (possibly cached) planning, s
         self.planning_time_s = time.perf_counter() - started
@@ -399,6 +407,7 @@ class TunedController:
         self._r_out = np.zeros((n, 10))
         #: plans made at the grasps (for the report)
         self.replans: list[SwingPlan] = []
+        self._replanned: list[SwingReference] = []
         self._reset_swing(self.swings[0], 0.0)
         self._grasps = 0
 
@@ -412,8 +421,10 @@ class TunedController:
         self._mpc.reset_warm_start()
 
     def reset(self, measurement: Measurement) -> None:
-        """Start (or restart) the first swing at this measurement."""
+        """Start (or restart) the first swing at this measurement (forgets earlier re-plans)."""
         self.stats = ControllerStats()
+        self.replans = []
+        self._replanned = []
         self._grasps = measurement.grasp_count
         self._reset_swing(self._swing_for(measurement.grasp_count), measurement.time)
 
@@ -421,39 +432,59 @@ class TunedController:
         """The next swing, re-planned from the measured post-grasp state.
 
         The grasp rarely happens exactly at the planned instant, so the post-grasp state
-        differs from the start of the precomputed swing. The planner is warm-started from that
-        swing (its torques replayed from the measured state) with a small iteration budget
-        (``replan_iterations``); the result replaces the precomputed swing when its terminal
-        residual is smaller. This sample's computation is then the planning time (measured in
-        the benchmark: a few hundred ms).
+        differs from the start of the precomputed swing. The planner is warm-started from the
+        plan whose start lies nearest the measured one (the precomputed swing, or a swing
+        re-planned at an earlier grasp in the same labelling: the closed loop settles into a
+        periodic gait whose post-grasp states repeat, measured), its torques replayed with its
+        LQR feedback from the measured state, with a small iteration budget
+        (``replan_iterations``; the offline tolerance, 1e-4: stopped at 1e-3, the later
+        swings drifted and the 4th grasp failed, measured). This sample's
+        computation includes the planning time (see the benchmark).
         """
         stored = self._swing_for(self._grasps)
         if self.settings.replan_iterations == 0:
             return stored
         start = unwrap_to(measurement.state, stored.plan.states[:, 0])
+        candidates = [stored] + [
+            ref for ref in self._replanned if ref.params == stored.params
+        ]
+        seed = min(
+            candidates,
+            key=lambda ref: float(np.max(np.abs(
+                unwrap_to(start, ref.plan.states[:, 0]) - ref.plan.states[:, 0]
+            ))),
+        )
         problem = replace(
             swing_problem(
                 self.settings, self.target_dx, tuple(float(v) for v in start), first=False
             ),
             max_iterations=self.settings.replan_iterations,
         )
-        plan = plan_swing(problem, stored.params, stored.plan.states, stored.plan.torques)
+        plan = plan_swing(
+            problem, stored.params, seed.plan.states, seed.plan.torques,
+            warm_start_feedback=True,
+        )
         self.replans.append(plan)
         if plan.max_defect < REPLAN_ACCEPT_DEFECT:
-            return _reference(plan, stored.params, self.settings)
+            return self._remember(_reference(plan, stored.params, self.settings))
         # The quick re-plan did not converge (the swing is chaotic: measured residuals of
         # 1-20 rad from starts a few hundredths of a rad/s off, and tracking the stored swing
         # from there then missed by metres). Walk the stored swing's start over to the
         # measured one instead (continuation, full iteration budget): slower, but it
         # converged in the runs measured.
         walked, reached = continue_start(
-            replace(problem, max_iterations=SwingProblem.max_iterations), stored.params,
-            stored.plan, start,
+            replace(problem, max_iterations=SwingProblem.max_iterations),
+            stored.params, stored.plan, start,
         )
         self.replans.append(walked)
         if reached >= 1.0 and walked.converged:
-            return _reference(walked, stored.params, self.settings)
+            return self._remember(_reference(walked, stored.params, self.settings))
         return stored
+
+    def _remember(self, reference: SwingReference) -> SwingReference:
+        """Keep the last few re-planned swings as warm starts for the next grasps."""
+        self._replanned = (self._replanned + [reference])[-REPLAN_MEMORY:]
+        return reference
 
     def _swing_for(self, grasps: int) -> SwingReference:
         return self.swings[min(grasps, len(self.swings) - 1)]
