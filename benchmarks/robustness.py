@@ -133,6 +133,36 @@ class Outcome:
         return text
 
 
+#: The explanation under the table (measured when the table was last made; see
+#: docs/tuned_controller.md for the experiments behind it).
+WHY_CASES_FAIL = """
+
+## Why cases fail
+
+* **Length +-5 %: geometry.** The target is 1.0 m ahead (2 l of the nominal model). With
+  l x0.95 the plant's arms reach only 0.95 m, so no controller can grasp there; with l x1.05
+  the target needs a bent arm (1.905 l), and the planned gait ends at the stretched pose only
+  (spacings below 2 l are not supported): the gripper closes 48 mm off.
+* **miss** (m1 x1.1, friction x0): the swing ends with the arms scissoring through the
+  stretched pose, where the gripper's height barely changes; with the model error the
+  gripper hovers a few mm below the line there (friction x0: 6-8 mm for 0.1 s, measured)
+  while the MPC, weighting the joint reference more than that height, tracks the joints, and
+  the swing goes on past the target; the gripper closes later, metres away.
+* **too fast / off target** (m2 x1.1, m3 x0.9, noise): the final approach (0.04-0.05 m/s
+  over the last 0.1 s) leaves little margin; a tracking error of a few mm and a few 0.01
+  rad/s at the end of the swing closes the gripper above 0.1 m/s.
+* **5 cycles**: only the nominal plant passes. Each grasp's re-plan uses the nominal model, so
+  with a model error every later swing starts off its plan and the errors of the end of the
+  swing repeat; where the single transfer passes, grasps 1-2 succeed (friction x3: 1) and
+  the next closes at 0.19-0.44 m/s. The
+  samples beyond +-pi in the cycle column come after the first failed grasp (a few 0.01 rad:
+  the holding arm starts a few mrad above the line; several rad: the swing is lost).
+* Tried and not taken: weighting the gripper position 100x more near the grasp makes 10 of
+  the 12 single transfers succeed, but the grasps then come a sample before the stretched
+  pose and leave the new holding arm above the line (theta1 < -pi) in every 5-cycle run.
+"""
+
+
 def run_case(case: Case, cycles: int, plant: cosim.FMUPlant, settings: TunedSettings) -> Outcome:
     """Closed loop through the FMU for one case."""
     params = model.RobotParameters()
@@ -217,22 +247,7 @@ def main(argv: list[str] | None = None) -> int:
         "<= 0.1 m/s, |u| <= 30 N m, joints within +-pi.\n\n"
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    footer = (
-        "\n\n## Why cases fail\n\n"
-        "* **too fast / off target**: the planned approach (0.04-0.05 m/s over the last 0.1 s) "
-        "leaves little margin; with a model error the tracking error at the end of the swing "
-        "is a few mm and a few 0.01 rad/s, enough to close the gripper above 0.1 m/s (the "
-        "capture fires 1 mm below the line, where the plan is still moving).\n"
-        "* **miss**: the swing falls short of (or overshoots) the line at the target, the "
-        "gripper swings back and closes somewhere else later (distance ~1-2 m). A length "
-        "error of 5 % moves the reachable grasp pose by ~5 cm: the nominal plan cannot reach "
-        "the target with the plant's arm.\n"
-        "* **cycles**: with the nominal plant transfers 1-3 succeed and the 4th closes too "
-        "fast (see docs/tuned_controller.md, 'What falls short'); with a model error the "
-        "chain breaks earlier. The samples beyond +-pi in the cycle column come from the runs "
-        "after the first failure.\n"
-    )
-    args.out.write_text(header + text + footer)
+    args.out.write_text(header + text + WHY_CASES_FAIL)
     print(f"wrote {args.out}")
     return 0 if all(math.isfinite(r[1].max_abs_u) for r in rows) else 1
 

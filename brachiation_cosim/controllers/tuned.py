@@ -27,15 +27,17 @@ This controller keeps the paper's successive-linearisation idea at two time scal
    ``|u| <= tau_max`` and ``|theta_i| <= pi``.
 
 After a grasp (``grasp_count`` increases) the controller re-plans the next swing from the
-measured post-grasp state, warm-started from the precomputed one with a small iteration budget
-(``replan_iterations``), and restarts its clock at that sample. If a QP fails, the fallback is
+measured post-grasp state, warm-started from the nearest stored or earlier re-planned swing
+(replayed with its LQR feedback) with a small iteration budget (``replan_iterations``), and
+restarts its clock at that sample. If a QP fails, the fallback is
 the time-varying LQR law ``u = u_ref + K (x - x_ref)`` of the same reference, clipped to
 tau_max (counted in ``stats.qp_failures``/``stats.fallbacks``). Measured angles are taken in
 the 2 pi-representation nearest the reference (the FMU wraps them at a grasp).
 
-Status (see docs/tuned_controller.md): one and two transfers meet the issue's criteria with
-the defaults (the later swings are found by continuation in the start state,
-:func:`.swing_planner.continue_start`); five do not yet (the 4th grasp arrives too fast).
+Status (see docs/tuned_controller.md): with the defaults and the nominal plant, one, five and
+ten consecutive transfers meet the issue's criteria (the later swings are found by
+continuation in the start state, :func:`.swing_planner.continue_start`, and re-planned at
+each grasp); spacings below 2 l are not supported, and robustness to model error is limited.
 """
 
 from __future__ import annotations
@@ -70,7 +72,8 @@ __all__ = ["PRESETS", "TunedController", "TunedSettings", "SwingReference"]
 #: Swings planned offline at construction, at most: the first, then each from the predicted
 #: post-grasp state of the previous one by continuation in the start state, until the
 #: post-grasp states reach their fixed point (a periodic gait; with the defaults swing 4
-#: repeats swing 3 to 3e-3, measured); later transfers repeat the last plan.
+#: starts 0.32 from swing 3 and swing 5 1.2e-3 from swing 4, so five are planned, measured);
+#: later transfers repeat the last plan.
 MAX_OFFLINE_SWINGS = 6
 #: ProxQP inner-iteration limit per outer iteration (see TunedController.__init__).
 MAX_INNER_ITERATIONS = 50
