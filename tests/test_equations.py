@@ -169,6 +169,18 @@ def test_linearize_batch_equals_single_samples():
         np.testing.assert_allclose(f_u[k], f_u1, rtol=1e-14, atol=1e-14)
 
 
+def test_state_derivative_single_state_equals_batch():
+    """The single-state fast path (cofactor 3x3 solve) agrees with the batched solve."""
+    rng = np.random.default_rng(21)
+    params = _random_parameters(rng)
+    xs = np.stack([_random_state(rng, max_rate=8.0) for _ in range(20)], axis=1)
+    us = rng.uniform(-30.0, 30.0, 20)
+    batch = model.state_derivative(xs, us, params)
+    for k in range(20):
+        single = model.state_derivative(xs[:, k], us[k], params)
+        np.testing.assert_allclose(single, batch[:, k], rtol=1e-12, atol=1e-10)
+
+
 # ------------------------------------------------------------------ independent mechanics
 def _rods(x: np.ndarray, params: model.RobotParameters, pivot: np.ndarray):
     """Each rod as (mass, base, tip, centre, centre velocity, absolute angular rate).

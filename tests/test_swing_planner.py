@@ -4,6 +4,7 @@ against the nonlinear model integrated independently (scipy DOP853)."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -92,3 +93,21 @@ def test_planned_swing_reaches_the_target_in_the_nonlinear_model(first_swing) ->
     gripper = model.gripper_position(final[:3], PARAMS)
     assert np.hypot(gripper[0] - problem.target_dx, gripper[1]) <= 0.01
     assert np.linalg.norm(model.gripper_velocity(final, PARAMS)) <= 0.1
+
+
+def test_replan_warm_started_with_feedback_converges(first_swing) -> None:
+    """A swing re-planned from a start off the stored one (rates 0.3-1 rad/s off, the size
+    of a grasp-timing error): replaying the stored torques with the stored swing's LQR
+    feedback keeps the first iterate near it, and the SQP converges in a few iterations;
+    replayed open loop, the first iterate is far off."""
+    problem, plan = first_swing
+    start = np.asarray(problem.start_state) + np.array([0.0, 0.0, 0.0, 0.4, -0.3, 0.5])
+    moved = replace(problem, start_state=tuple(start), max_iterations=15)
+    with_feedback = sp.plan_swing(
+        moved, PARAMS, plan.states, plan.torques, warm_start_feedback=True
+    )
+    open_loop = sp.plan_swing(
+        replace(moved, max_iterations=1), PARAMS, plan.states, plan.torques
+    )
+    assert with_feedback.converged, with_feedback.history
+    assert with_feedback.history[0] < open_loop.history[0]
