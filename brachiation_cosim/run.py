@@ -8,6 +8,7 @@ TOML key, unknown plant parameter...) ends with one line on stderr and exit stat
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from .config import (
@@ -20,7 +21,7 @@ from .config import (
 )
 from .errors import ConfigError
 
-__all__ = ["configure_parser", "command", "parse_plant_params", "execute"]
+__all__ = ["configure_parser", "command", "parse_plant_params", "execute", "planning_warnings"]
 
 #: Runs with at least this many samples show a progress bar (when stderr is a terminal).
 PROGRESS_MIN_SAMPLES = 1000
@@ -133,6 +134,9 @@ def execute(
         "config_source": config.source,
         "config": config.to_document(),
     }
+    planning = getattr(controller, "planning_summary", None)
+    if planning is not None:
+        extra["planning"] = planning()
     relaxed = getattr(controller, "relaxed_state_bounds", None)
     if relaxed is not None:
         extra["relaxed_state_bounds"] = int(relaxed)
@@ -146,6 +150,22 @@ def execute(
     if out_dir is not None:
         write_outputs(result, metrics, out_dir, animate=animate, title=f"preset {config.preset}")
     return result, metrics
+
+
+def planning_warnings(metrics: dict, target_dx: float, arm_length: float) -> list[str]:
+    """One warning line per offline swing the planner did not find (from metrics.json)."""
+    hint = (
+        f"spacings below 2 l = {2 * arm_length:g} m are not supported"
+        if target_dx < 2 * arm_length * (1 - 1e-9)
+        else "try other [tuned] settings"
+    )
+    return [
+        f"warning: planned swing {index} did not converge (terminal residual "
+        f"{swing['terminal_residual']:.3g}); its transfer will likely fail "
+        f"(target_dx {target_dx:g} m: {hint})"
+        for index, swing in enumerate(metrics.get("planning", {}).get("offline_swings", []), 1)
+        if not swing["converged"]
+    ]
 
 
 def command(args: argparse.Namespace) -> int:
@@ -162,6 +182,8 @@ def command(args: argparse.Namespace) -> int:
         progress=samples >= PROGRESS_MIN_SAMPLES,
     )
     print(f"brachiation-cosim run: preset {config.preset}, controller {config.controller}")
+    for line in planning_warnings(metrics, config.target_distance, config.model.l):
+        print(line, file=sys.stderr)
     print(summary_table(metrics))
     print(f"outputs in {args.out}")
     return 0

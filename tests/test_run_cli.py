@@ -159,3 +159,23 @@ def test_cycles_enable_grip_and_report_the_grasp(fmu_path, tmp_path) -> None:
     assert 0.03 < grasp["target_distance_m"] < 0.1
     assert grasp["success"] is False and metrics["success"] is False
     assert metrics["samples"] < 100  # the run stopped at the grasp
+
+
+def test_planning_warnings_name_the_swing_and_the_spacing() -> None:
+    """An offline swing the planner did not find is reported on stderr by ``run``: one line
+    naming the swing, its residual, and (below 2 l) that the spacing is not supported."""
+    from brachiation_cosim.run import planning_warnings
+
+    metrics = {
+        "planning": {
+            "offline_swings": [
+                {"converged": True, "terminal_residual": 2e-5},
+                {"converged": False, "terminal_residual": 0.48},
+            ]
+        }
+    }
+    lines = planning_warnings(metrics, target_dx=0.8, arm_length=0.5)
+    assert len(lines) == 1
+    assert "swing 2" in lines[0] and "0.48" in lines[0] and "below 2 l" in lines[0]
+    assert "below 2 l" not in planning_warnings(metrics, target_dx=1.0, arm_length=0.5)[0]
+    assert planning_warnings({}, target_dx=1.0, arm_length=0.5) == []

@@ -185,3 +185,12 @@ def test_five_transfers_through_the_fmu(fmu_path) -> None:
     # by the quick warm-started re-plan, whose result was accepted
     assert len(controller.replans) == cycles - 1
     assert all(plan.max_defect < REPLAN_ACCEPT_DEFECT for plan in controller.replans)
+
+
+def test_planning_summary_reports_the_offline_swings(controller_factory) -> None:
+    """metrics.json's ``planning`` entry: every offline swing with its residual."""
+    summary = controller_factory().planning_summary()
+    assert len(summary["offline_swings"]) == 1
+    swing = summary["offline_swings"][0]
+    assert swing["converged"] is True and swing["terminal_residual"] < 1e-4
+    assert swing["iterations"] > 0 and summary["replans"] == []

@@ -489,6 +489,28 @@ class TunedController:
         self._replanned = (self._replanned + [reference])[-REPLAN_MEMORY:]
         return reference
 
+    def planning_summary(self) -> dict:
+        """What the planner did: the offline swings and the re-plans at the grasps.
+
+        Returns a JSON-ready dict: ``offline_swings`` and ``replans`` (each with
+        ``converged``, ``terminal_residual`` (rad, rad/s), ``iterations`` and
+        ``solve_time_s``) and ``planning_time_s`` (wall time of the construction, s).
+        """
+
+        def describe(plan: SwingPlan) -> dict:
+            return {
+                "converged": bool(plan.converged),
+                "terminal_residual": float(plan.max_defect),
+                "iterations": int(plan.iterations),
+                "solve_time_s": float(plan.solve_time_s),
+            }
+
+        return {
+            "offline_swings": [describe(swing.plan) for swing in self.swings],
+            "replans": [describe(plan) for plan in self.replans],
+            "planning_time_s": float(self.planning_time_s),
+        }
+
     def _swing_for(self, grasps: int) -> SwingReference:
         return self.swings[min(grasps, len(self.swings) - 1)]
 
