@@ -162,6 +162,25 @@ def test_unreachable_state_bound_is_lifted_not_infeasible() -> None:
     assert abs(solution.u[0, 0]) <= 1 + 1e-9
 
 
+def test_output_bounds_hold_per_stage_and_unreachable_ones_are_lifted() -> None:
+    # x' = x + u, outputs y = (x, 2 x); the reference pulls x to 3 (|u| <= 1). y[1] <= 2 at
+    # stage 2 only caps x_2 at 1 there, stage 3 is free again; a bound no input reaches is
+    # lifted and counted.
+    qp = LinearTimeVaryingMPC(1, 1, 2, horizon=3, u_min=-1, u_max=1, bounded_outputs=(1,))
+    C = [[1.0], [2.0]]
+    args = ([0.0], [[1.0]], [[1.0]], [0.0], C, [0.0, 0.0], [3.0, 6.0], np.eye(2), [[1e-3]])
+    free = qp.solve(*args)
+    bounded = qp.solve(*args, y_max=[[np.inf], [2.0], [np.inf]])
+    assert free.solved and bounded.solved
+    assert free.x[2, 0] == pytest.approx(2.0, abs=1e-6)  # unbounded: full input twice
+    assert bounded.y[1, 1] <= 2.0 + 1e-7 and bounded.y[1, 1] == pytest.approx(2.0, abs=1e-6)
+    assert bounded.relaxed_state_bounds == 0
+    unreachable = qp.solve(*args, y_max=[[-5.0], [np.inf], [np.inf]])
+    assert unreachable.solved and unreachable.relaxed_state_bounds == 1
+    with pytest.raises(ValueError, match="bounded_outputs"):
+        LinearTimeVaryingMPC(1, 1, 2, horizon=1, u_min=-1, u_max=1, bounded_outputs=(2,))
+
+
 def test_jointly_infeasible_bounds_are_reported_after_a_cold_retry() -> None:
     # x1' = u, x2' = -u with x1, x2 >= 0.5 and |u| <= 1: each row alone is reachable (so none
     # is lifted), together they are not. The warm solve fails, the cold retry detects it.

@@ -154,18 +154,20 @@ def test_qp_failure_takes_the_lqr_fallback_within_bounds(controller_factory) -> 
     assert controller.stats.qp_failures == 2 and controller.stats.fallbacks == 2
 
 
-def test_five_transfers_through_the_fmu(fmu_path) -> None:
+@pytest.mark.parametrize("plant", [{}, {"m2": 1.8}], ids=["nominal", "m2 x0.9"])
+def test_five_transfers_through_the_fmu(fmu_path, plant) -> None:
     """Five consecutive transfers (``--cycles 5``): the later swings, found offline by
     continuation in the start state until the gait is periodic, each re-planned from the
-    measured post-grasp state and tracked. Budget: ~20 s (offline planning ~15 s, the run
-    ~1 s)."""
+    measured post-grasp state and tracked; with the nominal plant and with a 10 % lighter
+    body (a row of docs/robustness.md; the controller keeps its nominal model). Budget:
+    ~20 s (offline planning ~15 s, once; each run ~1 s)."""
     cycles = 5
     controller = TunedController(PARAMS, TunedSettings(), target_dx=TARGET_DX, cycles=cycles)
     assert len(controller.swings) >= 2
     assert all(swing.plan.converged for swing in controller.swings)
     result = cosim.run_closed_loop(
         controller, fmu_path=fmu_path, stop_time=1.3 * cycles + 0.7, grip=True,
-        target_dx=TARGET_DX, stop_on_grasps=cycles,
+        target_dx=TARGET_DX, stop_on_grasps=cycles, plant_parameters=plant,
     )
     assert len(result.grasps) == cycles
     release = 0.0

@@ -14,6 +14,7 @@ Problem solved at every call (condensed form: only the inputs are decision varia
                y_k     = C_k x_k + d_k                  k = 1..N
                u_min <= u_k <= u_max                    k = 0..N-1
                x_min <= x_k <= x_max                    k = 1..N  (finite components only)
+               y_min_k <= y_k[j] <= y_max_k             k = 1..N, j in bounded_outputs
                u_k = u_{Nu-1}                           k >= Nu (control horizon)
 
 The coordinates are the caller's choice (absolute, or deviations from a linearization point):
@@ -47,7 +48,8 @@ Design choices (numerics)
   other rows stay. Moving the bound to the nearest reachable value instead was tried and
   rejected: two such rows often need opposite corners of the input box, which made the QP
   infeasible again. Each remaining row is feasible on its own; joint infeasibility of
-  several rows remains possible and shows as a failed solve.
+  several rows remains possible and shows as a failed solve. Output-bound rows (per stage,
+  given at each solve) are treated the same way and counted with them.
 * The solution is accepted only if ProxSuite reports ``PROXQP_SOLVED`` and every entry is
   finite; anything else (max iterations, primal/dual infeasible, closest-feasible) is reported
   as ``solved = False`` and the caller applies its fallback.
@@ -179,6 +181,9 @@ class LinearTimeVaryingMPC:
         ProxSuite's relative tolerance.
     cold_retry : bool
         Retry a failed warm-started solve once from a fresh init (see the module docstring).
+    bounded_outputs : sequence of int
+        Outputs that may get per-stage bounds at each solve (``y_min``/``y_max`` of
+        :meth:`solve`); each adds N constraint rows, infinite bounds leave them inactive.
 
     Notes
     -----
@@ -201,6 +206,7 @@ class LinearTimeVaryingMPC:
         max_iter: int = DEFAULT_MAX_ITER,
         eps_rel: float = DEFAULT_EPS_REL,
         cold_retry: bool = True,
+        bounded_outputs: tuple[int, ...] = (),
     ) -> None:
         if horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {horizon}")
@@ -221,7 +227,11 @@ class LinearTimeVaryingMPC:
         #: state components with at least one finite bound: they get constraint rows
         self._bounded = np.flatnonzero(np.isfinite(self.x_min) | np.isfinite(self.x_max))
         self.n_var = self.control_horizon * n_input
-        self.n_in = self.n_var + self.horizon * self._bounded.size
+        self.bounded_outputs = np.asarray(bounded_outputs, dtype=int).reshape(-1)
+        if np.any((self.bounded_outputs < 0) | (self.bounded_outputs >= self.n_output)):
+            raise ValueError(f"bounded_outputs must index the {self.n_output} outputs")
+        self._n_state_rows = self.horizon * self._bounded.size
+        self.n_in = self.n_var + self._n_state_rows + self.horizon * self.bounded_outputs.size
         self._qp = proxsuite.proxqp.dense.QP(self.n_var, 0, self.n_in)
         self._qp.settings.eps_abs = eps_abs
         self._qp.settings.eps_rel = eps_rel
@@ -254,6 +264,30 @@ class LinearTimeVaryingMPC:
         """Forget the previous solution (the next solve starts without a warm start)."""
         self._previous_v = None
 
+    def _output_rows(
+        self, y_gain: NDArray, y_free: NDArray, y_min: ArrayLike | None, y_max: ArrayLike | None
+    ) -> int:
+        """Fill the output-bound rows; lift (and count) those no admissible input satisfies."""
+        N, p, nv = self.horizon, self.n_output, self.n_var
+        idx = self.bounded_outputs
+        shape = (N, idx.size)
+        lo = np.full(shape, -np.inf) if y_min is None else np.broadcast_to(y_min, shape)
+        hi = np.full(shape, np.inf) if y_max is None else np.broadcast_to(y_max, shape)
+        rows = y_gain.reshape(N, p, nv)[:, idx].reshape(N * idx.size, nv)
+        free = y_free.reshape(N, p)[:, idx].reshape(N * idx.size)
+        lo_y = np.asarray(lo, dtype=float).reshape(-1) - free
+        hi_y = np.asarray(hi, dtype=float).reshape(-1) - free
+        centre = rows @ self._u_centre
+        spread = np.abs(rows) @ self._u_half
+        unreachable = (hi_y < centre - spread) | (lo_y > centre + spread)
+        lo_y[unreachable] = -np.inf
+        hi_y[unreachable] = np.inf
+        start = nv + self._n_state_rows
+        self._c_in[start:] = rows
+        self._l_in[start:] = lo_y
+        self._u_in[start:] = hi_y
+        return int(unreachable.sum())
+
     def _per_stage(self, a: ArrayLike, ndim: int) -> NDArray | tuple[NDArray, ...]:
         """Per-stage data given once (``ndim`` dimensions) or stacked (N, ...), indexable by k."""
         a = np.asarray(a, dtype=float)
@@ -275,6 +309,8 @@ class LinearTimeVaryingMPC:
         Q: ArrayLike,
         R: ArrayLike,
         u_ref: ArrayLike | None = None,
+        y_min: ArrayLike | None = None,
+        y_max: ArrayLike | None = None,
     ) -> LTVMPCSolution:
         """Solve the QP for the current sample.
 
@@ -298,6 +334,9 @@ class LinearTimeVaryingMPC:
             strictly convex in the free inputs, which R > 0 guarantees).
         u_ref : array_like, shape (N,) + (m,), optional
             Input reference (default zero).
+        y_min, y_max : array_like, shape (N, len(bounded_outputs)), optional
+            Bounds of the bounded outputs at stages 1..N (default none; +-inf entries leave a
+            row inactive).
 
         Returns
         -------
@@ -372,11 +411,15 @@ class LinearTimeVaryingMPC:
             hi_x[unreachable] = np.inf
             lo_x[unreachable] = -np.inf
         c_in = self._c_in
-        c_in[nv:] = state_rows
         l_in = self._l_in
         u_in = self._u_in
-        l_in[nv:] = lo_x
-        u_in[nv:] = hi_x
+        end = nv + self._n_state_rows
+        c_in[nv:end] = state_rows
+        l_in[nv:end] = lo_x
+        u_in[nv:end] = hi_x
+        if self.bounded_outputs.size:
+            y_free = y_err_free + np.broadcast_to(r, (N, p)).reshape(N * p)
+            relaxed += self._output_rows(y_gain, y_free, y_min, y_max)
 
         #: the last QP as solved: 0.5 v'Hv + g'v s.t. l <= C v <= u (for checks and tests)
         self.last_problem = QPData(hessian, gradient, c_in.copy(), l_in.copy(), u_in.copy())

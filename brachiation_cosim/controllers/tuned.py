@@ -82,6 +82,8 @@ MAX_INNER_ITERATIONS = 50
 REPLAN_ACCEPT_DEFECT = 5e-3
 #: Re-planned swings kept as warm starts for later grasps.
 REPLAN_MEMORY = 3
+#: Index of the gripper's height among the MPC's outputs (6 states, then gripper x, y, vx, vy).
+GRIPPER_HEIGHT_OUTPUT = 7
 #: Length of the reference's continuation past the planned grasp, beyond the MPC horizon, s:
 #: covers a grasp that comes late by up to this much.
 CONTINUATION_S = 0.3
@@ -122,6 +124,17 @@ class TunedSettings:
         weighted as outputs of the MPC (and on past the planned end).
     q_gripper_position, q_gripper_velocity : float
         Their weights, 1/m^2 and s^2/m^2.
+    later_q_gripper_position : float
+        Weight of the gripper position in the grasp window of the second and later swings,
+        1/m^2 (the first swing uses ``q_gripper_position``; see ``later_capture_guard``).
+    later_capture_guard : float
+        From the second swing on, the gripper's sampled height is kept this far below the
+        capture height (the support line) at every stage of the grasp window up to the
+        planned end, and its height reference is lowered by ``later_end_height`` so that it
+        reaches the line at the planned end, m (0: neither). The arms reach the stretched pose
+        only at the planned end; a capture before it leaves the new holding arm above the
+        line (theta1 < -pi after the relabelling). With the tight ``later_q_gripper_position``
+        the capture otherwise comes as planned, about a sample early (measured).
     later_end_height : float
         End height of the second and later swings above their support line, m. The FMU
         closes the gripper when it rises through ``-capture_tolerance`` (1 mm) in the world
@@ -152,6 +165,8 @@ class TunedSettings:
     q_gripper_position: float = 1e4
     q_gripper_velocity: float = 1e2
     later_end_height: float = 4e-4
+    later_q_gripper_position: float = 1e6
+    later_capture_guard: float = 1e-4
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad key."""
@@ -183,6 +198,14 @@ class TunedSettings:
         for name in ("grasp_window", "q_gripper_position", "q_gripper_velocity"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
+        if not self.later_q_gripper_position >= 0:
+            raise ConfigError(
+                f"later_q_gripper_position: must be >= 0, got {self.later_q_gripper_position}"
+            )
+        if not 0 <= self.later_capture_guard < 0.01:
+            raise ConfigError(
+                f"later_capture_guard: must be in [0, 0.01) m, got {self.later_capture_guard}"
+            )
         if not 0 <= self.later_end_height < 0.01:
             raise ConfigError(
                 f"later_end_height: must be in [0, 0.01) m, got {self.later_end_height}"
@@ -391,10 +414,16 @@ class TunedController:
         self.stats = ControllerStats()
         n = self.settings.horizon
         tau = self.params.tau_max
+
+        # The gripper-height rows of ``later_capture_guard`` (N more rows, inactive outside
+        # the grasp windows of later swings). Kept in one QP rather than a second solver for
+        # the guarded windows: that one, initialised in the window, reported 1 infeasible
+        # sample per swing (measured), this one none.
+        guard_rows = (GRIPPER_HEIGHT_OUTPUT,) if self.settings.later_capture_guard else ()
         self._mpc = LinearTimeVaryingMPC(
             6, 1, 10, n, u_min=-tau, u_max=tau,
             x_min=[-math.pi] * 3 + [-np.inf] * 3, x_max=[math.pi] * 3 + [np.inf] * 3,
-            max_iter=self.settings.max_iter,
+            max_iter=self.settings.max_iter, bounded_outputs=guard_rows,
         )
         # ProxQP's max_iter bounds its outer iterations only; on a nearly infeasible QP the
         # inner loop (default 1500 per outer step) ran for seconds (measured: 160,000
@@ -551,6 +580,8 @@ class TunedController:
         # prediction (rows weighted only near the grasp, where they decide success; elsewhere
         # they stay zero and are not computed).
         near = stages >= ref.plan.torques.size - self.settings.grasp_window
+        later = self._grasps > 0  # the second or a later swing of the run
+        guarded = later and self.settings.later_capture_guard > 0 and near.any()
         c_out = self._c_out
         d_out = self._d_out
         r_out = self._r_out
@@ -567,19 +598,29 @@ class TunedController:
             d_out[:, 6:8] = position - np.einsum("kij,jk->ki", c_out[:, 6:8], points)
             d_out[:, 8:10] = velocity - np.einsum("kij,jk->ki", c_out[:, 8:10], points)
             r_out[:, 6:] = ref.gripper[:, np.minimum(stages, ref.length)].T
+            if guarded:
+                r_out[:, GRIPPER_HEIGHT_OUTPUT] -= self.settings.later_end_height
         else:
             c_out[:, 6:] = 0.0
             d_out[:, 6:] = 0.0
             r_out[:, 6:] = 0.0
         q = np.zeros((n, 10, 10))
         q[:, :6, :6] = self._q
-        q[near, 6:8, 6:8] = self.settings.q_gripper_position * np.eye(2)
+        q_position = (
+            self.settings.later_q_gripper_position if later else self.settings.q_gripper_position
+        )
+        q[near, 6:8, 6:8] = q_position * np.eye(2)
         q[near, 8:10, 8:10] = self.settings.q_gripper_velocity * np.eye(2)
         last = min(stages[-1], ref.length)
         q[-1, :6, :6] += self.settings.terminal_scale * ref.lqr_cost[last]
+        y_max = None
+        if guarded:
+            # Support frame of a later swing: the capture height is the line, y = 0.
+            y_max = np.full((n, 1), np.inf)
+            y_max[near & (stages <= ref.plan.torques.size), 0] = -self.settings.later_capture_guard
         solution = self._mpc.solve(
             x, a, b, c, c_out, d_out, r_out, q, self._r,
-            u_ref=ref.torque_at(stages - 1)[:, None],
+            u_ref=ref.torque_at(stages - 1)[:, None], y_max=y_max,
         )
         if solution.solved:
             u_seq = solution.u[:, 0]
