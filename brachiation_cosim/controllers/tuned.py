@@ -140,11 +140,11 @@ class TunedSettings:
         closes the gripper when it rises through ``-capture_tolerance`` (1 mm) in the world
         frame and the new pivot holds there, so from the second swing on the capture height
         is the support line itself; a swing planned to end on it was captured late or not at
-        all (measured). Planned to end this high above it, the gripper (rising at
-        ``terminal_speed``) is captured about one sample before the planned end. With 1 mm
-        (25 ms early, the first swing's margin) the arms, which pass the stretched pose at
-        ~5 rad/s, were captured 2-3 samples early in a state the 4th swing could not recover
-        from; with 0.4 mm all five grasps succeeded (measured, docs/tuned_controller.md).
+        all (measured). The MPC lowers its gripper-height reference by this much, so that it
+        reaches the line at the planned end (see ``later_capture_guard``). Without that
+        guard, 1 mm (the first swing's margin) gave captures 2-3 samples early, in a state
+        the 4th swing could not recover from, and 0.4 mm five successful grasps with the
+        nominal plant (measured, docs/tuned_controller.md).
     """
 
     sample_time: float = 0.01
