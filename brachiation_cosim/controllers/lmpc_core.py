@@ -264,10 +264,26 @@ class LinearTimeVaryingMPC:
         """Forget the previous solution (the next solve starts without a warm start)."""
         self._previous_v = None
 
+    def _set_rows(self, start: int, rows: NDArray, lo: NDArray, hi: NDArray) -> int:
+        """Write constraint rows ``lo <= rows v <= hi`` from row ``start`` on, lifting (both
+        bounds to +-inf) and counting those no V inside its box can satisfy (see the module
+        docstring): each row reaches centre +- spread, with the box's centre and half-widths.
+        """
+        centre = rows @ self._u_centre
+        spread = np.abs(rows) @ self._u_half
+        unreachable = (hi < centre - spread) | (lo > centre + spread)
+        lo[unreachable] = -np.inf
+        hi[unreachable] = np.inf
+        end = start + rows.shape[0]
+        self._c_in[start:end] = rows
+        self._l_in[start:end] = lo
+        self._u_in[start:end] = hi
+        return int(unreachable.sum())
+
     def _output_rows(
         self, y_gain: NDArray, y_free: NDArray, y_min: ArrayLike | None, y_max: ArrayLike | None
     ) -> int:
-        """Fill the output-bound rows; lift (and count) those no admissible input satisfies."""
+        """Fill the output-bound rows; return how many were lifted."""
         N, p, nv = self.horizon, self.n_output, self.n_var
         idx = self.bounded_outputs
         shape = (N, idx.size)
@@ -277,16 +293,7 @@ class LinearTimeVaryingMPC:
         free = y_free.reshape(N, p)[:, idx].reshape(N * idx.size)
         lo_y = np.asarray(lo, dtype=float).reshape(-1) - free
         hi_y = np.asarray(hi, dtype=float).reshape(-1) - free
-        centre = rows @ self._u_centre
-        spread = np.abs(rows) @ self._u_half
-        unreachable = (hi_y < centre - spread) | (lo_y > centre + spread)
-        lo_y[unreachable] = -np.inf
-        hi_y[unreachable] = np.inf
-        start = nv + self._n_state_rows
-        self._c_in[start:] = rows
-        self._l_in[start:] = lo_y
-        self._u_in[start:] = hi_y
-        return int(unreachable.sum())
+        return self._set_rows(nv + self._n_state_rows, rows, lo_y, hi_y)
 
     def _per_stage(self, a: ArrayLike, ndim: int) -> NDArray | tuple[NDArray, ...]:
         """Per-stage data given once (``ndim`` dimensions) or stacked (N, ...), indexable by k."""
@@ -401,22 +408,10 @@ class LinearTimeVaryingMPC:
         state_free = x_free[1:, idx].reshape(N * idx.size)
         lo_x = self._x_lo_rows - state_free
         hi_x = self._x_hi_rows - state_free
-        # Reachable range of each state row for V inside its box (see module docstring):
-        # centre +- spread, with the box's centre and half-widths.
-        reach_centre = state_rows @ self._u_centre
-        reach_spread = np.abs(state_rows) @ self._u_half
-        unreachable = (hi_x < reach_centre - reach_spread) | (lo_x > reach_centre + reach_spread)
-        relaxed = int(unreachable.sum())
-        if relaxed:
-            hi_x[unreachable] = np.inf
-            lo_x[unreachable] = -np.inf
+        relaxed = self._set_rows(nv, state_rows, lo_x, hi_x)
         c_in = self._c_in
         l_in = self._l_in
         u_in = self._u_in
-        end = nv + self._n_state_rows
-        c_in[nv:end] = state_rows
-        l_in[nv:end] = lo_x
-        u_in[nv:end] = hi_x
         if self.bounded_outputs.size:
             y_free = y_err_free + np.broadcast_to(r, (N, p)).reshape(N * p)
             relaxed += self._output_rows(y_gain, y_free, y_min, y_max)
