@@ -78,6 +78,25 @@ class FMULog:
         return cb
 
 
+def new_instance(unzipped: str | Path, kind: str = "cs", name: str = "test"):
+    """A fresh fmpy instance (``kind`` "cs" or "me") of the unzipped FMU, instantiated with
+    callbacks that record into a new FMULog; returns (fmu, log). The caller frees it."""
+    from fmpy import read_model_description
+    from fmpy.fmi2 import FMU2Model, FMU2Slave
+
+    md = read_model_description(str(unzipped))
+    cls = FMU2Slave if kind == "cs" else FMU2Model
+    log = FMULog()
+    fmu = cls(
+        guid=md.guid,
+        unzipDirectory=str(unzipped),
+        modelIdentifier="BrachiationRobot",
+        instanceName=name,
+    )
+    fmu.instantiate(callbacks=log.callbacks())
+    return fmu, log
+
+
 @pytest.fixture
 def open_fmu(fmu_path: Path, fmu_unzipped: Path, fmu_vr: dict[str, int]):
     """Factory: open_fmu(kind="cs"|"me", start={name: value}, initialize=True) -> (fmu, log).
@@ -85,22 +104,10 @@ def open_fmu(fmu_path: Path, fmu_unzipped: Path, fmu_vr: dict[str, int]):
     Instances are freed at the end of the test. With initialize=True the instance is set up
     at t = 0 with the start values and left in step-complete (CS) or event mode (ME).
     """
-    from fmpy import read_model_description
-    from fmpy.fmi2 import FMU2Model, FMU2Slave
-
-    md = read_model_description(str(fmu_path))
     opened = []
 
     def _open(kind: str = "cs", start: dict | None = None, initialize: bool = True):
-        cls = FMU2Slave if kind == "cs" else FMU2Model
-        log = FMULog()
-        fmu = cls(
-            guid=md.guid,
-            unzipDirectory=str(fmu_unzipped),
-            modelIdentifier="BrachiationRobot",
-            instanceName=f"test{len(opened)}",
-        )
-        fmu.instantiate(callbacks=log.callbacks())
+        fmu, log = new_instance(fmu_unzipped, kind, f"test{len(opened)}")
         opened.append(fmu)
         if initialize:
             fmu.setupExperiment(startTime=0.0)

@@ -76,8 +76,8 @@ def test_linear_prediction_of_a_perturbed_input_matches_fmu(plant) -> None:
 
 
 def test_fmu_directional_derivatives_match_controller_jacobians(fmu_path, paper_run) -> None:
+    from conftest import new_instance
     from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Model
 
     description = read_model_description(str(fmu_path))
     if not description.modelExchange.providesDirectionalDerivative:
@@ -85,14 +85,7 @@ def test_fmu_directional_derivatives_match_controller_jacobians(fmu_path, paper_
     variables = {v.name: v.valueReference for v in description.modelVariables}
     derivative_vrs = [d.variable.valueReference for d in description.derivatives]
     known_vrs = [variables[n] for n in STATE_NAMES] + [variables["u"]]
-    unzip = extract(str(fmu_path))
-    fmu = FMU2Model(
-        guid=description.guid,
-        unzipDirectory=unzip,
-        modelIdentifier=description.modelExchange.modelIdentifier,
-        instanceName="jacobians",
-    )
-    fmu.instantiate()
+    fmu, _log = new_instance(extract(str(fmu_path)), "me", "jacobians")
     fmu.setupExperiment(startTime=0.0)
     fmu.enterInitializationMode()
     fmu.exitInitializationMode()

@@ -580,19 +580,9 @@ LIFECYCLE_STATES = {
 
 def _instance_in(kind: str, state: str, fmu_path, fmu_unzipped, fmu_vr):
     """A fresh instance (not from open_fmu: some cases free it) driven into `state`."""
-    from conftest import FMULog
-    from fmpy.fmi2 import FMU2Model, FMU2Slave
+    from conftest import new_instance
 
-    md = read_model_description(str(fmu_path))
-    cls = FMU2Slave if kind == "cs" else FMU2Model
-    log = FMULog()
-    fmu = cls(
-        guid=md.guid,
-        unzipDirectory=str(fmu_unzipped),
-        modelIdentifier="BrachiationRobot",
-        instanceName=f"{kind}-{state}",
-    )
-    fmu.instantiate(callbacks=log.callbacks())
+    fmu, log = new_instance(fmu_unzipped, kind, f"{kind}-{state}")
     if state == "instantiated":
         return fmu, log
     fmu.setupExperiment(startTime=0.0)

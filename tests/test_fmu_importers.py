@@ -10,8 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import read_model_description
-from fmpy.fmi2 import FMU2Slave
+from conftest import new_instance
 
 STATES = ("theta1", "theta2", "theta3", "omega1", "omega2", "omega3")
 H = 0.01
@@ -19,14 +18,7 @@ STEP_NS = 10_000_000  # libcosim counts time in integer nanoseconds
 
 
 def _fmpy_run(unzipdir: Path, vr: dict[str, int], torque_after: tuple[int, float], n: int):
-    md = read_model_description(str(unzipdir))
-    fmu = FMU2Slave(
-        guid=md.guid,
-        unzipDirectory=str(unzipdir),
-        modelIdentifier="BrachiationRobot",
-        instanceName="fmpy",
-    )
-    fmu.instantiate()
+    fmu, _log = new_instance(unzipdir, "cs", "fmpy")
     fmu.setupExperiment(startTime=0.0)
     fmu.enterInitializationMode()
     fmu.exitInitializationMode()

@@ -306,19 +306,14 @@ def test_interface_matches_fmu_model_description(fmu_file):
 
 
 def test_modelica_equations_match_fmu_derivatives(fmu_file, dae_solver, tmp_path):
+    from conftest import new_instance
     from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Model
 
     md = read_model_description(str(fmu_file))
     vr = {v.name: v.valueReference for v in md.modelVariables}
-    unzipped = extract(str(fmu_file), str(tmp_path / "unzipped"))
-    fmu = FMU2Model(
-        guid=md.guid,
-        unzipDirectory=unzipped,
-        modelIdentifier=md.modelExchange.modelIdentifier,
-        instanceName="modelica_check",
+    fmu, _log = new_instance(
+        extract(str(fmu_file), str(tmp_path / "unzipped")), "me", "modelica_check"
     )
-    fmu.instantiate()
     try:
         nx = len(md.derivatives)
         assert nx == 6
