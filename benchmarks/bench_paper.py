@@ -41,7 +41,7 @@ def _one_run(config, plant=None, fmu_path=None):
         fmu_path=fmu_path,
         stop_time=config.stop_time,
         plant_parameters=config.plant,
-        start_state=config.start_state,
+        start_state=config.initial_state,
     )
     wall = time.perf_counter() - start
     step_ms = 1e3 * result.controller_time_s

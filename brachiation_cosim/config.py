@@ -5,7 +5,9 @@ A run configuration is one TOML document (a preset is the same document as a Pyt
     preset = "paper"            # optional: start from this preset, then apply this file
     controller = "paper_lmpc"   # the controller kind; its keys live in the table of that name
     stop_time = 3.0             # s
-    start_state = [-3.141592653589793, 0, 0, 0, 0, 0]   # theta1..3 (rad), omega1..3 (rad/s)
+    start_state = [-3.141592653589793, 0, 0, 0, 0, 0]   # theta1..3 (rad), omega1..3 (rad/s),
+                                # or "rungs": at rest with both grippers on the line one
+                                # target_dx apart (model.rungs_start_state; at 2 l the above)
     target_dx = 1.0             # m ahead of the pivot along the line (default 2 l of [model])
     grip = false                # close the free gripper when it reaches the line
     cycles = 1                  # stop after this many grasps (implies grip = true)
@@ -47,7 +49,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ConfigError
-from .model import PAPER_START_STATE, RobotParameters
+from .model import PAPER_START_STATE, RobotParameters, rungs_start_state
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -270,7 +272,7 @@ class RunConfig:
     preset: str = "paper"
     controller: str = "paper_lmpc"
     stop_time: float = 3.0
-    start_state: tuple[float, ...] = tuple(float(v) for v in PAPER_START_STATE)
+    start_state: tuple[float, ...] | str = tuple(float(v) for v in PAPER_START_STATE)
     target_dx: float | None = None
     grip: bool = False
     cycles: int = 0
@@ -287,6 +289,14 @@ class RunConfig:
     def target_distance(self) -> float:
         """target_dx, or 2 l of the controller's model when not given, m."""
         return 2.0 * self.model.l if self.target_dx is None else self.target_dx
+
+    @property
+    def initial_state(self) -> tuple[float, ...]:
+        """The state at t = 0 (``start_state``, or the two-rung pose it names), rad, rad/s."""
+        if isinstance(self.start_state, str):
+            state = rungs_start_state(self.target_distance, self.model)
+            return tuple(float(v) for v in state)
+        return self.start_state
 
     @property
     def stop_on_grasps(self) -> int | None:
@@ -448,6 +458,9 @@ def _resolve(document: dict[str, Any], preset: str | None, source: str) -> RunCo
     for key, value in merged.items():
         if key in ("model", "plant", kind):
             continue
+        if key == "start_state" and isinstance(value, str):
+            values[key] = value  # checked in _check_run
+            continue
         values[key] = _coerce(value, hints[key], key)
     model = build_settings(RobotParameters, merged.get("model", {}), "model")
     plant_table = merged.get("plant", {})
@@ -462,13 +475,27 @@ def _resolve(document: dict[str, Any], preset: str | None, source: str) -> RunCo
     return config
 
 
+#: The ``start_state`` that names the two-rung pose (:func:`model.rungs_start_state`).
+RUNGS_START = "rungs"
+
+
 def _check_run(config: RunConfig) -> None:
     if config.stop_time <= 0:
         raise ConfigError(f"stop_time: must be > 0, got {config.stop_time}")
-    if len(config.start_state) != 6:
-        raise ConfigError(f"start_state: must have 6 entries, got {len(config.start_state)}")
     if config.target_dx is not None and config.target_dx <= 0:
         raise ConfigError(f"target_dx: must be > 0, got {config.target_dx}")
+    if isinstance(config.start_state, str):
+        if config.start_state != RUNGS_START:
+            raise ConfigError(
+                f"start_state: must be 6 numbers or {RUNGS_START!r}, got {config.start_state!r}"
+            )
+        if config.target_distance > 2.0 * config.model.l * (1.0 + 1e-12):
+            raise ConfigError(
+                f"start_state: {RUNGS_START!r} needs target_dx <= 2 l = "
+                f"{2.0 * config.model.l:g} m, got {config.target_distance:g}"
+            )
+    elif len(config.start_state) != 6:
+        raise ConfigError(f"start_state: must have 6 entries, got {len(config.start_state)}")
     if config.cycles < 0:
         raise ConfigError(f"cycles: must be >= 0, got {config.cycles}")
     if config.noise_std < 0:

@@ -23,6 +23,7 @@ __all__ = [
     "RobotParameters",
     "PAPER_START_STATE",
     "HANGING_STATE",
+    "rungs_start_state",
     "state_derivative",
     "joint_accelerations",
     "linearize",
@@ -211,6 +212,42 @@ def _linearize_single(
     f_u = np.zeros((6, 1))
     f_u[3:, 0] = mass_inv[:, 1]
     return np.concatenate([omega, acc]), f_x, f_u
+
+
+def rungs_start_state(spacing: float, params: RobotParameters) -> NDArray:
+    """At rest, hanging from two points of the support line ``spacing`` apart.
+
+    The pivot is at the origin and the free gripper ``spacing`` behind it, the shoulder
+    below the line: ``theta1 = -pi + a``, ``theta3 = -2 a`` with ``a = arccos(spacing / (2 l))``,
+    and the body hanging straight down (absolute angle -pi/2). At ``spacing = 2 l`` the arms
+    lie stretched along the line and the body along them: :data:`PAPER_START_STATE`, the
+    paper's pose, from which the stretched gait is planned.
+
+    Parameters
+    ----------
+    spacing : float
+        Distance of the two grippers along the line, m, in (0, 2 l].
+    params : RobotParameters
+        Gives the link length l.
+
+    Returns
+    -------
+    ndarray, shape (6,)
+        theta1..3 (rad), omega1..3 (rad/s).
+
+    Raises
+    ------
+    ValueError
+        If the spacing is not in (0, 2 l].
+    """
+    ratio = spacing / (2.0 * params.l)
+    if not 0.0 < ratio <= 1.0 + 1e-12:
+        raise ValueError(f"spacing={spacing} m must lie in (0, 2 l = {2 * params.l} m]")
+    if ratio >= 1.0 - 1e-9:
+        return PAPER_START_STATE.copy()
+    fold = math.acos(ratio)
+    theta1 = -math.pi + fold
+    return np.array([theta1, -0.5 * math.pi - theta1, -2.0 * fold, 0.0, 0.0, 0.0])
 
 
 def gripper_position(theta: ArrayLike, params: RobotParameters) -> NDArray:

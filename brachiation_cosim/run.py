@@ -49,6 +49,14 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--cycles", type=int, default=None, help="grasp K times (grip on), stop after the K-th"
     )
+    parser.add_argument(
+        "--target-dx",
+        type=float,
+        default=None,
+        metavar="DX",
+        help="spacing of the grasps along the line, m (default 2 l; the tuned preset starts "
+        "hanging from two rungs DX apart)",
+    )
     parser.add_argument("--animate", action="store_true", help="also write brachiation.gif")
     parser.add_argument(
         "--noise", type=float, default=None, help="std of measurement noise on the angles, rad"
@@ -90,6 +98,8 @@ def _config_from_args(args: argparse.Namespace) -> RunConfig:
             # Each transfer may take up to TRANSFER_TIME_S after its release (issue 4), so a
             # K-cycle run needs K of them; the run stops at the K-th grasp anyway.
             changes["stop_time"] = max(config.stop_time, int(args.cycles) * TRANSFER_TIME_S)
+    if args.target_dx is not None:
+        changes["target_dx"] = float(args.target_dx)
     if args.noise is not None:
         changes["noise_std"] = float(args.noise)
     if args.seed is not None:
@@ -120,7 +130,7 @@ def execute(
         fmu_path=fmu_path,
         stop_time=config.stop_time,
         plant_parameters=config.plant,
-        start_state=config.start_state,
+        start_state=config.initial_state,
         grip=config.grip_enabled,
         target_dx=config.target_distance,
         measurement_noise_std=config.noise_std,
@@ -155,7 +165,8 @@ def execute(
 def planning_warnings(metrics: dict, target_dx: float, arm_length: float) -> list[str]:
     """One warning line per offline swing the planner did not find (from metrics.json)."""
     hint = (
-        f"spacings below 2 l = {2 * arm_length:g} m are not supported"
+        f"below 2 l = {2 * arm_length:g} m only single transfers from start_state = "
+        '"rungs" are reliable'
         if target_dx < 2 * arm_length * (1 - 1e-9)
         else "try other [tuned] settings"
     )

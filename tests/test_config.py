@@ -18,6 +18,7 @@ from brachiation_cosim.config import (
 )
 from brachiation_cosim.controllers.paper_lmpc import PaperLMPC
 from brachiation_cosim.errors import ConfigError
+from brachiation_cosim.model import PAPER_START_STATE, gripper_position, rungs_start_state
 
 
 def test_paper_preset_is_the_paper() -> None:
@@ -88,6 +89,8 @@ BAD_FILES = [
     ("[model]\nmass = 1", "model.mass: unknown key"),
     ("[plant]\nm2 = 'heavy'", "plant.m2: must be a number"),
     ("start_state = [0, 0, 0]", "start_state: must have 6 entries"),
+    ("start_state = 'ladder'", "start_state: must be 6 numbers or 'rungs'"),
+    ("start_state = 'rungs'\ntarget_dx = 1.2", "start_state: 'rungs' needs target_dx <= 2 l"),
     ("grip = 1", "grip: must be true or false"),
     ("controller = 'fuzzy'", "controller: unknown controller kind 'fuzzy'"),
     ("preset = 'nope'", "preset: unknown preset 'nope'"),
@@ -121,3 +124,18 @@ def test_psd_tolerance_accepts_round_off_and_rejects_more() -> None:
         check_psd("Q", negative, 2)
     with pytest.raises(ConfigError, match="finite"):
         check_psd("Q", [[math.inf, 0], [0, 1]], 2)
+
+
+def test_rungs_start_hangs_from_two_points_one_spacing_apart() -> None:
+    config = resolve_config({"target_dx": 0.8}, preset="tuned")
+    assert config.start_state == "rungs"
+    state = np.array(config.initial_state)
+    np.testing.assert_allclose(state[3:], 0.0)
+    # free gripper on the line one spacing behind the pivot, body hanging straight down
+    np.testing.assert_allclose(gripper_position(state[:3], config.model), [-0.8, 0.0], atol=1e-12)
+    assert state[0] + state[1] == pytest.approx(-math.pi / 2)
+    # at 2 l the two-rung pose is the paper's start pose
+    stretched = resolve_config(preset="tuned")
+    np.testing.assert_array_equal(stretched.initial_state, PAPER_START_STATE)
+    with pytest.raises(ValueError, match="spacing=1.2"):
+        rungs_start_state(1.2, config.model)

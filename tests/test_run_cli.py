@@ -137,6 +137,8 @@ def test_malformed_plant_parameter_and_unknown_preset_exit_2(tmp_path) -> None:
     _assert_clean_error(_run_cli(["--plant-param", "m2"], None, tmp_path), "m2", "NAME=VALUE")
     _assert_clean_error(_run_cli(["--preset", "nope"], None, tmp_path), "'nope'")
     _assert_clean_error(_run_cli(["--stop-time", "-1"], None, tmp_path), "stop_time")
+    beyond_reach = ["--preset", "tuned", "--target-dx", "1.2"]
+    _assert_clean_error(_run_cli(beyond_reach, None, tmp_path), "target_dx <= 2 l")
 
 
 def test_cycles_enable_grip_and_report_the_grasp(fmu_path, tmp_path) -> None:

@@ -93,9 +93,9 @@ def test_single_transfer_against_the_nonlinear_model(controller_factory) -> None
     assert controller.stats.qp_failures == 0
 
 
-def _transfer(fmu_path, controller, **kwargs) -> cosim.CosimResult:
+def _transfer(fmu_path, controller, target_dx=TARGET_DX, **kwargs) -> cosim.CosimResult:
     return cosim.run_closed_loop(
-        controller, fmu_path=fmu_path, stop_time=2.0, grip=True, target_dx=TARGET_DX,
+        controller, fmu_path=fmu_path, stop_time=2.0, grip=True, target_dx=target_dx,
         stop_on_grasps=1, **kwargs,
     )
 
@@ -117,6 +117,20 @@ def test_single_transfer_through_the_fmu(fmu_path, controller_factory) -> None:
     result = _transfer(fmu_path, controller)
     _assert_transfer_succeeded(result)
     assert controller.stats.qp_failures == 0
+
+
+def test_single_transfer_between_rungs_closer_than_2l(fmu_path) -> None:
+    """A bent grasp pose (1.6 l): the swing from the two-rung start, found by continuation
+    in the terminal condition, tracked through the FMU to a grasp that meets the criteria.
+    Budget: ~8 s (planning ~6 s)."""
+    spacing = 1.6 * PARAMS.l
+    start = model.rungs_start_state(spacing, PARAMS)
+    controller = TunedController(PARAMS, TunedSettings(), target_dx=spacing, start_state=start)
+    assert controller.bent
+    assert controller.swings[0].plan.converged
+    result = _transfer(fmu_path, controller, target_dx=spacing, start_state=start)
+    _assert_transfer_succeeded(result)
+    assert result.grasps[0].pivot_x_m == pytest.approx(spacing, abs=DISTANCE_M)
 
 
 @pytest.mark.parametrize(

@@ -106,6 +106,10 @@ class SwingProblem:
         Weight of the integral of u^2, 1/(N^2 m^2 s).
     terminal_rate_weight : float
         Weight of |omega|^2 at the grasp (free terminal only), s^2/rad^2.
+    terminal_offset : tuple of floats or None
+        Added to the values of the terminal condition (same order as its rows): the
+        continuation of :func:`plan_terminal_continuation` starts where a seed ends and moves
+        the offset to zero. None: no offset.
     max_iterations : int
         SQP iteration limit.
     tolerance : float
@@ -126,6 +130,7 @@ class SwingProblem:
     approach_weight: float = 1e3
     effort_weight: float = 1.0
     terminal_rate_weight: float = 1.0
+    terminal_offset: tuple[float, ...] | None = None
     max_iterations: int = 60
     tolerance: float = 1e-4
 
@@ -275,6 +280,13 @@ def _rollout(
 
 def _terminal_rows(problem: SwingProblem, params: RobotParameters) -> tuple[NDArray, NDArray]:
     """Terminal condition as linear rows on the final state: ``rows @ x_n = values``."""
+    rows, values = _terminal_target(problem, params)
+    if problem.terminal_offset is not None:
+        values = values + np.asarray(problem.terminal_offset, dtype=float)
+    return rows, values
+
+
+def _terminal_target(problem: SwingProblem, params: RobotParameters) -> tuple[NDArray, NDArray]:
     if problem.terminal_state is not None:
         return np.eye(6), np.asarray(problem.terminal_state, dtype=float)
     th1, th3 = grasp_pose(problem.target_dx, params, problem.terminal_height)
@@ -439,6 +451,10 @@ def plan_swing(
     inner = np.pi - problem.joint_margin
     theta_high = np.array([np.pi, inner, inner])
     free_terminal = problem.terminal_state is None
+    # The gripper stays below its end height before the end, and below the line: a swing that
+    # ends below the line (the first one ending just above its capture height, which is
+    # below the line) starts on it, at the old rung.
+    ceiling = max(problem.terminal_height, 0.0)
     # Penalty weights: large enough that the terminal residual and bound violations of the
     # optimum are far below the controller's tolerances (rad, rad/s), small enough to keep
     # the Gauss-Newton Hessian well conditioned.
@@ -476,7 +492,7 @@ def plan_swing(
         shifted = residual + shift
         over = np.maximum(np.abs(states_[:3, 1:]) - theta_high[:, None], 0.0)
         height = np.maximum(
-            model.gripper_position(states_[:3, 1:-1], params)[1] - problem.terminal_height, 0.0
+            model.gripper_position(states_[:3, 1:-1], params)[1] - ceiling, 0.0
         )
         value = (
             problem.effort_weight * h * float(torques_ @ torques_)
@@ -555,7 +571,7 @@ def plan_swing(
         s_theta = sens[1:, :3]  # (n, 3, n)
         jac_y = model.gripper_jacobian(states[:3, 1:-1], params)[1]  # (3, n - 1)
         # (measured from the planned end height: the gripper stays below it until the end)
-        height = model.gripper_position(states[:3, 1:-1], params)[1] - problem.terminal_height
+        height = model.gripper_position(states[:3, 1:-1], params)[1] - ceiling
         s_height = np.einsum("ik,kij->kj", jac_y, sens[1:-1, :3])
         # Bound violations: penalised (Gauss-Newton) and their rows relaxed (below).
         over_i, over_k = np.nonzero(np.abs(thetas) > theta_high[:, None])
@@ -664,6 +680,89 @@ def plan_first_swing(problem: SwingProblem, params: RobotParameters) -> SwingPla
     del th1
     plan = _settle(problem, params, plan)
     plan.iterations += iterations
+    if not plan.converged:
+        # The route of the stretched start (2 l) does not find the swings between closer
+        # rungs; the terminal continuation does (see plan_terminal_continuation).
+        other = plan_terminal_continuation(problem, params, absolute_guess=True)
+        other.iterations += plan.iterations
+        if other.converged or other.max_defect < plan.max_defect:
+            plan = other
+    plan.solve_time_s = time.perf_counter() - started
+    return plan
+
+
+#: Terminal continuation (:func:`plan_terminal_continuation`): first step and bounds of the
+#: fraction of the way from the seed's own terminal values to the problem's. Measured from
+#: the folded two-rung start (target_dx 0.8-0.95 m, defaults): 6-10 steps, 5-15 SQP
+#: iterations each; a step that fails is halved.
+TERMINAL_CONTINUATION_FIRST_STEP = 0.1
+TERMINAL_CONTINUATION_MAX_STEP = 0.3
+TERMINAL_CONTINUATION_MIN_STEP = 0.002
+#: Fractions of ``approach_weight`` switched on one after the other at the end of the
+#: terminal continuation.
+APPROACH_CONTINUATION = (1e-3, 1e-2, 3e-2, 1e-1, 3e-1, 1.0)
+
+
+def plan_terminal_continuation(
+    problem: SwingProblem, params: RobotParameters, absolute_guess: bool = False
+) -> SwingPlan:
+    """A swing found by continuation in its terminal condition, from the body-PD seed.
+
+    The seed (:func:`_body_hold_rollout`) is a physical swing that ends somewhere near the
+    grasp; its own terminal values make a problem it solves. The offset of the terminal
+    values (``SwingProblem.terminal_offset``) is then walked from there to zero with an
+    adaptive step (``TERMINAL_CONTINUATION_*``), each plan warm-started from the last
+    converged one. The slow-approach term is off during the walk (it pulls a plan that ends
+    elsewhere away from its own terminal values) and switched on at its end, then the
+    terminal rates are settled (:func:`_settle`).
+
+    This is how the swings between two rungs closer than 2 l are found (from
+    :func:`brachiation_cosim.model.rungs_start_state`): planned directly, or by the
+    body-angle continuation of :func:`plan_first_swing`, they stalled at terminal residuals of
+    0.2-0.9 rad (measured at 0.8 m and 0.9 m). Returns the last plan; ``converged`` says
+    whether it solves ``problem``.
+    """
+    from dataclasses import replace
+
+    started = time.perf_counter()
+    n = int(round(problem.duration_s / problem.sample_time_s))
+    states, torques = _body_hold_rollout(problem, n, params, absolute_guess)
+    rows, target = _terminal_rows(replace(problem, terminal_offset=None), params)
+    offset = rows @ states[:, -1] - target
+    walking = replace(problem, approach_weight=0.0)
+    plan = plan_swing(
+        replace(walking, terminal_offset=tuple(offset)), params, states, torques
+    )
+    iterations = plan.iterations
+    reached = 0.0 if plan.converged else -1.0
+    step = TERMINAL_CONTINUATION_FIRST_STEP
+    while 0.0 <= reached < 1.0 and step >= TERMINAL_CONTINUATION_MIN_STEP:
+        trial_lam = min(1.0, reached + step)
+        trial = plan_swing(
+            replace(walking, terminal_offset=tuple((1.0 - trial_lam) * offset)),
+            params, plan.states, plan.torques,
+        )
+        iterations += trial.iterations
+        if trial.converged:
+            plan, reached = trial, trial_lam
+            step = min(1.5 * step, TERMINAL_CONTINUATION_MAX_STEP)
+        else:
+            step *= 0.5
+    if reached < 1.0:
+        plan.converged = False
+    else:
+        # The approach weight by continuation too (switched on at once it failed, measured
+        # at 0.9 m); a plan keeps the largest weight that converged.
+        approached = walking
+        for fraction in APPROACH_CONTINUATION:
+            trial_problem = replace(problem, approach_weight=fraction * problem.approach_weight)
+            trial = plan_swing(trial_problem, params, plan.states, plan.torques)
+            iterations += trial.iterations
+            if not trial.converged:
+                break
+            plan, approached = trial, trial_problem
+        plan = _settle(approached, params, plan)
+    plan.iterations = iterations
     plan.solve_time_s = time.perf_counter() - started
     return plan
 
@@ -794,8 +893,16 @@ def plan_cycles(
         plan, reached = continue_start(problem, labelled, plans[-1], post)
         if reached < 1.0:
             following = replace(problem, start_state=tuple(float(v) for v in post))
-            plans.append(plan_swing(following, labelled, plan.states, plan.torques))
-            break
+            plan = plan_swing(following, labelled, plan.states, plan.torques)
+            if not plan.converged:
+                # The bent gait: its post-grasp body swings, far from the rest it started
+                # in, and the walk stalls; planned afresh the swing is found (measured at
+                # 0.8 m).
+                plan = plan_terminal_continuation(following, labelled, absolute_guess=True)
+            plans.append(plan)
+            if not plan.converged:
+                break
+            continue
         plans.append(plan)
         if np.max(np.abs(post - previous_start)) < PERIODIC_TOLERANCE and len(plans) > 2:
             break

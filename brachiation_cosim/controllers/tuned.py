@@ -37,7 +37,9 @@ the 2 pi-representation nearest the reference (the FMU wraps them at a grasp).
 Status (see docs/tuned_controller.md): with the defaults and the nominal plant, one, five and
 ten consecutive transfers meet the issue's criteria (the later swings are found by
 continuation in the start state, :func:`.swing_planner.continue_start`, and re-planned at
-each grasp); spacings below 2 l are not supported, and robustness to model error is limited.
+each grasp). Spacings below 2 l (the bent gait, from ``start_state = "rungs"``): single
+transfers at 1.6-1.8 l meet the criteria, five cycles do not yet; robustness to model error
+is limited.
 """
 
 from __future__ import annotations
@@ -134,7 +136,8 @@ class TunedSettings:
         reaches the line at the planned end, m (0: neither). The arms reach the stretched pose
         only at the planned end; a capture before it leaves the new holding arm above the
         line (theta1 < -pi after the relabelling). With the tight ``later_q_gripper_position``
-        the capture otherwise comes as planned, about a sample early (measured).
+        the capture otherwise comes as planned, about a sample early (measured). Stretched
+        gait (target_dx = 2 l) only.
     later_end_height : float
         End height of the second and later swings above their support line, m. The FMU
         closes the gripper when it rises through ``-capture_tolerance`` (1 mm) in the world
@@ -144,7 +147,26 @@ class TunedSettings:
         reaches the line at the planned end (see ``later_capture_guard``). Without that
         guard, 1 mm (the first swing's margin) gave captures 2-3 samples early, in a state
         the 4th swing could not recover from, and 0.4 mm five successful grasps with the
-        nominal plant (measured, docs/tuned_controller.md).
+        nominal plant (measured, docs/tuned_controller.md). Stretched gait only.
+    capture_tolerance : float
+        The plant's capture tolerance as the controller assumes it, m (the FMU parameter
+        ``capture_tolerance``): the first swing's capture height lies this far below its line.
+        Used by the bent gait.
+    bent_end_margin : float
+        Bent gait (target_dx < 2 l, a regular grasp pose): every swing ends this far above its
+        capture height, m, and the gripper position is weighted with
+        ``later_q_gripper_position`` in every swing (no guard, no lowered reference). At a
+        regular pose the arms must stop at the grasp, so the gripper decelerates hard (about
+        12 m/s^2 in the last samples, measured at 1.6 l) and its speed at the capture is set
+        by how far before its end it is captured: at 1.6 l, 1 mm gave 0.14 m/s, 0.4 mm
+        0.074 m/s and 0.2 mm 0.034 m/s, while a margin too small risks an apex below the
+        capture height (a miss).
+    bent_body_angle : float
+        Bent gait: the absolute body angle planned at every grasp, rad (in place of
+        ``terminal_body_angle``). Straight down (the default) matches the two-rung start
+        (``start_state = "rungs"``, the body hanging), so that each swing starts nearly where
+        the one before did; with -0.6 the first swing is found too, but the post-grasp body
+        then swings at 3.7 rad/s and the next swing was not (measured at 0.8 m).
     """
 
     sample_time: float = 0.01
@@ -167,6 +189,9 @@ class TunedSettings:
     later_end_height: float = 4e-4
     later_q_gripper_position: float = 1e6
     later_capture_guard: float = 1e-4
+    capture_tolerance: float = 1e-3
+    bent_end_margin: float = 3e-4
+    bent_body_angle: float = -math.pi / 2
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad key."""
@@ -210,6 +235,16 @@ class TunedSettings:
             raise ConfigError(
                 f"later_end_height: must be in [0, 0.01) m, got {self.later_end_height}"
             )
+        if not 0 < self.capture_tolerance < 0.01:
+            raise ConfigError(
+                f"capture_tolerance: must be in (0, 0.01) m, got {self.capture_tolerance}"
+            )
+        if not 0 <= self.bent_end_margin < self.capture_tolerance:
+            raise ConfigError(
+                f"bent_end_margin: must be in [0, capture_tolerance) m, got {self.bent_end_margin}"
+            )
+        if not -math.pi < self.bent_body_angle < math.pi:
+            raise ConfigError("bent_body_angle: must be in (-pi, pi)")
         if self.replan_iterations < 0:
             raise ConfigError(f"replan_iterations: must be >= 0, got {self.replan_iterations}")
 
@@ -224,7 +259,7 @@ class TunedSettings:
             model_params,
             self,
             target_dx=run.target_distance,
-            start_state=np.asarray(run.start_state, dtype=float),
+            start_state=np.asarray(run.initial_state, dtype=float),
             cycles=max(1, run.cycles),
         )
 
@@ -234,7 +269,8 @@ PRESETS = {
     "tuned": {
         "controller": "tuned",
         "stop_time": 3.0,
-        "start_state": [float(v) for v in model.PAPER_START_STATE],
+        # At the default spacing 2 l the two-rung pose is the paper's start pose.
+        "start_state": "rungs",
         "grip": True,
         "cycles": 1,
         "tuned": {},
@@ -325,13 +361,35 @@ def _reference(plan: SwingPlan, params: RobotParameters, settings: TunedSettings
     )
 
 
+def is_bent(target_dx: float, params: RobotParameters) -> bool:
+    """Whether the grasp pose at this spacing is bent (regular), not stretched (2 l)."""
+    return target_dx < 2.0 * params.l * (1.0 - 1e-9)
+
+
+def end_height(settings: TunedSettings, first: bool, bent: bool) -> float:
+    """Planned end height of a swing above its support line, m.
+
+    The capture height is ``-capture_tolerance`` in the first swing's frame and the line in
+    the later ones'. Stretched gait: the first swing ends on the line, the later ones
+    ``later_end_height`` above it; bent gait: every swing ``bent_end_margin`` above its
+    capture height (see :class:`TunedSettings`).
+    """
+    if bent:
+        return settings.bent_end_margin - (settings.capture_tolerance if first else 0.0)
+    return 0.0 if first else settings.later_end_height
+
+
 def swing_problem(
-    settings: TunedSettings, target_dx: float, start: tuple[float, ...], first: bool = True
+    settings: TunedSettings,
+    target_dx: float,
+    start: tuple[float, ...],
+    first: bool = True,
+    bent: bool = False,
 ) -> SwingProblem:
     """The planning problem of a swing with these settings, from ``start``.
 
-    ``first``: the first swing of the run (its capture height is below the line; see
-    ``TunedSettings.later_end_height``).
+    ``first``: the first swing of the run (its capture height is below the line); ``bent``:
+    the grasp pose is bent (see :func:`end_height`).
     """
     return SwingProblem(
         start_state=start,
@@ -340,10 +398,10 @@ def swing_problem(
         sample_time_s=settings.sample_time,
         torque_limit=settings.plan_torque_limit,
         terminal_speed=settings.terminal_speed,
-        terminal_body_angle=settings.terminal_body_angle,
+        terminal_body_angle=settings.bent_body_angle if bent else settings.terminal_body_angle,
         approach_samples=settings.approach_samples,
         approach_weight=settings.approach_weight,
-        terminal_height=0.0 if first else settings.later_end_height,
+        terminal_height=end_height(settings, first, bent),
     )
 
 
@@ -356,8 +414,10 @@ def _gait(
     cycles: int,
 ) -> tuple[SwingReference, ...]:
     """Plan (once per parameter set) the swings of ``cycles`` transfers, with their LQRs."""
+    bent = is_bent(target_dx, params)
     plans = plan_cycles(
-        swing_problem(settings, target_dx, start), params, cycles, settings.later_end_height
+        swing_problem(settings, target_dx, start, bent=bent), params, cycles,
+        end_height(settings, False, bent),
     )
     references = []
     labelled = params
@@ -377,9 +437,11 @@ class TunedController:
     settings : TunedSettings
         Configuration (defaults: the ``tuned`` preset).
     target_dx : float
-        Spacing of the grasps along the line, m (1.6 l .. 2 l supported).
+        Spacing of the grasps along the line, m (single transfers measured at 1.6-1.8 l and
+        2 l, see the README).
     start_state : array, shape (6,)
-        The nominal state at the release (the first swing is planned from it).
+        The nominal state at the release (the first swing is planned from it; default: the
+        two-rung pose of the spacing, :func:`brachiation_cosim.model.rungs_start_state`).
     cycles : int
         Transfers of the run: up to ``MAX_OFFLINE_SWINGS`` swings are planned offline (at
         construction); later swings are re-planned at their grasp from the last one.
@@ -400,7 +462,11 @@ class TunedController:
         self.target_dx = 2.0 * self.params.l if target_dx is None else float(target_dx)
         if not 0 < self.target_dx <= 2.0 * self.params.l:
             raise ConfigError(f"target_dx: must be in (0, 2 l], got {self.target_dx}")
-        start = model.PAPER_START_STATE if start_state is None else np.asarray(start_state)
+        self.bent = is_bent(self.target_dx, self.params)
+        start = (
+            model.rungs_start_state(self.target_dx, self.params) if start_state is None
+            else np.asarray(start_state)
+        )
         started = time.perf_counter()
         # Runs of several transfers all plan the whole list (it ends early at the periodic
         # gait), so they share one cached plan whatever their number of cycles.
@@ -419,7 +485,10 @@ class TunedController:
         # the grasp windows of later swings). Kept in one QP rather than a second solver for
         # the guarded windows: that one, initialised in the window, reported 1 infeasible
         # sample per swing (measured), this one none.
-        guard_rows = (GRIPPER_HEIGHT_OUTPUT,) if self.settings.later_capture_guard else ()
+        guard_rows = (
+            (GRIPPER_HEIGHT_OUTPUT,) if self.settings.later_capture_guard and not self.bent
+            else ()
+        )
         self._mpc = LinearTimeVaryingMPC(
             6, 1, 10, n, u_min=-tau, u_max=tau,
             x_min=[-math.pi] * 3 + [-np.inf] * 3, x_max=[math.pi] * 3 + [np.inf] * 3,
@@ -488,7 +557,8 @@ class TunedController:
         )
         problem = replace(
             swing_problem(
-                self.settings, self.target_dx, tuple(float(v) for v in start), first=False
+                self.settings, self.target_dx, tuple(float(v) for v in start), first=False,
+                bent=self.bent,
             ),
             max_iterations=self.settings.replan_iterations,
         )
@@ -581,7 +651,10 @@ class TunedController:
         # they stay zero and are not computed).
         near = stages >= ref.plan.torques.size - self.settings.grasp_window
         later = self._grasps > 0  # the second or a later swing of the run
-        guarded = later and self.settings.later_capture_guard > 0 and near.any()
+        tight = later or self.bent
+        guarded = (
+            later and not self.bent and self.settings.later_capture_guard > 0 and near.any()
+        )
         c_out = self._c_out
         d_out = self._d_out
         r_out = self._r_out
@@ -607,7 +680,7 @@ class TunedController:
         q = np.zeros((n, 10, 10))
         q[:, :6, :6] = self._q
         q_position = (
-            self.settings.later_q_gripper_position if later else self.settings.q_gripper_position
+            self.settings.later_q_gripper_position if tight else self.settings.q_gripper_position
         )
         q[near, 6:8, 6:8] = q_position * np.eye(2)
         q[near, 8:10, 8:10] = self.settings.q_gripper_velocity * np.eye(2)
