@@ -560,25 +560,27 @@ static SavedState *new_saved_state(Instance *c, const char *function) {
     return saved;
 }
 
+/* Copy data into *FMUstate: overwrite the importer's state of ours if it hands one back,
+ * otherwise allocate a new one (fmi2GetFMUstate and fmi2DeSerializeFMUstate alike). */
+static fmi2Status store_state(Instance *c, const char *function, fmi2FMUstate *FMUstate,
+                              const ModelData *data) {
+    SavedState *saved = *FMUstate != NULL ? saved_state(c, function, *FMUstate)
+                                          : new_saved_state(c, function);
+    if (saved == NULL) return fmi2Error;
+    saved->tag = SAVED_STATE_TAG;
+    memcpy(&saved->data, data, sizeof(ModelData));
+    *FMUstate = (fmi2FMUstate)saved;
+    return fmi2OK;
+}
+
 fmi2Status fmi2GetFMUstate(fmi2Component component, fmi2FMUstate *FMUstate) {
     Instance *c = (Instance *)component;
-    SavedState *saved;
     if (not_allowed(c, "fmi2GetFMUstate", ST_ANY)) return fmi2Error;
     if (FMUstate == NULL) {
         LOG_ERROR(c, "fmi2GetFMUstate: NULL FMUstate pointer");
         return fmi2Error;
     }
-    if (*FMUstate != NULL) { /* the importer hands back a state of ours to be overwritten */
-        saved = saved_state(c, "fmi2GetFMUstate", *FMUstate);
-        if (saved == NULL) return fmi2Error;
-    } else {
-        saved = new_saved_state(c, "fmi2GetFMUstate");
-        if (saved == NULL) return fmi2Error;
-    }
-    saved->tag = SAVED_STATE_TAG;
-    memcpy(&saved->data, &c->data, sizeof(ModelData));
-    *FMUstate = (fmi2FMUstate)saved;
-    return fmi2OK;
+    return store_state(c, "fmi2GetFMUstate", FMUstate, &c->data);
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component component, fmi2FMUstate FMUstate) {
@@ -671,7 +673,6 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component component, const fmi2Byte seria
     char message[MESSAGE_SIZE];
     uint32_t payload, sum;
     ModelData data;
-    SavedState *saved;
     if (not_allowed(c, "fmi2DeSerializeFMUstate", ST_ANY)) return fmi2Error;
     if (serializedState == NULL || FMUstate == NULL) {
         LOG_ERROR(c, "fmi2DeSerializeFMUstate: NULL buffer or FMUstate pointer");
@@ -701,17 +702,7 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component component, const fmi2Byte seria
         LOG_ERROR(c, "fmi2DeSerializeFMUstate: invalid state: %s", message);
         return fmi2Error;
     }
-    if (*FMUstate != NULL) {
-        saved = saved_state(c, "fmi2DeSerializeFMUstate", *FMUstate);
-        if (saved == NULL) return fmi2Error;
-    } else {
-        saved = new_saved_state(c, "fmi2DeSerializeFMUstate");
-        if (saved == NULL) return fmi2Error;
-    }
-    saved->tag = SAVED_STATE_TAG;
-    memcpy(&saved->data, &data, sizeof(ModelData));
-    *FMUstate = (fmi2FMUstate)saved;
-    return fmi2OK;
+    return store_state(c, "fmi2DeSerializeFMUstate", FMUstate, &data);
 }
 
 /* ---- directional derivatives -------------------------------------------------------------- */

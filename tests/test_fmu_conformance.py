@@ -547,30 +547,19 @@ def test_only_the_fmi2_functions_are_exported(fmu_path, tmp_path):
 
 # ---- the life-cycle functions in every state ---------------------------------------------------
 
+#: Every state of the FMI 2.0 life cycle an instance can be in.
+EVERY_STATE = frozenset(
+    {"instantiated", "initialization", "event", "continuous-time", "step complete",
+     "terminated", "error"}
+)
 #: States each life-cycle function is allowed in (FMI 2.0, sections 3.2.3 and 4.2.4).
 ALLOWED = {
     "setupExperiment": {"instantiated"},
     "enterInitializationMode": {"instantiated"},
     "exitInitializationMode": {"initialization"},
     "terminate": {"event", "continuous-time", "step complete"},
-    "reset": {
-        "instantiated",
-        "initialization",
-        "event",
-        "continuous-time",
-        "step complete",
-        "terminated",
-        "error",
-    },
-    "freeInstance": {
-        "instantiated",
-        "initialization",
-        "event",
-        "continuous-time",
-        "step complete",
-        "terminated",
-        "error",
-    },
+    "reset": EVERY_STATE,
+    "freeInstance": EVERY_STATE,
 }
 LIFECYCLE_STATES = {
     "cs": ("instantiated", "initialization", "step complete", "terminated", "error"),

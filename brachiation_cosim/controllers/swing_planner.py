@@ -42,7 +42,8 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -659,9 +660,9 @@ def plan_first_swing(problem: SwingProblem, params: RobotParameters) -> SwingPla
 
     First with the body angle free; then the terminal body angle is moved from where that
     swing ends to ``problem.terminal_body_angle`` in steps of ``CONTINUATION_STEP_RAD``, each
-    plan warm-started from the previous one.
+    plan warm-started from the previous one. If that does not converge (a bent grasp pose,
+    target_dx < 2 l), :func:`plan_terminal_continuation` is tried and the better plan kept.
     """
-    from dataclasses import replace
 
     started = time.perf_counter()
     plan = plan_swing(replace(problem, terminal_body_angle=None), params)
@@ -722,7 +723,6 @@ def plan_terminal_continuation(
     0.2-0.9 rad (measured at 0.8 m and 0.9 m). Returns the last plan; ``converged`` says
     whether it solves ``problem``.
     """
-    from dataclasses import replace
 
     started = time.perf_counter()
     n = int(round(problem.duration_s / problem.sample_time_s))
@@ -734,20 +734,17 @@ def plan_terminal_continuation(
         replace(walking, terminal_offset=tuple(offset)), params, states, torques
     )
     iterations = plan.iterations
-    reached = 0.0 if plan.converged else -1.0
-    step = TERMINAL_CONTINUATION_FIRST_STEP
-    while 0.0 <= reached < 1.0 and step >= TERMINAL_CONTINUATION_MIN_STEP:
-        trial_lam = min(1.0, reached + step)
-        trial = plan_swing(
-            replace(walking, terminal_offset=tuple((1.0 - trial_lam) * offset)),
-            params, plan.states, plan.torques,
+    reached = 0.0
+    if plan.converged:
+        plan, reached, walked = _walk(
+            plan,
+            lambda lam: replace(walking, terminal_offset=tuple((1.0 - lam) * offset)),
+            params,
+            TERMINAL_CONTINUATION_FIRST_STEP,
+            TERMINAL_CONTINUATION_MAX_STEP,
+            TERMINAL_CONTINUATION_MIN_STEP,
         )
-        iterations += trial.iterations
-        if trial.converged:
-            plan, reached = trial, trial_lam
-            step = min(1.5 * step, TERMINAL_CONTINUATION_MAX_STEP)
-        else:
-            step *= 0.5
+        iterations += walked
     if reached < 1.0:
         plan.converged = False
     else:
@@ -776,7 +773,6 @@ SETTLE_WEIGHTS = (10.0, 100.0)
 
 def _settle(problem: SwingProblem, params: RobotParameters, plan: SwingPlan) -> SwingPlan:
     """Re-plan with growing terminal-rate weights, each warm-started; keep converged plans."""
-    from dataclasses import replace
 
     if problem.terminal_state is not None:
         return plan
@@ -829,25 +825,49 @@ def continue_start(
     reached : float
         How far the walk got, 0..1 (1: the plan starts at ``new_start``).
     """
-    from dataclasses import replace
 
     old = np.asarray(plan.states[:, 0], dtype=float)
     new = np.asarray(new_start, dtype=float)
-    reached = 0.0
-    step = 1.0 if np.max(np.abs(new - old)) < 0.3 else START_CONTINUATION_FIRST_STEP
-    while reached < 1.0 and step >= START_CONTINUATION_MIN_STEP:
+    first_step = 1.0 if np.max(np.abs(new - old)) < 0.3 else START_CONTINUATION_FIRST_STEP
+    plan, reached, _ = _walk(
+        plan,
+        lambda lam: replace(
+            problem, start_state=tuple(float(v) for v in (1.0 - lam) * old + lam * new)
+        ),
+        params,
+        first_step,
+        START_CONTINUATION_MAX_STEP,
+        START_CONTINUATION_MIN_STEP,
+    )
+    return plan, reached
+
+
+def _walk(
+    plan: SwingPlan,
+    problem_at: Callable[[float], SwingProblem],
+    params: RobotParameters,
+    first_step: float,
+    max_step: float,
+    min_step: float,
+) -> tuple[SwingPlan, float, int]:
+    """Continuation in a parameter ``lam`` from 0 (solved by ``plan``) to 1.
+
+    Each trial plans ``problem_at(lam)`` warm-started from the last converged plan; the step
+    grows by 1.5 (up to ``max_step``) after a converged trial and halves after a failed one;
+    the walk gives up below ``min_step``. Returns the last converged plan, the ``lam`` it
+    solves and the SQP iterations spent.
+    """
+    reached, step, iterations = 0.0, first_step, 0
+    while reached < 1.0 and step >= min_step:
         trial_lam = min(1.0, reached + step)
-        start = (1.0 - trial_lam) * old + trial_lam * new
-        trial = plan_swing(
-            replace(problem, start_state=tuple(float(v) for v in start)),
-            params, plan.states, plan.torques,
-        )
+        trial = plan_swing(problem_at(trial_lam), params, plan.states, plan.torques)
+        iterations += trial.iterations
         if trial.converged:
             plan, reached = trial, trial_lam
-            step = min(1.5 * step, START_CONTINUATION_MAX_STEP)
+            step = min(1.5 * step, max_step)
         else:
             step *= 0.5
-    return plan, reached
+    return plan, reached, iterations
 
 
 def plan_cycles(
@@ -875,7 +895,6 @@ def plan_cycles(
     ``later_end_height`` (m) above their line (see :attr:`SwingProblem.terminal_height`;
     planned to end on the line, the later grasps came late or not at all, measured).
     """
-    from dataclasses import replace
 
     plans = [plan_first_swing(problem, params)]
     labelled = params
