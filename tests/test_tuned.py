@@ -13,6 +13,7 @@ from brachiation_cosim import config, cosim, model
 from brachiation_cosim.controllers.base import Measurement
 from brachiation_cosim.controllers.lmpc_core import LTVMPCSolution
 from brachiation_cosim.controllers.tuned import (
+    BENT_REPLAN_ACCEPT_DEFECT,
     REPLAN_ACCEPT_DEFECT,
     TunedController,
     TunedSettings,
@@ -100,14 +101,21 @@ def _transfer(fmu_path, controller, target_dx=TARGET_DX, **kwargs) -> cosim.Cosi
     )
 
 
-def _assert_transfer_succeeded(result: cosim.CosimResult) -> None:
-    assert len(result.grasps) == 1
-    grasp = result.grasps[0]
-    assert grasp.located
-    assert grasp.time_s <= 3.0
-    assert grasp.target_distance_m <= DISTANCE_M
-    assert grasp.gripper_speed_m_s <= SPEED_M_S
-    assert np.max(np.abs(result.u)) <= 30.0
+def _assert_transfers_succeeded(
+    result: cosim.CosimResult, cycles: int = 1, spacing: float = TARGET_DX
+) -> None:
+    """Every grasp meets the issue's criteria, each one spacing ahead of the previous."""
+    assert len(result.grasps) == cycles
+    release = 0.0
+    for grasp in result.grasps:
+        assert grasp.located
+        assert grasp.time_s - release <= 3.0
+        assert grasp.target_distance_m <= DISTANCE_M
+        assert grasp.gripper_speed_m_s <= SPEED_M_S
+        release = grasp.time_s
+    pivots = np.array([0.0] + [grasp.pivot_x_m for grasp in result.grasps])
+    np.testing.assert_allclose(np.diff(pivots), spacing, atol=DISTANCE_M)
+    assert np.max(np.abs(result.u)) <= PARAMS.tau_max
     assert result.torque_violations == 0
     assert result.joint_violations == 0
 
@@ -115,7 +123,7 @@ def _assert_transfer_succeeded(result: cosim.CosimResult) -> None:
 def test_single_transfer_through_the_fmu(fmu_path, controller_factory) -> None:
     controller = controller_factory()
     result = _transfer(fmu_path, controller)
-    _assert_transfer_succeeded(result)
+    _assert_transfers_succeeded(result)
     assert controller.stats.qp_failures == 0
 
 
@@ -129,8 +137,7 @@ def test_single_transfer_between_rungs_closer_than_2l(fmu_path) -> None:
     assert controller.bent
     assert controller.swings[0].plan.converged
     result = _transfer(fmu_path, controller, target_dx=spacing, start_state=start)
-    _assert_transfer_succeeded(result)
-    assert result.grasps[0].pivot_x_m == pytest.approx(spacing, abs=DISTANCE_M)
+    _assert_transfers_succeeded(result, spacing=spacing)
 
 
 @pytest.mark.parametrize(
@@ -144,7 +151,7 @@ def test_robustness_cases_that_pass(fmu_path, controller_factory, plant, noise) 
         fmu_path, controller_factory(), plant_parameters=plant, measurement_noise_std=noise,
         seed=0,
     )
-    _assert_transfer_succeeded(result)
+    _assert_transfers_succeeded(result)
 
 
 def test_qp_failure_takes_the_lqr_fallback_within_bounds(controller_factory) -> None:
@@ -168,39 +175,38 @@ def test_qp_failure_takes_the_lqr_fallback_within_bounds(controller_factory) -> 
     assert controller.stats.qp_failures == 2 and controller.stats.fallbacks == 2
 
 
-@pytest.mark.parametrize("plant", [{}, {"m2": 1.8}], ids=["nominal", "m2 x0.9"])
-def test_five_transfers_through_the_fmu(fmu_path, plant) -> None:
-    """Five consecutive transfers (``--cycles 5``): the later swings, found offline by
-    continuation in the start state until the gait is periodic, each re-planned from the
-    measured post-grasp state and tracked; with the nominal plant and with a 10 % lighter
-    body (a row of docs/robustness.md; the controller keeps its nominal model). Budget:
-    ~20 s (offline planning ~15 s, once; each run ~1 s)."""
+@pytest.mark.parametrize(
+    ("spacing", "plant"),
+    [(TARGET_DX, {}), (TARGET_DX, {"m2": 1.8}), (1.6 * PARAMS.l, {})],
+    ids=["2l nominal", "2l m2 x0.9", "1.6l nominal"],
+)
+def test_five_transfers_through_the_fmu(fmu_path, spacing, plant) -> None:
+    """Five consecutive transfers (``--cycles 5``), each swing re-planned from the measured
+    post-grasp state and tracked. At 2 l the later swings are found offline by continuation
+    in the start state until the gait is periodic, with the nominal plant and with a 10 %
+    lighter body (a row of docs/robustness.md; the controller keeps its nominal model). At
+    1.6 l (bent grasp pose, from the two-rung start) every swing is planned afresh by
+    terminal continuation from the sampled post-grasp state of the one before. Budget: 2 l
+    ~20 s (offline planning ~15 s, once; each run ~1 s); 1.6 l ~40 s (planning)."""
     cycles = 5
-    controller = TunedController(PARAMS, TunedSettings(), target_dx=TARGET_DX, cycles=cycles)
+    bent = spacing < TARGET_DX
+    start = model.rungs_start_state(spacing, PARAMS)
+    controller = TunedController(
+        PARAMS, TunedSettings(), target_dx=spacing, start_state=start, cycles=cycles
+    )
+    assert controller.bent == bent
     assert len(controller.swings) >= 2
     assert all(swing.plan.converged for swing in controller.swings)
     result = cosim.run_closed_loop(
         controller, fmu_path=fmu_path, stop_time=1.3 * cycles + 0.7, grip=True,
-        target_dx=TARGET_DX, stop_on_grasps=cycles, plant_parameters=plant,
+        target_dx=spacing, stop_on_grasps=cycles, plant_parameters=plant, start_state=start,
     )
-    assert len(result.grasps) == cycles
-    release = 0.0
-    for grasp in result.grasps:
-        assert grasp.located
-        assert grasp.time_s - release <= 3.0
-        assert grasp.target_distance_m <= DISTANCE_M
-        assert grasp.gripper_speed_m_s <= SPEED_M_S
-        release = grasp.time_s
-    # each transfer moved the pivot one spacing ahead
-    pivots = np.array([grasp.pivot_x_m for grasp in result.grasps])
-    np.testing.assert_allclose(np.diff(pivots), TARGET_DX, atol=DISTANCE_M)
-    assert np.max(np.abs(result.u)) <= PARAMS.tau_max
-    assert result.torque_violations == 0
-    assert result.joint_violations == 0
+    _assert_transfers_succeeded(result, cycles, spacing)
     # every grasp but the last (the run stops there) was re-planned from its measured state
     # by the quick warm-started re-plan, whose result was accepted
+    accept = BENT_REPLAN_ACCEPT_DEFECT if bent else REPLAN_ACCEPT_DEFECT
     assert len(controller.replans) == cycles - 1
-    assert all(plan.max_defect < REPLAN_ACCEPT_DEFECT for plan in controller.replans)
+    assert all(plan.max_defect < accept for plan in controller.replans)
 
 
 def test_planning_summary_reports_the_offline_swings(controller_factory) -> None:

@@ -62,6 +62,7 @@ __all__ = [
     "plan_swing",
     "plan_first_swing",
     "plan_cycles",
+    "sampled_post_grasp_state",
     "continue_start",
     "unwrap_to",
     "simulate_open_loop",
@@ -160,6 +161,13 @@ class SwingPlan:
         Wall time of the planning, s.
     history : list of float
         Largest defect after every iteration.
+    problem : SwingProblem or None
+        The problem this plan was planned for (its terminal weights included): a re-plan
+        from another start state changes only the start, or it would warm-start from a plan
+        that solves a different problem.
+    terminal_shift : ndarray or None
+        The augmented-Lagrangian shift of the terminal target at the end (part of the
+        solver's state, like a multiplier estimate; see :func:`plan_swing`).
     """
 
     times: NDArray[np.float64]
@@ -171,6 +179,8 @@ class SwingPlan:
     effort: float
     solve_time_s: float
     history: list[float] = field(default_factory=list)
+    problem: SwingProblem | None = None
+    terminal_shift: NDArray[np.float64] | None = None
 
     @property
     def sample_time(self) -> float:
@@ -397,6 +407,7 @@ def plan_swing(
     initial_torques: NDArray | None = None,
     absolute_guess: bool = False,
     warm_start_feedback: bool = False,
+    initial_shift: NDArray | None = None,
 ) -> SwingPlan:
     """Plan a swing by sequential linearisation with ProxQP subproblems.
 
@@ -437,6 +448,11 @@ def plan_swing(
         open loop. From a start a little off the previous plan's (a re-plan at a grasp) the
         open-loop replay drifts far from it within the swing; the feedback keeps the first
         iterate near it, so fewer iterations are needed.
+    initial_shift : ndarray, optional
+        The terminal-target shift to start from (``SwingPlan.terminal_shift`` of the plan
+        warm-started from; default zero). Without it a re-plan of a converged swing of the
+        bent gait, from that swing's own start, stalled at a residual of 1.1e-2: just above
+        the 1e-2 below which the shift is updated (measured at 0.8 m).
 
     Returns
     -------
@@ -463,7 +479,7 @@ def plan_swing(
     # Augmented-Lagrangian shift of the terminal target: the penalty alone would leave a
     # residual of order (effort gradient) / terminal_weight; updating the shift by the
     # residual drives it to zero with a moderate, well-conditioned weight.
-    shift = np.zeros(term_values.size)
+    shift = np.zeros(term_values.size) if initial_shift is None else np.array(initial_shift)
     penalty_weight = 1e4
     limit = problem.torque_limit
     n_approach = min(problem.approach_samples, n)
@@ -645,6 +661,8 @@ def plan_swing(
         effort=float(h * torques @ torques),
         solve_time_s=time.perf_counter() - started,
         history=history,
+        problem=problem,
+        terminal_shift=shift.copy(),
     )
 
 
@@ -655,16 +673,25 @@ def plan_swing(
 CONTINUATION_STEP_RAD = 0.1
 
 
+def is_bent(target_dx: float, params: RobotParameters) -> bool:
+    """Whether the grasp pose at this spacing is bent (regular), not stretched (2 l)."""
+    return target_dx < 2.0 * params.l * (1.0 - 1e-9)
+
+
 def plan_first_swing(problem: SwingProblem, params: RobotParameters) -> SwingPlan:
     """The swing from the start pose, by continuation in the terminal body angle.
 
     First with the body angle free; then the terminal body angle is moved from where that
     swing ends to ``problem.terminal_body_angle`` in steps of ``CONTINUATION_STEP_RAD``, each
-    plan warm-started from the previous one. If that does not converge (a bent grasp pose,
-    target_dx < 2 l), :func:`plan_terminal_continuation` is tried and the better plan kept.
+    plan warm-started from the previous one. For a bent grasp pose (target_dx < 2 l) the
+    swing is found by :func:`plan_terminal_continuation` instead.
     """
 
     started = time.perf_counter()
+    if is_bent(problem.target_dx, params) and problem.terminal_state is None:
+        # The route of the stretched start (2 l) does not find the swings between closer
+        # rungs (residuals of 0.2-0.9 rad, measured); the terminal continuation does.
+        return plan_terminal_continuation(problem, params, absolute_guess=True)
     plan = plan_swing(replace(problem, terminal_body_angle=None), params)
     if problem.terminal_body_angle is None or problem.terminal_state is not None:
         return plan
@@ -681,13 +708,6 @@ def plan_first_swing(problem: SwingProblem, params: RobotParameters) -> SwingPla
     del th1
     plan = _settle(problem, params, plan)
     plan.iterations += iterations
-    if not plan.converged:
-        # The route of the stretched start (2 l) does not find the swings between closer
-        # rungs; the terminal continuation does (see plan_terminal_continuation).
-        other = plan_terminal_continuation(problem, params, absolute_guess=True)
-        other.iterations += plan.iterations
-        if other.converged or other.max_defect < plan.max_defect:
-            plan = other
     plan.solve_time_s = time.perf_counter() - started
     return plan
 
@@ -870,11 +890,48 @@ def _walk(
     return plan, reached, iterations
 
 
+#: Bisection of the capture instant inside a sample (:func:`sampled_post_grasp_state`): 40
+#: halvings of the 10 ms sample locate it to 1e-14 s, far below what the state depends on.
+CAPTURE_BISECTIONS = 40
+
+
+def sampled_post_grasp_state(
+    plan: SwingPlan, params: RobotParameters, capture_height: float
+) -> tuple[NDArray, RobotParameters, int] | None:
+    """The state the controller measures at the first sample after the planned capture.
+
+    The plant closes the gripper when it rises through ``capture_height`` (m, in the plan's
+    support frame), inside a sample period; the controller sees the post-grasp state at the
+    next sample, after the rest of that period has run in the new support frame under the
+    torque it held. Located here on the plan: the sample ``k`` at whose end the gripper is
+    first above the capture height, the instant inside it by bisection on the RK4 sub-step
+    (``CAPTURE_BISECTIONS``), the impact (:func:`brachiation_cosim.model.grasp_transition`),
+    then RK4 over the rest of the period with ``torques[k]`` held.
+
+    Returns the state at sample ``k + 1`` in the new frame, the relabelled parameters and
+    ``k + 1``; None if the planned gripper never rises through the capture height.
+    """
+    heights = model.gripper_position(plan.states[:3], params)[1] - capture_height
+    rising = np.flatnonzero((heights[:-1] < 0.0) & (heights[1:] >= 0.0))
+    if rising.size == 0:
+        return None
+    k = int(rising[0])
+    x_k, u_k, h = plan.states[:, k], float(plan.torques[k]), plan.sample_time
+    low, high = 0.0, h
+    for _ in range(CAPTURE_BISECTIONS):
+        mid = 0.5 * (low + high)
+        y = model.gripper_position(rk4_step(x_k, u_k, mid, params)[:3], params)[1]
+        low, high = (mid, high) if y < capture_height else (low, mid)
+    post, labelled, _loss = model.grasp_transition(rk4_step(x_k, u_k, high, params), params)
+    return rk4_step(post, u_k, h - high, labelled), labelled, k + 1
+
+
 def plan_cycles(
     problem: SwingProblem,
     params: RobotParameters,
     cycles: int,
     later_end_height: float = 0.0,
+    capture_tolerance: float | None = None,
 ) -> list[SwingPlan]:
     """The swings of ``cycles`` consecutive transfers, each from the previous one's grasp.
 
@@ -882,7 +939,8 @@ def plan_cycles(
     from :func:`brachiation_cosim.model.grasp_transition` of swing i's final state (in the
     relabelled frame, m1 and m3 swapped) and ends in the same grasp pose (joint angles, body
     angle and upward gripper speed; the rates are free). It is found by continuation in the
-    start state (:func:`continue_start`) from swing i. The post-grasp states converge to a
+    start state (:func:`continue_start`) from swing i (the bent gait's swings, target_dx <
+    2 l: each afresh by :func:`plan_terminal_continuation`). The post-grasp states converge to a
     fixed point (measured with the defaults: swing 4 starts within 3e-3 of swing 3's start, swing 5
     within 1e-3 of swing 4's), a periodic gait: once two successive starts agree within
     ``PERIODIC_TOLERANCE`` the list stops early, and swing k > len uses the last plan.
@@ -894,30 +952,48 @@ def plan_cycles(
     every later one's is the support line itself; the swings after the first therefore end
     ``later_end_height`` (m) above their line (see :attr:`SwingProblem.terminal_height`;
     planned to end on the line, the later grasps came late or not at all, measured).
+
+    Where the grasp is predicted: with ``capture_tolerance`` None, at the planned end (the
+    stretched gait, see the comment below); with it given, at the sampled capture
+    (:func:`sampled_post_grasp_state`, capture heights ``-capture_tolerance`` in the first
+    swing's frame and 0 in the later ones'). The bent gait ends with the body swinging at
+    ~5 rad/s and the gripper decelerating sharply, so a grasp 4 ms before the planned end
+    started the closed loop's next swing 0.2-0.5 rad/s away from the predicted start,
+    beyond what a quick re-plan absorbs (measured at 0.8 m).
     """
 
     plans = [plan_first_swing(problem, params)]
     labelled = params
     problem = replace(problem, terminal_height=later_end_height)
     for _ in range(1, cycles):
-        # The grasp is predicted at the planned end. Predicted where the planned gripper
-        # crosses the capture height instead (2-3 samples earlier, located by bisection),
+        # The stretched gait's grasp is predicted at the planned end. Predicted where the
+        # planned gripper crosses the capture height instead (2-3 samples earlier),
         # the post-grasp state had the arms 0.1 rad before the stretched pose and 2-3 rad/s
         # slower, a start from which the continuation failed (measured), while the closed
         # loop grasps within a sample or two of the planned end.
-        grasp = plans[-1].final_state
-        post, labelled, _loss = model.grasp_transition(grasp, labelled)
+        sampled = None
+        if capture_tolerance is not None:
+            capture_height = -capture_tolerance if len(plans) == 1 else 0.0
+            sampled = sampled_post_grasp_state(plans[-1], labelled, capture_height)
+        if sampled is None:
+            post, labelled, _loss = model.grasp_transition(plans[-1].final_state, labelled)
+        else:
+            post, labelled, _ = sampled
         post = unwrap_to(post, plans[-1].states[:, 0])
         previous_start = plans[-1].states[:, 0]
+        following = replace(problem, start_state=tuple(float(v) for v in post))
+        if is_bent(problem.target_dx, params):
+            # The bent gait: its post-grasp body swings, far from the rest it started in,
+            # and the walk in the start state stalled at once for every swing (measured at
+            # 0.8 m); planned afresh by terminal continuation every swing is found.
+            plan = plan_terminal_continuation(following, labelled, absolute_guess=True)
+            plans.append(plan)
+            if not plan.converged:
+                break
+            continue
         plan, reached = continue_start(problem, labelled, plans[-1], post)
         if reached < 1.0:
-            following = replace(problem, start_state=tuple(float(v) for v in post))
             plan = plan_swing(following, labelled, plan.states, plan.torques)
-            if not plan.converged:
-                # The bent gait: its post-grasp body swings, far from the rest it started
-                # in, and the walk stalls; planned afresh the swing is found (measured at
-                # 0.8 m).
-                plan = plan_terminal_continuation(following, labelled, absolute_guess=True)
             plans.append(plan)
             if not plan.converged:
                 break

@@ -37,8 +37,10 @@ the 2 pi-representation nearest the reference (the FMU wraps them at a grasp).
 Status (see docs/tuned_controller.md): with the defaults and the nominal plant, one, five and
 ten consecutive transfers meet the issue's criteria (the later swings are found by
 continuation in the start state, :func:`.swing_planner.continue_start`, and re-planned at
-each grasp). Spacings below 2 l (the bent gait, from ``start_state = "rungs"``): single
-transfers at 1.6-1.8 l meet the criteria, five cycles do not yet; robustness to model error
+each grasp). Spacings below 2 l (the bent gait, from ``start_state = "rungs"``): one and
+five transfers at 1.6-1.8 l meet the criteria (every swing planned afresh by terminal
+continuation from the sampled post-grasp state of the one before,
+:func:`.swing_planner.sampled_post_grasp_state`); 1.9 l does not; robustness to model error
 is limited.
 """
 
@@ -62,6 +64,7 @@ from .swing_planner import (
     SwingPlan,
     SwingProblem,
     continue_start,
+    is_bent,
     plan_cycles,
     plan_swing,
     rk4_step,
@@ -75,13 +78,20 @@ __all__ = ["PRESETS", "TunedController", "TunedSettings", "SwingReference"]
 #: post-grasp state of the previous one by continuation in the start state, until the
 #: post-grasp states reach their fixed point (a periodic gait; with the defaults swing 4
 #: starts 0.32 from swing 3 and swing 5 1.2e-3 from swing 4, so five are planned, measured);
-#: later transfers repeat the last plan.
+#: later transfers repeat the last plan (the bent gait, planned to the end of the list: the
+#: last two alternately, see TunedController._swing_index).
 MAX_OFFLINE_SWINGS = 6
 #: ProxQP inner-iteration limit per outer iteration (see TunedController.__init__).
 MAX_INNER_ITERATIONS = 50
 #: A re-planned swing is used when its terminal residual (rad, rad/s) is below this: the
 #: tracking MPC absorbs residuals of this size (the gripper error it implies is ~l times it).
 REPLAN_ACCEPT_DEFECT = 5e-3
+#: The same for the bent gait, whose grasp timing is sensitive: a re-plan accepted at 9.6e-4
+#: ended 0.5 mm off in height, the next capture came one sample early and the swing after it
+#: started 0.5 rad/s off (measured at 0.8 m). Bent re-plans must meet the planner's
+#: tolerance; one that gets within ``BENT_REFINE_DEFECT`` is first iterated on (full budget).
+BENT_REPLAN_ACCEPT_DEFECT = SwingProblem.tolerance
+BENT_REFINE_DEFECT = 5e-2
 #: Re-planned swings kept as warm starts for later grasps.
 REPLAN_MEMORY = 3
 #: Index of the gripper's height among the MPC's outputs (6 states, then gripper x, y, vx, vy).
@@ -160,7 +170,7 @@ class TunedSettings:
         12 m/s^2 in the last samples, measured at 1.6 l) and its speed at the capture is set
         by how far before its end it is captured: at 1.6 l, 1 mm gave 0.14 m/s, 0.4 mm
         0.074 m/s and 0.2 mm 0.034 m/s, while a margin too small risks an apex below the
-        capture height (a miss).
+        capture height (a miss: 0.15 mm missed the first grasp at 1.8 l, measured).
     bent_body_angle : float
         Bent gait: the absolute body angle planned at every grasp, rad (in place of
         ``terminal_body_angle``). Straight down (the default) matches the two-rung start
@@ -361,11 +371,6 @@ def _reference(plan: SwingPlan, params: RobotParameters, settings: TunedSettings
     )
 
 
-def is_bent(target_dx: float, params: RobotParameters) -> bool:
-    """Whether the grasp pose at this spacing is bent (regular), not stretched (2 l)."""
-    return target_dx < 2.0 * params.l * (1.0 - 1e-9)
-
-
 def end_height(settings: TunedSettings, first: bool, bent: bool) -> float:
     """Planned end height of a swing above its support line, m.
 
@@ -418,6 +423,7 @@ def _gait(
     plans = plan_cycles(
         swing_problem(settings, target_dx, start, bent=bent), params, cycles,
         end_height(settings, False, bent),
+        capture_tolerance=settings.capture_tolerance if bent else None,
     )
     references = []
     labelled = params
@@ -437,8 +443,8 @@ class TunedController:
     settings : TunedSettings
         Configuration (defaults: the ``tuned`` preset).
     target_dx : float
-        Spacing of the grasps along the line, m (single transfers measured at 1.6-1.8 l and
-        2 l, see the README).
+        Spacing of the grasps along the line, m (one and five transfers measured at 1.6-1.8 l
+        and 2 l, see the README).
     start_state : array, shape (6,)
         The nominal state at the release (the first swing is planned from it; default: the
         two-rung pose of the spacing, :func:`brachiation_cosim.model.rungs_start_state`).
@@ -508,7 +514,7 @@ class TunedController:
         self._r_out = np.zeros((n, 10))
         #: plans made at the grasps (for the report)
         self.replans: list[SwingPlan] = []
-        self._replanned: list[SwingReference] = []
+        self._replanned: list[tuple[int, SwingReference]] = []  # (stored swing, re-plan)
         self._reset_swing(self.swings[0], 0.0)
         self._grasps = 0
 
@@ -542,12 +548,17 @@ class TunedController:
         swings drifted and the 4th grasp failed, measured). This sample's
         computation includes the planning time (see the benchmark).
         """
-        stored = self._swing_for(self._grasps)
+        index = self._swing_index(self._grasps)
+        stored = self.swings[index]
         if self.settings.replan_iterations == 0:
             return stored
         start = unwrap_to(measurement.state, stored.plan.states[:, 0])
+        # The bent gait is not periodic (each swing is planned afresh): there only re-plans
+        # of the same stored swing are seeds (seeded from the previous swing's re-plan, whose
+        # start lay nearer, the planner stalled at 1.1e-2, measured at 0.8 m).
         candidates = [stored] + [
-            ref for ref in self._replanned if ref.params == stored.params
+            ref for origin, ref in self._replanned
+            if ref.params == stored.params and (origin == index or not self.bent)
         ]
         seed = min(
             candidates,
@@ -555,37 +566,49 @@ class TunedController:
                 unwrap_to(start, ref.plan.states[:, 0]) - ref.plan.states[:, 0]
             ))),
         )
+        # The seed's own problem, from the measured start: the bent gait's swings are found
+        # with a reduced approach weight and a settled terminal-rate weight
+        # (plan_terminal_continuation), and warm-started from such a plan the default problem
+        # failed (residual 0.2, measured at 0.8 m).
+        base = seed.plan.problem or swing_problem(
+            self.settings, self.target_dx, tuple(seed.plan.states[:, 0]), first=False,
+            bent=self.bent,
+        )
         problem = replace(
-            swing_problem(
-                self.settings, self.target_dx, tuple(float(v) for v in start), first=False,
-                bent=self.bent,
-            ),
+            base, start_state=tuple(float(v) for v in start),
             max_iterations=self.settings.replan_iterations,
         )
         plan = plan_swing(
             problem, stored.params, seed.plan.states, seed.plan.torques,
-            warm_start_feedback=True,
+            warm_start_feedback=True, initial_shift=seed.plan.terminal_shift,
         )
         self.replans.append(plan)
-        if plan.max_defect < REPLAN_ACCEPT_DEFECT:
-            return self._remember(_reference(plan, stored.params, self.settings))
+        accept = BENT_REPLAN_ACCEPT_DEFECT if self.bent else REPLAN_ACCEPT_DEFECT
+        if self.bent and accept <= plan.max_defect < BENT_REFINE_DEFECT:
+            plan = plan_swing(
+                replace(problem, max_iterations=SwingProblem.max_iterations), stored.params,
+                plan.states, plan.torques, initial_shift=plan.terminal_shift,
+            )
+            self.replans.append(plan)
+        if plan.max_defect < accept:
+            return self._remember(index, _reference(plan, stored.params, self.settings))
         # The quick re-plan did not converge (the swing is chaotic: measured residuals of
         # 1-20 rad from starts a few hundredths of a rad/s off, and tracking the stored swing
-        # from there then missed by metres). Walk the stored swing's start over to the
-        # measured one instead (continuation, full iteration budget): slower, but it
-        # converged in the runs measured.
+        # from there then missed by metres). Walk the seed's start over to the
+        # measured one instead (continuation from the nearest swing, full iteration budget):
+        # slower, but it converged in the runs measured.
         walked, reached = continue_start(
             replace(problem, max_iterations=SwingProblem.max_iterations),
-            stored.params, stored.plan, start,
+            stored.params, seed.plan, start,
         )
         self.replans.append(walked)
         if reached >= 1.0 and walked.converged:
-            return self._remember(_reference(walked, stored.params, self.settings))
+            return self._remember(index, _reference(walked, stored.params, self.settings))
         return stored
 
-    def _remember(self, reference: SwingReference) -> SwingReference:
+    def _remember(self, origin: int, reference: SwingReference) -> SwingReference:
         """Keep the last few re-planned swings as warm starts for the next grasps."""
-        self._replanned = (self._replanned + [reference])[-REPLAN_MEMORY:]
+        self._replanned = (self._replanned + [(origin, reference)])[-REPLAN_MEMORY:]
         return reference
 
     def planning_summary(self) -> dict:
@@ -610,8 +633,23 @@ class TunedController:
             "planning_time_s": float(self.planning_time_s),
         }
 
+    def _swing_index(self, grasps: int) -> int:
+        """Which offline swing serves the swing after ``grasps`` grasps.
+
+        Beyond the planned list the stretched gait repeats its last swing (it is periodic);
+        the bent gait alternates between its last two (its swings alternate between ending
+        with the body swinging fast, ~5 rad/s, and slowly, ~0.6 rad/s: a period of two,
+        measured at 0.8 m).
+        """
+        last = len(self.swings) - 1
+        if grasps <= last:
+            return grasps
+        if self.bent and last >= 1:
+            return last - 1 + (grasps - last - 1) % 2
+        return last
+
     def _swing_for(self, grasps: int) -> SwingReference:
-        return self.swings[min(grasps, len(self.swings) - 1)]
+        return self.swings[self._swing_index(grasps)]
 
     # -- the control law -----------------------------------------------------------------
     def _fallback(self, x: NDArray, index: int) -> float:
