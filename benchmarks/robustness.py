@@ -157,7 +157,7 @@ WHY_CASES_FAIL = """
   gripper height kept below the line until the planned end) cannot act; it counts as a
   failure. Each grasp's re-plan uses the nominal model, so with a model error every later
   swing starts off its plan and the errors at the end of the swing repeat: m1 x0.9 closes the
-  3rd grasp at 0.12 m/s, friction x3 misses the 2nd. The samples beyond +-pi in the cycle
+  2nd grasp just above 0.1 m/s, friction x3 misses the 2nd. The samples beyond +-pi in the cycle
   column otherwise come after the first failed grasp (a few 0.01 rad: the holding arm
   starts a few mrad above the line; several rad: the swing is lost).
 * Tried and not taken: weighting the gripper position 100x more in the first swing as well
