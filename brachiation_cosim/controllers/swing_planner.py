@@ -897,7 +897,7 @@ CAPTURE_BISECTIONS = 40
 
 def sampled_post_grasp_state(
     plan: SwingPlan, params: RobotParameters, capture_height: float
-) -> tuple[NDArray, RobotParameters, int] | None:
+) -> tuple[NDArray, RobotParameters] | None:
     """The state the controller measures at the first sample after the planned capture.
 
     The plant closes the gripper when it rises through ``capture_height`` (m, in the plan's
@@ -908,8 +908,8 @@ def sampled_post_grasp_state(
     (``CAPTURE_BISECTIONS``), the impact (:func:`brachiation_cosim.model.grasp_transition`),
     then RK4 over the rest of the period with ``torques[k]`` held.
 
-    Returns the state at sample ``k + 1`` in the new frame, the relabelled parameters and
-    ``k + 1``; None if the planned gripper never rises through the capture height.
+    Returns the state at sample ``k + 1`` in the new frame and the relabelled parameters;
+    None if the planned gripper never rises through the capture height.
     """
     heights = model.gripper_position(plan.states[:3], params)[1] - capture_height
     rising = np.flatnonzero((heights[:-1] < 0.0) & (heights[1:] >= 0.0))
@@ -923,7 +923,7 @@ def sampled_post_grasp_state(
         y = model.gripper_position(rk4_step(x_k, u_k, mid, params)[:3], params)[1]
         low, high = (mid, high) if y < capture_height else (low, mid)
     post, labelled, _loss = model.grasp_transition(rk4_step(x_k, u_k, high, params), params)
-    return rk4_step(post, u_k, h - high, labelled), labelled, k + 1
+    return rk4_step(post, u_k, h - high, labelled), labelled
 
 
 def plan_cycles(
@@ -931,7 +931,7 @@ def plan_cycles(
     params: RobotParameters,
     cycles: int,
     later_end_height: float = 0.0,
-    capture_tolerance: float | None = None,
+    capture_tolerance: float = 1e-3,
 ) -> list[SwingPlan]:
     """The swings of ``cycles`` consecutive transfers, each from the previous one's grasp.
 
@@ -953,8 +953,8 @@ def plan_cycles(
     ``later_end_height`` (m) above their line (see :attr:`SwingProblem.terminal_height`;
     planned to end on the line, the later grasps came late or not at all, measured).
 
-    Where the grasp is predicted: with ``capture_tolerance`` None, at the planned end (the
-    stretched gait, see the comment below); with it given, at the sampled capture
+    Where the grasp is predicted: in the stretched gait (target_dx = 2 l) at the planned end
+    (see the comment below); in the bent gait at the sampled capture
     (:func:`sampled_post_grasp_state`, capture heights ``-capture_tolerance`` in the first
     swing's frame and 0 in the later ones'). The bent gait ends with the body swinging at
     ~5 rad/s and the gripper decelerating sharply, so a grasp 4 ms before the planned end
@@ -965,6 +965,7 @@ def plan_cycles(
     plans = [plan_first_swing(problem, params)]
     labelled = params
     problem = replace(problem, terminal_height=later_end_height)
+    bent = is_bent(problem.target_dx, params)
     for _ in range(1, cycles):
         # The stretched gait's grasp is predicted at the planned end. Predicted where the
         # planned gripper crosses the capture height instead (2-3 samples earlier),
@@ -972,17 +973,17 @@ def plan_cycles(
         # slower, a start from which the continuation failed (measured), while the closed
         # loop grasps within a sample or two of the planned end.
         sampled = None
-        if capture_tolerance is not None:
+        if bent:
             capture_height = -capture_tolerance if len(plans) == 1 else 0.0
             sampled = sampled_post_grasp_state(plans[-1], labelled, capture_height)
         if sampled is None:
             post, labelled, _loss = model.grasp_transition(plans[-1].final_state, labelled)
         else:
-            post, labelled, _ = sampled
+            post, labelled = sampled
         post = unwrap_to(post, plans[-1].states[:, 0])
         previous_start = plans[-1].states[:, 0]
         following = replace(problem, start_state=tuple(float(v) for v in post))
-        if is_bent(problem.target_dx, params):
+        if bent:
             # The bent gait: its post-grasp body swings, far from the rest it started in,
             # and the walk in the start state stalled at once for every swing (measured at
             # 0.8 m); planned afresh by terminal continuation every swing is found.

@@ -423,7 +423,7 @@ def _gait(
     plans = plan_cycles(
         swing_problem(settings, target_dx, start, bent=bent), params, cycles,
         end_height(settings, False, bent),
-        capture_tolerance=settings.capture_tolerance if bent else None,
+        capture_tolerance=settings.capture_tolerance,
     )
     references = []
     labelled = params
@@ -553,9 +553,10 @@ class TunedController:
         if self.settings.replan_iterations == 0:
             return stored
         start = unwrap_to(measurement.state, stored.plan.states[:, 0])
-        # The bent gait is not periodic (each swing is planned afresh): there only re-plans
-        # of the same stored swing are seeds (seeded from the previous swing's re-plan, whose
-        # start lay nearer, the planner stalled at 1.1e-2, measured at 0.8 m).
+        # A re-plan takes its seed's problem (below). The bent gait's swings are each planned
+        # afresh, for problems of their own (approach and rate weights differ), so there only
+        # re-plans of the same stored swing are seeds; the stretched gait's later swings
+        # share one problem.
         candidates = [stored] + [
             ref for origin, ref in self._replanned
             if ref.params == stored.params and (origin == index or not self.bent)
@@ -570,12 +571,8 @@ class TunedController:
         # with a reduced approach weight and a settled terminal-rate weight
         # (plan_terminal_continuation), and warm-started from such a plan the default problem
         # failed (residual 0.2, measured at 0.8 m).
-        base = seed.plan.problem or swing_problem(
-            self.settings, self.target_dx, tuple(seed.plan.states[:, 0]), first=False,
-            bent=self.bent,
-        )
         problem = replace(
-            base, start_state=tuple(float(v) for v in start),
+            seed.plan.problem, start_state=tuple(float(v) for v in start),
             max_iterations=self.settings.replan_iterations,
         )
         plan = plan_swing(
