@@ -8,21 +8,25 @@ Reports, over ``--repeats`` closed-loop runs through the FMU (median of the per-
   ``run_closed_loop``), for a single transfer and for ``--cycles`` transfers;
 * the offline planning time (first construction, uncached).
 
+The compiled kernels (:mod:`brachiation_cosim.native`) are used when available;
+``--numpy`` switches them off, to measure the numpy code instead.
+
 Usage::
 
-    python benchmarks/bench_tuned.py [--repeats 5] [--cycles 5]
+    python benchmarks/bench_tuned.py [--repeats 5] [--cycles 5] [--numpy]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
 
 import numpy as np
 
-from brachiation_cosim import cosim, model
+from brachiation_cosim import cosim, model, native
 from brachiation_cosim.controllers import tuned
 from brachiation_cosim.controllers.tuned import TunedController, TunedSettings
 
@@ -53,7 +57,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--cycles", type=int, default=5)
+    parser.add_argument("--numpy", action="store_true", help="without the C kernels")
     args = parser.parse_args(argv)
+    if args.numpy:
+        os.environ[native.DISABLE_VARIABLE] = "0"
+    print(f"C kernels: {'on' if native.enabled() else 'off'}"
+          + ("" if native.available() else f" ({native.unavailable_reason()})"))
 
     tuned._gait.cache_clear()
     params = model.RobotParameters()

@@ -20,6 +20,7 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "fmu": ("bench_fmu.py", "CS steps/s through fmpy at h = 10 ms, and one doStep in C"),
     "paper": ("bench_paper.py", "paper LMPC: controller time per sample, whole-run wall time"),
     "tuned": ("bench_tuned.py", "tuned LMPC: time per sample, real-time factor of 5 cycles"),
+    "native": ("bench_native.py", "C kernels of the controller and planner against numpy"),
 }
 
 

@@ -165,8 +165,8 @@ def execute(
 def planning_warnings(metrics: dict, target_dx: float, arm_length: float) -> list[str]:
     """One warning line per offline swing the planner did not find (from metrics.json)."""
     hint = (
-        f"below 2 l = {2 * arm_length:g} m the gait is measured at 1.6-1.8 l from "
-        'start_state = "rungs"'
+        f"below 2 l = {2 * arm_length:g} m the gait is measured at 1.6-1.98 l (five "
+        'transfers at 1.6-1.7 l) from start_state = "rungs"'
         if target_dx < 2 * arm_length * (1 - 1e-9)
         else "try other [tuned] settings"
     )

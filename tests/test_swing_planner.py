@@ -111,3 +111,23 @@ def test_replan_warm_started_with_feedback_converges(first_swing) -> None:
     )
     assert with_feedback.converged, with_feedback.history
     assert with_feedback.history[0] < open_loop.history[0]
+
+
+def test_a_converged_plan_with_its_shift_is_a_fixed_point(first_swing) -> None:
+    """Re-planned from its own start with its own problem and terminal shift (the
+    multiplier estimate), a converged plan stays converged at once; from a zero shift the
+    first iterate carries the penalty's residual again."""
+    _, plan = first_swing
+    again = sp.plan_swing(
+        plan.problem, PARAMS, plan.states, plan.torques, initial_shift=plan.terminal_shift
+    )
+    assert again.converged and again.iterations <= 2, again.history
+    cold = sp.plan_swing(replace(plan.problem, max_iterations=1), PARAMS, plan.states,
+                         plan.torques)
+    assert cold.history[0] > again.history[0]
+
+
+def test_a_shift_of_the_wrong_size_is_refused(first_swing) -> None:
+    problem, plan = first_swing
+    with pytest.raises(ValueError, match="initial_shift has 2 values"):
+        sp.plan_swing(problem, PARAMS, plan.states, plan.torques, initial_shift=np.zeros(2))

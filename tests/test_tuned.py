@@ -127,11 +127,12 @@ def test_single_transfer_through_the_fmu(fmu_path, controller_factory) -> None:
     assert controller.stats.qp_failures == 0
 
 
-def test_single_transfer_between_rungs_closer_than_2l(fmu_path) -> None:
-    """A bent grasp pose (1.6 l): the swing from the two-rung start, found by continuation
-    in the terminal condition, tracked through the FMU to a grasp that meets the criteria.
-    Budget: ~8 s (planning ~6 s)."""
-    spacing = 1.6 * PARAMS.l
+@pytest.mark.parametrize("ratio", [1.6, 1.9], ids=["1.6l", "1.9l"])
+def test_single_transfer_between_rungs_closer_than_2l(fmu_path, ratio: float) -> None:
+    """A bent grasp pose (1.6 l, and 1.9 l, nearly stretched): the swing from the two-rung
+    start, found by continuation in the terminal condition, tracked through the FMU to a
+    grasp that meets the criteria. Budget: ~8 s each (planning ~6 s)."""
+    spacing = ratio * PARAMS.l
     start = model.rungs_start_state(spacing, PARAMS)
     controller = TunedController(PARAMS, TunedSettings(), target_dx=spacing, start_state=start)
     assert controller.bent

@@ -63,6 +63,8 @@ import numpy as np
 import proxsuite
 from numpy.typing import ArrayLike, NDArray
 
+from .. import native
+
 __all__ = [
     "DEFAULT_EPS_ABS",
     "DEFAULT_EPS_REL",
@@ -70,6 +72,7 @@ __all__ = [
     "LTVMPCSolution",
     "LinearTimeVaryingMPC",
     "QPData",
+    "condense",
     "input_blocking_matrix",
 ]
 
@@ -156,6 +159,47 @@ class QPData:
     C: NDArray[np.float64]
     l: NDArray[np.float64]  # noqa: E741 - ProxSuite's name
     u: NDArray[np.float64]
+
+
+@native.accelerated(native.condense)
+def condense(
+    x0: NDArray,
+    A: NDArray,
+    B: NDArray,
+    c: NDArray,
+    C: NDArray,
+    d: NDArray,
+    r: NDArray,
+    Q: NDArray,
+) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, float]:
+    """The condensed prediction and the output cost of the LTV-MPC, stacked per-stage data.
+
+    With x_{k+1} = A_k x_k + B_k u_k + c_k and y_k = C_k x_k + d_k (shapes (N, n, n),
+    (N, n, m), (N, n), (N, p, n), (N, p)), reference r (N, p) and weights Q (N, p, p), for
+    U = (u_0..u_{N-1}) stacked: ``x_k = x_free_k + gamma_k U`` and
+    ``sum_k (y_k - r_k)' Q_k (y_k - r_k) = U' (H/2) U + g' U + constant``. Returns
+    ``x_free`` (N + 1, n), ``gamma`` (N + 1, n, N m), ``y_gain`` (N p, N m), the free output
+    error ``y_err_free`` (N p,), ``H`` (N m, N m, not symmetrised), ``g`` (N m,) and the
+    constant. Runs as the C kernel :func:`brachiation_cosim.native.condense` when available.
+    """
+    N, n, m = B.shape
+    p = C.shape[1]
+    x_free = np.empty((N + 1, n))
+    gamma = np.zeros((N + 1, n, N * m))
+    x_free[0] = x0
+    for k in range(N):
+        x_free[k + 1] = A[k] @ x_free[k] + c[k]
+        gamma[k + 1] = A[k] @ gamma[k]
+        gamma[k + 1][:, k * m : (k + 1) * m] += B[k]
+    nv = N * m
+    y_gain = (C @ gamma[1:]).reshape(N * p, nv)
+    y_err_free = ((C @ x_free[1:, :, None])[..., 0] + d - r).reshape(N * p)
+    q_y = (Q @ y_gain.reshape(N, p, nv)).reshape(N * p, nv)
+    q_err = (Q @ y_err_free.reshape(N, p, 1)).reshape(N * p)
+    hessian = 2.0 * (y_gain.T @ q_y)
+    gradient = 2.0 * (y_gain.T @ q_err)
+    constant = float(y_err_free @ q_err)
+    return x_free, gamma, y_gain, y_err_free, hessian, gradient, constant
 
 
 class LinearTimeVaryingMPC:
@@ -295,14 +339,17 @@ class LinearTimeVaryingMPC:
         hi_y = np.asarray(hi, dtype=float).reshape(-1) - free
         return self._set_rows(nv + self._n_state_rows, rows, lo_y, hi_y)
 
-    def _per_stage(self, a: ArrayLike, ndim: int) -> NDArray | tuple[NDArray, ...]:
-        """Per-stage data given once (``ndim`` dimensions) or stacked (N, ...), indexable by k."""
+    def _stacked(self, a: ArrayLike, shape: tuple[int, ...], name: str) -> NDArray:
+        """Per-stage data given once (``shape``) or stacked (N,) + shape, as (N,) + shape."""
         a = np.asarray(a, dtype=float)
-        if a.ndim == ndim:
-            return (a,) * self.horizon
-        if a.ndim != ndim + 1 or a.shape[0] != self.horizon:
-            raise ValueError(f"per-stage data must have {ndim} or {ndim + 1} dimensions")
-        return a
+        if a.shape == (self.horizon, *shape):  # the common case, without broadcast_to's cost
+            return a
+        try:
+            return np.broadcast_to(a, (self.horizon, *shape))
+        except ValueError:
+            raise ValueError(
+                f"{name} must have shape {shape} or {(self.horizon, *shape)}, got {a.shape}"
+            ) from None
 
     def solve(
         self,
@@ -351,40 +398,29 @@ class LinearTimeVaryingMPC:
         """
         n, m, p, N = self.n_state, self.n_input, self.n_output, self.horizon
         x0 = np.asarray(x0, dtype=float).reshape(n)
-        A = self._per_stage(A, 2)
-        B = self._per_stage(B, 2)
-        c = self._per_stage(c, 1)
-        C = np.asarray(C, dtype=float)
-        d = np.asarray(d, dtype=float)
-        r = np.asarray(r, dtype=float)
-        Q = np.asarray(Q, dtype=float)
+        A = self._stacked(A, (n, n), "A")
+        B = self._stacked(B, (n, m), "B")
+        c = self._stacked(c, (n,), "c")
+        C = self._stacked(C, (p, n), "C")
+        d = self._stacked(d, (p,), "d")
+        r = self._stacked(r, (p,), "r")
+        Q = self._stacked(Q, (p, p), "Q")
         R = np.asarray(R, dtype=float)
 
-        # Condensed prediction x_k = x_free_k + Gamma_k U (U = all N inputs stacked).
-        x_free = np.empty((N + 1, n))
-        gamma = np.zeros((N + 1, n, N * m))
-        x_free[0] = x0
-        for k in range(N):
-            x_free[k + 1] = A[k] @ x_free[k] + c[k]
-            gamma[k + 1] = A[k] @ gamma[k]
-            gamma[k + 1][:, k * m : (k + 1) * m] += B[k]
-        gamma_v = gamma if self._blocking_is_identity else gamma @ self._blocking
-        # Outputs at stages 1..N (matmul broadcasts shared (p, n) or stacked (N, p, n) data).
+        # Condensed prediction x_k = x_free_k + Gamma_k U (U = all N inputs stacked) and
+        # the output cost in U.
+        x_free, gamma, y_gain, y_err_free, hessian, gradient, constant = condense(
+            x0, A, B, c, C, d, r, Q
+        )
+        if self._blocking_is_identity:
+            gamma_v = gamma
+        else:
+            blocking = self._blocking
+            gamma_v = gamma @ blocking
+            y_gain = y_gain @ blocking
+            hessian = blocking.T @ hessian @ blocking
+            gradient = blocking.T @ gradient
         nv = self.n_var
-        y_gain = (C @ gamma_v[1:]).reshape(N * p, nv)
-        if C.ndim == 2:
-            y_err_free = (x_free[1:] @ C.T + d - r).reshape(N * p)
-        else:
-            y_err_free = ((C @ x_free[1:, :, None])[..., 0] + d - r).reshape(N * p)
-        if Q.ndim == 2:
-            q_y = (Q @ y_gain.reshape(N, p, nv)).reshape(N * p, nv)
-            q_err = (y_err_free.reshape(N, p) @ Q.T).reshape(N * p)
-        else:
-            q_y = (Q @ y_gain.reshape(N, p, nv)).reshape(N * p, nv)
-            q_err = (Q @ y_err_free.reshape(N, p, 1)).reshape(N * p)
-        hessian = 2.0 * (y_gain.T @ q_y)
-        gradient = 2.0 * (y_gain.T @ q_err)
-        constant = float(y_err_free @ q_err)
         if R.ndim == 2:
             r_full = np.kron(self._eye_stages, R) if m > 1 else self._eye_stages * R[0, 0]
         else:
@@ -452,10 +488,7 @@ class LinearTimeVaryingMPC:
             iterations += int(info.iter)
         u_seq = (self._blocking @ v).reshape(N, m) if solved else np.full((N, m), np.nan)
         x_pred = x_free + (gamma_v @ v if solved else np.nan)
-        if C.ndim == 2:
-            y_pred = x_pred[1:] @ C.T + d
-        else:
-            y_pred = (C @ x_pred[1:, :, None])[..., 0] + d
+        y_pred = (C @ x_pred[1:, :, None])[..., 0] + d
         objective = float(v @ (0.5 * hessian @ v + gradient) + constant) if solved else np.nan
         self._previous_v = v if solved else None
         return LTVMPCSolution(

@@ -49,7 +49,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from proxsuite import proxqp
 
-from .. import model
+from .. import model, native
 from ..generated import robot_equations as eq
 from ..model import RobotParameters
 
@@ -58,9 +58,11 @@ __all__ = [
     "SwingPlan",
     "rk4_step",
     "rk4_step_with_jacobians",
+    "rollout_with_feedback",
     "grasp_pose",
     "plan_swing",
     "plan_first_swing",
+    "plan_bent_swing",
     "plan_cycles",
     "sampled_post_grasp_state",
     "continue_start",
@@ -116,6 +118,10 @@ class SwingProblem:
         SQP iteration limit.
     tolerance : float
         Convergence: the largest defect (rad, rad/s) and the largest step must fall below it.
+    carry_shift : bool
+        Numerics of :func:`plan_terminal_continuation` (the bent gait): every continuation
+        step starts from the augmented-Lagrangian shift of the plan it is warm-started
+        from (its multiplier estimate), not from zero (see :func:`plan_bent_swing`).
     """
 
     start_state: tuple[float, ...] = tuple(model.PAPER_START_STATE)
@@ -135,6 +141,7 @@ class SwingProblem:
     terminal_offset: tuple[float, ...] | None = None
     max_iterations: int = 60
     tolerance: float = 1e-4
+    carry_shift: bool = True
 
 
 @dataclass
@@ -201,10 +208,14 @@ def rk4_step(x: ArrayLike, u: ArrayLike, h: float, params: RobotParameters) -> N
     return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
+@native.accelerated(native.rk4_step_with_jacobians)
 def rk4_step_with_jacobians(
     x: NDArray, u: NDArray, h: float, params: RobotParameters
 ) -> tuple[NDArray, NDArray, NDArray]:
     """RK4 step of a batch and its exact Jacobians.
+
+    Runs as the C kernel :func:`brachiation_cosim.native.rk4_step_with_jacobians` when
+    available (the same to rounding).
 
     Parameters
     ----------
@@ -276,17 +287,36 @@ def grasp_pose(
     return tilt - alpha, 2.0 * alpha
 
 
-def _rollout(
-    start: NDArray, sample_torques: NDArray, h: float, params: RobotParameters
-) -> NDArray:
-    """States (6, n + 1) of the RK4 model under held torques, one sample at a time."""
-    states = np.empty((6, sample_torques.size + 1))
+@native.accelerated(native.rollout_with_feedback)
+def rollout_with_feedback(
+    start: NDArray,
+    nominal: NDArray,
+    torques: NDArray,
+    gains: NDArray,
+    h: float,
+    limit: float,
+    params: RobotParameters,
+) -> tuple[NDArray, NDArray]:
+    """RK4 rollout under ``u_k = clip(torques_k + gains_k (x_k - nominal_k), +-limit)``.
+
+    The planner's rollout (see :func:`plan_swing`): from ``start`` (6,), one RK4 step of
+    the model per sample with ``u_k`` held; ``nominal`` (6, n + 1) is the trajectory the
+    feedback ``gains`` (n, 1, 6; N m/rad, N m s/rad) acts around, ``torques`` (n,) the
+    feedforward, N m. Returns the states (6, n + 1) and the applied torques (n,). Runs as
+    the C kernel :func:`brachiation_cosim.native.rollout_with_feedback` when available.
+    """
+    n = torques.size
+    states = np.empty((6, n + 1))
+    applied = np.empty(n)
     states[:, 0] = start
     x = start
-    for k, u in enumerate(sample_torques):
+    for k in range(n):
+        u = torques[k] + float(gains[k, 0] @ (x - nominal[:, k]))
+        u = min(max(u, -limit), limit)
+        applied[k] = u
         x = rk4_step(x, u, h, params)
         states[:, k + 1] = x
-    return states
+    return states, applied
 
 
 def _terminal_rows(problem: SwingProblem, params: RobotParameters) -> tuple[NDArray, NDArray]:
@@ -400,6 +430,17 @@ _ROLLOUT_Q = np.diag([10.0, 10.0, 10.0, 1.0, 1.0, 1.0])
 _ROLLOUT_R = 0.1
 
 
+#: Augmented-Lagrangian update of the terminal shift in :func:`plan_swing`: after every
+#: accepted step whose terminal residual (rad, rad/s) is below ``SHIFT_UPDATE_LEVEL``, and,
+#: with ``update_shift_at_stalls``, after a stall: the residual below ``SHIFT_STALL_LEVEL``
+#: but reduced by less than ``1 - SHIFT_STALL_RATIO`` over the last
+#: ``SHIFT_STALL_ITERATIONS`` iterations (and no update within them).
+SHIFT_UPDATE_LEVEL = 1e-2
+SHIFT_STALL_LEVEL = 0.1
+SHIFT_STALL_ITERATIONS = 3
+SHIFT_STALL_RATIO = 0.98
+
+
 def plan_swing(
     problem: SwingProblem,
     params: RobotParameters,
@@ -408,6 +449,7 @@ def plan_swing(
     absolute_guess: bool = False,
     warm_start_feedback: bool = False,
     initial_shift: NDArray | None = None,
+    update_shift_at_stalls: bool = False,
 ) -> SwingPlan:
     """Plan a swing by sequential linearisation with ProxQP subproblems.
 
@@ -450,9 +492,15 @@ def plan_swing(
         iterate near it, so fewer iterations are needed.
     initial_shift : ndarray, optional
         The terminal-target shift to start from (``SwingPlan.terminal_shift`` of the plan
-        warm-started from; default zero). Without it a re-plan of a converged swing of the
-        bent gait, from that swing's own start, stalled at a residual of 1.1e-2: just above
-        the 1e-2 below which the shift is updated (measured at 0.8 m).
+        warm-started from, one value per terminal row; default zero). Started from zero, a
+        re-plan of a converged swing of the bent gait from that swing's own start stalled at
+        a residual of 1.1e-2 (measured at 0.8 m): just above ``SHIFT_UPDATE_LEVEL``.
+    update_shift_at_stalls : bool
+        Also update the shift when the iterates stall above ``SHIFT_UPDATE_LEVEL`` (the
+        method of multipliers proper: a stall is a minimum of the current penalty, and only
+        a new shift reduces its residual further). Used by the bent gait's continuations
+        (:func:`plan_terminal_continuation`); the stretched gait is planned without it
+        (with it, its second swing's start continuation failed, measured).
 
     Returns
     -------
@@ -479,7 +527,14 @@ def plan_swing(
     # Augmented-Lagrangian shift of the terminal target: the penalty alone would leave a
     # residual of order (effort gradient) / terminal_weight; updating the shift by the
     # residual drives it to zero with a moderate, well-conditioned weight.
-    shift = np.zeros(term_values.size) if initial_shift is None else np.array(initial_shift)
+    shift = np.zeros(term_values.size)
+    if initial_shift is not None:
+        if np.size(initial_shift) != term_values.size:
+            raise ValueError(
+                f"initial_shift has {np.size(initial_shift)} values, the problem's terminal "
+                f"condition {term_values.size} rows"
+            )
+        shift = np.array(initial_shift, dtype=float).reshape(-1)
     penalty_weight = 1e4
     limit = problem.torque_limit
     n_approach = min(problem.approach_samples, n)
@@ -492,17 +547,7 @@ def plan_swing(
     p_end = 100.0 * _ROLLOUT_Q
 
     def rollout(nominal: NDArray, torques_: NDArray, gains_: NDArray) -> tuple[NDArray, NDArray]:
-        states_ = np.empty((6, n + 1))
-        applied = np.empty(n)
-        states_[:, 0] = start
-        x = start
-        for k in range(n):
-            u = torques_[k] + float(gains_[k, 0] @ (x - nominal[:, k]))
-            u = min(max(u, -limit), limit)
-            applied[k] = u
-            x = rk4_step(x, u, h, params)
-            states_[:, k + 1] = x
-        return states_, applied
+        return rollout_with_feedback(start, nominal, torques_, gains_, h, limit, params)
 
     def evaluate(states_: NDArray, torques_: NDArray) -> tuple[float, NDArray]:
         residual = term_rows @ states_[:, -1] - term_values
@@ -550,6 +595,7 @@ def plan_swing(
     history: list[float] = []
     converged = False
     iteration = 0
+    last_update = 0
     eye_n = np.eye(n)
     for iteration in range(1, problem.max_iterations + 1):  # noqa: B007 - reported below
         _, a_mat, b_mat = rk4_step_with_jacobians(states[:, :-1], torques, h, params)
@@ -642,8 +688,18 @@ def plan_swing(
                 trust *= 0.3
                 lm *= 4.0
         history.append(float(np.max(np.abs(residual))))
-        if accepted and history[-1] < 1e-2:
+        # The shift is the multiplier estimate of the method of multipliers (see
+        # update_shift_at_stalls).
+        stalled = (
+            update_shift_at_stalls
+            and len(history) > SHIFT_STALL_ITERATIONS
+            and iteration - last_update >= SHIFT_STALL_ITERATIONS
+            and history[-1] < SHIFT_STALL_LEVEL
+            and history[-1] > SHIFT_STALL_RATIO * history[-1 - SHIFT_STALL_ITERATIONS]
+        )
+        if accepted and (history[-1] < SHIFT_UPDATE_LEVEL or stalled):
             shift += residual
+            last_update = iteration
             value, residual = evaluate(states, torques)
         if history[-1] < problem.tolerance:
             break
@@ -691,7 +747,7 @@ def plan_first_swing(problem: SwingProblem, params: RobotParameters) -> SwingPla
     if is_bent(problem.target_dx, params) and problem.terminal_state is None:
         # The route of the stretched start (2 l) does not find the swings between closer
         # rungs (residuals of 0.2-0.9 rad, measured); the terminal continuation does.
-        return plan_terminal_continuation(problem, params, absolute_guess=True)
+        return plan_bent_swing(problem, params)
     plan = plan_swing(replace(problem, terminal_body_angle=None), params)
     if problem.terminal_body_angle is None or problem.terminal_state is not None:
         return plan
@@ -725,7 +781,10 @@ APPROACH_CONTINUATION = (1e-3, 1e-2, 3e-2, 1e-1, 3e-1, 1.0)
 
 
 def plan_terminal_continuation(
-    problem: SwingProblem, params: RobotParameters, absolute_guess: bool = False
+    problem: SwingProblem,
+    params: RobotParameters,
+    absolute_guess: bool = False,
+    update_shift_at_stalls: bool = False,
 ) -> SwingPlan:
     """A swing found by continuation in its terminal condition, from the body-PD seed.
 
@@ -735,7 +794,8 @@ def plan_terminal_continuation(
     adaptive step (``TERMINAL_CONTINUATION_*``), each plan warm-started from the last
     converged one. The slow-approach term is off during the walk (it pulls a plan that ends
     elsewhere away from its own terminal values) and switched on at its end, then the
-    terminal rates are settled (:func:`_settle`).
+    terminal rates are settled (:func:`_settle`). With ``problem.carry_shift`` every step
+    warm-starts the terminal shift too; ``update_shift_at_stalls``: see :func:`plan_swing`.
 
     This is how the swings between two rungs closer than 2 l are found (from
     :func:`brachiation_cosim.model.rungs_start_state`): planned directly, or by the
@@ -751,7 +811,8 @@ def plan_terminal_continuation(
     offset = rows @ states[:, -1] - target
     walking = replace(problem, approach_weight=0.0)
     plan = plan_swing(
-        replace(walking, terminal_offset=tuple(offset)), params, states, torques
+        replace(walking, terminal_offset=tuple(offset)), params, states, torques,
+        update_shift_at_stalls=update_shift_at_stalls,
     )
     iterations = plan.iterations
     reached = 0.0
@@ -763,6 +824,8 @@ def plan_terminal_continuation(
             TERMINAL_CONTINUATION_FIRST_STEP,
             TERMINAL_CONTINUATION_MAX_STEP,
             TERMINAL_CONTINUATION_MIN_STEP,
+            carry_shift=problem.carry_shift,
+            update_shift_at_stalls=update_shift_at_stalls,
         )
         iterations += walked
     if reached < 1.0:
@@ -773,26 +836,69 @@ def plan_terminal_continuation(
         approached = walking
         for fraction in APPROACH_CONTINUATION:
             trial_problem = replace(problem, approach_weight=fraction * problem.approach_weight)
-            trial = plan_swing(trial_problem, params, plan.states, plan.torques)
+            trial = plan_swing(
+                trial_problem, params, plan.states, plan.torques,
+                initial_shift=plan.terminal_shift if problem.carry_shift else None,
+                update_shift_at_stalls=update_shift_at_stalls,
+            )
             iterations += trial.iterations
             if not trial.converged:
                 break
             plan, approached = trial, trial_problem
-        plan = _settle(approached, params, plan)
+        plan = _settle(
+            approached, params, plan, problem.carry_shift, update_shift_at_stalls
+        )
     plan.iterations = iterations
     plan.solve_time_s = time.perf_counter() - started
     return plan
+
+
+def plan_bent_swing(problem: SwingProblem, params: RobotParameters) -> SwingPlan:
+    """A swing of the bent gait: :func:`plan_terminal_continuation` from the absolute body-PD
+    seed; with ``problem.carry_shift``, if that fails, again with shift updates at stalls.
+
+    Why the shift is carried: started from a zero shift at every continuation step, the
+    slow-approach continuation stopped at 1 % of the approach weight (the step to 3 % stalled
+    at 1.8e-2, above ``SHIFT_UPDATE_LEVEL``), and at 1.9 l the tracking MPC then left the plan
+    near the grasp (the first grasp missed); carried, the single transfers succeed at all
+    seven spacings measured from 1.6 l to 1.98 l. Why stall updates only as a second try:
+    each way fails for swings the other finds (measured): without them the second swing at
+    0.8 m stalled at 1.1e-2; with them the first swing at 0.9 m moved to another solution,
+    which the tracking MPC missed.
+    """
+    plan = plan_terminal_continuation(problem, params, absolute_guess=True)
+    if plan.converged or not problem.carry_shift:
+        return plan
+    retry = plan_terminal_continuation(
+        problem, params, absolute_guess=True, update_shift_at_stalls=True
+    )
+    retry.iterations += plan.iterations
+    retry.solve_time_s += plan.solve_time_s
+    return retry
 
 
 #: Continuation of the terminal-rate weight after a swing is found (weights, s^2/rad^2):
 #: the grasp is planned nearly at rest, which keeps the impact loss small and makes the
 #: post-grasp state (the next swing's start) a slow one. Started directly with a large
 #: weight, the planner fails more often (measured); warm-started step by step it does not.
+#: (The stretched 2 l swing does not converge at 100 and keeps 10: its arms pass the grasp
+#: pose scissoring at ~4 rad/s. Reaching 100 there, by updating the shift at stalls, made
+#: the first grasp close at 0.148 m/s instead of 0.078, measured.)
 SETTLE_WEIGHTS = (10.0, 100.0)
 
 
-def _settle(problem: SwingProblem, params: RobotParameters, plan: SwingPlan) -> SwingPlan:
-    """Re-plan with growing terminal-rate weights, each warm-started; keep converged plans."""
+def _settle(
+    problem: SwingProblem,
+    params: RobotParameters,
+    plan: SwingPlan,
+    carry_shift: bool = False,
+    update_shift_at_stalls: bool = False,
+) -> SwingPlan:
+    """Re-plan with growing terminal-rate weights, each warm-started; keep converged plans.
+
+    ``carry_shift``: warm-start the terminal shift too; ``update_shift_at_stalls``: see
+    :func:`plan_swing` (both for the bent gait, :func:`plan_terminal_continuation`).
+    """
 
     if problem.terminal_state is not None:
         return plan
@@ -801,7 +907,9 @@ def _settle(problem: SwingProblem, params: RobotParameters, plan: SwingPlan) -> 
         if weight <= problem.terminal_rate_weight:
             continue
         trial = plan_swing(
-            replace(problem, terminal_rate_weight=weight), params, plan.states, plan.torques
+            replace(problem, terminal_rate_weight=weight), params, plan.states, plan.torques,
+            initial_shift=plan.terminal_shift if carry_shift else None,
+            update_shift_at_stalls=update_shift_at_stalls,
         )
         iterations += trial.iterations
         if not trial.converged:
@@ -869,18 +977,26 @@ def _walk(
     first_step: float,
     max_step: float,
     min_step: float,
+    carry_shift: bool = False,
+    update_shift_at_stalls: bool = False,
 ) -> tuple[SwingPlan, float, int]:
     """Continuation in a parameter ``lam`` from 0 (solved by ``plan``) to 1.
 
-    Each trial plans ``problem_at(lam)`` warm-started from the last converged plan; the step
-    grows by 1.5 (up to ``max_step``) after a converged trial and halves after a failed one;
-    the walk gives up below ``min_step``. Returns the last converged plan, the ``lam`` it
-    solves and the SQP iterations spent.
+    Each trial plans ``problem_at(lam)`` warm-started from the last converged plan (its
+    states and torques; with ``carry_shift`` its terminal shift too;
+    ``update_shift_at_stalls``: see :func:`plan_swing`); the step grows by 1.5 (up to
+    ``max_step``) after a converged trial and halves after a failed one; the walk gives up
+    below ``min_step``. Returns the last converged plan, the ``lam`` it solves and the SQP
+    iterations spent.
     """
     reached, step, iterations = 0.0, first_step, 0
     while reached < 1.0 and step >= min_step:
         trial_lam = min(1.0, reached + step)
-        trial = plan_swing(problem_at(trial_lam), params, plan.states, plan.torques)
+        trial = plan_swing(
+            problem_at(trial_lam), params, plan.states, plan.torques,
+            initial_shift=plan.terminal_shift if carry_shift else None,
+            update_shift_at_stalls=update_shift_at_stalls,
+        )
         iterations += trial.iterations
         if trial.converged:
             plan, reached = trial, trial_lam
@@ -940,7 +1056,7 @@ def plan_cycles(
     relabelled frame, m1 and m3 swapped) and ends in the same grasp pose (joint angles, body
     angle and upward gripper speed; the rates are free). It is found by continuation in the
     start state (:func:`continue_start`) from swing i (the bent gait's swings, target_dx <
-    2 l: each afresh by :func:`plan_terminal_continuation`). The post-grasp states converge to a
+    2 l: each afresh by :func:`plan_bent_swing`). The post-grasp states converge to a
     fixed point (measured with the defaults: swing 4 starts within 3e-3 of swing 3's start, swing 5
     within 1e-3 of swing 4's), a periodic gait: once two successive starts agree within
     ``PERIODIC_TOLERANCE`` the list stops early, and swing k > len uses the last plan.
@@ -987,7 +1103,7 @@ def plan_cycles(
             # The bent gait: its post-grasp body swings, far from the rest it started in,
             # and the walk in the start state stalled at once for every swing (measured at
             # 0.8 m); planned afresh by terminal continuation every swing is found.
-            plan = plan_terminal_continuation(following, labelled, absolute_guess=True)
+            plan = plan_bent_swing(following, labelled)
             plans.append(plan)
             if not plan.converged:
                 break

@@ -37,11 +37,16 @@ the 2 pi-representation nearest the reference (the FMU wraps them at a grasp).
 Status (see docs/tuned_controller.md): with the defaults and the nominal plant, one, five and
 ten consecutive transfers meet the issue's criteria (the later swings are found by
 continuation in the start state, :func:`.swing_planner.continue_start`, and re-planned at
-each grasp). Spacings below 2 l (the bent gait, from ``start_state = "rungs"``): one and
-five transfers at 1.6-1.8 l meet the criteria (every swing planned afresh by terminal
-continuation from the sampled post-grasp state of the one before,
-:func:`.swing_planner.sampled_post_grasp_state`); 1.9 l does not; robustness to model error
+each grasp). Spacings below 2 l (the bent gait, from ``start_state = "rungs"``): single
+transfers meet the criteria at every spacing measured from 1.6 l to 1.98 l, five at 1.6 l
+and 1.7 l (every swing planned afresh by terminal continuation from the sampled post-grasp
+state of the one before, :func:`.swing_planner.sampled_post_grasp_state`); at 1.8-1.9 l
+some grasps of a five-transfer run close slightly above 0.1 m/s; robustness to model error
 is limited.
+
+The per-sample prediction model and condensing, and the planner's rollouts and RK4
+Jacobians, run as compiled C kernels when a compiler is available
+(:mod:`brachiation_cosim.native`; the same results to rounding, numpy otherwise).
 """
 
 from __future__ import annotations
@@ -54,7 +59,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
-from .. import model
+from .. import model, native
 from ..errors import ConfigError
 from ..generated import robot_equations as eq
 from ..model import RobotParameters
@@ -65,6 +70,7 @@ from .swing_planner import (
     SwingProblem,
     continue_start,
     is_bent,
+    plan_bent_swing,
     plan_cycles,
     plan_swing,
     rk4_step,
@@ -177,6 +183,12 @@ class TunedSettings:
         (``start_state = "rungs"``, the body hanging), so that each swing starts nearly where
         the one before did; with -0.6 the first swing is found too, but the post-grasp body
         then swings at 3.7 rad/s and the next swing was not (measured at 0.8 m).
+    bent_carry_shift : bool
+        Bent gait: the planner's continuations carry the augmented-Lagrangian shift from step
+        to step (:attr:`.swing_planner.SwingProblem.carry_shift`, see
+        :func:`.swing_planner.plan_bent_swing`). True: single transfers succeed at the seven
+        spacings measured from 1.6 l to 1.98 l, five at 1.6 l and 1.7 l; false (the
+        planner of session 4): five also at 1.8 l, but 1.9 l fails (measured, README).
     """
 
     sample_time: float = 0.01
@@ -202,6 +214,7 @@ class TunedSettings:
     capture_tolerance: float = 1e-3
     bent_end_margin: float = 3e-4
     bent_body_angle: float = -math.pi / 2
+    bent_carry_shift: bool = True
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad key."""
@@ -371,6 +384,27 @@ def _reference(plan: SwingPlan, params: RobotParameters, settings: TunedSettings
     )
 
 
+@native.accelerated(native.prediction_model)
+def prediction_model(
+    x_bar: NDArray, u_bar: NDArray, params: RobotParameters, T: float
+) -> tuple[NDArray, NDArray, NDArray]:
+    """The MPC's prediction model along a trajectory, discretised to second order.
+
+    With ``f, f_x, f_u`` of :func:`brachiation_cosim.model.linearize` at each point
+    (x_bar (6, N): rad, rad/s; u_bar (N,): N m), ``a = I + T f_x + T^2/2 f_x^2``, ``b = (T +
+    T^2/2 f_x) f_u`` and ``c`` such that ``a x_bar + b u_bar + c = x_bar + T f + T^2/2 f_x
+    f``: shapes (N, 6, 6), (N, 6, 1), (N, 6). T is the sample time, s. Runs as the C kernel
+    :func:`brachiation_cosim.native.prediction_model` when available.
+    """
+    f, f_x, f_u = model.linearize(x_bar, u_bar, params)
+    half = 0.5 * T * T
+    a = np.eye(6) + T * f_x + half * (f_x @ f_x)
+    b = T * f_u + half * (f_x @ f_u)
+    x_next = x_bar.T + T * f + half * (f_x @ f[..., None])[..., 0]
+    c = x_next - (a @ x_bar.T[..., None])[..., 0] - (b @ u_bar[:, None, None])[..., 0]
+    return a, b, c
+
+
 def end_height(settings: TunedSettings, first: bool, bent: bool) -> float:
     """Planned end height of a swing above its support line, m.
 
@@ -407,6 +441,7 @@ def swing_problem(
         approach_samples=settings.approach_samples,
         approach_weight=settings.approach_weight,
         terminal_height=end_height(settings, first, bent),
+        carry_shift=settings.bent_carry_shift,
     )
 
 
@@ -443,8 +478,8 @@ class TunedController:
     settings : TunedSettings
         Configuration (defaults: the ``tuned`` preset).
     target_dx : float
-        Spacing of the grasps along the line, m (one and five transfers measured at 1.6-1.8 l
-        and 2 l, see the README).
+        Spacing of the grasps along the line, m (single transfers measured at 1.6-1.98 l and
+        2 l, five at 1.6 l, 1.7 l and 2 l; see the README).
     start_state : array, shape (6,)
         The nominal state at the release (the first swing is planned from it; default: the
         two-rung pose of the spacing, :func:`brachiation_cosim.model.rungs_start_state`).
@@ -591,9 +626,21 @@ class TunedController:
             return self._remember(index, _reference(plan, stored.params, self.settings))
         # The quick re-plan did not converge (the swing is chaotic: measured residuals of
         # 1-20 rad from starts a few hundredths of a rad/s off, and tracking the stored swing
-        # from there then missed by metres). Walk the seed's start over to the
-        # measured one instead (continuation from the nearest swing, full iteration budget):
-        # slower, but it converged in the runs measured.
+        # from there then missed by metres). Slower, but converged in the runs measured: the
+        # bent gait's swing planned afresh from the measured start, as its offline swings
+        # are (a walk of the start stalled there, measured at 0.8 m: 0.05 rad/s off); the
+        # stretched gait's seed walked over to the measured start (continuation, full
+        # iteration budget).
+        if self.bent:
+            fresh = plan_bent_swing(
+                swing_problem(self.settings, self.target_dx, tuple(start), first=False,
+                              bent=True),
+                stored.params,
+            )
+            self.replans.append(fresh)
+            if fresh.converged:
+                return self._remember(index, _reference(fresh, stored.params, self.settings))
+            return stored
         walked, reached = continue_start(
             replace(problem, max_iterations=SwingProblem.max_iterations),
             stored.params, seed.plan, start,
@@ -672,14 +719,7 @@ class TunedController:
         stages = index + np.arange(1, n + 1)
 
         # Successive linearisation along the shifted previous prediction (one batch call).
-        x_bar = self._x_bar[:, :n]
-        u_bar = self._u_bar
-        f, f_x, f_u = model.linearize(x_bar, u_bar, params)
-        half = 0.5 * T * T
-        a = self._eye + T * f_x + half * (f_x @ f_x)
-        b = T * f_u + half * (f_x @ f_u)
-        x_next = x_bar.T + T * f + half * (f_x @ f[..., None])[..., 0]
-        c = x_next - (a @ x_bar.T[..., None])[..., 0] - (b @ u_bar[:, None, None])[..., 0]
+        a, b, c = prediction_model(self._x_bar[:, :n], self._u_bar, params, T)
 
         # Outputs: the state, and the gripper's position and velocity linearised at the
         # prediction (rows weighted only near the grasp, where they decide success; elsewhere

@@ -1,0 +1,151 @@
+"""Benchmark of the compiled kernels (:mod:`brachiation_cosim.native`) against numpy.
+
+The four hot spots, at the sizes the tuned controller and the swing planner use:
+
+* ``prediction_model`` N = 30 (one controller sample's linearisation, horizon 30);
+* ``rk4_step_with_jacobians`` n = 100 (one planner iteration's Jacobians, a 1 s swing);
+* ``rollout_with_feedback`` n = 100 (one planner rollout, LQR feedback, torque bound);
+* ``condense`` N = 30, n = 6, m = 1, p = 10 (the tuned controller's QP condensing).
+
+The numpy side is the code the kernels replace (``swing_planner.rk4_step_with_jacobians``
+itself; copies of the inline blocks of ``TunedController.compute``, ``plan_swing`` and
+``LinearTimeVaryingMPC.solve``, the same as in ``tests/test_native.py``). Each time is the
+median over ``--repeats`` timeit repeats of the per-call time (each repeat runs the call
+enough times to last ~0.2 s), BLAS limited to one thread. Before timing, the two results are
+compared (largest deviation relative to the largest magnitude, the last column).
+
+Run: ``python benchmarks/bench_native.py [--repeats R] [--cpu-time]`` (on a shared machine,
+pin it to one core with ``taskset -c 0`` and time by CPU time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+import timeit
+from collections.abc import Callable
+
+import numpy as np
+
+from brachiation_cosim import model, native
+from brachiation_cosim.controllers import swing_planner as sp
+from brachiation_cosim.controllers import tuned
+from brachiation_cosim.controllers.lmpc_core import condense
+
+H = 0.01  # controller sample time = RK4 step, s
+
+
+def _cases(params: model.RobotParameters) -> list[tuple[str, Callable, Callable]]:
+    """(label, numpy call, C call) on seeded data of the controller's and planner's sizes."""
+    rng = np.random.default_rng(0)
+
+    def states(count: int) -> np.ndarray:
+        return np.concatenate([
+            rng.uniform(-np.pi, np.pi, (3, count)), rng.uniform(-6.0, 6.0, (3, count))
+        ])
+
+    x30, u30 = states(30), rng.uniform(-20.0, 20.0, 30)
+    x100, u100 = states(100), rng.uniform(-20.0, 20.0, 100)
+
+    # A planner rollout: LQR gains along a nominal swing, perturbed start and torques.
+    start = np.asarray(model.PAPER_START_STATE, dtype=float)
+    torques = 3.0 * np.sin(np.linspace(0.0, 3.0, 100))
+    nominal, _ = sp.rollout_with_feedback.numpy(
+        start, np.zeros((6, 101)), torques, np.zeros((100, 1, 6)), H, np.inf, params
+    )
+    _, a_mat, b_mat = sp.rk4_step_with_jacobians(nominal[:, :-1], torques, H, params)
+    gains = sp._lqr_gains(a_mat, b_mat, sp._ROLLOUT_Q, sp._ROLLOUT_R, 100.0 * sp._ROLLOUT_Q)
+    perturbed = start + rng.normal(0.0, 0.05, 6)
+    trial = torques + rng.normal(0.0, 1.0, 100)
+    limit = 4.0
+
+    n, m, p, N = 6, 1, 10, 30
+    w = rng.normal(size=(N, p, p))
+    mpc = {
+        "x0": rng.normal(size=n), "A": np.eye(n) + 0.05 * rng.normal(size=(N, n, n)),
+        "B": rng.normal(size=(N, n, m)), "c": rng.normal(size=(N, n)),
+        "C": rng.normal(size=(N, p, n)), "d": rng.normal(size=(N, p)),
+        "r": rng.normal(size=(N, p)), "Q": w @ w.transpose(0, 2, 1),
+    }
+    return [
+        (
+            "prediction_model N=30",
+            lambda: tuned.prediction_model.numpy(x30, u30, params, H),
+            lambda: native.prediction_model(x30, u30, params, H),
+        ),
+        (
+            "rk4_step_with_jacobians n=100",
+            lambda: sp.rk4_step_with_jacobians.numpy(x100, u100, H, params),
+            lambda: native.rk4_step_with_jacobians(x100, u100, H, params),
+        ),
+        (
+            "rollout_with_feedback n=100",
+            lambda: sp.rollout_with_feedback.numpy(
+                perturbed, nominal, trial, gains, H, limit, params
+            ),
+            lambda: native.rollout_with_feedback(
+                perturbed, nominal, trial, gains, H, limit, params
+            ),
+        ),
+        (
+            "condense N=30 (n=6, m=1, p=10)",
+            lambda: condense.numpy(**mpc),
+            lambda: native.condense(**mpc),
+        ),
+    ]
+
+
+def _deviation(reference: tuple, result: tuple) -> float:
+    """Largest |difference| over the largest |reference| of each output, the worst output."""
+    worst = 0.0
+    for ref, got in zip(reference, result, strict=True):
+        ref = np.asarray(ref, dtype=float)
+        scale = float(np.max(np.abs(ref))) or 1.0
+        worst = max(worst, float(np.max(np.abs(np.asarray(got) - ref))) / scale)
+    return worst
+
+
+def median_call_time(call: Callable, repeats: int, cpu_time: bool = False) -> float:
+    """Median per-call time, s, over ``repeats`` timeit repeats of ~0.2 s each (wall clock,
+    or this process's CPU time, which other processes' load does not inflate)."""
+    timer = timeit.Timer(call, timer=time.process_time if cpu_time else time.perf_counter)
+    number, _ = timer.autorange()  # calls per repeat so that one lasts >= 0.2 s
+    return statistics.median(t / number for t in timer.repeat(repeat=repeats, number=number))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=7, help="timeit repeats (default 7)")
+    parser.add_argument(
+        "--cpu-time", action="store_true",
+        help="time by this process's CPU time instead of the wall clock (a shared machine)",
+    )
+    args = parser.parse_args(argv)
+    if not native.available():
+        print(f"native kernels unavailable: {native.unavailable_reason()}", file=sys.stderr)
+        return 1
+    from threadpoolctl import threadpool_limits
+
+    params = model.RobotParameters()
+    rows = []
+    with threadpool_limits(limits=1, user_api="blas"):
+        for label, numpy_call, c_call in _cases(params):
+            deviation = _deviation(numpy_call(), c_call())
+            t_numpy = median_call_time(numpy_call, args.repeats, args.cpu_time)
+            t_c = median_call_time(c_call, args.repeats, args.cpu_time)
+            rows.append((label, t_numpy, t_c, deviation))
+    clock = "CPU time" if args.cpu_time else "wall clock"
+    print(f"native kernels: {native.library_path()}; medians of {args.repeats} repeats, {clock}")
+    print(f"{'kernel':32s} {'numpy [us]':>11s} {'C [us]':>9s} {'speedup':>8s} {'max dev':>9s}")
+    for label, t_numpy, t_c, deviation in rows:
+        print(
+            f"{label:32s} {t_numpy * 1e6:11.1f} {t_c * 1e6:9.1f} {t_numpy / t_c:7.1f}x "
+            f"{deviation:9.1e}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,641 @@
+"""Compiled C kernels of the controller's and the planner's numpy hot spots, loaded with ctypes.
+
+The tuned controller and the swing planner call numpy on arrays of a few elements, many
+times per sample: their time goes into call overhead, not arithmetic. The functions here
+compute the same results in C (``prediction.c`` next to this file, on top of the generated
+equations ``fmu/generated/robot_equations.{c,h}``), so that callers can swap them in and
+keep the numpy code as the fallback:
+
+* :func:`prediction_model`: the second-order discretised LTV prediction model of
+  :meth:`brachiation_cosim.controllers.tuned.TunedController.compute`;
+* :func:`rk4_step_with_jacobians`:
+  :func:`brachiation_cosim.controllers.swing_planner.rk4_step_with_jacobians`;
+* :func:`rollout_with_feedback`: the closed-loop RK4 rollout of
+  :func:`brachiation_cosim.controllers.swing_planner.plan_swing`;
+* :func:`condense`: the condensed prediction and output cost terms of
+  :meth:`brachiation_cosim.controllers.lmpc_core.LinearTimeVaryingMPC.solve`.
+
+The results agree with numpy's to rounding: the C code follows numpy's evaluation order
+term by term, but its sums of products cannot follow BLAS's (largest deviation measured
+2.5e-15 of the largest magnitude; ``tests/test_native.py``). A rollout without feedback
+reproduces ``swing_planner._rollout`` bit for bit here.
+
+Building. The shared library is compiled on first use (``$CC`` or ``gcc``, the flags
+:data:`COMPILE_FLAGS`) into the cache of :mod:`brachiation_cosim.fmu`:
+``$XDG_CACHE_HOME/brachiation-cosim/brachiation-native-<hash>.so`` (default
+``~/.cache/...``), the hash taken over the sources, the compiler command, the flags and the
+platform, so that a change of any of them rebuilds. It is compiled into a temporary file in
+that directory and renamed into place, so concurrent processes (parallel test runs) never
+load a half-written library. Without a compiler, or if the build fails, :func:`available`
+is False and every kernel raises :class:`RuntimeError` naming the cause; importing this
+module never fails.
+
+Use. The numpy functions are decorated with :func:`accelerated`: a call runs the kernel
+when it is available and the numpy code otherwise (or when the environment variable
+``BRACHIATION_COSIM_NATIVE=0`` switches the kernels off, e.g. to compare the two in a
+benchmark); ``function.numpy`` is always the numpy code, the reference of the tests.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+from collections.abc import Callable
+from functools import lru_cache, wraps
+from pathlib import Path
+from typing import TYPE_CHECKING, NamedTuple, TypeVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..fmu import COMPILE_FLAGS as FMU_COMPILE_FLAGS
+
+if TYPE_CHECKING:
+    from ..model import RobotParameters
+
+__all__ = [
+    "COMPILE_FLAGS",
+    "DISABLE_VARIABLE",
+    "accelerated",
+    "enabled",
+    "CondensedPrediction",
+    "available",
+    "unavailable_reason",
+    "library_path",
+    "prediction_model",
+    "rk4_step_with_jacobians",
+    "rollout_with_feedback",
+    "condense",
+]
+
+#: gcc flags: those of the FMU (strict C99, warnings are errors, a position-independent shared
+#: object exporting only the ``bc_*`` entry points, so the generated ``brachiation_*``
+#: functions compiled in cannot clash with the FMU's copies in the same process).
+COMPILE_FLAGS = FMU_COMPILE_FLAGS
+
+_KERNEL_SOURCE = Path(__file__).resolve().parent / "prediction.c"
+_LIBRARY_STEM = "brachiation-native"
+
+_lock = threading.Lock()
+_library: ctypes.CDLL | None = None
+_library_file: Path | None = None
+_failure: str | None = None
+
+_DOUBLE_P = ctypes.POINTER(ctypes.c_double)
+
+#: Environment variable: ``0`` switches the kernels off (the numpy code runs instead).
+DISABLE_VARIABLE = "BRACHIATION_COSIM_NATIVE"
+
+
+class CondensedPrediction(NamedTuple):
+    """What :func:`condense` returns (N stages, n states, m inputs, p outputs).
+
+    Attributes
+    ----------
+    x_free : ndarray, shape (N + 1, n)
+        Free response x_0..x_N (all inputs zero), the state's units.
+    gamma : ndarray, shape (N + 1, n, N m)
+        ``x_k = x_free_k + gamma_k U`` with ``U = (u_0..u_{N-1})`` stacked.
+    y_gain : ndarray, shape (N p, N m)
+        Outputs y_1..y_N (stacked) per unit of U.
+    y_err_free : ndarray, shape (N p,)
+        Output error ``y_k - r_k`` of the free response, stacked.
+    hessian_outputs : ndarray, shape (N m, N m)
+        ``2 y_gain' Q y_gain`` (Q block diagonal per stage; not symmetrised).
+    gradient_outputs : ndarray, shape (N m,)
+        ``2 y_gain' Q y_err_free``.
+    constant_outputs : float
+        ``y_err_free' Q y_err_free``.
+    """
+
+    x_free: NDArray[np.float64]
+    gamma: NDArray[np.float64]
+    y_gain: NDArray[np.float64]
+    y_err_free: NDArray[np.float64]
+    hessian_outputs: NDArray[np.float64]
+    gradient_outputs: NDArray[np.float64]
+    constant_outputs: float
+
+
+# -- building and loading ------------------------------------------------------------------
+
+
+def _sources() -> dict[str, Path]:
+    """The files the library is built from: name -> path (the generated ones from the FMU's
+    source directory: ``fmu/`` of a checkout, ``fmu_sources/`` of an installed package)."""
+    from ..fmu import FMU_SOURCE_DIR
+
+    generated = Path(FMU_SOURCE_DIR) / "generated"
+    files = {
+        "prediction.c": _KERNEL_SOURCE,
+        "robot_equations.c": generated / "robot_equations.c",
+        "robot_equations.h": generated / "robot_equations.h",
+    }
+    missing = [str(path) for path in files.values() if not path.is_file()]
+    if missing:
+        raise RuntimeError(f"native kernel sources missing: {', '.join(missing)}")
+    return files
+
+
+def _suffix() -> str:
+    return {"darwin": ".dylib", "win32": ".dll"}.get(sys.platform, ".so")
+
+
+def _build(compiler: str) -> Path:
+    """The cached library, compiled first if it is not there; raises RuntimeError."""
+    from ..fmu import _cache_dir
+
+    files = _sources()
+    digest = hashlib.sha256()
+    # The machine too: a home directory (the default cache) may be shared by machines of
+    # different architectures.
+    digest.update(f"{sys.platform} {platform.machine()} {compiler}".encode())
+    digest.update(" ".join(COMPILE_FLAGS).encode())
+    for name in sorted(files):
+        digest.update(name.encode())
+        digest.update(files[name].read_bytes())
+    cache = _cache_dir()
+    target = cache / f"{_LIBRARY_STEM}-{digest.hexdigest()[:16]}{_suffix()}"
+    if target.is_file():
+        return target
+    if shutil.which(compiler) is None:
+        raise RuntimeError(
+            f"C compiler {compiler!r} not found on PATH (set CC or install gcc), so the "
+            "native kernels cannot be built"
+        )
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        fd, partial_name = tempfile.mkstemp(dir=cache, prefix=f".{target.name}.", suffix=".tmp")
+        os.close(fd)
+    except OSError as exc:
+        raise RuntimeError(f"cannot write the native kernels to {cache}: {exc}") from exc
+    partial = Path(partial_name)
+    cmd = [
+        compiler,
+        *COMPILE_FLAGS,
+        f"-I{files['robot_equations.h'].parent}",
+        str(files["prediction.c"]),
+        str(files["robot_equations.c"]),
+        "-o",
+        str(partial),
+        "-lm",
+    ]
+    try:
+        try:
+            result = subprocess.run(
+                cmd, capture_output=True, text=True, check=False, timeout=300
+            )
+        except (OSError, subprocess.SubprocessError) as exc:
+            raise RuntimeError(f"could not run {compiler!r}: {exc}") from exc
+        if result.returncode != 0:
+            details = result.stderr.strip()
+            raise RuntimeError(
+                f"compiling the native kernels failed (exit {result.returncode}): "
+                f"{' '.join(cmd)}" + (f"\n{details}" if details else "")
+            )
+        # mkstemp makes the file private; a shared library is normally world-readable.
+        os.chmod(partial, 0o755)
+        # Atomic rename: a concurrent process loads either no file or a complete one (two
+        # processes building at once both write complete files; the last rename wins).
+        os.replace(partial, target)
+    finally:
+        if partial.exists():
+            partial.unlink()
+    return target
+
+
+def _declare(lib: ctypes.CDLL) -> None:
+    """Argument types of the entry points (see prediction.c for the layouts)."""
+    d, i, f = _DOUBLE_P, ctypes.c_int, ctypes.c_double
+    lib.bc_prediction_model.argtypes = [d, i, d, d, f, d, d, d]
+    lib.bc_prediction_model.restype = None
+    lib.bc_rk4_step_with_jacobians.argtypes = [d, i, d, d, f, d, d, d]
+    lib.bc_rk4_step_with_jacobians.restype = None
+    lib.bc_rollout_with_feedback.argtypes = [d, i, d, d, d, d, f, f, d, d]
+    lib.bc_rollout_with_feedback.restype = None
+    lib.bc_condense.argtypes = [i, i, i, i] + [d] * 15
+    lib.bc_condense.restype = ctypes.c_int
+
+
+def _load() -> ctypes.CDLL:
+    """The loaded library (built on first use); RuntimeError with the cause otherwise."""
+    global _library, _library_file, _failure
+    if _library is not None:
+        return _library
+    with _lock:
+        if _library is None and _failure is None:
+            try:
+                path = _build(os.environ.get("CC") or "gcc")
+                try:
+                    lib = ctypes.CDLL(str(path))
+                    _declare(lib)
+                except (OSError, AttributeError) as exc:
+                    raise RuntimeError(f"loading the native kernels {path} failed: {exc}") from exc
+                _library, _library_file = lib, path
+            except RuntimeError as exc:
+                _failure = str(exc)
+            except Exception as exc:  # any other cause: reported the same way, never raised
+                _failure = f"building the native kernels failed: {type(exc).__name__}: {exc}"
+    if _library is None:
+        raise RuntimeError(f"native kernels unavailable: {_failure}")
+    return _library
+
+
+def available() -> bool:
+    """Whether the compiled kernels can be used.
+
+    The first call (or the first kernel call) builds and loads the library; its outcome is
+    kept for the life of the process (a failed build is not retried).
+    """
+    try:
+        _load()
+    except RuntimeError:
+        return False
+    return True
+
+
+def enabled() -> bool:
+    """Whether :func:`accelerated` functions run the kernels: available, not switched off."""
+    return os.environ.get(DISABLE_VARIABLE, "1") != "0" and available()
+
+
+_Function = TypeVar("_Function", bound=Callable)
+
+
+def accelerated(kernel: Callable) -> Callable[[_Function], _Function]:
+    """Decorator: the numpy function runs as ``kernel`` (same arguments) when enabled.
+
+    The decorated function keeps the numpy code as its attribute ``numpy``.
+    """
+
+    def decorate(reference: _Function) -> _Function:
+        @wraps(reference)
+        def dispatch(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202 - those of reference
+            if enabled():
+                return kernel(*args, **kwargs)
+            return reference(*args, **kwargs)
+
+        dispatch.numpy = reference  # type: ignore[attr-defined]
+        return dispatch  # type: ignore[return-value]
+
+    return decorate
+
+
+def unavailable_reason() -> str | None:
+    """Why the kernels are unavailable (after a failed build or load), else None."""
+    available()
+    return _failure
+
+
+def library_path() -> Path | None:
+    """Path of the loaded shared library (None if unavailable)."""
+    return _library_file if available() else None
+
+
+# -- argument handling -----------------------------------------------------------------------
+
+
+def _array(value: ArrayLike, name: str) -> NDArray[np.float64]:
+    """A C-contiguous, writable float64 array (ctypes' from_buffer needs a writable buffer;
+    the kernels only read their inputs)."""
+    try:
+        array = np.ascontiguousarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be an array of real numbers: {exc}") from None
+    if not array.flags.writeable:
+        array = array.copy()
+    return array
+
+
+def _check(array: NDArray, name: str, shape: tuple[int, ...], text: str) -> None:
+    if array.shape != shape:
+        raise ValueError(f"{name} must have shape {text}, got {array.shape}")
+
+
+def _states_and_torques(
+    x: ArrayLike, u: ArrayLike, x_name: str, u_name: str, count_name: str
+) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+    """A batch of states (6, count) and its torques (count,), checked; and the count."""
+    states = _array(x, x_name)
+    if states.ndim != 2 or states.shape[0] != 6:
+        raise ValueError(f"{x_name} must have shape (6, {count_name}), got {states.shape}")
+    count = states.shape[1]
+    torques = _array(u, u_name)
+    _check(torques, u_name, (count,), f"({count_name},) = ({count},) to match {x_name}")
+    return states, torques, count
+
+
+#: The argument for a ``double *`` parameter: a ctypes double at the array's first element
+#: (``POINTER(c_double)`` argtypes pass it by reference). About 3x cheaper than
+#: ``array.ctypes.data_as(...)`` (measured ~0.6 us against ~2.5 us per array here, where a
+#: call has up to 15 arrays), and ``from_buffer`` itself refuses a non-contiguous array.
+_ptr = ctypes.c_double.from_buffer
+
+
+@lru_cache(maxsize=64)
+def _physical_array(physical: tuple[float, ...]) -> ctypes.Array:
+    if len(physical) != 8:
+        raise ValueError(f"params.physical must have 8 values, got {len(physical)}")
+    return (ctypes.c_double * 8)(*(float(v) for v in physical))
+
+
+def _physical(params: RobotParameters) -> ctypes.Array:
+    """``params.physical`` (m1, m2, m3, l, g, fv1, fv2, fv3) as a C double[8] (cached: the
+    conversion would cost more than a small kernel call)."""
+    try:
+        physical = params.physical
+    except AttributeError:
+        raise TypeError(
+            f"params must be a RobotParameters, got {type(params).__name__}"
+        ) from None
+    return _physical_array(tuple(physical))
+
+
+# -- the kernels ---------------------------------------------------------------------------
+
+
+def prediction_model(
+    x_bar: ArrayLike, u_bar: ArrayLike, params: RobotParameters, T: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Second-order discretised linearisation along a trajectory (tuned controller).
+
+    Per stage k, with ``f, f_x, f_u = model.linearize(x_bar_k, u_bar_k, params)``::
+
+        a_k = I + T f_x + T^2/2 f_x f_x
+        b_k = T f_u + T^2/2 f_x f_u
+        c_k = (x_bar_k + T f + T^2/2 f_x f) - a_k x_bar_k - b_k u_bar_k
+
+    so that ``x_{k+1} ~ a_k x_k + b_k u_k + c_k`` (what ``TunedController.compute`` builds).
+
+    Parameters
+    ----------
+    x_bar : array_like, shape (6, N)
+        Linearisation points, one column per stage: theta1..3 (rad), omega1..3 (rad/s).
+    u_bar : array_like, shape (N,)
+        Torques at joint 2 at the points, N m (not saturated, like ``model.linearize``).
+    params : RobotParameters
+        Model parameters (masses, length, gravity, friction).
+    T : float
+        Sample time, s.
+
+    Returns
+    -------
+    a : ndarray, shape (N, 6, 6)
+        State matrices (dimensionless in rad, rad/s units: rows/columns mix 1 and s).
+    b : ndarray, shape (N, 6, 1)
+        Input matrices, rad/(N m) and rad/(N m s).
+    c : ndarray, shape (N, 6)
+        Affine terms, rad and rad/s.
+
+    Raises
+    ------
+    ValueError
+        If a shape is wrong.
+    RuntimeError
+        If the kernels are unavailable (see :func:`available`).
+    """
+    x, u, count = _states_and_torques(x_bar, u_bar, "x_bar", "u_bar", "N")
+    physical = _physical(params)
+    lib = _load()
+    a = np.empty((count, 6, 6))
+    b = np.empty((count, 6, 1))
+    c = np.empty((count, 6))
+    if count:
+        lib.bc_prediction_model(
+            physical, count, _ptr(x), _ptr(u), float(T), _ptr(a), _ptr(b), _ptr(c)
+        )
+    return a, b, c
+
+
+def rk4_step_with_jacobians(
+    x: ArrayLike, u: ArrayLike, h: float, params: RobotParameters
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """One classical RK4 step of a batch of states, torque held, and its exact Jacobians.
+
+    The same as :func:`brachiation_cosim.controllers.swing_planner.rk4_step_with_jacobians`
+    (the Jacobians by the chain rule through the four stages, with the analytic ones of
+    ``model.linearize``).
+
+    Parameters
+    ----------
+    x : array_like, shape (6, n)
+        States, one per column: theta1..3 (rad), omega1..3 (rad/s).
+    u : array_like, shape (n,)
+        Torques at joint 2, N m (not saturated).
+    h : float
+        Step, s.
+    params : RobotParameters
+        Model parameters.
+
+    Returns
+    -------
+    x_next : ndarray, shape (6, n)
+        States after the step.
+    a : ndarray, shape (n, 6, 6)
+        d x_next / d x.
+    b : ndarray, shape (n, 6, 1)
+        d x_next / d u, rad/(N m) and rad/(N m s).
+
+    Raises
+    ------
+    ValueError
+        If a shape is wrong.
+    RuntimeError
+        If the kernels are unavailable.
+    """
+    states, torques, count = _states_and_torques(x, u, "x", "u", "n")
+    physical = _physical(params)
+    lib = _load()
+    x_next = np.empty((6, count))
+    a = np.empty((count, 6, 6))
+    b = np.empty((count, 6, 1))
+    if count:
+        lib.bc_rk4_step_with_jacobians(
+            physical, count, _ptr(states), _ptr(torques), float(h),
+            _ptr(x_next), _ptr(a), _ptr(b),
+        )
+    return x_next, a, b
+
+
+def rollout_with_feedback(
+    start: ArrayLike,
+    nominal: ArrayLike,
+    torques: ArrayLike,
+    gains: ArrayLike,
+    h: float,
+    limit: float,
+    params: RobotParameters,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """RK4 rollout under a feedback-corrected, saturated torque (the swing planner's rollout).
+
+    From ``x_0 = start``, for k = 0..n-1::
+
+        u_k     = clip(torques_k + gains_k (x_k - nominal_k), -limit, limit)
+        x_{k+1} = rk4_step(x_k, u_k, h)     (u_k held over the step)
+
+    the closure ``rollout`` of :func:`brachiation_cosim.controllers.swing_planner.plan_swing`.
+    With zero gains and ``limit = inf`` it is ``swing_planner._rollout`` (which does not clip).
+    A NaN torque is kept, as Python's ``min(max(u, -limit), limit)`` keeps it.
+
+    Parameters
+    ----------
+    start : array_like, shape (6,)
+        Initial state: theta1..3 (rad), omega1..3 (rad/s).
+    nominal : array_like, shape (6, n + 1)
+        States the feedback acts around (columns 0..n-1 are used).
+    torques : array_like, shape (n,)
+        Feedforward torques, N m.
+    gains : array_like, shape (n, 1, 6)
+        Feedback gains, N m/rad and N m s/rad.
+    h : float
+        Step (sample time), s.
+    limit : float
+        Torque bound, N m (>= 0; ``inf`` for none).
+    params : RobotParameters
+        Model parameters.
+
+    Returns
+    -------
+    states : ndarray, shape (6, n + 1)
+        x_0..x_n.
+    applied : ndarray, shape (n,)
+        The torques applied, N m.
+
+    Raises
+    ------
+    ValueError
+        If a shape is wrong.
+    RuntimeError
+        If the kernels are unavailable.
+    """
+    x0 = _array(start, "start")
+    _check(x0, "start", (6,), "(6,)")
+    feedforward = _array(torques, "torques")
+    if feedforward.ndim != 1:
+        raise ValueError(f"torques must have shape (n,), got {feedforward.shape}")
+    count = feedforward.size
+    around = _array(nominal, "nominal")
+    _check(around, "nominal", (6, count + 1), f"(6, n + 1) = (6, {count + 1}) to match torques")
+    k = _array(gains, "gains")
+    _check(k, "gains", (count, 1, 6), f"(n, 1, 6) = ({count}, 1, 6) to match torques")
+    physical = _physical(params)
+    lib = _load()
+    states = np.empty((6, count + 1))
+    applied = np.empty(count)
+    if count:
+        lib.bc_rollout_with_feedback(
+            physical, count, _ptr(x0), _ptr(around), _ptr(feedforward), _ptr(k),
+            float(h), float(limit), _ptr(states), _ptr(applied),
+        )
+    else:
+        states[:, 0] = x0
+    return states, applied
+
+
+def condense(
+    x0: ArrayLike,
+    A: ArrayLike,
+    B: ArrayLike,
+    c: ArrayLike,
+    C: ArrayLike,
+    d: ArrayLike,
+    r: ArrayLike,
+    Q: ArrayLike,
+) -> CondensedPrediction:
+    """Condensed prediction and output cost terms of the LTV-MPC (control horizon N).
+
+    The block of :meth:`brachiation_cosim.controllers.lmpc_core.LinearTimeVaryingMPC.solve`
+    from the condensed prediction to the constant term, for stacked per-stage data::
+
+        x_{k+1} = A_k x_k + B_k u_k + c_k,   y_k = C_k x_k + d_k   (k = 1..N: index k-1)
+        cost of the outputs = sum_k (y_k - r_k)' Q_k (y_k - r_k)
+                            = U' (H/2) U + g' U + constant
+
+    The input weight R and the input reference stay with the caller. Units are the caller's.
+
+    Parameters
+    ----------
+    x0 : array_like, shape (n,)
+        Current state.
+    A, B, c : array_like, shapes (N, n, n), (N, n, m), (N, n)
+        Prediction model, stages 0..N-1.
+    C, d : array_like, shapes (N, p, n), (N, p)
+        Output map at stages 1..N.
+    r : array_like, shape (N, p)
+        Output reference at stages 1..N.
+    Q : array_like, shape (N, p, p)
+        Output weights (used as given; the MPC passes symmetric ones).
+
+    Returns
+    -------
+    CondensedPrediction
+        ``x_free``, ``gamma``, ``y_gain``, ``y_err_free``, ``hessian_outputs``,
+        ``gradient_outputs``, ``constant_outputs`` (unpackable as a tuple).
+
+    Raises
+    ------
+    ValueError
+        If a shape is wrong or a dimension is zero.
+    RuntimeError
+        If the kernels are unavailable or out of memory.
+
+    Notes
+    -----
+    Causality is used (``gamma_{k+1}`` vanishes beyond the first (k+1) m columns): for
+    finite data the result is numpy's; a non-finite entry of ``A`` or ``C`` spreads NaN less
+    far than numpy's full products would.
+    """
+    x = _array(x0, "x0")
+    if x.ndim != 1 or x.size == 0:
+        raise ValueError(f"x0 must have shape (n,) with n >= 1, got {x.shape}")
+    n = x.size
+    a = _array(A, "A")
+    if a.ndim != 3 or a.shape[0] == 0 or a.shape[1:] != (n, n):
+        raise ValueError(f"A must have shape (N, n, n) = (N, {n}, {n}), N >= 1, got {a.shape}")
+    N = a.shape[0]
+    b = _array(B, "B")
+    if b.ndim != 3 or b.shape[:2] != (N, n) or b.shape[2] == 0:
+        raise ValueError(f"B must have shape (N, n, m) = ({N}, {n}, m), m >= 1, got {b.shape}")
+    m = b.shape[2]
+    c_ = _array(c, "c")
+    _check(c_, "c", (N, n), f"(N, n) = ({N}, {n})")
+    c_out = _array(C, "C")
+    if c_out.ndim != 3 or c_out.shape[0] != N or c_out.shape[1] == 0 or c_out.shape[2] != n:
+        raise ValueError(
+            f"C must have shape (N, p, n) = ({N}, p, {n}), p >= 1, got {c_out.shape}"
+        )
+    p = c_out.shape[1]
+    d_ = _array(d, "d")
+    _check(d_, "d", (N, p), f"(N, p) = ({N}, {p})")
+    r_ = _array(r, "r")
+    _check(r_, "r", (N, p), f"(N, p) = ({N}, {p})")
+    q = _array(Q, "Q")
+    _check(q, "Q", (N, p, p), f"(N, p, p) = ({N}, {p}, {p})")
+    lib = _load()
+    nv = N * m
+    x_free = np.empty((N + 1, n))
+    gamma = np.empty((N + 1, n, nv))
+    y_gain = np.empty((N * p, nv))
+    y_err_free = np.empty(N * p)
+    hessian = np.empty((nv, nv))
+    gradient = np.empty(nv)
+    constant = np.empty(1)
+    status = lib.bc_condense(
+        n, m, p, N, _ptr(x), _ptr(a), _ptr(b), _ptr(c_), _ptr(c_out), _ptr(d_), _ptr(r_),
+        _ptr(q), _ptr(x_free), _ptr(gamma), _ptr(y_gain), _ptr(y_err_free), _ptr(hessian),
+        _ptr(gradient), _ptr(constant),
+    )
+    if status != 0:
+        raise RuntimeError(
+            f"native condense: could not allocate its scratch ({p} x {nv} doubles)"
+        )
+    return CondensedPrediction(
+        x_free, gamma, y_gain, y_err_free, hessian, gradient, float(constant[0])
+    )

@@ -1,0 +1,437 @@
+/* Compiled kernels of the tuned controller's and the swing planner's hot loops.
+ *
+ * Each exported function computes what a numpy function of the package computes (named in
+ * its comment), on C-contiguous float64 arrays, for one batch per call: the numpy versions
+ * spend their time in call overhead on arrays of a few elements, not in arithmetic. The
+ * Python side (brachiation_cosim/native/__init__.py) checks the shapes, allocates the
+ * outputs and documents the layouts; nothing here allocates except bc_condense's stage
+ * scratch.
+ *
+ * The model is the generated one (robot_equations.h, from brachiation_cosim/equations.py):
+ * D(theta), the bias torques H + G + F_v omega and their partial derivatives. Only the
+ * linear algebra of brachiation_cosim/model.py is written here (solving D theta_dd = P u -
+ * bias, the chain rule of the Jacobians). The 3x3 solves use the cofactors of the symmetric
+ * D, as model.joint_accelerations does for one state (so a rollout reproduces rk4_step's
+ * arithmetic): no pivoting decisions and no early exit (a NaN propagates, as in numpy), and
+ * D is symmetric positive definite with a condition number below 1e3 over the joint range,
+ * so the results agree with numpy's LU (np.linalg.solve) to a few ulp.
+ *
+ * Evaluation order follows the numpy expressions term by term (e.g. (I + T f_x) + T^2/2 f_x
+ * f_x), so the results agree with numpy's to rounding; matrix products cannot agree bit for
+ * bit (numpy's BLAS sums in its own order).
+ */
+#include <stdlib.h>
+
+#include "robot_equations.h"
+
+#if defined(__GNUC__)
+/* Built with -fvisibility=hidden (like the FMU): only these entry points are exported, so the
+ * generated brachiation_* functions inside cannot clash with the FMU's in the same process. */
+#define BC_EXPORT __attribute__((visibility("default")))
+#else
+#define BC_EXPORT
+#endif
+
+#define NX 6
+
+/* (m1, m2, m3, l, g, fv1, fv2, fv3), the order of RobotParameters.physical, filled by name so
+ * that the Python side does not depend on the struct's layout. */
+static void set_parameters(const double physical[8], BrachiationParameters *p) {
+    p->m1 = physical[0];
+    p->m2 = physical[1];
+    p->m3 = physical[2];
+    p->l = physical[3];
+    p->g = physical[4];
+    p->fv1 = physical[5];
+    p->fv2 = physical[6];
+    p->fv3 = physical[7];
+}
+
+/* Cofactors of the symmetric 3x3 D (row-major, upper triangle read) and its determinant:
+ * D^-1 = cof / det. The same formulas as model.joint_accelerations (one state). */
+typedef struct {
+    double c00, c01, c02, c11, c12, c22, det;
+} Cofactors;
+
+static Cofactors cofactors(const double D[9]) {
+    const double a = D[0], b = D[1], c = D[2], e = D[4], f = D[5], i = D[8];
+    Cofactors k;
+    k.c00 = e * i - f * f;
+    k.c01 = c * f - b * i;
+    k.c02 = b * f - c * e;
+    k.c11 = a * i - c * c;
+    k.c12 = b * c - a * f;
+    k.c22 = a * e - b * b;
+    k.det = a * k.c00 + b * k.c01 + c * k.c02;
+    return k;
+}
+
+/* y = D^-1 r (y may alias r). */
+static void cofactor_solve(const Cofactors *k, const double r[3], double y[3]) {
+    const double r0 = r[0], r1 = r[1], r2 = r[2];
+    y[0] = (k->c00 * r0 + k->c01 * r1 + k->c02 * r2) / k->det;
+    y[1] = (k->c01 * r0 + k->c11 * r1 + k->c12 * r2) / k->det;
+    y[2] = (k->c02 * r0 + k->c12 * r1 + k->c22 * r2) / k->det;
+}
+
+/* f(x, u) = [omega, theta_dd] with D theta_dd = P u - bias, P = (0, 1, 0)
+ * (model.state_derivative for one state, the path rk4_step takes in a rollout). */
+static void state_derivative(const BrachiationParameters *p, const double x[NX], double u,
+                             double dx[NX]) {
+    double mass[9], bias[3], rhs[3];
+    Cofactors k;
+    brachiation_mass_matrix(p, x, mass);
+    brachiation_bias_forces(p, x, x + 3, bias);
+    rhs[0] = -bias[0];
+    rhs[1] = -bias[1] + u;
+    rhs[2] = -bias[2];
+    k = cofactors(mass);
+    cofactor_solve(&k, rhs, dx + 3);
+    dx[0] = x[3];
+    dx[1] = x[4];
+    dx[2] = x[5];
+}
+
+/* model.linearize at one point: f (6), f_x (6x6 row-major) and f_u (6). With
+ * theta_dd = D^-1 (P u - b):
+ *   d theta_dd / d theta_k = -D^-1 (db/dtheta_k + dD/dtheta_k theta_dd),
+ *   d theta_dd / d omega   = -D^-1 db/domega,      d theta_dd / du = D^-1 P.
+ * u is not saturated here (the numpy model does not saturate; the FMU does). */
+static void linearize_point(const BrachiationParameters *p, const double x[NX], double u,
+                            double f[NX], double f_x[NX * NX], double f_u[NX]) {
+    double mass[9], bias[3], dmass[27], db_dtheta[9], db_domega[9], acc[3];
+    double col[3];
+    Cofactors k;
+    int i, j, m;
+
+    brachiation_mass_matrix(p, x, mass);
+    brachiation_bias_forces(p, x, x + 3, bias);
+    brachiation_mass_matrix_partials(p, x, dmass);
+    brachiation_bias_partials(p, x, x + 3, db_dtheta, db_domega);
+    k = cofactors(mass);
+    acc[0] = -bias[0];
+    acc[1] = -bias[1] + u;
+    acc[2] = -bias[2];
+    cofactor_solve(&k, acc, acc);
+
+    for (i = 0; i < 3; i++) {
+        for (j = 0; j < NX; j++) f_x[i * NX + j] = (j == 3 + i) ? 1.0 : 0.0;
+        f[i] = x[3 + i];
+        f[3 + i] = acc[i];
+        f_u[i] = 0.0;
+    }
+    for (m = 0; m < 3; m++) {
+        /* column m of d(rhs)/d(theta): -db/dtheta_m - dD/dtheta_m acc */
+        for (i = 0; i < 3; i++) {
+            double dD_acc = 0.0;
+            for (j = 0; j < 3; j++) dD_acc += dmass[m * 9 + i * 3 + j] * acc[j];
+            col[i] = -db_dtheta[i * 3 + m] - dD_acc;
+        }
+        cofactor_solve(&k, col, col);
+        for (i = 0; i < 3; i++) f_x[(3 + i) * NX + m] = col[i];
+        /* column m of d(rhs)/d(omega): -db/domega_m */
+        for (i = 0; i < 3; i++) col[i] = -db_domega[i * 3 + m];
+        cofactor_solve(&k, col, col);
+        for (i = 0; i < 3; i++) f_x[(3 + i) * NX + 3 + m] = col[i];
+    }
+    col[0] = 0.0;
+    col[1] = 1.0;
+    col[2] = 0.0;
+    cofactor_solve(&k, col, col);
+    for (i = 0; i < 3; i++) f_u[3 + i] = col[i];
+}
+
+/* out = f_x m for a state Jacobian f_x = [[0, I], [J_theta, J_omega]] (6x6 row-major) and a
+ * 6x6 row-major m (out must not alias m). Rows 0..2 of the product are rows 3..5 of m (the
+ * value numpy's full product gives, for finite m), which halves the work; rows 3..5 are
+ * updated a row of m at a time, m ascending (the dot products' order), in a form gcc -O2
+ * vectorises. */
+static void fx_times_matrix(const double f_x[NX * NX], const double *restrict m,
+                            double *restrict out) {
+    int i, j, l;
+    for (i = 0; i < 3; i++)
+        for (j = 0; j < NX; j++) out[i * NX + j] = m[(3 + i) * NX + j];
+    for (i = 3; i < NX; i++) {
+        double *restrict row = out + i * NX;
+        for (j = 0; j < NX; j++) row[j] = f_x[i * NX] * m[j];
+        for (l = 1; l < NX; l++)
+            for (j = 0; j < NX; j++) row[j] += f_x[i * NX + l] * m[l * NX + j];
+    }
+}
+
+/* out = f_x v for a state Jacobian f_x as above (out must not alias v). */
+static void fx_times_vector(const double f_x[NX * NX], const double v[NX], double out[NX]) {
+    int i, l;
+    for (i = 0; i < 3; i++) out[i] = v[3 + i];
+    for (i = 3; i < NX; i++) {
+        double s = 0.0;
+        for (l = 0; l < NX; l++) s += f_x[i * NX + l] * v[l];
+        out[i] = s;
+    }
+}
+
+/* out = a v for a general 6x6 row-major matrix (out must not alias v). */
+static void matvec6(const double a[NX * NX], const double v[NX], double out[NX]) {
+    int i, l;
+    for (i = 0; i < NX; i++) {
+        double s = 0.0;
+        for (l = 0; l < NX; l++) s += a[i * NX + l] * v[l];
+        out[i] = s;
+    }
+}
+
+/* TunedController.compute, "Successive linearisation along the shifted previous prediction":
+ * per stage k, with (f, f_x, f_u) = linearize(x_bar_k, u_bar_k) and half = T^2/2,
+ *   a_k = I + T f_x + half f_x f_x,   b_k = T f_u + half f_x f_u,
+ *   c_k = (x_bar_k + T f + half f_x f) - a_k x_bar_k - b_k u_bar_k.
+ * x_bar: (6, N) row-major (stage k is column k); u_bar: (N,); a: (N, 6, 6); b: (N, 6, 1);
+ * c: (N, 6). */
+BC_EXPORT void bc_prediction_model(const double physical[8], int count, const double *x_bar,
+                                   const double *u_bar, double T, double *a, double *b,
+                                   double *c) {
+    BrachiationParameters p;
+    const double half = 0.5 * T * T;
+    int k, i, j;
+    set_parameters(physical, &p);
+    for (k = 0; k < count; k++) {
+        double x[NX], f[NX], f_x[NX * NX], f_u[NX], fxfx[NX * NX], fxfu[NX], fxf[NX], ax[NX];
+        double *a_k = a + (size_t)k * NX * NX, *b_k = b + (size_t)k * NX, *c_k = c + (size_t)k * NX;
+        const double u = u_bar[k];
+        for (i = 0; i < NX; i++) x[i] = x_bar[(size_t)i * count + k];
+        linearize_point(&p, x, u, f, f_x, f_u);
+        fx_times_matrix(f_x, f_x, fxfx);
+        fx_times_vector(f_x, f_u, fxfu);
+        fx_times_vector(f_x, f, fxf);
+        for (i = 0; i < NX; i++) {
+            for (j = 0; j < NX; j++)
+                a_k[i * NX + j] =
+                    ((i == j ? 1.0 : 0.0) + T * f_x[i * NX + j]) + half * fxfx[i * NX + j];
+            b_k[i] = T * f_u[i] + half * fxfu[i];
+        }
+        matvec6(a_k, x, ax);
+        for (i = 0; i < NX; i++) {
+            const double x_next = (x[i] + T * f[i]) + half * fxf[i];
+            c_k[i] = (x_next - ax[i]) - b_k[i] * u;
+        }
+    }
+}
+
+/* swing_planner.rk4_step_with_jacobians: one classical RK4 step of every column and its exact
+ * Jacobians (chain rule through the four stages). x: (6, n); u: (n,); x_next: (6, n);
+ * a: (n, 6, 6) = d x_next / d x; b: (n, 6, 1) = d x_next / d u. */
+BC_EXPORT void bc_rk4_step_with_jacobians(const double physical[8], int count, const double *x,
+                                          const double *u, double h, double *x_next, double *a,
+                                          double *b) {
+    static const double coeffs[4] = {0.0, 0.5, 0.5, 1.0};
+    static const double weights[4] = {1.0, 2.0, 2.0, 1.0};
+    BrachiationParameters p;
+    const double sixth = h / 6.0;
+    int col, s, i, j;
+    set_parameters(physical, &p);
+    for (col = 0; col < count; col++) {
+        double x0[NX], point[NX], dpoint_dx[NX * NX], dpoint_du[NX];
+        double f[NX], f_x[NX * NX], f_u[NX];
+        /* the last stage's derivative and sensitivities, and the weighted sums */
+        double stage[NX], dstage_dx[NX * NX], dstage_du[NX];
+        double sum[NX], sum_dx[NX * NX], sum_du[NX];
+        double *a_c = a + (size_t)col * NX * NX, *b_c = b + (size_t)col * NX;
+        for (i = 0; i < NX; i++) {
+            x0[i] = x[(size_t)i * count + col];
+            sum[i] = 0.0;
+            sum_du[i] = 0.0;
+        }
+        for (i = 0; i < NX * NX; i++) sum_dx[i] = 0.0;
+        for (s = 0; s < 4; s++) {
+            const double step = coeffs[s] * h;
+            if (s == 0) {
+                for (i = 0; i < NX; i++) {
+                    point[i] = x0[i];
+                    for (j = 0; j < NX; j++) dpoint_dx[i * NX + j] = (i == j) ? 1.0 : 0.0;
+                    dpoint_du[i] = 0.0;
+                }
+            } else {
+                for (i = 0; i < NX; i++) {
+                    point[i] = x0[i] + step * stage[i];
+                    for (j = 0; j < NX; j++)
+                        dpoint_dx[i * NX + j] =
+                            ((i == j) ? 1.0 : 0.0) + step * dstage_dx[i * NX + j];
+                    dpoint_du[i] = step * dstage_du[i];
+                }
+            }
+            linearize_point(&p, point, u[col], f, f_x, f_u);
+            for (i = 0; i < NX; i++) stage[i] = f[i];
+            fx_times_matrix(f_x, dpoint_dx, dstage_dx);
+            fx_times_vector(f_x, dpoint_du, dstage_du);
+            for (i = 0; i < NX; i++) dstage_du[i] += f_u[i];
+            /* the weighted sums, from 0 and in stage order like Python's sum() */
+            for (i = 0; i < NX; i++) {
+                sum[i] += weights[s] * stage[i];
+                sum_du[i] += weights[s] * dstage_du[i];
+            }
+            for (i = 0; i < NX * NX; i++) sum_dx[i] += weights[s] * dstage_dx[i];
+        }
+        for (i = 0; i < NX; i++) {
+            x_next[(size_t)i * count + col] = x0[i] + sixth * sum[i];
+            for (j = 0; j < NX; j++)
+                a_c[i * NX + j] = ((i == j) ? 1.0 : 0.0) + sixth * sum_dx[i * NX + j];
+            b_c[i] = sixth * sum_du[i];
+        }
+    }
+}
+
+/* swing_planner.rk4_step for one state, torque held. */
+static void rk4_step(const BrachiationParameters *p, const double x[NX], double u, double h,
+                     double out[NX]) {
+    double k1[NX], k2[NX], k3[NX], k4[NX], y[NX];
+    const double half_h = 0.5 * h, sixth = h / 6.0;
+    int i;
+    state_derivative(p, x, u, k1);
+    for (i = 0; i < NX; i++) y[i] = x[i] + half_h * k1[i];
+    state_derivative(p, y, u, k2);
+    for (i = 0; i < NX; i++) y[i] = x[i] + half_h * k2[i];
+    state_derivative(p, y, u, k3);
+    for (i = 0; i < NX; i++) y[i] = x[i] + h * k3[i];
+    state_derivative(p, y, u, k4);
+    for (i = 0; i < NX; i++)
+        out[i] = x[i] + sixth * (((k1[i] + 2.0 * k2[i]) + 2.0 * k3[i]) + k4[i]);
+}
+
+/* The closure `rollout` of swing_planner.plan_swing: from `start`, per sample k,
+ *   u_k = clip(torques_k + gains_k (x_k - nominal_k), -limit, limit),  x_{k+1} = RK4(x_k, u_k).
+ * nominal: (6, n + 1) (columns 0..n-1 read); torques: (n,); gains: (n, 1, 6);
+ * states: (6, n + 1); applied: (n,). limit = +inf and zero gains give swing_planner._rollout. */
+BC_EXPORT void bc_rollout_with_feedback(const double physical[8], int count,
+                                        const double start[NX], const double *nominal,
+                                        const double *torques, const double *gains, double h,
+                                        double limit, double *states, double *applied) {
+    BrachiationParameters p;
+    const size_t stride = (size_t)count + 1;
+    double x[NX], next[NX];
+    int k, i;
+    set_parameters(physical, &p);
+    for (i = 0; i < NX; i++) {
+        x[i] = start[i];
+        states[i * stride] = x[i];
+    }
+    for (k = 0; k < count; k++) {
+        double feedback = 0.0, v;
+        for (i = 0; i < NX; i++)
+            feedback += gains[(size_t)k * NX + i] * (x[i] - nominal[i * stride + k]);
+        v = torques[k] + feedback;
+        /* Python's min(max(v, -limit), limit): keeps a NaN (fmin/fmax would drop it) */
+        if (-limit > v) v = -limit;
+        if (limit < v) v = limit;
+        applied[k] = v;
+        rk4_step(&p, x, v, h, next);
+        for (i = 0; i < NX; i++) {
+            x[i] = next[i];
+            states[i * stride + k + 1] = x[i];
+        }
+    }
+}
+
+/* y[0..len) += a x[0..len). Unrolled by four so that gcc -O2 (whose cost model vectorises no
+ * loop that needs a remainder) turns the pairs into SSE2/NEON operations (basic-block SLP):
+ * half the instructions of the plain loop. Each y[j] gets the same single update. */
+static inline void axpy(double *restrict y, double a, const double *restrict x, size_t len) {
+    size_t j = 0;
+    for (; j + 4 <= len; j += 4) {
+        y[j] += a * x[j];
+        y[j + 1] += a * x[j + 1];
+        y[j + 2] += a * x[j + 2];
+        y[j + 3] += a * x[j + 3];
+    }
+    for (; j < len; j++) y[j] += a * x[j];
+}
+
+/* The condensed prediction of lmpc_core.LinearTimeVaryingMPC.solve (stacked per-stage data,
+ * control horizon N), from x_free to the output terms of the cost:
+ *   x_k = x_free_k + gamma_k U, U = (u_0..u_{N-1}) stacked (N m),
+ *   y_k - r_k = y_gain_k U + y_err_free_k (k = 1..N),
+ *   hessian = 2 y_gain' Q y_gain, gradient = 2 y_gain' Q y_err_free,
+ *   constant = y_err_free' Q y_err_free (Q block diagonal per stage).
+ * Shapes: x0 (n); A (N, n, n); B (N, n, m); c (N, n); C (N, p, n); d, r (N, p); Q (N, p, p);
+ * x_free (N + 1, n); gamma (N + 1, n, N m); y_gain (N p, N m); y_err_free (N p);
+ * hessian (N m, N m); gradient (N m); constant (1).
+ * Causality is used: gamma_{k+1} and stage k's rows of y_gain vanish beyond column (k+1) m,
+ * so those zeros are written, not computed (the same values for finite data).
+ * Returns 0, or 1 if the scratch of one stage (p N m doubles) could not be allocated. */
+BC_EXPORT int bc_condense(int n, int m, int p, int N, const double *x0, const double *A,
+                          const double *B, const double *c, const double *C, const double *d,
+                          const double *r, const double *Q, double *x_free, double *gamma,
+                          double *y_gain, double *y_err_free, double *hessian, double *gradient,
+                          double *constant) {
+    const size_t nv = (size_t)N * m;
+    const size_t gsize = (size_t)n * nv; /* one stage of gamma */
+    double *q_y = malloc(sizeof(double) * ((size_t)p * nv + (size_t)p));
+    double *q_err;
+    double total = 0.0;
+    size_t i, j, l, idx;
+    int k;
+    if (q_y == NULL) return 1;
+    q_err = q_y + (size_t)p * nv;
+
+    for (i = 0; i < (size_t)n; i++) x_free[i] = x0[i];
+    for (idx = 0; idx < gsize; idx++) gamma[idx] = 0.0;
+    for (idx = 0; idx < nv * nv; idx++) hessian[idx] = 0.0;
+    for (idx = 0; idx < nv; idx++) gradient[idx] = 0.0;
+
+    for (k = 0; k < N; k++) {
+        const double *A_k = A + (size_t)k * n * n, *B_k = B + (size_t)k * n * m;
+        const double *c_k = c + (size_t)k * n, *C_k = C + (size_t)k * p * n;
+        const double *d_k = d + (size_t)k * p, *r_k = r + (size_t)k * p;
+        const double *Q_k = Q + (size_t)k * p * p;
+        const double *g_prev = gamma + (size_t)k * gsize, *xf_prev = x_free + (size_t)k * n;
+        double *g_next = gamma + (size_t)(k + 1) * gsize, *xf_next = x_free + (size_t)(k + 1) * n;
+        double *yg_k = y_gain + (size_t)k * p * nv, *ye_k = y_err_free + (size_t)k * p;
+        const size_t filled = (size_t)k * m, live = (size_t)(k + 1) * m; /* nonzero columns */
+
+        /* x_free_{k+1} = A_k x_free_k + c_k; gamma_{k+1} = A_k gamma_k, block k += B_k.
+         * The products as row updates (out_row += a_il row_l, l ascending): the same sums in
+         * the same order as dot products, but without a serial dependency per element. */
+        for (i = 0; i < (size_t)n; i++) {
+            double *restrict g_row = g_next + i * nv;
+            double s = 0.0;
+            for (l = 0; l < (size_t)n; l++) s += A_k[i * n + l] * xf_prev[l];
+            xf_next[i] = s + c_k[i];
+            for (j = 0; j < filled; j++) g_row[j] = 0.0;
+            for (l = 0; l < (size_t)n; l++) axpy(g_row, A_k[i * n + l], g_prev + l * nv, filled);
+            for (j = 0; j < (size_t)m; j++) g_row[filled + j] = B_k[i * m + j];
+            for (j = live; j < nv; j++) g_row[j] = 0.0;
+        }
+        /* y_gain_k = C_k gamma_{k+1}; y_err_free_k = C_k x_free_{k+1} + d_k - r_k */
+        for (i = 0; i < (size_t)p; i++) {
+            double *restrict y_row = yg_k + i * nv;
+            double s = 0.0;
+            for (l = 0; l < (size_t)n; l++) s += C_k[i * n + l] * xf_next[l];
+            ye_k[i] = (s + d_k[i]) - r_k[i];
+            for (j = 0; j < live; j++) y_row[j] = 0.0;
+            for (l = 0; l < (size_t)n; l++) axpy(y_row, C_k[i * n + l], g_next + l * nv, live);
+            for (j = live; j < nv; j++) y_row[j] = 0.0;
+        }
+        /* q_y = Q_k y_gain_k, q_err = Q_k y_err_free_k (stage scratch) */
+        for (i = 0; i < (size_t)p; i++) {
+            double *restrict q_row = q_y + i * nv;
+            double s = 0.0;
+            for (l = 0; l < (size_t)p; l++) s += Q_k[i * p + l] * ye_k[l];
+            q_err[i] = s;
+            for (j = 0; j < live; j++) q_row[j] = 0.0;
+            for (l = 0; l < (size_t)p; l++) axpy(q_row, Q_k[i * p + l], yg_k + l * nv, live);
+        }
+        /* accumulate y_gain_k' q_y, y_gain_k' q_err, y_err_free_k' q_err */
+        for (l = 0; l < (size_t)p; l++) {
+            const double *restrict yrow = yg_k + l * nv, *restrict qrow = q_y + l * nv;
+            for (i = 0; i < live; i++) {
+                const double yi = yrow[i];
+                axpy(hessian + i * nv, yi, qrow, live);
+                gradient[i] += yi * q_err[l];
+            }
+            total += ye_k[l] * q_err[l];
+        }
+    }
+    for (idx = 0; idx < nv * nv; idx++) hessian[idx] *= 2.0;
+    for (idx = 0; idx < nv; idx++) gradient[idx] *= 2.0;
+    *constant = total;
+    free(q_y);
+    return 0;
+}
