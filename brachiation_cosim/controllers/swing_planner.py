@@ -498,9 +498,10 @@ def plan_swing(
     update_shift_at_stalls : bool
         Also update the shift when the iterates stall above ``SHIFT_UPDATE_LEVEL`` (the
         method of multipliers proper: a stall is a minimum of the current penalty, and only
-        a new shift reduces its residual further). Used by the bent gait's continuations
-        (:func:`plan_terminal_continuation`); the stretched gait is planned without it
-        (with it, its second swing's start continuation failed, measured).
+        a new shift reduces its residual further). Used only by the second try of
+        :func:`plan_bent_swing`, for a bent swing the first try did not find; the stretched
+        gait is planned without it (with it, its second swing's start continuation failed,
+        measured).
 
     Returns
     -------

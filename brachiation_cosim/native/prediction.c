@@ -16,6 +16,14 @@
  * D is symmetric positive definite with a condition number below 1e3 over the joint range,
  * so the results agree with numpy's LU (np.linalg.solve) to a few ulp.
  *
+ * fmu/model.c solves the same system for the plant, differently on purpose: by Cholesky,
+ * with the torque saturated at tau_max (d/du zero there) and non-finite results reported as
+ * errors. This is the controller's model (model.py: no saturation, cofactors), so the
+ * planner's rollouts here repeat rk4_step's arithmetic (bit for bit without feedback,
+ * measured). One C routine shared with the FMU would change the kernels' results by
+ * rounding; with bent-gait grasps within 0.007 m/s of the 0.1 m/s limit that would need
+ * every measured table re-run, so it is left for later.
+ *
  * Evaluation order follows the numpy expressions term by term (e.g. (I + T f_x) + T^2/2 f_x
  * f_x), so the results agree with numpy's to rounding; matrix products cannot agree bit for
  * bit (numpy's BLAS sums in its own order).
