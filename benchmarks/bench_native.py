@@ -1,11 +1,17 @@
 """Benchmark of the compiled kernels (:mod:`brachiation_cosim.native`) against numpy.
 
-The four hot spots, at the sizes the tuned controller and the swing planner use:
+The hot spots, at the sizes the tuned controller and the swing planner use:
 
 * ``prediction_model`` N = 30 (one controller sample's linearisation, horizon 30);
 * ``rk4_step_with_jacobians`` n = 100 (one planner iteration's Jacobians, a 1 s swing);
 * ``rollout_with_feedback`` n = 100 (one planner rollout, LQR feedback, torque bound);
-* ``condense`` N = 30, n = 6, m = 1, p = 10 (the tuned controller's QP condensing).
+* ``condense`` N = 30, n = 6, m = 1, p = 10 (the tuned controller's QP condensing, by the
+  output gains);
+* ``condensed_qp`` and ``condensed_solution`` at the same size, with the tuned controller's
+  structure (outputs: the states and four gripper rows; diagonal weights but a dense last
+  state block; 3 bounded angles and one bounded output per stage): its whole QP per sample
+  (the backward recursion) and the solution's prediction;
+* ``gripper_output_map`` N = 30 (the gripper rows of the output map near the grasp).
 
 The numpy side is the code the kernels replace (``swing_planner.rk4_step_with_jacobians``
 itself; copies of the inline blocks of ``TunedController.compute``, ``plan_swing`` and
@@ -32,7 +38,7 @@ import numpy as np
 from brachiation_cosim import model, native
 from brachiation_cosim.controllers import swing_planner as sp
 from brachiation_cosim.controllers import tuned
-from brachiation_cosim.controllers.lmpc_core import condense
+from brachiation_cosim.controllers.lmpc_core import condense, condensed_qp, condensed_solution
 
 H = 0.01  # controller sample time = RK4 step, s
 
@@ -56,10 +62,13 @@ def _cases(params: model.RobotParameters) -> list[tuple[str, Callable, Callable]
         start, np.zeros((6, 101)), torques, np.zeros((100, 1, 6)), H, np.inf, params
     )
     _, a_mat, b_mat = sp.rk4_step_with_jacobians(nominal[:, :-1], torques, H, params)
-    gains = sp._lqr_gains(a_mat, b_mat, sp._ROLLOUT_Q, sp._ROLLOUT_R, 100.0 * sp._ROLLOUT_Q)
+    gains = sp.lqr_recursion.numpy(
+        a_mat, b_mat, sp._ROLLOUT_Q, sp._ROLLOUT_R, 100.0 * sp._ROLLOUT_Q
+    )[0]
     perturbed = start + rng.normal(0.0, 0.05, 6)
     trial = torques + rng.normal(0.0, 1.0, 100)
     limit = 4.0
+    p_end = 100.0 * sp._ROLLOUT_Q
 
     n, m, p, N = 6, 1, 10, 30
     w = rng.normal(size=(N, p, p))
@@ -69,6 +78,31 @@ def _cases(params: model.RobotParameters) -> list[tuple[str, Callable, Callable]
         "C": rng.normal(size=(N, p, n)), "d": rng.normal(size=(N, p)),
         "r": rng.normal(size=(N, p)), "Q": w @ w.transpose(0, 2, 1),
     }
+    # The tuned controller's QP: C = [I; gripper rows], diagonal Q (a dense terminal block).
+    weights = np.zeros((N, p, p))
+    weights[:, range(p), range(p)] = rng.uniform(0.1, 100.0, (N, p))
+    terminal = rng.normal(size=(n, n))
+    weights[-1, :n, :n] += terminal @ terminal.T
+    outputs = np.concatenate([np.broadcast_to(np.eye(n), (N, n, n)),
+                              rng.normal(size=(N, p - n, n))], axis=1)
+    tuned_qp = {
+        **mpc, "C": outputs, "Q": weights, "R": np.full((N, m, m), 0.01),
+        "u_ref": rng.normal(size=(N, m)), "y_min": np.full((N, 1), -np.inf),
+        "y_max": np.where(np.arange(N)[:, None] > 20, 0.5, np.inf),
+    }
+    structures = [
+        native.CondensedQP(n, m, p, N, N, [-30.0], [30.0], (0, 1, 2), [-np.pi] * 3, [np.pi] * 3,
+                           (7,))
+        for _ in range(2)
+    ]
+    native.condensed_qp(**tuned_qp, qp=structures[0])
+    variables = rng.uniform(-30.0, 30.0, N * m)
+
+    def condensed(function: Callable, qp: native.CondensedQP) -> tuple:
+        constant, _ = function(**tuned_qp, qp=qp)
+        return constant, qp.x_free, qp.gamma, qp.hessian, qp.gradient, qp.constraints
+
+    points = states(30)  # gripper_output_map: the prediction points of a sample
     return [
         (
             "prediction_model N=30",
@@ -90,9 +124,34 @@ def _cases(params: model.RobotParameters) -> list[tuple[str, Callable, Callable]
             ),
         ),
         (
+            "lqr_recursion n=100",
+            lambda: sp.lqr_recursion.numpy(a_mat, b_mat, sp._ROLLOUT_Q, sp._ROLLOUT_R, p_end),
+            lambda: native.lqr_recursion(a_mat, b_mat, sp._ROLLOUT_Q, sp._ROLLOUT_R, p_end),
+        ),
+        (
+            "closed_loop_sensitivities n=100",
+            lambda: sp.closed_loop_sensitivities.numpy(a_mat, b_mat, gains),
+            lambda: native.closed_loop_sensitivities(a_mat, b_mat, gains),
+        ),
+        (
             "condense N=30 (n=6, m=1, p=10)",
             lambda: condense.numpy(**mpc),
             lambda: native.condense(**mpc),
+        ),
+        (
+            "condensed_qp N=30 (tuned's QP)",
+            lambda: condensed(condensed_qp.numpy, structures[1]),
+            lambda: condensed(native.condensed_qp, structures[0]),
+        ),
+        (
+            "condensed_solution N=30",
+            lambda: condensed_solution.numpy(variables, structures[0]),
+            lambda: native.condensed_solution(variables, structures[0]),
+        ),
+        (
+            "gripper_output_map N=30",
+            lambda: tuned.gripper_output_map.numpy(points, params),
+            lambda: native.gripper_output_map(points, params),
         ),
     ]
 

@@ -3,8 +3,9 @@
 References: the numpy code each kernel replaces, kept as the ``numpy`` attribute of the
 function that dispatches to it (:func:`brachiation_cosim.native.accelerated`):
 ``tuned.prediction_model``, ``swing_planner.rk4_step_with_jacobians``,
-``swing_planner.rollout_with_feedback`` and ``lmpc_core.condense`` (plus a check against the
-QP that ``LinearTimeVaryingMPC.solve`` builds).
+``swing_planner.rollout_with_feedback``, ``swing_planner.lqr_recursion``,
+``swing_planner.closed_loop_sensitivities`` and ``lmpc_core.condense`` (plus a check against
+the QP that ``LinearTimeVaryingMPC.solve`` builds), and the kernels of ``mpc.c`` (below).
 
 Tolerance: ``rtol = 1e-12`` per element, with ``atol = 1e-12`` times the largest magnitude
 of the reference array (an element much smaller than the others carries the rounding of the
@@ -31,7 +32,13 @@ import pytest
 from brachiation_cosim import model, native
 from brachiation_cosim.controllers import swing_planner as sp
 from brachiation_cosim.controllers import tuned
-from brachiation_cosim.controllers.lmpc_core import LinearTimeVaryingMPC, condense
+from brachiation_cosim.controllers.lmpc_core import (
+    LinearTimeVaryingMPC,
+    condense,
+    condensed_qp,
+    condensed_solution,
+    input_blocking_matrix,
+)
 from brachiation_cosim.model import RobotParameters
 
 if not native.available():
@@ -138,7 +145,9 @@ def _planner_setup(params: RobotParameters, count: int, seed: int):
         start, np.zeros((6, count + 1)), torques, np.zeros((count, 1, 6)), h, np.inf, params
     )
     _, a_mat, b_mat = sp.rk4_step_with_jacobians.numpy(nominal[:, :-1], torques, h, params)
-    gains = sp._lqr_gains(a_mat, b_mat, sp._ROLLOUT_Q, sp._ROLLOUT_R, 100.0 * sp._ROLLOUT_Q)
+    gains = sp.lqr_recursion.numpy(
+        a_mat, b_mat, sp._ROLLOUT_Q, sp._ROLLOUT_R, 100.0 * sp._ROLLOUT_Q
+    )[0]
     perturbed = start + rng.normal(0.0, 0.05, 6)
     return perturbed, nominal, torques + rng.normal(0.0, 1.0, count), gains, h
 
@@ -215,6 +224,231 @@ def test_condense_gives_the_qp_of_the_ltv_mpc():
     hessian = result.hessian_outputs + 2.0 * r_full
     assert_close(0.5 * (hessian + hessian.T), qp.H)
     assert_close(result.gradient_outputs - 2.0 * r_full @ u_ref[:, 0], qp.g)
+
+
+def assert_close_where_finite(actual: np.ndarray, desired: np.ndarray) -> None:
+    """assert_close on the finite entries; the infinite ones (lifted or inactive bound rows)
+    must be the same."""
+    finite = np.isfinite(desired)
+    np.testing.assert_array_equal(actual[~finite], desired[~finite])
+    assert_close(actual[finite], desired[finite])
+
+
+def random_qp_case(
+    rng: np.random.Generator, n: int, m: int, p: int, N: int, Nu: int,
+    states: tuple[int, ...], outputs: tuple[int, ...], centred: bool,
+) -> tuple[dict, native.CondensedQP, native.CondensedQP]:
+    """Stage data, input weights and references, output bounds (some infinite), and two
+    identical QP structures (for the kernel and for numpy). The state and output bounds are
+    tight enough for the free response to break some of them, reachably or not."""
+    data = random_mpc_data(rng, n, m, p, N)
+    weights = rng.normal(size=(N, m, m))
+    data["R"] = weights @ weights.transpose(0, 2, 1) + 0.1 * np.eye(m)
+    data["u_ref"] = rng.normal(size=(N, m))
+    y_min = -rng.uniform(0.5, 3.0, (N, len(outputs)))
+    y_max = rng.uniform(0.5, 3.0, (N, len(outputs)))
+    y_min[::3] = -np.inf  # inactive rows, and rows bounded on one side
+    y_max[::2] = np.inf
+    data["y_min"], data["y_max"] = y_min, y_max
+    centre = rng.normal(0.0, 0.5, m) if not centred else np.zeros(m)
+    half = rng.uniform(0.5, 2.0, m)
+    x_min = -rng.uniform(0.5, 3.0, len(states))
+    x_max = rng.uniform(0.5, 3.0, len(states))
+    structures = [
+        native.CondensedQP(
+            n, m, p, N, Nu, centre - half, centre + half, states, x_min, x_max, outputs
+        )
+        for _ in range(2)
+    ]
+    return data, structures[0], structures[1]
+
+
+QP_CASES = {
+    "tuned controller": (6, 1, 10, 30, 30, (0, 1, 2), (7,)),
+    "no bounded outputs": (6, 1, 10, 30, 30, (0, 1, 2), ()),
+    "paper LMPC": (6, 1, 2, 2, 2, (0, 1, 2), ()),
+    "paper LMPC, blocked": (6, 1, 2, 3, 1, (0, 1, 2), ()),
+    "two inputs, blocked": (4, 2, 3, 5, 3, (1, 3), (0, 2)),
+    "N = 1": (1, 1, 1, 1, 1, (0,), (0,)),
+    "no bounded states": (3, 2, 2, 4, 1, (), (1,)),
+}
+BUFFERS = ("x_free", "gamma", "hessian", "gradient", "constraints", "lower", "upper")
+
+
+@pytest.mark.parametrize("case", sorted(QP_CASES))
+@pytest.mark.parametrize("centred", [True, False])
+def test_condensed_qp_matches_numpy(case: str, centred: bool):
+    """The kernel (backward recursion) and numpy (y_gain' Q y_gain, blocking by matrices)
+    give the same QP, lifted rows included."""
+    n, m, p, N, Nu, states, outputs = QP_CASES[case]
+    data, qp, reference = random_qp_case(
+        np.random.default_rng(500 + n * N + Nu), n, m, p, N, Nu, states, outputs, centred
+    )
+    constant, relaxed = native.condensed_qp(**data, qp=qp)
+    ref_constant, ref_relaxed = condensed_qp.numpy(**data, qp=reference)
+    for name in BUFFERS:
+        assert_close_where_finite(getattr(qp, name), getattr(reference, name))
+    assert constant == pytest.approx(ref_constant, rel=RTOL)
+    assert relaxed == ref_relaxed
+    np.testing.assert_array_equal(qp.hessian, qp.hessian.T)
+
+
+def test_condensed_qp_cases_lift_rows_and_leave_rows_inactive():
+    """Guards the cases above: together they include lifted rows, inactive (infinite) rows
+    and finite ones."""
+    relaxed, inactive, finite = 0, 0, 0
+    for n, m, p, N, Nu, states, outputs in QP_CASES.values():
+        for centred in (True, False):
+            data, qp, _ = random_qp_case(
+                np.random.default_rng(500 + n * N + Nu), n, m, p, N, Nu, states, outputs,
+                centred,
+            )
+            relaxed += native.condensed_qp(**data, qp=qp)[1]
+            lower, upper = qp.lower[qp.n_var :], qp.upper[qp.n_var :]
+            inactive += int(np.sum(np.isinf(lower) & np.isinf(upper)))
+            finite += int(np.sum(np.isfinite(lower) & np.isfinite(upper)))
+    assert relaxed > 0 and inactive > relaxed and finite > 0
+
+
+def test_condensed_qp_weighs_the_symmetric_part_of_q():
+    """An unsymmetric Q gives the QP of its symmetric part (as numpy's symmetrised
+    y_gain' Q y_gain does) in the Hessian, and the same gradient and constant as numpy."""
+    n, m, p, N, Nu, states, outputs = QP_CASES["two inputs, blocked"]
+    data, qp, reference = random_qp_case(
+        np.random.default_rng(7), n, m, p, N, Nu, states, outputs, True
+    )
+    data["Q"] = data["Q"] + np.random.default_rng(8).normal(size=data["Q"].shape)
+    native.condensed_qp(**data, qp=qp)
+    condensed_qp.numpy(**data, qp=reference)
+    for name in BUFFERS:
+        assert_close_where_finite(getattr(qp, name), getattr(reference, name))
+
+
+def test_blocked_qp_of_the_ltv_mpc_is_the_blocked_condensed_prediction():
+    """The control horizon (Nu < N) by the kernel's folding is the QP of the blocking
+    matrix M: M' (H + 2 R) M (symmetrised), M' (g - 2 R u_ref) and rows gamma M."""
+    n, m, p, N, Nu = 6, 1, 2, 5, 2
+    rng = np.random.default_rng(9)
+    data = random_mpc_data(rng, n, m, p, N)
+    R = np.array([[0.3]])
+    u_ref = rng.normal(size=(N, m))
+    mpc = LinearTimeVaryingMPC(
+        n, m, p, N, u_min=-1e3, u_max=1e3, x_min=[-50.0] * 3 + [-np.inf] * 3,
+        x_max=[50.0] * 3 + [np.inf] * 3, control_horizon=Nu,
+    )
+    mpc.solve(**data, R=R, u_ref=u_ref)
+    problem = mpc.last_problem
+    blocking = input_blocking_matrix(N, Nu, m)
+    x_free, gamma, _, _, hessian, gradient, _ = condense.numpy(**data)
+    r_full = R[0, 0] * np.eye(N)
+    hessian = blocking.T @ (hessian + 2.0 * r_full) @ blocking
+    assert_close(problem.H, 0.5 * (hessian + hessian.T))
+    assert_close(problem.g, blocking.T @ (gradient - 2.0 * r_full @ u_ref[:, 0]))
+    assert_close(problem.C[Nu:], (gamma[1:, :3] @ blocking).reshape(3 * N, Nu))
+    assert_close(problem.l[Nu:], -50.0 - x_free[1:, :3].reshape(-1))
+
+
+def test_condensed_qp_takes_per_stage_data_given_once():
+    """Data shared by all stages may be given once (broadcast, as LinearTimeVaryingMPC.solve
+    documents): the same QP as stacked copies."""
+    n, m, p, N, Nu, states, outputs = QP_CASES["two inputs, blocked"]
+    data, qp, reference = random_qp_case(
+        np.random.default_rng(12), n, m, p, N, Nu, states, outputs, True
+    )
+    once = {key: data[key][0] for key in ("A", "B", "c", "C", "d", "r", "Q", "R", "u_ref")}
+    stacked = {key: np.repeat(value[np.newaxis], N, axis=0) for key, value in once.items()}
+    native.condensed_qp(**{**data, **once}, qp=qp)
+    native.condensed_qp(**{**data, **stacked}, qp=reference)
+    for name in BUFFERS:
+        np.testing.assert_array_equal(getattr(qp, name), getattr(reference, name))
+
+
+@pytest.mark.parametrize("case", ["tuned controller", "two inputs, blocked", "N = 1"])
+def test_condensed_solution_matches_numpy(case: str):
+    n, m, p, N, Nu, states, outputs = QP_CASES[case]
+    rng = np.random.default_rng(600 + n * N)
+    data, qp, _ = random_qp_case(rng, n, m, p, N, Nu, states, outputs, True)
+    native.condensed_qp(**data, qp=qp)
+    v = rng.normal(size=qp.n_var)
+    result = native.condensed_solution(v, qp)
+    reference = condensed_solution.numpy(v, qp)
+    for actual, desired in zip(result[:3], reference[:3], strict=True):
+        assert_close(actual, desired)
+    assert result[3] == pytest.approx(reference[3], rel=RTOL)
+    assert isinstance(result[3], float)
+
+
+@pytest.mark.parametrize("count", [1, 7, 30])
+def test_gripper_output_map_matches_numpy(params: RobotParameters, count: int):
+    rng = np.random.default_rng(700 + count)
+    points = random_states(rng, count)
+    for actual, desired in zip(
+        native.gripper_output_map(points, params),
+        tuned.gripper_output_map.numpy(points, params),
+        strict=True,
+    ):
+        assert_close(actual, desired)
+
+
+def test_gripper_output_map_linearises_the_gripper_position_and_velocity(
+    params: RobotParameters,
+):
+    """rows x + offsets is (position, velocity) at the points, and their first-order
+    approximation nearby (the error shrinks with the square of the step)."""
+    rng = np.random.default_rng(11)
+    points = random_states(rng, 5)
+    rows, offsets = native.gripper_output_map(points, params)
+
+    def outputs(x: np.ndarray) -> np.ndarray:
+        return np.concatenate(
+            [model.gripper_position(x[:3], params), model.gripper_velocity(x, params)]
+        ).T
+
+    step = rng.normal(size=points.shape)
+    np.testing.assert_allclose(
+        np.einsum("kij,jk->ki", rows, points) + offsets, outputs(points), atol=1e-12
+    )
+    errors = []
+    for h in (1e-3, 1e-4):
+        moved = points + h * step
+        errors.append(
+            np.max(np.abs(np.einsum("kij,jk->ki", rows, moved) + offsets - outputs(moved)))
+        )
+    assert errors[1] < 0.02 * errors[0]
+
+
+MPC_QP = random_qp_case(np.random.default_rng(0), 3, 1, 2, 4, 4, (0, 1), (1,), True)[:2]
+BAD_QP_CALLS = {
+    "A": ("A", lambda: native.condensed_qp(
+        **{**MPC_QP[0], "A": np.zeros((4, 3, 2))}, qp=MPC_QP[1])),
+    "Q": ("Q", lambda: native.condensed_qp(**{**MPC_QP[0], "Q": np.zeros((4, 2))}, qp=MPC_QP[1])),
+    "R": ("R", lambda: native.condensed_qp(**{**MPC_QP[0], "R": np.zeros((2, 2))}, qp=MPC_QP[1])),
+    "y_max": ("y_max", lambda: native.condensed_qp(
+        **{**MPC_QP[0], "y_max": np.zeros((4, 2))}, qp=MPC_QP[1])),
+    "v": ("v", lambda: native.condensed_solution(np.zeros(3), MPC_QP[1])),
+    "points": ("points", lambda: native.gripper_output_map(np.zeros((3, 4)), P)),
+    "control_horizon": ("control_horizon", lambda: native.CondensedQP(
+        3, 1, 2, 4, 5, [-1.0], [1.0], (0,), [-1.0], [1.0], ())),
+    "state_index": ("state_index", lambda: native.CondensedQP(
+        3, 1, 2, 4, 4, [-1.0], [1.0], (3,), [-1.0], [1.0], ())),
+    "x_min": ("x_min", lambda: native.CondensedQP(
+        3, 1, 2, 4, 4, [-1.0], [1.0], (0, 1), [-1.0], [1.0], ())),
+    "output_index": ("output_index", lambda: native.CondensedQP(
+        3, 1, 2, 4, 4, [-1.0], [1.0], (), [], [], (0.5,))),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_QP_CALLS))
+def test_bad_qp_arguments_raise_a_one_line_value_error_naming_them(case: str):
+    name, call = BAD_QP_CALLS[case]
+    with pytest.raises(ValueError, match=rf"^{name} must ") as excinfo:
+        call()
+    assert "\n" not in str(excinfo.value)
+
+
+def test_the_mpc_kernels_are_dispatched_from_their_numpy_code():
+    for function in (condensed_qp, condensed_solution, tuned.gripper_output_map):
+        assert callable(function.numpy) and function is not function.numpy
 
 
 # -- argument checks -----------------------------------------------------------------------
@@ -374,3 +608,64 @@ def test_accelerated_functions_run_the_kernel_unless_switched_off(monkeypatch):
         sp.rk4_step_with_jacobians, sp.rollout_with_feedback, tuned.prediction_model, condense
     ):
         assert callable(function.numpy) and function is not function.numpy
+
+
+@pytest.mark.parametrize("count", [1, 30, 100])
+def test_lqr_recursion_matches_numpy(params: RobotParameters, count: int):
+    _, nominal, torques, _, h = _planner_setup(params, count, 500 + count)
+    _, a_mat, b_mat = sp.rk4_step_with_jacobians.numpy(nominal[:, :-1], torques, h, params)
+    q = np.diag([100.0] * 3 + [0.1] * 3)
+    p_end = 100.0 * sp._ROLLOUT_Q
+    gains, costs = native.lqr_recursion(a_mat, b_mat, q, 0.01, p_end)
+    ref_gains, ref_costs = sp.lqr_recursion.numpy(a_mat, b_mat, q, 0.01, p_end)
+    assert_close(gains, ref_gains)
+    assert_close(costs, ref_costs)
+    np.testing.assert_array_equal(costs[-1], p_end)
+    np.testing.assert_array_equal(costs, costs.transpose(0, 2, 1))  # symmetrised exactly
+
+
+def test_lqr_recursion_of_no_samples_is_the_terminal_cost():
+    p_end = np.diag(np.arange(1.0, 7.0))
+    gains, costs = native.lqr_recursion(
+        np.empty((0, 6, 6)), np.empty((0, 6, 1)), np.eye(6), 0.1, p_end
+    )
+    assert gains.shape == (0, 1, 6)
+    np.testing.assert_array_equal(costs, p_end[None])
+
+
+@pytest.mark.parametrize("count", [1, 2, 30, 100])
+def test_closed_loop_sensitivities_match_numpy(params: RobotParameters, count: int):
+    _, nominal, torques, gains, h = _planner_setup(params, count, 600 + count)
+    _, a_mat, b_mat = sp.rk4_step_with_jacobians.numpy(nominal[:, :-1], torques, h, params)
+    sens, du = native.closed_loop_sensitivities(a_mat, b_mat, gains)
+    ref_sens, ref_du = sp.closed_loop_sensitivities.numpy(a_mat, b_mat, gains)
+    assert_close(sens, ref_sens)
+    assert_close(du, ref_du)
+    # Causality: dv_j moves neither x_k for k <= j nor u_k for k < j.
+    k, j = np.indices((count + 1, count))
+    assert np.all(sens.transpose(0, 2, 1)[k <= j] == 0.0)
+    np.testing.assert_array_equal(np.triu(du, 1), 0.0)
+    np.testing.assert_array_equal(np.diag(du), 1.0)
+
+
+def test_closed_loop_sensitivities_are_the_rollouts_derivative():
+    # The planner's use: along an iterate (states, applied torques), the rollout under its
+    # feedback from the same start reproduces the iterate at dv = 0; its central differences
+    # in one dv component (step 1e-6 N m: truncation ~1e-12, rounding ~1e-10) must match.
+    params = RobotParameters()
+    _, nominal, torques, gains, h = _planner_setup(params, 40, 700)
+    start = nominal[:, 0]
+    states, applied = sp.rollout_with_feedback.numpy(
+        start, nominal, torques, gains, h, np.inf, params
+    )
+    _, a_mat, b_mat = sp.rk4_step_with_jacobians.numpy(states[:, :-1], applied, h, params)
+    sens, du = native.closed_loop_sensitivities(a_mat, b_mat, gains)
+    step, j = 1e-6, 7
+    bump = np.zeros(40)
+    bump[j] = step
+    up = sp.rollout_with_feedback.numpy(start, states, applied + bump, gains, h, np.inf, params)
+    down = sp.rollout_with_feedback.numpy(
+        start, states, applied - bump, gains, h, np.inf, params
+    )
+    np.testing.assert_allclose((up[0] - down[0]).T / (2 * step), sens[:, :, j], atol=1e-6)
+    np.testing.assert_allclose((up[1] - down[1]) / (2 * step), du[:, j], atol=1e-6)

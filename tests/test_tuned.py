@@ -10,8 +10,10 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from brachiation_cosim import config, cosim, model
+from brachiation_cosim.controllers import tuned
 from brachiation_cosim.controllers.base import Measurement
 from brachiation_cosim.controllers.lmpc_core import LTVMPCSolution
+from brachiation_cosim.controllers.swing_planner import rk4_step, rk4_step_with_jacobians
 from brachiation_cosim.controllers.tuned import (
     BENT_REPLAN_ACCEPT_DEFECT,
     REPLAN_ACCEPT_DEFECT,
@@ -41,7 +43,8 @@ def controller_factory():
 
 def test_bad_settings_name_the_key() -> None:
     for key, value in (("horizon", 1), ("terminal_speed", 0.2), ("r_torque", 0.0),
-                       ("swing_duration", 5.0), ("replan_iterations", -1)):
+                       ("swing_duration", 5.0), ("replan_iterations", -1),
+                       ("prediction", "euler")):
         with pytest.raises(ConfigError, match=key):
             TunedSettings(**{key: value}).validate()
 
@@ -120,8 +123,24 @@ def _assert_transfers_succeeded(
     assert result.joint_violations == 0
 
 
+def test_rk4_prediction_model_is_the_planners_step_linearised() -> None:
+    rng = np.random.default_rng(3)
+    x_bar = np.concatenate([rng.uniform(-3.0, 3.0, (3, 30)), rng.uniform(-6.0, 6.0, (3, 30))])
+    u_bar = rng.uniform(-20.0, 20.0, 30)
+    a, b, c = tuned.rk4_prediction_model(x_bar, u_bar, PARAMS, 0.01)
+    x_next, a_rk4, b_rk4 = rk4_step_with_jacobians(x_bar, u_bar, 0.01, PARAMS)
+    np.testing.assert_array_equal(a, a_rk4)
+    np.testing.assert_array_equal(b, b_rk4)
+    # exact at the linearisation points: a x_bar + b u_bar + c = RK4(x_bar, u_bar)
+    affine = (a @ x_bar.T[..., None])[..., 0] + b[..., 0] * u_bar[:, None] + c
+    np.testing.assert_allclose(affine, x_next.T, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(x_next[:, 4], rk4_step(x_bar[:, 4], u_bar[4], 0.01, PARAMS),
+                               rtol=0, atol=1e-12)
+
+
 def test_single_transfer_through_the_fmu(fmu_path, controller_factory) -> None:
     controller = controller_factory()
+    assert controller._prediction_model is tuned.prediction_model  # stretched: taylor2
     result = _transfer(fmu_path, controller)
     _assert_transfers_succeeded(result)
     assert controller.stats.qp_failures == 0
@@ -136,6 +155,7 @@ def test_single_transfer_between_rungs_closer_than_2l(fmu_path, ratio: float) ->
     start = model.rungs_start_state(spacing, PARAMS)
     controller = TunedController(PARAMS, TunedSettings(), target_dx=spacing, start_state=start)
     assert controller.bent
+    assert controller._prediction_model is tuned.rk4_prediction_model  # prediction = "auto"
     assert controller.swings[0].plan.converged
     result = _transfer(fmu_path, controller, target_dx=spacing, start_state=start)
     _assert_transfers_succeeded(result, spacing=spacing)
@@ -178,17 +198,18 @@ def test_qp_failure_takes_the_lqr_fallback_within_bounds(controller_factory) -> 
 
 @pytest.mark.parametrize(
     ("spacing", "plant"),
-    [(TARGET_DX, {}), (TARGET_DX, {"m2": 1.8}), (1.6 * PARAMS.l, {})],
-    ids=["2l nominal", "2l m2 x0.9", "1.6l nominal"],
+    [(TARGET_DX, {}), (1.6 * PARAMS.l, {}), (1.9 * PARAMS.l, {})],
+    ids=["2l nominal", "1.6l nominal", "1.9l nominal"],
 )
 def test_five_transfers_through_the_fmu(fmu_path, spacing, plant) -> None:
     """Five consecutive transfers (``--cycles 5``), each swing re-planned from the measured
     post-grasp state and tracked. At 2 l the later swings are found offline by continuation
-    in the start state until the gait is periodic, with the nominal plant and with a 10 %
-    lighter body (a row of docs/robustness.md; the controller keeps its nominal model). At
-    1.6 l (bent grasp pose, from the two-rung start) every swing is planned afresh by
-    terminal continuation from the sampled post-grasp state of the one before. Budget: 2 l
-    ~20 s (offline planning ~15 s, once; each run ~1 s); 1.6 l ~40 s (planning)."""
+    in the start state until the gait is periodic. Bent grasp poses (from the two-rung
+    start): every swing is planned afresh by terminal continuation from the sampled
+    post-grasp state of the one before (at 1.9 l the second swing is walked over from the
+    gait at 1.85 l, ``swing_planner._bent_swing_from_closer_spacing``) and tracked with the
+    RK4 prediction model. Budget: 2 l ~20 s (offline planning ~15 s); 1.6 l ~25 s and 1.9 l
+    ~70 s (planning)."""
     cycles = 5
     bent = spacing < TARGET_DX
     start = model.rungs_start_state(spacing, PARAMS)

@@ -26,6 +26,14 @@ Design choices (numerics)
   call) and then only updated; each solve is warm-started from the previous optimal input
   sequence shifted by one sample (last input repeated), which is what the receding horizon
   predicts for the new sample.
+* Per sample, the whole QP (Hessian and gradient with the R and u_ref terms, symmetrised;
+  the bound rows, lifted where unreachable, see below) is written by one call of
+  :func:`condensed_qp` into buffers built once (:class:`brachiation_cosim.native.CondensedQP`)
+  and handed to ProxSuite as they are; :func:`condensed_solution` maps the solution back.
+  Both run as C kernels when available: at the tuned controller's size (N = 30) the numpy
+  code cost several times ProxSuite's solve in call overhead (measured). The kernel condenses
+  the output cost by the backward recursion of its cost-to-go in state space, the numpy code
+  (the reference) by the output gains; the two agree to rounding.
 * Solver accuracy ``eps_abs = eps_rel = 1e-9`` (on primal and dual residuals; the relative
   part scales with the norms of H v, g and C^T z): the problems are small, so a tight tolerance
   costs only a few iterations and keeps the KKT conditions checkable to ~1e-8. A purely
@@ -73,6 +81,8 @@ __all__ = [
     "LinearTimeVaryingMPC",
     "QPData",
     "condense",
+    "condensed_qp",
+    "condensed_solution",
     "input_blocking_matrix",
 ]
 
@@ -181,6 +191,7 @@ def condense(
     ``x_free`` (N + 1, n), ``gamma`` (N + 1, n, N m), ``y_gain`` (N p, N m), the free output
     error ``y_err_free`` (N p,), ``H`` (N m, N m, not symmetrised), ``g`` (N m,) and the
     constant. Runs as the C kernel :func:`brachiation_cosim.native.condense` when available.
+    (The solver itself calls :func:`condensed_qp`, whose numpy code builds on this one.)
     """
     N, n, m = B.shape
     p = C.shape[1]
@@ -200,6 +211,113 @@ def condense(
     gradient = 2.0 * (y_gain.T @ q_err)
     constant = float(y_err_free @ q_err)
     return x_free, gamma, y_gain, y_err_free, hessian, gradient, constant
+
+
+def _lift_unreachable(
+    rows: NDArray, lo: NDArray, hi: NDArray, centre: NDArray, half: NDArray
+) -> int:
+    """Lift (both bounds to +-inf, in place) the rows ``lo <= rows v <= hi`` that no v inside
+    the box centre +- half can satisfy (see the module docstring); return how many."""
+    reach_centre = rows @ centre
+    spread = np.abs(rows) @ half
+    unreachable = (hi < reach_centre - spread) | (lo > reach_centre + spread)
+    lo[unreachable] = -np.inf
+    hi[unreachable] = np.inf
+    return int(unreachable.sum())
+
+
+@native.accelerated(native.condensed_qp)
+def condensed_qp(
+    x0: ArrayLike,
+    A: ArrayLike,
+    B: ArrayLike,
+    c: ArrayLike,
+    C: ArrayLike,
+    d: ArrayLike,
+    r: ArrayLike,
+    Q: ArrayLike,
+    R: ArrayLike,
+    u_ref: ArrayLike,
+    y_min: ArrayLike,
+    y_max: ArrayLike,
+    qp: native.CondensedQP,
+) -> tuple[float, int]:
+    """The condensed QP of :meth:`LinearTimeVaryingMPC.solve` for one sample, into ``qp``.
+
+    The sample's data (see :class:`brachiation_cosim.native.QPSample`: A, B, c, C, d, r, Q
+    as for :func:`condense`, R (N, m, m), u_ref (N, m); per-stage data stacked or given
+    once) is copied into ``qp.sample`` first. The problem of the module docstring, over
+    V = (v_0..v_{Nu-1}), the inputs of the control horizon (``U = M V``,
+    :func:`input_blocking_matrix`)::
+
+        minimise 0.5 V' qp.hessian V + qp.gradient' V + constant
+        s.t.     qp.lower <= qp.constraints V <= qp.upper
+
+    Rows: V itself (``qp.u_min``/``qp.u_max`` at every stage), the bounded states
+    ``qp.state_index`` of stages 1..N (bounds ``qp.x_min``/``qp.x_max``), then the bounded
+    outputs ``qp.output_index`` of stages 1..N (bounds ``y_min``/``y_max``, shape (N,
+    len(qp.output_index))), each in terms of V; a row no V inside the input box can satisfy
+    is lifted. Also written: ``qp.x_free`` and ``qp.gamma`` (per unit of U, all N inputs),
+    ``x_k = x_free_k + gamma_k U``. Returns the constant and the number of lifted rows.
+    Runs as the C kernel :func:`brachiation_cosim.native.condensed_qp` (by another
+    algorithm, the same QP to rounding) when available.
+    """
+    qp.load(x0, A, B, c, C, d, r, Q, R, u_ref, y_min, y_max)
+    x0, A, B, c, C, d, r, Q, R, u_ref, y_min, y_max = qp.sample
+    N, n, m = B.shape
+    p = C.shape[1]
+    Nu = qp.control_horizon
+    blocking = input_blocking_matrix(N, Nu, m)
+    x_free, gamma, y_gain, y_err_free, hessian, gradient, constant = condense.numpy(
+        x0, A, B, c, C, d, r, Q
+    )
+    r_full = np.zeros((N * m, N * m))
+    for k in range(N):
+        r_full[k * m : (k + 1) * m, k * m : (k + 1) * m] = R[k]
+    u_ref_flat = u_ref.reshape(N * m)
+    r_u = r_full @ u_ref_flat
+    hessian = blocking.T @ hessian @ blocking + 2.0 * (blocking.T @ r_full @ blocking)
+    qp.hessian[:] = 0.5 * (hessian + hessian.T)
+    qp.gradient[:] = blocking.T @ gradient - 2.0 * (blocking.T @ r_u)
+    constant += float(u_ref_flat @ r_u)
+    qp.x_free[:] = x_free
+    qp.gamma[:] = gamma
+
+    nv = Nu * m
+    centre = np.tile(0.5 * (qp.u_min + qp.u_max), Nu)
+    half = np.tile(0.5 * (qp.u_max - qp.u_min), Nu)
+    state_rows = (gamma[1:, qp.state_index] @ blocking).reshape(-1, nv)
+    state_free = x_free[1:, qp.state_index].reshape(-1)
+    lo_x = np.tile(qp.x_min, N) - state_free
+    hi_x = np.tile(qp.x_max, N) - state_free
+    relaxed = _lift_unreachable(state_rows, lo_x, hi_x, centre, half)
+    y_free = (y_err_free + r.reshape(N * p)).reshape(N, p)[:, qp.output_index].reshape(-1)
+    output_rows = (y_gain @ blocking).reshape(N, p, nv)[:, qp.output_index].reshape(-1, nv)
+    lo_y = y_min.reshape(-1) - y_free
+    hi_y = y_max.reshape(-1) - y_free
+    relaxed += _lift_unreachable(output_rows, lo_y, hi_y, centre, half)
+    qp.constraints[:] = np.concatenate([np.eye(nv), state_rows, output_rows])
+    qp.lower[:] = np.concatenate([np.tile(qp.u_min, Nu), lo_x, lo_y])
+    qp.upper[:] = np.concatenate([np.tile(qp.u_max, Nu), hi_x, hi_y])
+    return constant, relaxed
+
+
+@native.accelerated(native.condensed_solution)
+def condensed_solution(
+    v: NDArray, qp: native.CondensedQP
+) -> tuple[NDArray, NDArray, NDArray, float]:
+    """A solution V of the QP that :func:`condensed_qp` wrote into ``qp``, in the MPC's terms.
+
+    Returns the inputs u (N, m) (``U = M V``), the predicted states x (N + 1, n) ``=
+    x_free + gamma U``, the outputs y (N, p) ``y_k = C_k x_k + d_k`` (the sample's output
+    map, stages 1..N) and ``0.5 V' H V + g' V`` (the cost without its constant). Runs as the
+    C kernel :func:`brachiation_cosim.native.condensed_solution` when available.
+    """
+    N, m = qp.horizon, qp.n_input
+    u = (input_blocking_matrix(N, qp.control_horizon, m) @ v).reshape(N, m)
+    x = qp.x_free + qp.gamma @ u.reshape(N * m)
+    y = (qp.sample.C @ x[1:, :, None])[..., 0] + qp.sample.d
+    return u, x, y, float(v @ (0.5 * qp.hessian @ v + qp.gradient))
 
 
 class LinearTimeVaryingMPC:
@@ -257,7 +375,10 @@ class LinearTimeVaryingMPC:
         self.n_state, self.n_input, self.n_output = int(n_state), int(n_input), int(n_output)
         self.horizon = int(horizon)
         self.control_horizon = self.horizon if control_horizon is None else int(control_horizon)
-        self._blocking = input_blocking_matrix(self.horizon, self.control_horizon, n_input)
+        if not 1 <= self.control_horizon <= self.horizon:
+            raise ValueError(
+                f"control horizon must be in 1..{self.horizon}, got {self.control_horizon}"
+            )
         self.u_min = np.broadcast_to(np.asarray(u_min, dtype=float), (n_input,)).copy()
         self.u_max = np.broadcast_to(np.asarray(u_max, dtype=float), (n_input,)).copy()
         if not (np.all(np.isfinite(self.u_min)) and np.all(np.isfinite(self.u_max))):
@@ -283,21 +404,22 @@ class LinearTimeVaryingMPC:
         self._qp.settings.max_iter = int(max_iter)
         self._qp.settings.verbose = False
         self._initialised = False
+        self._has_problem = False
         self._previous_v: NDArray | None = None
-        self.last_problem: QPData | None = None
-        # Constant parts: input-bound rows (identity on V) and their bounds.
         self._u_lo = np.tile(self.u_min, self.control_horizon)
         self._u_hi = np.tile(self.u_max, self.control_horizon)
-        self._x_lo_rows = np.tile(self.x_min[self._bounded], self.horizon)
-        self._x_hi_rows = np.tile(self.x_max[self._bounded], self.horizon)
-        self._blocking_is_identity = self.control_horizon == self.horizon
-        self._eye_stages = np.eye(self.horizon)
-        self._c_in = np.zeros((self.n_in, self.n_var))
-        self._c_in[: self.n_var] = np.eye(self.n_var)
-        self._u_centre = 0.5 * (self._u_lo + self._u_hi)
-        self._u_half = 0.5 * (self._u_hi - self._u_lo)
-        self._l_in = np.concatenate([self._u_lo, np.zeros(self.n_in - self.n_var)])
-        self._u_in = np.concatenate([self._u_hi, np.zeros(self.n_in - self.n_var)])
+        #: warm start: the previous solution shifted by one stage, its last input repeated
+        self._shifted_v = np.r_[n_input : self.n_var, self.n_var - n_input : self.n_var]
+        # Defaults of the optional arguments of solve: no input reference, no output bounds.
+        self._zero_u_ref = np.zeros((self.horizon, n_input))
+        self._no_y_min = np.full((self.horizon, self.bounded_outputs.size), -np.inf)
+        self._no_y_max = np.full((self.horizon, self.bounded_outputs.size), np.inf)
+        # The QP, rewritten in place by every solve and handed to ProxSuite as it is.
+        self._problem = native.CondensedQP(
+            self.n_state, self.n_input, self.n_output, self.horizon, self.control_horizon,
+            self.u_min, self.u_max, self._bounded, self.x_min[self._bounded],
+            self.x_max[self._bounded], self.bounded_outputs,
+        )
 
     @property
     def settings(self) -> proxsuite.proxqp.Settings:
@@ -308,48 +430,17 @@ class LinearTimeVaryingMPC:
         """Forget the previous solution (the next solve starts without a warm start)."""
         self._previous_v = None
 
-    def _set_rows(self, start: int, rows: NDArray, lo: NDArray, hi: NDArray) -> int:
-        """Write constraint rows ``lo <= rows v <= hi`` from row ``start`` on, lifting (both
-        bounds to +-inf) and counting those no V inside its box can satisfy (see the module
-        docstring): each row reaches centre +- spread, with the box's centre and half-widths.
-        """
-        centre = rows @ self._u_centre
-        spread = np.abs(rows) @ self._u_half
-        unreachable = (hi < centre - spread) | (lo > centre + spread)
-        lo[unreachable] = -np.inf
-        hi[unreachable] = np.inf
-        end = start + rows.shape[0]
-        self._c_in[start:end] = rows
-        self._l_in[start:end] = lo
-        self._u_in[start:end] = hi
-        return int(unreachable.sum())
-
-    def _output_rows(
-        self, y_gain: NDArray, y_free: NDArray, y_min: ArrayLike | None, y_max: ArrayLike | None
-    ) -> int:
-        """Fill the output-bound rows; return how many were lifted."""
-        N, p, nv = self.horizon, self.n_output, self.n_var
-        idx = self.bounded_outputs
-        shape = (N, idx.size)
-        lo = np.full(shape, -np.inf) if y_min is None else np.broadcast_to(y_min, shape)
-        hi = np.full(shape, np.inf) if y_max is None else np.broadcast_to(y_max, shape)
-        rows = y_gain.reshape(N, p, nv)[:, idx].reshape(N * idx.size, nv)
-        free = y_free.reshape(N, p)[:, idx].reshape(N * idx.size)
-        lo_y = np.asarray(lo, dtype=float).reshape(-1) - free
-        hi_y = np.asarray(hi, dtype=float).reshape(-1) - free
-        return self._set_rows(nv + self._n_state_rows, rows, lo_y, hi_y)
-
-    def _stacked(self, a: ArrayLike, shape: tuple[int, ...], name: str) -> NDArray:
-        """Per-stage data given once (``shape``) or stacked (N,) + shape, as (N,) + shape."""
-        a = np.asarray(a, dtype=float)
-        if a.shape == (self.horizon, *shape):  # the common case, without broadcast_to's cost
-            return a
-        try:
-            return np.broadcast_to(a, (self.horizon, *shape))
-        except ValueError:
-            raise ValueError(
-                f"{name} must have shape {shape} or {(self.horizon, *shape)}, got {a.shape}"
-            ) from None
+    @property
+    def last_problem(self) -> QPData | None:
+        """The QP of the last solve, 0.5 v'Hv + g'v s.t. l <= C v <= u (copies; None before
+        the first solve): for checks and tests."""
+        if not self._has_problem:
+            return None
+        problem = self._problem
+        return QPData(
+            problem.hessian.copy(), problem.gradient.copy(), problem.constraints.copy(),
+            problem.lower.copy(), problem.upper.copy(),
+        )
 
     def solve(
         self,
@@ -398,62 +489,20 @@ class LinearTimeVaryingMPC:
         """
         n, m, p, N = self.n_state, self.n_input, self.n_output, self.horizon
         x0 = np.asarray(x0, dtype=float).reshape(n)
-        A = self._stacked(A, (n, n), "A")
-        B = self._stacked(B, (n, m), "B")
-        c = self._stacked(c, (n,), "c")
-        C = self._stacked(C, (p, n), "C")
-        d = self._stacked(d, (p,), "d")
-        r = self._stacked(r, (p,), "r")
-        Q = self._stacked(Q, (p, p), "Q")
-        R = np.asarray(R, dtype=float)
+        u_ref = self._zero_u_ref if u_ref is None else u_ref
+        if y_min is None or not self.bounded_outputs.size:
+            y_min = self._no_y_min
+        if y_max is None or not self.bounded_outputs.size:
+            y_max = self._no_y_max
 
-        # Condensed prediction x_k = x_free_k + Gamma_k U (U = all N inputs stacked) and
-        # the output cost in U.
-        x_free, gamma, y_gain, y_err_free, hessian, gradient, constant = condense(
-            x0, A, B, c, C, d, r, Q
-        )
-        if self._blocking_is_identity:
-            gamma_v = gamma
-        else:
-            blocking = self._blocking
-            gamma_v = gamma @ blocking
-            y_gain = y_gain @ blocking
-            hessian = blocking.T @ hessian @ blocking
-            gradient = blocking.T @ gradient
-        nv = self.n_var
-        if R.ndim == 2:
-            r_full = np.kron(self._eye_stages, R) if m > 1 else self._eye_stages * R[0, 0]
-        else:
-            r_full = np.zeros((N * m, N * m))
-            for k in range(N):
-                r_full[k * m : (k + 1) * m, k * m : (k + 1) * m] = R[k]
-        if self._blocking_is_identity:
-            hessian += 2.0 * r_full
-        else:
-            hessian += 2.0 * (self._blocking.T @ r_full @ self._blocking)
-        if u_ref is not None:
-            u_ref_flat = np.broadcast_to(np.asarray(u_ref, dtype=float), (N, m)).reshape(N * m)
-            r_u = r_full @ u_ref_flat
-            gradient -= 2.0 * (self._blocking.T @ r_u)
-            constant += float(u_ref_flat @ r_u)
-        hessian = 0.5 * (hessian + hessian.T)
-
-        # Inequality rows: V box, then bounded state components at stages 1..N.
-        idx = self._bounded
-        state_rows = gamma_v[1:, idx, :].reshape(N * idx.size, self.n_var)
-        state_free = x_free[1:, idx].reshape(N * idx.size)
-        lo_x = self._x_lo_rows - state_free
-        hi_x = self._x_hi_rows - state_free
-        relaxed = self._set_rows(nv, state_rows, lo_x, hi_x)
-        c_in = self._c_in
-        l_in = self._l_in
-        u_in = self._u_in
-        if self.bounded_outputs.size:
-            y_free = y_err_free + np.broadcast_to(r, (N, p)).reshape(N * p)
-            relaxed += self._output_rows(y_gain, y_free, y_min, y_max)
-
-        #: the last QP as solved: 0.5 v'Hv + g'v s.t. l <= C v <= u (for checks and tests)
-        self.last_problem = QPData(hessian, gradient, c_in.copy(), l_in.copy(), u_in.copy())
+        # The sample's data (copied into self._problem.sample, per-stage data given once
+        # broadcast to all stages) and the condensed QP (inputs V of the control horizon;
+        # x_k = x_free_k + gamma_k U with U = M V all N inputs), its rows and bounds.
+        problem = self._problem
+        constant, relaxed = condensed_qp(x0, A, B, c, C, d, r, Q, R, u_ref, y_min, y_max, problem)
+        self._has_problem = True
+        hessian, gradient = problem.hessian, problem.gradient
+        c_in, l_in, u_in = problem.constraints, problem.lower, problem.upper
         qp = self._qp
         if not self._initialised:
             qp.init(hessian, gradient, None, None, c_in, l_in, u_in)
@@ -462,7 +511,7 @@ class LinearTimeVaryingMPC:
         else:
             qp.update(H=hessian, g=gradient, C=c_in, l=l_in, u=u_in, update_preconditioner=False)
         if self._previous_v is not None:
-            start = np.concatenate([self._previous_v[m:], self._previous_v[-m:]])
+            start = self._previous_v[self._shifted_v]
         else:
             start = np.clip(np.zeros(self.n_var), self._u_lo, self._u_hi)
         qp.solve(start, None, None)
@@ -486,10 +535,14 @@ class LinearTimeVaryingMPC:
             status = info.status.name
             solved = status == "PROXQP_SOLVED" and bool(np.isfinite(v).all())
             iterations += int(info.iter)
-        u_seq = (self._blocking @ v).reshape(N, m) if solved else np.full((N, m), np.nan)
-        x_pred = x_free + (gamma_v @ v if solved else np.nan)
-        y_pred = (C @ x_pred[1:, :, None])[..., 0] + d
-        objective = float(v @ (0.5 * hessian @ v + gradient) + constant) if solved else np.nan
+        if solved:
+            u_seq, x_pred, y_pred, quadratic = condensed_solution(v, problem)
+            objective = quadratic + constant
+        else:
+            u_seq = np.full((N, m), np.nan)
+            x_pred = np.full((N + 1, n), np.nan)
+            y_pred = np.full((N, p), np.nan)
+            objective = np.nan
         self._previous_v = v if solved else None
         return LTVMPCSolution(
             u=u_seq,

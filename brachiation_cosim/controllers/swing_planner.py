@@ -58,6 +58,8 @@ __all__ = [
     "SwingPlan",
     "rk4_step",
     "rk4_step_with_jacobians",
+    "lqr_recursion",
+    "closed_loop_sensitivities",
     "rollout_with_feedback",
     "grasp_pose",
     "plan_swing",
@@ -407,20 +409,51 @@ def _body_hold_rollout(
     return states, torques
 
 
-def _lqr_gains(a_mat: NDArray, b_mat: NDArray, q: NDArray, r: float, p_end: NDArray) -> NDArray:
-    """Time-varying LQR gains ``u = K_k x`` by the backward Riccati recursion, (n, 1, 6)."""
+@native.accelerated(native.lqr_recursion)
+def lqr_recursion(
+    a_mat: NDArray, b_mat: NDArray, q: NDArray, r: float, p_end: NDArray
+) -> tuple[NDArray, NDArray]:
+    """Time-varying single-input LQR by the backward Riccati recursion.
+
+    For ``x_{k+1} = a_k x_k + b_k u_k`` (a_mat (n, 6, 6), b_mat (n, 6, 1)), stage cost
+    ``x' q x + r u^2`` and terminal cost ``x' p_end x``: returns the gains ``u_k = K_k x_k``
+    (n, 1, 6) and the cost-to-go matrices P_0..P_n (n + 1, 6, 6). Runs as the C kernel
+    :func:`brachiation_cosim.native.lqr_recursion` when available.
+    """
     n = a_mat.shape[0]
     gains = np.empty((n, 1, 6))
-    p = p_end
+    costs = np.empty((n + 1, 6, 6))
+    costs[n] = p_end
     for k in range(n - 1, -1, -1):
-        a, b = a_mat[k], b_mat[k]
+        a, b, p = a_mat[k], b_mat[k], costs[k + 1]
         pb = p @ b
         gain = -np.linalg.solve(r + b.T @ pb, pb.T @ a)
         gains[k] = gain
         a_cl = a + b @ gain
-        p = q + gain.T * r @ gain + a_cl.T @ p @ a_cl
-        p = 0.5 * (p + p.T)
-    return gains
+        cost = q + gain.T * r @ gain + a_cl.T @ p @ a_cl
+        costs[k] = 0.5 * (cost + cost.T)
+    return gains, costs
+
+
+@native.accelerated(native.closed_loop_sensitivities)
+def closed_loop_sensitivities(
+    a_mat: NDArray, b_mat: NDArray, gains: NDArray
+) -> tuple[NDArray, NDArray]:
+    """Sensitivities to dv of a rollout under ``u_k = U_k + dv_k + K_k (x_k - xbar_k)``.
+
+    With the RK4 Jacobians a_mat (n, 6, 6), b_mat (n, 6, 1) along the rollout and the gains
+    (n, 1, 6): ``dx_k = S_k dv`` and ``du_k = du[k] @ dv`` to first order, ``S_0 = 0``.
+    Returns ``sens`` (n + 1, 6, n) and ``du`` (n, n). Runs as the C kernel
+    :func:`brachiation_cosim.native.closed_loop_sensitivities` when available.
+    """
+    n = a_mat.shape[0]
+    sens = np.zeros((n + 1, 6, n))
+    du = np.zeros((n, n))
+    for k in range(n):
+        du[k] = gains[k, 0] @ sens[k]
+        du[k, k] += 1.0
+        sens[k + 1] = a_mat[k] @ sens[k] + b_mat[k] * du[k][None, :]
+    return sens, du
 
 
 #: Weights of the stabilising feedback used inside the planner's rollouts (state scaled in
@@ -575,7 +608,7 @@ def plan_swing(
         torques = np.asarray(initial_torques, dtype=float)
         if warm_start_feedback:
             _, a_mat, b_mat = rk4_step_with_jacobians(states[:, :-1], torques, h, params)
-            initial_gains = _lqr_gains(a_mat, b_mat, _ROLLOUT_Q, _ROLLOUT_R, p_end)
+            initial_gains = lqr_recursion(a_mat, b_mat, _ROLLOUT_Q, _ROLLOUT_R, p_end)[0]
         else:
             initial_gains = np.zeros((n, 1, 6))
         states, torques = rollout(states, torques, initial_gains)
@@ -600,14 +633,9 @@ def plan_swing(
     eye_n = np.eye(n)
     for iteration in range(1, problem.max_iterations + 1):  # noqa: B007 - reported below
         _, a_mat, b_mat = rk4_step_with_jacobians(states[:, :-1], torques, h, params)
-        gains = _lqr_gains(a_mat, b_mat, _ROLLOUT_Q, _ROLLOUT_R, p_end)
+        gains = lqr_recursion(a_mat, b_mat, _ROLLOUT_Q, _ROLLOUT_R, p_end)[0]
         # Closed-loop sensitivities: dx_k = S_k dv, du_k = (K_k S_k + e_k) dv.
-        sens = np.zeros((n + 1, 6, n))
-        du = np.zeros((n, n))
-        for k in range(n):
-            du[k] = gains[k, 0] @ sens[k]
-            du[k, k] += 1.0
-            sens[k + 1] = a_mat[k] @ sens[k] + b_mat[k] * du[k][None, :]
+        sens, du = closed_loop_sensitivities(a_mat, b_mat, gains)
         s_term = term_rows @ sens[n]
         hess = 2.0 * problem.effort_weight * h * du.T @ du
         hess += 2.0 * terminal_weight * s_term.T @ s_term
@@ -752,7 +780,6 @@ def plan_first_swing(problem: SwingProblem, params: RobotParameters) -> SwingPla
     plan = plan_swing(replace(problem, terminal_body_angle=None), params)
     if problem.terminal_body_angle is None or problem.terminal_state is not None:
         return plan
-    th1 = grasp_pose(problem.target_dx, params)[0]
     reached = float(plan.final_state[0] + plan.final_state[1])
     goal = problem.terminal_body_angle
     steps = max(1, int(math.ceil(abs(goal - reached) / CONTINUATION_STEP_RAD)))
@@ -762,7 +789,6 @@ def plan_first_swing(problem: SwingProblem, params: RobotParameters) -> SwingPla
             replace(problem, terminal_body_angle=float(value)), params, plan.states, plan.torques
         )
         iterations += plan.iterations
-    del th1
     plan = _settle(problem, params, plan)
     plan.iterations += iterations
     plan.solve_time_s = time.perf_counter() - started
@@ -1043,12 +1069,83 @@ def sampled_post_grasp_state(
     return rk4_step(post, u_k, h - high, labelled), labelled
 
 
+#: Bent gait: a swing that :func:`plan_bent_swing` does not find is walked over from the same
+#: swing of the gait between rungs closer by this step (a fraction of l), itself planned with
+#: this fallback up to ``SPACING_FALLBACK_DEPTH`` steps deep (so up to 0.2 l closer; see
+#: :func:`_bent_swing_from_closer_spacing`).
+SPACING_FALLBACK_STEP = 0.05
+SPACING_FALLBACK_DEPTH = 4
+
+
+def _bent_swing_from_closer_spacing(
+    first: SwingProblem,
+    index: int,
+    problem: SwingProblem,
+    labelled: RobotParameters,
+    params: RobotParameters,
+    later_end_height: float,
+    capture_tolerance: float,
+    cycles: int,
+    depth: int,
+    closer_gait: list[list[SwingPlan]],
+) -> SwingPlan | None:
+    """Swing ``index`` of a bent gait (``problem``), by continuation from a closer spacing.
+
+    The gait of ``cycles`` swings between rungs ``SPACING_FALLBACK_STEP * l`` closer is
+    planned from its two-rung start (:func:`brachiation_cosim.model.rungs_start_state`), with
+    this fallback ``depth - 1`` steps deep (once: kept in ``closer_gait`` for the later
+    swings); if its swing ``index`` is found, it is walked (:func:`_walk`) to ``problem`` in
+    the spacing and the start state together, keeping the source plan's approach and rate
+    weights. Why: the second swing's terminal walk from the body-PD seed stalls at some
+    spacings (at 1.95 l: 14 % of the way from the absolute seed, 54 % from the relative one,
+    with and without stall updates; other swing durations failed too; with the 0.2 mm end
+    margin at 1.9 l too), while one step closer that swing is found and the walk from it
+    took 31-47 SQP iterations (measured). Returns None if the closer gait or the walk fails.
+    ``first`` is the gait's first problem, ``labelled`` the model in swing ``index``'s
+    labelling.
+    """
+    started = time.perf_counter()
+    closer_dx = problem.target_dx - SPACING_FALLBACK_STEP * params.l
+    if closer_dx <= 0.0:
+        return None
+    if not closer_gait:
+        closer_start = tuple(float(v) for v in model.rungs_start_state(closer_dx, params))
+        closer_gait.append(plan_cycles(
+            replace(first, target_dx=closer_dx, start_state=closer_start), params, cycles,
+            later_end_height, capture_tolerance, spacing_fallback=depth - 1,
+        ))
+    gait = closer_gait[0]
+    if len(gait) <= index or not gait[index].converged:
+        return None
+    source = gait[index]
+    start_from = np.asarray(source.problem.start_state, dtype=float)
+    start_to = unwrap_to(problem.start_state, start_from)
+
+    def at(lam: float) -> SwingProblem:
+        return replace(
+            source.problem,
+            start_state=tuple(float(v) for v in (1.0 - lam) * start_from + lam * start_to),
+            target_dx=(1.0 - lam) * closer_dx + lam * problem.target_dx,
+        )
+
+    plan, reached, iterations = _walk(
+        source, at, labelled, TERMINAL_CONTINUATION_FIRST_STEP, TERMINAL_CONTINUATION_MAX_STEP,
+        TERMINAL_CONTINUATION_MIN_STEP, carry_shift=problem.carry_shift,
+    )
+    if reached < 1.0:
+        return None
+    plan.iterations = iterations
+    plan.solve_time_s = time.perf_counter() - started
+    return plan
+
+
 def plan_cycles(
     problem: SwingProblem,
     params: RobotParameters,
     cycles: int,
     later_end_height: float = 0.0,
     capture_tolerance: float = 1e-3,
+    spacing_fallback: int = SPACING_FALLBACK_DEPTH,
 ) -> list[SwingPlan]:
     """The swings of ``cycles`` consecutive transfers, each from the previous one's grasp.
 
@@ -1061,8 +1158,10 @@ def plan_cycles(
     fixed point (measured with the defaults: swing 4 starts within 3e-3 of swing 3's start, swing 5
     within 1e-3 of swing 4's), a periodic gait: once two successive starts agree within
     ``PERIODIC_TOLERANCE`` the list stops early, and swing k > len uses the last plan.
-    If a walk does not arrive, the list ends with a plan from the new start that is not
-    converged (``converged`` False).
+    A bent swing that is not found is walked over from a closer spacing
+    (:func:`_bent_swing_from_closer_spacing`, ``spacing_fallback`` steps deep; 0: not). If a
+    swing is not found, the list ends with a plan that is not converged (``converged``
+    False).
 
     The plant captures the gripper when it rises through ``-capture_tolerance`` in the world,
     and the new pivot holds there, so the first swing's capture height is below its line and
@@ -1079,10 +1178,18 @@ def plan_cycles(
     beyond what a quick re-plan absorbs (measured at 0.8 m).
     """
 
+    first = problem
+    bent = is_bent(problem.target_dx, params)
     plans = [plan_first_swing(problem, params)]
     labelled = params
+    closer_gait: list[list[SwingPlan]] = []  # planned once, when first needed
+    if bent and spacing_fallback > 0 and not plans[0].converged:
+        walked = _bent_swing_from_closer_spacing(
+            first, 0, first, params, params, later_end_height, capture_tolerance, cycles,
+            spacing_fallback, closer_gait,
+        )
+        plans[0] = plans[0] if walked is None else walked
     problem = replace(problem, terminal_height=later_end_height)
-    bent = is_bent(problem.target_dx, params)
     for _ in range(1, cycles):
         # The stretched gait's grasp is predicted at the planned end. Predicted where the
         # planned gripper crosses the capture height instead (2-3 samples earlier),
@@ -1105,6 +1212,12 @@ def plan_cycles(
             # and the walk in the start state stalled at once for every swing (measured at
             # 0.8 m); planned afresh by terminal continuation every swing is found.
             plan = plan_bent_swing(following, labelled)
+            if spacing_fallback > 0 and not plan.converged:
+                walked = _bent_swing_from_closer_spacing(
+                    first, len(plans), following, labelled, params, later_end_height,
+                    capture_tolerance, cycles, spacing_fallback, closer_gait,
+                )
+                plan = plan if walked is None else walked
             plans.append(plan)
             if not plan.converged:
                 break

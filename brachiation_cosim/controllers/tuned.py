@@ -17,9 +17,11 @@ This controller keeps the paper's successive-linearisation idea at two time scal
 2. **Online**, every sample, a time-varying linear MPC over ``horizon`` samples tracks the
    planned swing. It is re-linearised each sample along its own previous prediction, shifted
    by one sample (the paper's successive linearisation, along the horizon instead of at one
-   point), with a second-order discretisation ``A = I + T f_x + T^2/2 f_x^2``, ``B = (T +
-   T^2/2 f_x) f_u`` and the affine term from ``x + T f + T^2/2 f_x f`` (one batched
-   :func:`brachiation_cosim.model.linearize` call per sample). The cost weights the state
+   point): for the stretched gait with a second-order discretisation ``A = I + T f_x +
+   T^2/2 f_x^2``, ``B = (T + T^2/2 f_x) f_u`` and the affine term from ``x + T f + T^2/2 f_x
+   f`` (one batched :func:`brachiation_cosim.model.linearize` call per sample), for the bent
+   gait with the planner's RK4 step linearised exactly (``prediction``,
+   :func:`rk4_prediction_model`). The cost weights the state
    error to the reference with Q and the torque error with R; the last stage is weighted by
    the time-varying LQR cost-to-go ``P`` of the reference (Riccati recursion, computed once),
    so the finite horizon behaves like the infinite one. The QP is the condensed LTV-MPC of
@@ -38,15 +40,15 @@ Status (see docs/tuned_controller.md): with the defaults and the nominal plant, 
 ten consecutive transfers meet the issue's criteria (the later swings are found by
 continuation in the start state, :func:`.swing_planner.continue_start`, and re-planned at
 each grasp). Spacings below 2 l (the bent gait, from ``start_state = "rungs"``): single
-transfers meet the criteria at every spacing measured from 1.6 l to 1.98 l, five at 1.6 l
-and 1.7 l (every swing planned afresh by terminal continuation from the sampled post-grasp
-state of the one before, :func:`.swing_planner.sampled_post_grasp_state`); at 1.8-1.9 l
-some grasps of a five-transfer run close slightly above 0.1 m/s; robustness to model error
-is limited.
+transfers meet the criteria at every spacing measured from 1.6 l to 1.98 l, five at 1.6-1.9 l
+(every swing planned afresh by terminal continuation from the sampled post-grasp state of
+the one before, :func:`.swing_planner.sampled_post_grasp_state`, and tracked with the RK4
+prediction model, ``prediction``); at 1.95 l and 1.98 l the second swing is not found;
+robustness to model error is limited.
 
-The per-sample prediction model and condensing, and the planner's rollouts and RK4
-Jacobians, run as compiled C kernels when a compiler is available
-(:mod:`brachiation_cosim.native`; the same results to rounding, numpy otherwise).
+The per-sample prediction model, output map and QP assembly, and the planner's rollouts, RK4
+Jacobians, Riccati recursions and sensitivities, run as compiled C kernels when a compiler is
+available (:mod:`brachiation_cosim.native`; the same results to rounding, numpy otherwise).
 """
 
 from __future__ import annotations
@@ -70,11 +72,12 @@ from .swing_planner import (
     SwingProblem,
     continue_start,
     is_bent,
+    lqr_recursion,
     plan_bent_swing,
     plan_cycles,
     plan_swing,
-    rk4_step,
     rk4_step_with_jacobians,
+    rollout_with_feedback,
     unwrap_to,
 )
 
@@ -102,6 +105,8 @@ BENT_REFINE_DEFECT = 5e-2
 REPLAN_MEMORY = 3
 #: Index of the gripper's height among the MPC's outputs (6 states, then gripper x, y, vx, vy).
 GRIPPER_HEIGHT_OUTPUT = 7
+#: Values of ``TunedSettings.prediction``.
+PREDICTION_MODELS = ("auto", "rk4", "taylor2")
 #: Length of the reference's continuation past the planned grasp, beyond the MPC horizon, s:
 #: covers a grasp that comes late by up to this much.
 CONTINUATION_S = 0.3
@@ -131,6 +136,14 @@ class TunedSettings:
         Weight of the torque error, 1/(N m)^2, > 0.
     terminal_scale : float
         Multiplier of the Riccati cost-to-go used as the MPC's terminal weight (>= 0).
+    prediction : str
+        The MPC's prediction model: ``"rk4"`` (:func:`rk4_prediction_model`, the planner's RK4
+        step linearised exactly), ``"taylor2"`` (:func:`prediction_model`, second order in T)
+        or ``"auto"``: rk4 for the bent gait, taylor2 for the stretched one. With taylor2 the
+        bent grasps closed up to 0.12 m/s (the apex 0.1-0.2 mm off the plan, see
+        :func:`rk4_prediction_model`); the stretched gait's grasp settings were found with
+        taylor2, and with rk4 its first grasp came 3 samples early, before the arms reach the
+        stretched pose, and the second swing was lost (measured).
     max_iter : int
         ProxSuite iteration limit.
     replan_iterations : int
@@ -176,7 +189,11 @@ class TunedSettings:
         12 m/s^2 in the last samples, measured at 1.6 l) and its speed at the capture is set
         by how far before its end it is captured: at 1.6 l, 1 mm gave 0.14 m/s, 0.4 mm
         0.074 m/s and 0.2 mm 0.034 m/s, while a margin too small risks an apex below the
-        capture height (a miss: 0.15 mm missed the first grasp at 1.8 l, measured).
+        capture height (a miss: 0.15 mm missed the first grasp at 1.8 l, measured). With the
+        RK4 prediction model (``prediction``) the apex follows the plan to ~0.01 mm and the
+        speeds follow the margin: five transfers closed at up to 0.106 m/s with 0.3 mm, at
+        up to 0.096 m/s with 0.2 mm (1.6-1.9 l); with 0.15 mm and 0.25 mm swings were lost
+        (measured, README).
     bent_body_angle : float
         Bent gait: the absolute body angle planned at every grasp, rad (in place of
         ``terminal_body_angle``). Straight down (the default) matches the two-rung start
@@ -201,6 +218,7 @@ class TunedSettings:
     q_rate: float = 0.1
     r_torque: float = 0.01
     terminal_scale: float = 1.0
+    prediction: str = "auto"
     max_iter: int = 60
     replan_iterations: int = 10
     approach_samples: int = 10
@@ -212,7 +230,7 @@ class TunedSettings:
     later_q_gripper_position: float = 1e6
     later_capture_guard: float = 1e-4
     capture_tolerance: float = 1e-3
-    bent_end_margin: float = 3e-4
+    bent_end_margin: float = 2e-4
     bent_body_angle: float = -math.pi / 2
     bent_carry_shift: bool = True
 
@@ -237,6 +255,11 @@ class TunedSettings:
                 raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
         if not self.r_torque > 0:
             raise ConfigError(f"r_torque: must be > 0, got {self.r_torque}")
+        if self.prediction not in PREDICTION_MODELS:
+            raise ConfigError(
+                f"prediction: must be one of {', '.join(PREDICTION_MODELS)}, got "
+                f"{self.prediction!r}"
+            )
         if self.max_iter < 1:
             raise ConfigError(f"max_iter: must be >= 1, got {self.max_iter}")
         if self.approach_samples < 0:
@@ -355,26 +378,17 @@ def _reference(plan: SwingPlan, params: RobotParameters, settings: TunedSettings
     """Continue a planned swing and run the tracking LQR's Riccati recursion along it."""
     extra = settings.horizon + int(round(CONTINUATION_S / plan.sample_time))
     tail_torque = float(plan.torques[-1])
-    tail = np.empty((6, extra + 1))
-    tail[:, 0] = plan.final_state
-    for k in range(extra):
-        tail[:, k + 1] = rk4_step(tail[:, k], tail_torque, plan.sample_time, params)
+    # The last torque held, open loop (no feedback, no bound).
+    tail, tail_torques = rollout_with_feedback(
+        plan.final_state, np.zeros((6, extra + 1)), np.full(extra, tail_torque),
+        np.zeros((extra, 1, 6)), plan.sample_time, math.inf, params,
+    )
     states = np.concatenate([plan.states, tail[:, 1:]], axis=1)
-    torques = np.concatenate([plan.torques, np.full(extra, tail_torque)])
+    torques = np.concatenate([plan.torques, tail_torques])
     _, a_mat, b_mat = rk4_step_with_jacobians(states[:, :-1], torques, plan.sample_time, params)
     q = np.diag([settings.q_angle] * 3 + [settings.q_rate] * 3)
     r = settings.r_torque
-    n = torques.size
-    cost = np.empty((n + 1, 6, 6))
-    gain = np.empty((n, 1, 6))
-    cost[n] = q
-    for k in range(n - 1, -1, -1):
-        a, b, p = a_mat[k], b_mat[k], cost[k + 1]
-        pb = p @ b
-        gain[k] = -np.linalg.solve(r + b.T @ pb, pb.T @ a)
-        a_cl = a + b @ gain[k]
-        cost[k] = q + r * gain[k].T @ gain[k] + a_cl.T @ p @ a_cl
-        cost[k] = 0.5 * (cost[k] + cost[k].T)
+    gain, cost = lqr_recursion(a_mat, b_mat, q, r, q)
     gripper = np.concatenate(
         [model.gripper_position(states[:3], params), model.gripper_velocity(states, params)]
     )
@@ -402,6 +416,50 @@ def prediction_model(
     b = T * f_u + half * (f_x @ f_u)
     x_next = x_bar.T + T * f + half * (f_x @ f[..., None])[..., 0]
     c = x_next - (a @ x_bar.T[..., None])[..., 0] - (b @ u_bar[:, None, None])[..., 0]
+    return a, b, c
+
+
+@native.accelerated(native.gripper_output_map)
+def gripper_output_map(points: NDArray, params: RobotParameters) -> tuple[NDArray, NDArray]:
+    """The MPC's gripper outputs (position, velocity) linearised at states.
+
+    At each point (points (6, N): rad, rad/s), with the gripper Jacobian J: ``rows`` (N, 4, 6)
+    ``= [[J, 0], [d(J omega)/d(theta), J]]`` and ``offsets`` (N, 4) ``= (position, J omega) -
+    rows x``, so that (x, y, vx, vy) ~ rows x + offsets near the point (m, m/s). Runs as the C
+    kernel :func:`brachiation_cosim.native.gripper_output_map` when available.
+    """
+    n = points.shape[1]
+    jac = np.moveaxis(model.gripper_jacobian(points[:3], params), -1, 0)  # (N, 2, 3)
+    hess = eq.gripper_position_hessian(params.physical, points[:3]).reshape(2, 3, 3, n)
+    rows = np.zeros((n, 4, 6))
+    rows[:, :2, :3] = jac
+    rows[:, 2:, :3] = np.moveaxis(np.einsum("ikjl,kl->ijl", hess, points[3:]), -1, 0)
+    rows[:, 2:, 3:] = jac
+    position = model.gripper_position(points[:3], params).T
+    velocity = np.einsum("kij,jk->ki", jac, points[3:])
+    offsets = np.empty((n, 4))
+    offsets[:, :2] = position - np.einsum("kij,jk->ki", rows[:, :2], points)
+    offsets[:, 2:] = velocity - np.einsum("kij,jk->ki", rows[:, 2:], points)
+    return rows, offsets
+
+
+def rk4_prediction_model(
+    x_bar: NDArray, u_bar: NDArray, params: RobotParameters, T: float
+) -> tuple[NDArray, NDArray, NDArray]:
+    """The MPC's prediction model along a trajectory: the RK4 step linearised exactly.
+
+    The planner's own discretisation (:func:`.swing_planner.rk4_step_with_jacobians`, one
+    classical RK4 step of T per sample, torque held): ``a = d x_next / d x``, ``b = d x_next
+    / d u`` at each point (x_bar (6, N): rad, rad/s; u_bar (N,): N m) and ``c`` such that ``a
+    x_bar + b u_bar + c = RK4(x_bar, u_bar)``: shapes (N, 6, 6), (N, 6, 1), (N, 6). T is the
+    sample time, s. Why (``TunedSettings.prediction``): with the second-order Taylor model
+    (:func:`prediction_model`) the bent gait's swings ended with the gripper 0.1-0.2 mm off
+    the planned height (a steady offset over the last samples, opposite in odd and even
+    swings: the one-step error of a fast swing, which the MPC cannot undo once it is in the
+    grasp window); with this model 0.007 mm (measured at 1.95 l).
+    """
+    x_next, a, b = rk4_step_with_jacobians(x_bar, u_bar, T, params)
+    c = x_next.T - (a @ x_bar.T[..., None])[..., 0] - b[..., 0] * u_bar[:, None]
     return a, b, c
 
 
@@ -479,7 +537,7 @@ class TunedController:
         Configuration (defaults: the ``tuned`` preset).
     target_dx : float
         Spacing of the grasps along the line, m (single transfers measured at 1.6-1.98 l and
-        2 l, five at 1.6 l, 1.7 l and 2 l; see the README).
+        2 l, five at 1.6-1.9 l and 2 l; see the README).
     start_state : array, shape (6,)
         The nominal state at the release (the first swing is planned from it; default: the
         two-rung pose of the spacing, :func:`brachiation_cosim.model.rungs_start_state`).
@@ -504,6 +562,10 @@ class TunedController:
         if not 0 < self.target_dx <= 2.0 * self.params.l:
             raise ConfigError(f"target_dx: must be in (0, 2 l], got {self.target_dx}")
         self.bent = is_bent(self.target_dx, self.params)
+        rk4 = self.settings.prediction == "rk4" or (
+            self.settings.prediction == "auto" and self.bent
+        )
+        self._prediction_model = rk4_prediction_model if rk4 else prediction_model
         start = (
             model.rungs_start_state(self.target_dx, self.params) if start_state is None
             else np.asarray(start_state)
@@ -540,13 +602,24 @@ class TunedController:
         # iterations, 6 s). Bound it so a bad sample costs at most a few ms and falls back.
         self._mpc.settings.max_iter_in = MAX_INNER_ITERATIONS
         self._q = np.diag([self.settings.q_angle] * 3 + [self.settings.q_rate] * 3)
-        self._r = np.array([[self.settings.r_torque]])
-        self._eye = np.eye(6)
-        # Output map buffers (state rows fixed; gripper rows filled near the grasp).
+        self._r = np.full((n, 1, 1), self.settings.r_torque)  # per stage: no broadcast per call
+        # Per-sample buffers of compute. Output map: state rows fixed, gripper rows filled
+        # near the grasp. Output weights: the state block Q, plus the cost-to-go on the last
+        # stage and diagonal gripper blocks near the grasp (written by compute).
+        self._stage_offsets = np.arange(1, n + 1)
+        self._shifted_stages = np.r_[1 : n + 1, n]  # a prediction shifted, its last repeated
         self._c_out = np.zeros((n, 10, 6))
-        self._c_out[:, :6] = self._eye
+        self._c_out[:, :6] = np.eye(6)
         self._d_out = np.zeros((n, 10))
         self._r_out = np.zeros((n, 10))
+        self._q_out = np.zeros((n, 10, 10))
+        self._q_out[:, :6, :6] = self._q
+        # Gripper weights near the grasp (position, velocity): the first swing's and the
+        # tight ones of later swings and the bent gait.
+        velocity = [self.settings.q_gripper_velocity] * 2
+        self._q_gripper = np.diag([self.settings.q_gripper_position] * 2 + velocity)
+        self._q_gripper_tight = np.diag([self.settings.later_q_gripper_position] * 2 + velocity)
+        self._y_max = np.empty((n, 1))
         #: plans made at the grasps (for the report)
         self.replans: list[SwingPlan] = []
         self._replanned: list[tuple[int, SwingReference]] = []  # (stored swing, re-plan)
@@ -711,70 +784,64 @@ class TunedController:
             self._reset_swing(self._replan(measurement), measurement.time)
         ref = self._reference
         params = ref.params
-        n = self.settings.horizon
+        settings = self.settings
+        n = settings.horizon
         T = self.sample_time
+        tau = self.params.tau_max
         index = int(round((measurement.time - self._swing_start) / T))
         # Continuous angles: the representation nearest the reference (see unwrap_to).
-        x = unwrap_to(measurement.state, ref.state_at(np.array([index]))[:, 0])
-        stages = index + np.arange(1, n + 1)
+        x = unwrap_to(measurement.state, ref.states[:, min(index, ref.length)])
+        stages = index + self._stage_offsets
 
         # Successive linearisation along the shifted previous prediction (one batch call).
-        a, b, c = prediction_model(self._x_bar[:, :n], self._u_bar, params, T)
+        a, b, c = self._prediction_model(self._x_bar[:, :n], self._u_bar, params, T)
 
         # Outputs: the state, and the gripper's position and velocity linearised at the
         # prediction (rows weighted only near the grasp, where they decide success; elsewhere
-        # they stay zero and are not computed).
-        near = stages >= ref.plan.torques.size - self.settings.grasp_window
+        # they stay zero and are not computed). The stages from first_near on are near.
+        planned = ref.plan.torques.size
+        first_near = min(max(planned - settings.grasp_window - (index + 1), 0), n)
+        near = first_near < n
         later = self._grasps > 0  # the second or a later swing of the run
         tight = later or self.bent
-        guarded = (
-            later and not self.bent and self.settings.later_capture_guard > 0 and near.any()
-        )
+        guarded = later and not self.bent and settings.later_capture_guard > 0 and near
         c_out = self._c_out
         d_out = self._d_out
         r_out = self._r_out
         r_out[:, :6] = ref.state_at(stages).T
-        if near.any():
-            points = self._x_bar[:, 1 : n + 1]
-            jac = np.moveaxis(model.gripper_jacobian(points[:3], params), -1, 0)  # (N, 2, 3)
-            hess = eq.gripper_position_hessian(params.physical, points[:3]).reshape(2, 3, 3, n)
-            c_out[:, 6:8, :3] = jac
-            c_out[:, 8:10, :3] = np.moveaxis(np.einsum("ikjl,kl->ijl", hess, points[3:]), -1, 0)
-            c_out[:, 8:10, 3:] = jac
-            position = model.gripper_position(points[:3], params).T
-            velocity = np.einsum("kij,jk->ki", jac, points[3:])
-            d_out[:, 6:8] = position - np.einsum("kij,jk->ki", c_out[:, 6:8], points)
-            d_out[:, 8:10] = velocity - np.einsum("kij,jk->ki", c_out[:, 8:10], points)
+        if near:
+            rows, offsets = gripper_output_map(self._x_bar[:, 1 : n + 1], params)
+            c_out[:, 6:] = rows
+            d_out[:, 6:] = offsets
             r_out[:, 6:] = ref.gripper[:, np.minimum(stages, ref.length)].T
             if guarded:
-                r_out[:, GRIPPER_HEIGHT_OUTPUT] -= self.settings.later_end_height
+                r_out[:, GRIPPER_HEIGHT_OUTPUT] -= settings.later_end_height
         else:
             c_out[:, 6:] = 0.0
             d_out[:, 6:] = 0.0
             r_out[:, 6:] = 0.0
-        q = np.zeros((n, 10, 10))
-        q[:, :6, :6] = self._q
-        q_position = (
-            self.settings.later_q_gripper_position if tight else self.settings.q_gripper_position
-        )
-        q[near, 6:8, 6:8] = q_position * np.eye(2)
-        q[near, 8:10, 8:10] = self.settings.q_gripper_velocity * np.eye(2)
+        q = self._q_out
+        q[:first_near, 6:, 6:] = 0.0
+        q[first_near:, 6:, 6:] = self._q_gripper_tight if tight else self._q_gripper
         last = min(stages[-1], ref.length)
-        q[-1, :6, :6] += self.settings.terminal_scale * ref.lqr_cost[last]
+        q[-1, :6, :6] = self._q + settings.terminal_scale * ref.lqr_cost[last]
         y_max = None
         if guarded:
-            # Support frame of a later swing: the capture height is the line, y = 0.
-            y_max = np.full((n, 1), np.inf)
-            y_max[near & (stages <= ref.plan.torques.size), 0] = -self.settings.later_capture_guard
+            # Support frame of a later swing: the capture height is the line, y = 0, at the
+            # near stages up to the planned end (stage index + 1 + k <= planned).
+            guard_end = max(planned - index, first_near)
+            y_max = self._y_max
+            y_max.fill(np.inf)
+            y_max[first_near:guard_end, 0] = -settings.later_capture_guard
         solution = self._mpc.solve(
             x, a, b, c, c_out, d_out, r_out, q, self._r,
             u_ref=ref.torque_at(stages - 1)[:, None], y_max=y_max,
         )
         if solution.solved:
             u_seq = solution.u[:, 0]
-            u = float(np.clip(u_seq[0], -self.params.tau_max, self.params.tau_max))
+            u = min(max(float(u_seq[0]), -tau), tau)
             # Next linearisation points: this prediction, shifted by one sample.
-            self._x_bar = np.concatenate([solution.x[1:].T, solution.x[-1:].T], axis=1)
+            self._x_bar = solution.x[self._shifted_stages].T
             self._u_bar = np.concatenate([u_seq[1:], ref.torque_at(stages[-1:])])
         else:
             self.stats.qp_failures += 1

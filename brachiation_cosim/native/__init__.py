@@ -2,9 +2,9 @@
 
 The tuned controller and the swing planner call numpy on arrays of a few elements, many
 times per sample: their time goes into call overhead, not arithmetic. The functions here
-compute the same results in C (``prediction.c`` next to this file, on top of the generated
-equations ``fmu/generated/robot_equations.{c,h}``), so that callers can swap them in and
-keep the numpy code as the fallback:
+compute the same results in C (``prediction.c`` and ``mpc.c`` next to this file, sharing
+``kernels.h``, on top of the generated equations ``fmu/generated/robot_equations.{c,h}``), so
+that callers can swap them in and keep the numpy code as the fallback:
 
 * :func:`prediction_model`: the second-order discretised LTV prediction model of
   :meth:`brachiation_cosim.controllers.tuned.TunedController.compute`;
@@ -12,13 +12,26 @@ keep the numpy code as the fallback:
   :func:`brachiation_cosim.controllers.swing_planner.rk4_step_with_jacobians`;
 * :func:`rollout_with_feedback`: the closed-loop RK4 rollout of
   :func:`brachiation_cosim.controllers.swing_planner.plan_swing`;
-* :func:`condense`: the condensed prediction and output cost terms of
-  :meth:`brachiation_cosim.controllers.lmpc_core.LinearTimeVaryingMPC.solve`.
+* :func:`condense`: the condensed prediction and output cost terms of the LTV-MPC,
+  :func:`brachiation_cosim.controllers.lmpc_core.condense`;
+* :func:`condensed_qp`: the whole QP that
+  :meth:`brachiation_cosim.controllers.lmpc_core.LinearTimeVaryingMPC.solve` hands to
+  ProxSuite, :func:`brachiation_cosim.controllers.lmpc_core.condensed_qp` (``mpc.c``; by
+  the backward recursion of the cost-to-go, see its notes);
+* :func:`gripper_output_map`: the tuned controller's linearised gripper outputs,
+  :func:`brachiation_cosim.controllers.tuned.gripper_output_map` (``mpc.c``);
+* :func:`lqr_recursion`: the single-input Riccati recursion of
+  :func:`brachiation_cosim.controllers.swing_planner.lqr_recursion` (the planner's rollout
+  feedback and the tuned controller's tracking LQR);
+* :func:`closed_loop_sensitivities`: the planner's closed-loop sensitivities,
+  :func:`brachiation_cosim.controllers.swing_planner.closed_loop_sensitivities`.
 
 The results agree with numpy's to rounding: the C code follows numpy's evaluation order
 term by term, but its sums of products cannot follow BLAS's (largest deviation measured
 2.5e-15 of the largest magnitude; ``tests/test_native.py``). A rollout without feedback
-reproduces ``swing_planner._rollout`` bit for bit here.
+reproduces ``swing_planner._rollout`` bit for bit here. The exception is
+:func:`condensed_qp`, which condenses by another algorithm (see its notes; the same QP to
+rounding, 2e-15 of the largest magnitude measured).
 
 Building. The shared library is compiled on first use (``$CC`` or ``gcc``, the flags
 :data:`COMPILE_FLAGS`) into the cache of :mod:`brachiation_cosim.fmu`:
@@ -48,6 +61,7 @@ import sys
 import tempfile
 import threading
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from functools import lru_cache, wraps
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple, TypeVar
@@ -73,6 +87,13 @@ __all__ = [
     "rk4_step_with_jacobians",
     "rollout_with_feedback",
     "condense",
+    "CondensedQP",
+    "condensed_qp",
+    "condensed_solution",
+    "QPSample",
+    "gripper_output_map",
+    "lqr_recursion",
+    "closed_loop_sensitivities",
 ]
 
 #: gcc flags: those of the FMU (strict C99, warnings are errors, a position-independent shared
@@ -81,6 +102,7 @@ __all__ = [
 COMPILE_FLAGS = FMU_COMPILE_FLAGS
 
 _KERNEL_SOURCE = Path(__file__).resolve().parent / "prediction.c"
+_MPC_KERNEL_SOURCE = Path(__file__).resolve().parent / "mpc.c"
 _LIBRARY_STEM = "brachiation-native"
 
 _lock = threading.Lock()
@@ -124,6 +146,205 @@ class CondensedPrediction(NamedTuple):
     constant_outputs: float
 
 
+class QPSample(NamedTuple):
+    """One sample's data of a :class:`CondensedQP`, stacked per stage (N stages, n states,
+    m inputs, p outputs, b bounded outputs), as :meth:`CondensedQP.load` copies it.
+
+    Attributes
+    ----------
+    x0 : ndarray, shape (n,)
+        Current state.
+    A, B, c : ndarray, shapes (N, n, n), (N, n, m), (N, n)
+        Prediction model ``x_{k+1} = A_k x_k + B_k u_k + c_k``, stages 0..N-1.
+    C, d, r, Q : ndarray, shapes (N, p, n), (N, p), (N, p), (N, p, p)
+        Output map ``y_k = C_k x_k + d_k``, reference and weights, stages 1..N.
+    R, u_ref : ndarray, shapes (N, m, m), (N, m)
+        Input weights and reference, stages 0..N-1.
+    y_min, y_max : ndarray, shape (N, b)
+        Bounds of the bounded outputs, stages 1..N.
+    """
+
+    x0: NDArray[np.float64]
+    A: NDArray[np.float64]
+    B: NDArray[np.float64]
+    c: NDArray[np.float64]
+    C: NDArray[np.float64]
+    d: NDArray[np.float64]
+    r: NDArray[np.float64]
+    Q: NDArray[np.float64]
+    R: NDArray[np.float64]
+    u_ref: NDArray[np.float64]
+    y_min: NDArray[np.float64]
+    y_max: NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class CondensedQP:
+    """The condensed QP of an LTV-MPC: its fixed structure, the last sample's data and the
+    QP's buffers, all allocated once and rewritten in place by :func:`condensed_qp`.
+
+    For N stages, n states, m inputs, p outputs and the control horizon Nu (the QP's
+    variables are V = (v_0..v_{Nu-1}), nv = Nu m; inputs u_k, k >= Nu, repeat v_{Nu-1}):
+    ``minimise 0.5 V' hessian V + gradient' V  s.t.  lower <= constraints V <= upper``.
+    The structure is checked once, here; a sample's data is copied into :attr:`sample` (so
+    that the kernels' pointers are made once too: their cost per call exceeded the
+    arithmetic's, measured).
+
+    Parameters
+    ----------
+    n_state, n_input, n_output, horizon : int
+        n, m, p, N (>= 1).
+    control_horizon : int
+        Nu, 1 <= Nu <= N.
+    u_min, u_max : array_like, shape (m,)
+        Input bounds of every stage.
+    state_index : sequence of int
+        Bounded state components (rows at stages 1..N).
+    x_min, x_max : array_like, shape (len(state_index),)
+        Their bounds (+-inf allowed).
+    output_index : sequence of int
+        Bounded outputs (rows at stages 1..N; their bounds are part of each sample).
+
+    Attributes
+    ----------
+    sample : QPSample
+        The data of the last sample (see :meth:`load`).
+    x_free : ndarray, shape (N + 1, n)
+        Free response x_0..x_N (all inputs zero), the state's units.
+    gamma : ndarray, shape (N + 1, n, N m)
+        ``x_k = x_free_k + gamma_k U`` with ``U = (u_0..u_{N-1})``, all N inputs stacked.
+    hessian : ndarray, shape (nv, nv)
+        Symmetric.
+    gradient : ndarray, shape (nv,)
+    constraints : ndarray, shape (n_rows, nv)
+        ``n_rows = nv + N (len(state_index) + len(output_index))``: the identity (input
+        bounds), the bounded states of stages 1..N, then the bounded outputs of stages 1..N.
+    lower, upper : ndarray, shape (n_rows,)
+        Their bounds (+-inf for a lifted row).
+    """
+
+    n_state: int
+    n_input: int
+    n_output: int
+    horizon: int
+    control_horizon: int
+    u_min: NDArray[np.float64]
+    u_max: NDArray[np.float64]
+    state_index: NDArray[np.intc]
+    x_min: NDArray[np.float64]
+    x_max: NDArray[np.float64]
+    output_index: NDArray[np.intc]
+    sample: QPSample = field(init=False, repr=False)
+    x_free: NDArray[np.float64] = field(init=False, repr=False)
+    gamma: NDArray[np.float64] = field(init=False, repr=False)
+    hessian: NDArray[np.float64] = field(init=False, repr=False)
+    gradient: NDArray[np.float64] = field(init=False, repr=False)
+    constraints: NDArray[np.float64] = field(init=False, repr=False)
+    lower: NDArray[np.float64] = field(init=False, repr=False)
+    upper: NDArray[np.float64] = field(init=False, repr=False)
+    #: the kernels' arguments (ctypes pointers to the arrays above, which the frozen
+    #: instance keeps alive and never rebinds)
+    _qp_arguments: tuple = field(init=False, repr=False)
+    _solution_arguments: tuple = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        def put(name: str, value: object) -> None:
+            object.__setattr__(self, name, value)
+
+        for name in ("n_state", "n_input", "n_output", "horizon"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+            put(name, int(getattr(self, name)))
+        n, m, p, N = self.n_state, self.n_input, self.n_output, self.horizon
+        if not 1 <= int(self.control_horizon) <= N:
+            raise ValueError(f"control_horizon must be in 1..{N}, got {self.control_horizon}")
+        put("control_horizon", int(self.control_horizon))
+        # Copies: the kernel's pointers must keep seeing these values.
+        for name in ("u_min", "u_max"):
+            put(name, _array(getattr(self, name), name).copy())
+            _check(getattr(self, name), name, (m,), f"(m,) = ({m},)")
+        put("state_index", _indices(self.state_index, n, "state_index"))
+        for name in ("x_min", "x_max"):
+            put(name, _array(getattr(self, name), name).copy())
+            _check(getattr(self, name), name, self.state_index.shape, "(len(state_index),)")
+        put("output_index", _indices(self.output_index, p, "output_index"))
+        b = self.output_index.size
+        put("sample", QPSample(
+            np.zeros(n), np.zeros((N, n, n)), np.zeros((N, n, m)), np.zeros((N, n)),
+            np.zeros((N, p, n)), np.zeros((N, p)), np.zeros((N, p)), np.zeros((N, p, p)),
+            np.zeros((N, m, m)), np.zeros((N, m)), np.full((N, b), -np.inf),
+            np.full((N, b), np.inf),
+        ))
+        nv = self.control_horizon * m
+        n_rows = nv + N * (self.state_index.size + b)
+        put("x_free", np.zeros((N + 1, n)))
+        put("gamma", np.zeros((N + 1, n, N * m)))
+        put("hessian", np.zeros((nv, nv)))
+        put("gradient", np.zeros(nv))
+        put("constraints", np.zeros((n_rows, nv)))
+        put("lower", np.zeros(n_rows))
+        put("upper", np.zeros(n_rows))
+        put("_constant", np.zeros(1))
+        put("_quadratic", np.zeros(1))
+        dimensions = (n, m, p, N, self.control_horizon)
+        put("_qp_arguments", (
+            *dimensions, _ptr(self.u_min), _ptr(self.u_max),
+            self.state_index.size, _index_ptr(self.state_index), _optional_ptr(self.x_min),
+            _optional_ptr(self.x_max), b, _index_ptr(self.output_index),
+            *(_optional_ptr(array) for array in self.sample),
+            *(_ptr(array) for array in (
+                self.x_free, self.gamma, self.hessian, self.gradient, self.constraints,
+                self.lower, self.upper, self._constant,
+            )),
+        ))
+        put("_solution_arguments", (
+            *dimensions, *(_ptr(array) for array in (
+                self.x_free, self.gamma, self.hessian, self.gradient, self._quadratic,
+                self.sample.C, self.sample.d,
+            )),
+        ))
+
+    def load(
+        self,
+        x0: ArrayLike,
+        A: ArrayLike,
+        B: ArrayLike,
+        c: ArrayLike,
+        C: ArrayLike,
+        d: ArrayLike,
+        r: ArrayLike,
+        Q: ArrayLike,
+        R: ArrayLike,
+        u_ref: ArrayLike,
+        y_min: ArrayLike,
+        y_max: ArrayLike,
+    ) -> None:
+        """Copy a sample's data into :attr:`sample` (the fields' shapes; per-stage data may
+        also be given once, broadcast to every stage). Raises ValueError naming the first
+        argument that does not fit."""
+        values = (x0, A, B, c, C, d, r, Q, R, u_ref, y_min, y_max)
+        # Assignment broadcasts and converts like np.asarray(value, dtype=float), without
+        # np.copyto's dispatch (a sample's cost is in such calls).
+        for name, buffer, value in zip(QPSample._fields, self.sample, values, strict=True):
+            try:
+                buffer[...] = value
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"{name} must have shape {buffer.shape} (or one stage's), got "
+                    f"{np.shape(value)}"
+                ) from None
+
+    @property
+    def n_var(self) -> int:
+        """nv = Nu m, the QP's variables."""
+        return self.hessian.shape[0]
+
+    @property
+    def n_rows(self) -> int:
+        """Constraint rows."""
+        return self.constraints.shape[0]
+
+
 # -- building and loading ------------------------------------------------------------------
 
 
@@ -135,6 +356,8 @@ def _sources() -> dict[str, Path]:
     generated = Path(FMU_SOURCE_DIR) / "generated"
     files = {
         "prediction.c": _KERNEL_SOURCE,
+        "mpc.c": _MPC_KERNEL_SOURCE,
+        "kernels.h": _KERNEL_SOURCE.parent / "kernels.h",
         "robot_equations.c": generated / "robot_equations.c",
         "robot_equations.h": generated / "robot_equations.h",
     }
@@ -182,6 +405,7 @@ def _build(compiler: str) -> Path:
         *COMPILE_FLAGS,
         f"-I{files['robot_equations.h'].parent}",
         str(files["prediction.c"]),
+        str(files["mpc.c"]),
         str(files["robot_equations.c"]),
         "-o",
         str(partial),
@@ -212,7 +436,7 @@ def _build(compiler: str) -> Path:
 
 
 def _declare(lib: ctypes.CDLL) -> None:
-    """Argument types of the entry points (see prediction.c for the layouts)."""
+    """Argument types of the entry points (see prediction.c and mpc.c for the layouts)."""
     d, i, f = _DOUBLE_P, ctypes.c_int, ctypes.c_double
     lib.bc_prediction_model.argtypes = [d, i, d, d, f, d, d, d]
     lib.bc_prediction_model.restype = None
@@ -222,6 +446,17 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.bc_rollout_with_feedback.restype = None
     lib.bc_condense.argtypes = [i, i, i, i] + [d] * 15
     lib.bc_condense.restype = ctypes.c_int
+    ints = ctypes.POINTER(ctypes.c_int)
+    lib.bc_condensed_qp.argtypes = [i] * 5 + [d, d, i, ints, d, d, i, ints] + [d] * 20
+    lib.bc_condensed_qp.restype = ctypes.c_int
+    lib.bc_condensed_solution.argtypes = [i] * 5 + [d] * 11
+    lib.bc_condensed_solution.restype = None
+    lib.bc_gripper_output_map.argtypes = [d, i, d, d, d]
+    lib.bc_gripper_output_map.restype = None
+    lib.bc_lqr_recursion.argtypes = [i, d, d, d, f, d, d, d]
+    lib.bc_lqr_recursion.restype = None
+    lib.bc_closed_loop_sensitivities.argtypes = [i, d, d, d, d, d]
+    lib.bc_closed_loop_sensitivities.restype = None
 
 
 def _load() -> ctypes.CDLL:
@@ -639,3 +874,260 @@ def condense(
     return CondensedPrediction(
         x_free, gamma, y_gain, y_err_free, hessian, gradient, float(constant[0])
     )
+
+
+def _indices(values: ArrayLike, size: int, name: str) -> NDArray[np.intc]:
+    """Indices into ``size`` components as a C int array (checked: the kernel reads there)."""
+    indices = np.asarray(values)
+    if indices.ndim != 1 or (indices.size and indices.dtype.kind not in "iu"):
+        raise ValueError(f"{name} must be a 1-D array of integers, got {indices!r}")
+    if indices.size and (indices.min() < 0 or indices.max() >= size):
+        raise ValueError(f"{name} must index the {size} components, got {indices.tolist()}")
+    return np.array(indices, dtype=np.intc)  # a copy, C-contiguous
+
+
+def _optional_ptr(array: NDArray) -> ctypes.c_double | None:
+    """``_ptr(array)``, or NULL for an empty array (from_buffer refuses an empty buffer)."""
+    return _ptr(array) if array.size else None
+
+
+def _index_ptr(indices: NDArray[np.intc]) -> ctypes.c_int | None:
+    """The argument for an ``int *`` parameter (as :data:`_ptr`), NULL if there are none."""
+    return ctypes.c_int.from_buffer(indices) if indices.size else None
+
+
+def condensed_qp(
+    x0: ArrayLike,
+    A: ArrayLike,
+    B: ArrayLike,
+    c: ArrayLike,
+    C: ArrayLike,
+    d: ArrayLike,
+    r: ArrayLike,
+    Q: ArrayLike,
+    R: ArrayLike,
+    u_ref: ArrayLike,
+    y_min: ArrayLike,
+    y_max: ArrayLike,
+    qp: CondensedQP,
+) -> tuple[float, int]:
+    """The condensed QP of the LTV-MPC for one sample, written into ``qp``'s buffers.
+
+    The kernel of :func:`brachiation_cosim.controllers.lmpc_core.condensed_qp`, whose
+    docstring states the problem; the same arguments. Units are the caller's.
+
+    Parameters
+    ----------
+    x0, A, B, c, C, d, r, Q, R, u_ref, y_min, y_max : array_like
+        The sample's data, the fields of :class:`QPSample` (per-stage data stacked or given
+        once), copied into ``qp.sample`` (:meth:`CondensedQP.load`).
+    qp : CondensedQP
+        The QP's structure and buffers.
+
+    Returns
+    -------
+    constant : float
+        The cost's constant term.
+    relaxed : int
+        Bound rows lifted because no input inside the box can satisfy them.
+
+    Raises
+    ------
+    ValueError
+        If a shape is wrong.
+    RuntimeError
+        If the kernels are unavailable or out of memory.
+
+    Notes
+    -----
+    The output cost is condensed by the backward recursion of its cost-to-go in state space
+    (``mpc.c``), not by forming the output gains as the numpy code does: O(N^2 m n) work
+    instead of O(N^3 m^2 p), the same QP to rounding.
+    """
+    qp.load(x0, A, B, c, C, d, r, Q, R, u_ref, y_min, y_max)
+    relaxed = _load().bc_condensed_qp(*qp._qp_arguments)
+    if relaxed < 0:
+        raise RuntimeError("native condensed_qp: could not allocate its scratch")
+    return float(qp._constant[0]), int(relaxed)
+
+
+def condensed_solution(
+    v: ArrayLike, qp: CondensedQP
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], float]:
+    """A solution of the condensed QP in the MPC's terms (kernel of
+    :func:`brachiation_cosim.controllers.lmpc_core.condensed_solution`).
+
+    Parameters
+    ----------
+    v : array_like, shape (Nu m,)
+        The QP's variables V.
+    qp : CondensedQP
+        The QP as :func:`condensed_qp` last wrote it (its sample's output map is used).
+
+    Returns
+    -------
+    u : ndarray, shape (N, m)
+        Inputs u_0..u_{N-1} (``u_k = v_min(k, Nu-1)``).
+    x : ndarray, shape (N + 1, n)
+        Predicted states ``x_free + gamma u``.
+    y : ndarray, shape (N, p)
+        Predicted outputs ``C_k x_k + d_k``, k = 1..N.
+    quadratic : float
+        ``0.5 v' hessian v + gradient' v`` (the cost without its constant).
+
+    Raises
+    ------
+    ValueError
+        If v's shape is wrong.
+    RuntimeError
+        If the kernels are unavailable.
+    """
+    variables = _array(v, "v")
+    if variables.shape != (qp.n_var,):
+        raise ValueError(f"v must have shape (nv,) = ({qp.n_var},), got {variables.shape}")
+    N = qp.horizon
+    u = np.empty((N, qp.n_input))
+    x = np.empty((N + 1, qp.n_state))
+    y = np.empty((N, qp.n_output))
+    _load().bc_condensed_solution(
+        *qp._solution_arguments, _ptr(variables), _ptr(u), _ptr(x), _ptr(y)
+    )
+    return u, x, y, float(qp._quadratic[0])
+
+
+def gripper_output_map(
+    points: ArrayLike, params: RobotParameters
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The free gripper's position and velocity linearised at states (tuned controller).
+
+    Per point ``x_bar = (theta, omega)``, with ``J = d(gripper position)/d(theta)``::
+
+        rows    = [[J, 0], [d(J omega)/d(theta), J]]          (4 x 6)
+        offsets = (position(theta), J omega) - rows x_bar
+
+    so that (position, velocity)(x) ~ rows x + offsets near x_bar: the kernel of
+    :func:`brachiation_cosim.controllers.tuned.gripper_output_map`.
+
+    Parameters
+    ----------
+    points : array_like, shape (6, N)
+        States, one per column: theta1..3 (rad), omega1..3 (rad/s).
+    params : RobotParameters
+        Model parameters (the length l matters).
+
+    Returns
+    -------
+    rows : ndarray, shape (N, 4, 6)
+        m/rad, m/(rad s) and m/rad (rows of x, y, vx, vy over theta, omega).
+    offsets : ndarray, shape (N, 4)
+        m and m/s.
+
+    Raises
+    ------
+    ValueError
+        If a shape is wrong.
+    RuntimeError
+        If the kernels are unavailable.
+    """
+    x = _array(points, "points")
+    if x.ndim != 2 or x.shape[0] != 6:
+        raise ValueError(f"points must have shape (6, N), got {x.shape}")
+    count = x.shape[1]
+    physical = _physical(params)
+    lib = _load()
+    rows = np.empty((count, 4, 6))
+    offsets = np.empty((count, 4))
+    if count:
+        lib.bc_gripper_output_map(physical, count, _ptr(x), _ptr(rows), _ptr(offsets))
+    return rows, offsets
+
+
+def _single_input_model(
+    a_mat: ArrayLike, b_mat: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+    """A batch of (count, 6, 6) state and (count, 6, 1) input matrices, checked."""
+    a = _array(a_mat, "a_mat")
+    if a.ndim != 3 or a.shape[1:] != (6, 6):
+        raise ValueError(f"a_mat must have shape (n, 6, 6), got {a.shape}")
+    count = a.shape[0]
+    b = _array(b_mat, "b_mat")
+    _check(b, "b_mat", (count, 6, 1), f"(n, 6, 1) = ({count}, 6, 1) to match a_mat")
+    return a, b, count
+
+
+def lqr_recursion(
+    a_mat: ArrayLike, b_mat: ArrayLike, q: ArrayLike, r: float, p_end: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Backward Riccati recursion of a single-input time-varying LQR.
+
+    From ``P_n = p_end``, for k = n-1..0: ``K_k = -(r + b_k' P b_k)^-1 b_k' P a_k``,
+    ``P_k = q + K_k' r K_k + (a_k + b_k K_k)' P_{k+1} (a_k + b_k K_k)``, symmetrised.
+
+    Parameters
+    ----------
+    a_mat, b_mat : array_like, shapes (n, 6, 6), (n, 6, 1)
+        Discrete model x_{k+1} = a_k x_k + b_k u_k (rad, rad/s; N m).
+    q : array_like, shape (6, 6)
+        State weight per sample (symmetric positive semi-definite).
+    r : float
+        Input weight per sample, 1/(N m)^2 (> 0).
+    p_end : array_like, shape (6, 6)
+        Terminal cost-to-go.
+
+    Returns
+    -------
+    gains : ndarray, shape (n, 1, 6)
+        ``u_k = K_k x_k``, N m/rad and N m s/rad.
+    costs : ndarray, shape (n + 1, 6, 6)
+        Cost-to-go matrices P_0..P_n.
+    """
+    a, b, count = _single_input_model(a_mat, b_mat)
+    q_arr = _array(q, "q")
+    _check(q_arr, "q", (6, 6), "(6, 6)")
+    p_arr = _array(p_end, "p_end")
+    _check(p_arr, "p_end", (6, 6), "(6, 6)")
+    lib = _load()
+    gains = np.empty((count, 1, 6))
+    costs = np.empty((count + 1, 6, 6))
+    if not count:
+        costs[0] = p_arr
+        return gains, costs
+    lib.bc_lqr_recursion(
+        count, _ptr(a), _ptr(b), _ptr(q_arr), float(r), _ptr(p_arr), _ptr(gains), _ptr(costs)
+    )
+    return gains, costs
+
+
+def closed_loop_sensitivities(
+    a_mat: ArrayLike, b_mat: ArrayLike, gains: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Sensitivities of a rollout under ``u_k = U_k + dv_k + K_k (x_k - xbar_k)`` to dv.
+
+    From ``S_0 = 0``: ``du_k = K_k S_k + e_k`` and ``S_{k+1} = a_k S_k + b_k du_k``, so that
+    ``dx_k = S_k dv`` and ``du_k = du[k] @ dv`` to first order.
+
+    Parameters
+    ----------
+    a_mat, b_mat : array_like, shapes (n, 6, 6), (n, 6, 1)
+        Jacobians of the RK4 steps along the rollout.
+    gains : array_like, shape (n, 1, 6)
+        Feedback gains K_k, N m/rad and N m s/rad.
+
+    Returns
+    -------
+    sens : ndarray, shape (n + 1, 6, n)
+        S_0..S_n (rad and rad/s per N m).
+    du : ndarray, shape (n, n)
+        Applied torque per unit of dv (dimensionless).
+    """
+    a, b, count = _single_input_model(a_mat, b_mat)
+    k = _array(gains, "gains")
+    _check(k, "gains", (count, 1, 6), f"(n, 1, 6) = ({count}, 1, 6) to match a_mat")
+    lib = _load()
+    sens = np.empty((count + 1, 6, count))
+    du = np.empty((count, count))
+    if count:
+        lib.bc_closed_loop_sensitivities(count, _ptr(a), _ptr(b), _ptr(k), _ptr(sens), _ptr(du))
+    else:
+        sens[:] = 0.0
+    return sens, du

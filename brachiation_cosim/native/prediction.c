@@ -30,30 +30,9 @@
  */
 #include <stdlib.h>
 
-#include "robot_equations.h"
-
-#if defined(__GNUC__)
-/* Built with -fvisibility=hidden (like the FMU): only these entry points are exported, so the
- * generated brachiation_* functions inside cannot clash with the FMU's in the same process. */
-#define BC_EXPORT __attribute__((visibility("default")))
-#else
-#define BC_EXPORT
-#endif
+#include "kernels.h"
 
 #define NX 6
-
-/* (m1, m2, m3, l, g, fv1, fv2, fv3), the order of RobotParameters.physical, filled by name so
- * that the Python side does not depend on the struct's layout. */
-static void set_parameters(const double physical[8], BrachiationParameters *p) {
-    p->m1 = physical[0];
-    p->m2 = physical[1];
-    p->m3 = physical[2];
-    p->l = physical[3];
-    p->g = physical[4];
-    p->fv1 = physical[5];
-    p->fv2 = physical[6];
-    p->fv3 = physical[7];
-}
 
 /* Cofactors of the symmetric 3x3 D (row-major, upper triangle read) and its determinant:
  * D^-1 = cof / det. The same formulas as model.joint_accelerations (one state). */
@@ -442,4 +421,81 @@ BC_EXPORT int bc_condense(int n, int m, int p, int N, const double *x0, const do
     *constant = total;
     free(q_y);
     return 0;
+}
+
+/* swing_planner.lqr_recursion: the backward Riccati recursion of a single-input
+ * time-varying LQR, from P_count = p_end, per sample k = count-1..0:
+ *   s = r + b' P b,  K_k = -(P b)' a / s,  a_cl = a + b K_k,
+ *   P_k = sym(q + K_k' r K_k + a_cl' P a_cl),  sym(M) = (M + M') / 2.
+ * a: (count, 6, 6); b: (count, 6, 1); q, p_end: (6, 6); gains: (count, 1, 6);
+ * costs: (count + 1, 6, 6), P_0..P_count. */
+BC_EXPORT void bc_lqr_recursion(int count, const double *a, const double *b, const double q[NX * NX],
+                                double r, const double p_end[NX * NX], double *gains,
+                                double *costs) {
+    int k, i, j, l;
+    double *p = costs + (size_t)count * NX * NX;
+    for (i = 0; i < NX * NX; i++) p[i] = p_end[i];
+    for (k = count - 1; k >= 0; k--) {
+        const double *a_k = a + (size_t)k * NX * NX, *b_k = b + (size_t)k * NX;
+        double *gain = gains + (size_t)k * NX, *next = p;
+        double pb[NX], a_cl[NX * NX], left[NX * NX], s = 0.0;
+        p = costs + (size_t)k * NX * NX;
+        matvec6(next, b_k, pb);
+        for (i = 0; i < NX; i++) s += b_k[i] * pb[i];
+        s = r + s;
+        for (j = 0; j < NX; j++) {
+            double v = 0.0;
+            for (i = 0; i < NX; i++) v += pb[i] * a_k[i * NX + j];
+            gain[j] = -(v / s);
+        }
+        for (i = 0; i < NX; i++)
+            for (j = 0; j < NX; j++) a_cl[i * NX + j] = a_k[i * NX + j] + b_k[i] * gain[j];
+        /* left = a_cl' P, then a_cl' P a_cl, in numpy's left-to-right order */
+        for (i = 0; i < NX; i++)
+            for (j = 0; j < NX; j++) {
+                double v = 0.0;
+                for (l = 0; l < NX; l++) v += a_cl[l * NX + i] * next[l * NX + j];
+                left[i * NX + j] = v;
+            }
+        for (i = 0; i < NX; i++)
+            for (j = 0; j < NX; j++) {
+                double v = 0.0;
+                for (l = 0; l < NX; l++) v += left[i * NX + l] * a_cl[l * NX + j];
+                p[i * NX + j] = (q[i * NX + j] + (gain[i] * r) * gain[j]) + v;
+            }
+        for (i = 0; i < NX; i++)
+            for (j = i; j < NX; j++) {
+                const double v = 0.5 * (p[i * NX + j] + p[j * NX + i]);
+                p[i * NX + j] = v;
+                p[j * NX + i] = v;
+            }
+    }
+}
+
+/* The closed-loop sensitivities of swing_planner.plan_swing: with u_k = U_k + dv_k +
+ * K_k (x_k - xbar_k) linearised, dx_k = S_k dv and du_k = (K_k S_k + e_k) dv, from S_0 = 0:
+ *   du_k = K_k S_k + e_k,  S_{k+1} = a_k S_k + b_k du_k.
+ * a: (count, 6, 6); b: (count, 6, 1); gains: (count, 1, 6); sens: (count + 1, 6, count);
+ * du: (count, count). Column j of S_k is zero for j >= k (causality), so only j < k is
+ * summed; the numpy code's products with those zeros add exact zeros. */
+BC_EXPORT void bc_closed_loop_sensitivities(int count, const double *a, const double *b,
+                                            const double *gains, double *sens, double *du) {
+    const size_t n = (size_t)count;
+    size_t k, i, j, l;
+    for (i = 0; i < NX * n; i++) sens[i] = 0.0;
+    for (k = 0; k < n; k++) {
+        const double *a_k = a + k * NX * NX, *b_k = b + k * NX, *gain = gains + k * NX;
+        const double *s_k = sens + k * NX * n;
+        double *s_next = sens + (k + 1) * NX * n, *du_k = du + k * n;
+        /* rows of n contiguous doubles, summed over l with axpy: vectorised along j */
+        for (j = 0; j < n; j++) du_k[j] = 0.0;
+        for (l = 0; l < NX; l++) axpy(du_k, gain[l], s_k + l * n, k);
+        du_k[k] += 1.0;
+        for (i = 0; i < NX; i++) {
+            double *row = s_next + i * n;
+            for (j = 0; j < n; j++) row[j] = 0.0;
+            for (l = 0; l < NX; l++) axpy(row, a_k[i * NX + l], s_k + l * n, k);
+            axpy(row, b_k[i], du_k, k + 1);
+        }
+    }
 }
