@@ -13,7 +13,11 @@ from brachiation_cosim import config, cosim, model
 from brachiation_cosim.controllers import tuned
 from brachiation_cosim.controllers.base import Measurement
 from brachiation_cosim.controllers.lmpc_core import LTVMPCSolution
-from brachiation_cosim.controllers.swing_planner import rk4_step, rk4_step_with_jacobians
+from brachiation_cosim.controllers.swing_planner import (
+    SwingPlan,
+    rk4_step,
+    rk4_step_with_jacobians,
+)
 from brachiation_cosim.controllers.tuned import (
     BENT_REPLAN_ACCEPT_DEFECT,
     REPLAN_ACCEPT_DEFECT,
@@ -198,8 +202,8 @@ def test_qp_failure_takes_the_lqr_fallback_within_bounds(controller_factory) -> 
 
 @pytest.mark.parametrize(
     ("spacing", "plant"),
-    [(TARGET_DX, {}), (1.6 * PARAMS.l, {}), (1.9 * PARAMS.l, {})],
-    ids=["2l nominal", "1.6l nominal", "1.9l nominal"],
+    [(TARGET_DX, {}), (1.6 * PARAMS.l, {}), (1.9 * PARAMS.l, {}), (1.95 * PARAMS.l, {})],
+    ids=["2l nominal", "1.6l nominal", "1.9l nominal", "1.95l nominal"],
 )
 def test_five_transfers_through_the_fmu(fmu_path, spacing, plant) -> None:
     """Five consecutive transfers (``--cycles 5``), each swing re-planned from the measured
@@ -207,9 +211,10 @@ def test_five_transfers_through_the_fmu(fmu_path, spacing, plant) -> None:
     in the start state until the gait is periodic. Bent grasp poses (from the two-rung
     start): every swing is planned afresh by terminal continuation from the sampled
     post-grasp state of the one before (at 1.9 l the second swing is walked over from the
-    gait at 1.85 l, ``swing_planner._bent_swing_from_closer_spacing``) and tracked with the
-    RK4 prediction model. Budget: 2 l ~20 s (offline planning ~15 s); 1.6 l ~25 s and 1.9 l
-    ~70 s (planning)."""
+    gait at 1.85 l, ``swing_planner._bent_swing_from_closer_spacing``; at 1.95 l the gait is
+    found only with the end margin raised, ``tuned.BENT_MARGIN_FALLBACK``) and tracked with
+    the RK4 prediction model. Budget: 2 l ~20 s (offline planning ~15 s); 1.6 l ~25 s, 1.9 l
+    ~70 s and 1.95 l ~110 s (planning)."""
     cycles = 5
     bent = spacing < TARGET_DX
     start = model.rungs_start_state(spacing, PARAMS)
@@ -238,3 +243,34 @@ def test_planning_summary_reports_the_offline_swings(controller_factory) -> None
     swing = summary["offline_swings"][0]
     assert swing["converged"] is True and swing["terminal_residual"] < 1e-4
     assert swing["iterations"] > 0 and summary["replans"] == []
+
+
+def test_a_bent_gait_not_found_is_planned_again_with_a_higher_end(monkeypatch) -> None:
+    """``tuned._gait``: the retry with ``bent_end_margin + BENT_MARGIN_FALLBACK`` is kept
+    when it finds more swings (the planner is replaced by a stub that finds the whole gait
+    only with the raised margin; the LQRs are then computed for real)."""
+    calls = []
+    seed = tuned.swing_problem(TunedSettings(), 0.9, tuple(model.rungs_start_state(0.9, PARAMS)),
+                               bent=True)
+
+    def planner(problem, params, cycles, later_end_height, capture_tolerance):
+        calls.append(problem.terminal_height)
+        raised = len(calls) > 1
+        plans = []
+        for k in range(cycles):
+            states = np.tile(np.asarray(seed.start_state)[:, None], (1, 101))
+            plans.append(SwingPlan(
+                times=0.01 * np.arange(101), states=states, torques=np.zeros(100),
+                converged=raised or k == 0, iterations=1, max_defect=0.0, effort=0.0,
+                solve_time_s=0.0, problem=problem,
+            ))
+        return plans
+
+    monkeypatch.setattr(tuned, "plan_cycles", planner)
+    tuned._gait.cache_clear()
+    settings = TunedSettings()
+    swings = tuned._gait(PARAMS, settings, 0.9, seed.start_state, 3)
+    tuned._gait.cache_clear()
+    assert len(calls) == 2
+    assert calls[1] == pytest.approx(calls[0] + tuned.BENT_MARGIN_FALLBACK)
+    assert all(swing.plan.converged for swing in swings)

@@ -40,11 +40,11 @@ Status (see docs/tuned_controller.md): with the defaults and the nominal plant, 
 ten consecutive transfers meet the issue's criteria (the later swings are found by
 continuation in the start state, :func:`.swing_planner.continue_start`, and re-planned at
 each grasp). Spacings below 2 l (the bent gait, from ``start_state = "rungs"``): single
-transfers meet the criteria at every spacing measured from 1.6 l to 1.98 l, five at 1.6-1.9 l
-(every swing planned afresh by terminal continuation from the sampled post-grasp state of
-the one before, :func:`.swing_planner.sampled_post_grasp_state`, and tracked with the RK4
-prediction model, ``prediction``); at 1.95 l and 1.98 l the second swing is not found;
-robustness to model error is limited.
+and five transfers meet the criteria at every spacing measured from 1.6 l to 1.98 l (every
+swing planned afresh by terminal continuation from the sampled post-grasp state of the one
+before, :func:`.swing_planner.sampled_post_grasp_state`, and tracked with the RK4 prediction
+model, ``prediction``; at 1.95 l and 1.98 l with the end margin raised,
+``BENT_MARGIN_FALLBACK``); robustness to model error is limited.
 
 The per-sample prediction model, output map and QP assembly, and the planner's rollouts, RK4
 Jacobians, Riccati recursions and sensitivities, run as compiled C kernels when a compiler is
@@ -53,6 +53,7 @@ available (:mod:`brachiation_cosim.native`; the same results to rounding, numpy 
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import dataclass, replace
@@ -105,6 +106,11 @@ BENT_REFINE_DEFECT = 5e-2
 REPLAN_MEMORY = 3
 #: Index of the gripper's height among the MPC's outputs (6 states, then gripper x, y, vx, vy).
 GRIPPER_HEIGHT_OUTPUT = 7
+#: Bent gait: a gait not found in full with ``bent_end_margin`` is planned again with the
+#: margin raised by this much, m (see ``_gait``). With the 0.2 mm margin the second swing at
+#: 1.95 l and 1.98 l was not found, even walked over from closer spacings; with 0.3 mm it
+#: was (measured).
+BENT_MARGIN_FALLBACK = 1e-4
 #: Values of ``TunedSettings.prediction``.
 PREDICTION_MODELS = ("auto", "rk4", "taylor2")
 #: Length of the reference's continuation past the planned grasp, beyond the MPC horizon, s:
@@ -511,13 +517,29 @@ def _gait(
     start: tuple[float, ...],
     cycles: int,
 ) -> tuple[SwingReference, ...]:
-    """Plan (once per parameter set) the swings of ``cycles`` transfers, with their LQRs."""
+    """Plan (once per parameter set) the swings of ``cycles`` transfers, with their LQRs.
+
+    A bent gait not found in full is planned again with ``bent_end_margin`` raised by
+    ``BENT_MARGIN_FALLBACK``, and the list that gets further is kept.
+    """
     bent = is_bent(target_dx, params)
-    plans = plan_cycles(
-        swing_problem(settings, target_dx, start, bent=bent), params, cycles,
-        end_height(settings, False, bent),
-        capture_tolerance=settings.capture_tolerance,
-    )
+
+    def plan(settings_: TunedSettings) -> list[SwingPlan]:
+        return plan_cycles(
+            swing_problem(settings_, target_dx, start, bent=bent), params, cycles,
+            end_height(settings_, False, bent),
+            capture_tolerance=settings_.capture_tolerance,
+        )
+
+    def found(plans_: list[SwingPlan]) -> int:
+        return sum(1 for _ in itertools.takewhile(lambda p: p.converged, plans_))
+
+    plans = plan(settings)
+    raised = settings.bent_end_margin + BENT_MARGIN_FALLBACK
+    if bent and found(plans) < cycles and raised < settings.capture_tolerance:
+        retry = plan(replace(settings, bent_end_margin=raised))
+        if found(retry) > found(plans):
+            plans = retry
     references = []
     labelled = params
     for plan in plans:
@@ -536,8 +558,8 @@ class TunedController:
     settings : TunedSettings
         Configuration (defaults: the ``tuned`` preset).
     target_dx : float
-        Spacing of the grasps along the line, m (single transfers measured at 1.6-1.98 l and
-        2 l, five at 1.6-1.9 l and 2 l; see the README).
+        Spacing of the grasps along the line, m (single and five transfers measured at
+        1.6-1.98 l and 2 l; see the README).
     start_state : array, shape (6,)
         The nominal state at the release (the first swing is planned from it; default: the
         two-rung pose of the spacing, :func:`brachiation_cosim.model.rungs_start_state`).
@@ -705,11 +727,13 @@ class TunedController:
         # stretched gait's seed walked over to the measured start (continuation, full
         # iteration budget).
         if self.bent:
-            fresh = plan_bent_swing(
+            # (ending as high as the stored swing: see BENT_MARGIN_FALLBACK)
+            fresh_problem = replace(
                 swing_problem(self.settings, self.target_dx, tuple(start), first=False,
                               bent=True),
-                stored.params,
+                terminal_height=stored.plan.problem.terminal_height,
             )
+            fresh = plan_bent_swing(fresh_problem, stored.params)
             self.replans.append(fresh)
             if fresh.converged:
                 return self._remember(index, _reference(fresh, stored.params, self.settings))
