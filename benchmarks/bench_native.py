@@ -5,9 +5,10 @@ The hot spots, at the sizes the tuned controller and the swing planner use:
 * ``prediction_model`` N = 30 (one controller sample's linearisation, horizon 30);
 * ``rk4_step_with_jacobians`` n = 100 (one planner iteration's Jacobians, a 1 s swing);
 * ``rollout_with_feedback`` n = 100 (one planner rollout, LQR feedback, torque bound);
-* ``condense`` N = 30, n = 6, m = 1, p = 10 (the tuned controller's QP condensing, by the
-  output gains);
-* ``condensed_qp`` and ``condensed_solution`` at the same size, with the tuned controller's
+* ``lqr_recursion`` and ``closed_loop_sensitivities`` n = 100 (one planner iteration's
+  feedback gains and closed-loop sensitivities);
+* ``condensed_qp`` and ``condensed_solution`` N = 30, n = 6, m = 1, p = 10, with the tuned
+  controller's
   structure (outputs: the states and four gripper rows; diagonal weights but a dense last
   state block; 3 bounded angles and one bounded output per stage): its whole QP per sample
   (the backward recursion) and the solution's prediction;
@@ -38,7 +39,7 @@ import numpy as np
 from brachiation_cosim import model, native
 from brachiation_cosim.controllers import swing_planner as sp
 from brachiation_cosim.controllers import tuned
-from brachiation_cosim.controllers.lmpc_core import condense, condensed_qp, condensed_solution
+from brachiation_cosim.controllers.lmpc_core import condensed_qp, condensed_solution
 
 H = 0.01  # controller sample time = RK4 step, s
 
@@ -132,11 +133,6 @@ def _cases(params: model.RobotParameters) -> list[tuple[str, Callable, Callable]
             "closed_loop_sensitivities n=100",
             lambda: sp.closed_loop_sensitivities.numpy(a_mat, b_mat, gains),
             lambda: native.closed_loop_sensitivities(a_mat, b_mat, gains),
-        ),
-        (
-            "condense N=30 (n=6, m=1, p=10)",
-            lambda: condense.numpy(**mpc),
-            lambda: native.condense(**mpc),
         ),
         (
             "condensed_qp N=30 (tuned's QP)",

@@ -4,8 +4,10 @@ References: the numpy code each kernel replaces, kept as the ``numpy`` attribute
 function that dispatches to it (:func:`brachiation_cosim.native.accelerated`):
 ``tuned.prediction_model``, ``swing_planner.rk4_step_with_jacobians``,
 ``swing_planner.rollout_with_feedback``, ``swing_planner.lqr_recursion``,
-``swing_planner.closed_loop_sensitivities`` and ``lmpc_core.condense`` (plus a check against
-the QP that ``LinearTimeVaryingMPC.solve`` builds), and the kernels of ``mpc.c`` (below).
+``swing_planner.closed_loop_sensitivities``, and the kernels of ``mpc.c``
+(``lmpc_core.condensed_qp``, whose numpy code builds on ``lmpc_core.condense``,
+``lmpc_core.condensed_solution`` and ``tuned.gripper_output_map``; plus a check against the
+QP that ``LinearTimeVaryingMPC.solve`` builds).
 
 Tolerance: ``rtol = 1e-12`` per element, with ``atol = 1e-12`` times the largest magnitude
 of the reference array (an element much smaller than the others carries the rounding of the
@@ -194,22 +196,9 @@ def test_rollout_of_no_samples_is_the_start():
     assert applied.shape == (0,)
 
 
-@pytest.mark.parametrize(
-    ("n", "m", "p", "N"), [(6, 1, 10, 30), (6, 1, 10, 1), (4, 2, 3, 5), (1, 1, 1, 1)]
-)
-def test_condense_matches_numpy(n: int, m: int, p: int, N: int):
-    data = random_mpc_data(np.random.default_rng(400 + n * N), n, m, p, N)
-    result = native.condense(**data)
-    reference = condense.numpy(**data)
-    for actual, desired in zip(result[:-1], reference[:-1], strict=True):
-        assert_close(actual, desired)
-    assert result.constant_outputs == pytest.approx(reference[-1], rel=RTOL)
-    assert isinstance(result.constant_outputs, float)
-
-
 def test_condense_gives_the_qp_of_the_ltv_mpc():
-    """hessian/gradient plus the R and u_ref terms (kept in Python) are the QP that
-    LinearTimeVaryingMPC.solve hands to ProxSuite."""
+    """The straightforward condensing (numpy) plus the R and u_ref terms is the QP that
+    LinearTimeVaryingMPC.solve hands to ProxSuite (built by the condensed_qp kernel)."""
     n, m, p, N = 6, 1, 10, 30
     rng = np.random.default_rng(7)
     data = random_mpc_data(rng, n, m, p, N)
@@ -219,11 +208,11 @@ def test_condense_gives_the_qp_of_the_ltv_mpc():
     mpc.solve(**data, R=R, u_ref=u_ref)
     qp = mpc.last_problem
     assert qp is not None
-    result = native.condense(**data)
+    _, _, _, _, hessian_outputs, gradient_outputs, _ = condense(**data)
     r_full = np.eye(N) * R[0, 0]
-    hessian = result.hessian_outputs + 2.0 * r_full
+    hessian = hessian_outputs + 2.0 * r_full
     assert_close(0.5 * (hessian + hessian.T), qp.H)
-    assert_close(result.gradient_outputs - 2.0 * r_full @ u_ref[:, 0], qp.g)
+    assert_close(gradient_outputs - 2.0 * r_full @ u_ref[:, 0], qp.g)
 
 
 def assert_close_where_finite(actual: np.ndarray, desired: np.ndarray) -> None:
@@ -339,7 +328,7 @@ def test_blocked_qp_of_the_ltv_mpc_is_the_blocked_condensed_prediction():
     mpc.solve(**data, R=R, u_ref=u_ref)
     problem = mpc.last_problem
     blocking = input_blocking_matrix(N, Nu, m)
-    x_free, gamma, _, _, hessian, gradient, _ = condense.numpy(**data)
+    x_free, gamma, _, _, hessian, gradient, _ = condense(**data)
     r_full = R[0, 0] * np.eye(N)
     hessian = blocking.T @ (hessian + 2.0 * r_full) @ blocking
     assert_close(problem.H, 0.5 * (hessian + hessian.T))
@@ -422,6 +411,15 @@ BAD_QP_CALLS = {
     "A": ("A", lambda: native.condensed_qp(
         **{**MPC_QP[0], "A": np.zeros((4, 3, 2))}, qp=MPC_QP[1])),
     "Q": ("Q", lambda: native.condensed_qp(**{**MPC_QP[0], "Q": np.zeros((4, 2))}, qp=MPC_QP[1])),
+    **{
+        f"stage data: {name}": (name, lambda name=name, value=value: native.condensed_qp(
+            **{**MPC_QP[0], name: value}, qp=MPC_QP[1]))
+        for name, value in (
+            ("x0", np.zeros((3, 1))), ("A", np.zeros((0, 3, 3))), ("B", np.zeros((4, 2, 1))),
+            ("c", np.zeros((4, 2))), ("C", np.zeros((4, 2, 2))), ("d", np.zeros((4, 3))),
+            ("r", np.zeros((3, 2))),
+        )
+    },
     "R": ("R", lambda: native.condensed_qp(**{**MPC_QP[0], "R": np.zeros((2, 2))}, qp=MPC_QP[1])),
     "y_max": ("y_max", lambda: native.condensed_qp(
         **{**MPC_QP[0], "y_max": np.zeros((4, 2))}, qp=MPC_QP[1])),
@@ -457,7 +455,6 @@ P = RobotParameters()
 X3 = np.zeros((6, 3))
 U3 = np.zeros(3)
 G3 = np.zeros((3, 1, 6))
-MPC = random_mpc_data(np.random.default_rng(0), 3, 1, 2, 4)
 
 BAD_CALLS = {
     "x_bar: rows": ("x_bar", lambda: native.prediction_model(np.zeros((5, 3)), U3, P, 0.01)),
@@ -474,15 +471,6 @@ BAD_CALLS = {
         np.zeros(6), np.zeros((6, 4)), np.zeros((3, 1)), G3, 0.01, 1.0, P)),
     "gains": ("gains", lambda: native.rollout_with_feedback(
         np.zeros(6), np.zeros((6, 4)), U3, np.zeros((3, 6)), 0.01, 1.0, P)),
-    "x0": ("x0", lambda: native.condense(**{**MPC, "x0": np.zeros((3, 1))})),
-    "A": ("A", lambda: native.condense(**{**MPC, "A": np.zeros((4, 3, 2))})),
-    "A: no stages": ("A", lambda: native.condense(**{**MPC, "A": np.zeros((0, 3, 3))})),
-    "B": ("B", lambda: native.condense(**{**MPC, "B": np.zeros((4, 2, 1))})),
-    "c": ("c", lambda: native.condense(**{**MPC, "c": np.zeros(3)})),
-    "C": ("C", lambda: native.condense(**{**MPC, "C": np.zeros((4, 2, 2))})),
-    "d": ("d", lambda: native.condense(**{**MPC, "d": np.zeros((4, 3))})),
-    "r": ("r", lambda: native.condense(**{**MPC, "r": np.zeros((3, 2))})),
-    "Q": ("Q", lambda: native.condense(**{**MPC, "Q": np.zeros((4, 2))})),
 }
 
 
@@ -605,7 +593,9 @@ def test_accelerated_functions_run_the_kernel_unless_switched_off(monkeypatch):
     for a, b in zip(fast, slow, strict=True):
         assert_close(a, b)
     for function in (
-        sp.rk4_step_with_jacobians, sp.rollout_with_feedback, tuned.prediction_model, condense
+        sp.rk4_step_with_jacobians, sp.rollout_with_feedback, sp.lqr_recursion,
+        sp.closed_loop_sensitivities, tuned.prediction_model, tuned.gripper_output_map,
+        condensed_qp, condensed_solution,
     ):
         assert callable(function.numpy) and function is not function.numpy
 

@@ -171,7 +171,6 @@ class QPData:
     u: NDArray[np.float64]
 
 
-@native.accelerated(native.condense)
 def condense(
     x0: NDArray,
     A: NDArray,
@@ -190,8 +189,8 @@ def condense(
     ``sum_k (y_k - r_k)' Q_k (y_k - r_k) = U' (H/2) U + g' U + constant``. Returns
     ``x_free`` (N + 1, n), ``gamma`` (N + 1, n, N m), ``y_gain`` (N p, N m), the free output
     error ``y_err_free`` (N p,), ``H`` (N m, N m, not symmetrised), ``g`` (N m,) and the
-    constant. Runs as the C kernel :func:`brachiation_cosim.native.condense` when available.
-    (The solver itself calls :func:`condensed_qp`, whose numpy code builds on this one.)
+    constant. The straightforward condensing, kept as the reference of :func:`condensed_qp`
+    (whose numpy code builds on it; its C kernel condenses by a cheaper recursion).
     """
     N, n, m = B.shape
     p = C.shape[1]
@@ -268,7 +267,7 @@ def condensed_qp(
     p = C.shape[1]
     Nu = qp.control_horizon
     blocking = input_blocking_matrix(N, Nu, m)
-    x_free, gamma, y_gain, y_err_free, hessian, gradient, constant = condense.numpy(
+    x_free, gamma, y_gain, y_err_free, hessian, gradient, constant = condense(
         x0, A, B, c, C, d, r, Q
     )
     r_full = np.zeros((N * m, N * m))

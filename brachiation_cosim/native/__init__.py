@@ -12,8 +12,6 @@ that callers can swap them in and keep the numpy code as the fallback:
   :func:`brachiation_cosim.controllers.swing_planner.rk4_step_with_jacobians`;
 * :func:`rollout_with_feedback`: the closed-loop RK4 rollout of
   :func:`brachiation_cosim.controllers.swing_planner.plan_swing`;
-* :func:`condense`: the condensed prediction and output cost terms of the LTV-MPC,
-  :func:`brachiation_cosim.controllers.lmpc_core.condense`;
 * :func:`condensed_qp`: the whole QP that
   :meth:`brachiation_cosim.controllers.lmpc_core.LinearTimeVaryingMPC.solve` hands to
   ProxSuite, :func:`brachiation_cosim.controllers.lmpc_core.condensed_qp` (``mpc.c``; by
@@ -79,14 +77,12 @@ __all__ = [
     "DISABLE_VARIABLE",
     "accelerated",
     "enabled",
-    "CondensedPrediction",
     "available",
     "unavailable_reason",
     "library_path",
     "prediction_model",
     "rk4_step_with_jacobians",
     "rollout_with_feedback",
-    "condense",
     "CondensedQP",
     "condensed_qp",
     "condensed_solution",
@@ -114,36 +110,6 @@ _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 
 #: Environment variable: ``0`` switches the kernels off (the numpy code runs instead).
 DISABLE_VARIABLE = "BRACHIATION_COSIM_NATIVE"
-
-
-class CondensedPrediction(NamedTuple):
-    """What :func:`condense` returns (N stages, n states, m inputs, p outputs).
-
-    Attributes
-    ----------
-    x_free : ndarray, shape (N + 1, n)
-        Free response x_0..x_N (all inputs zero), the state's units.
-    gamma : ndarray, shape (N + 1, n, N m)
-        ``x_k = x_free_k + gamma_k U`` with ``U = (u_0..u_{N-1})`` stacked.
-    y_gain : ndarray, shape (N p, N m)
-        Outputs y_1..y_N (stacked) per unit of U.
-    y_err_free : ndarray, shape (N p,)
-        Output error ``y_k - r_k`` of the free response, stacked.
-    hessian_outputs : ndarray, shape (N m, N m)
-        ``2 y_gain' Q y_gain`` (Q block diagonal per stage; not symmetrised).
-    gradient_outputs : ndarray, shape (N m,)
-        ``2 y_gain' Q y_err_free``.
-    constant_outputs : float
-        ``y_err_free' Q y_err_free``.
-    """
-
-    x_free: NDArray[np.float64]
-    gamma: NDArray[np.float64]
-    y_gain: NDArray[np.float64]
-    y_err_free: NDArray[np.float64]
-    hessian_outputs: NDArray[np.float64]
-    gradient_outputs: NDArray[np.float64]
-    constant_outputs: float
 
 
 class QPSample(NamedTuple):
@@ -444,8 +410,6 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.bc_rk4_step_with_jacobians.restype = None
     lib.bc_rollout_with_feedback.argtypes = [d, i, d, d, d, d, f, f, d, d]
     lib.bc_rollout_with_feedback.restype = None
-    lib.bc_condense.argtypes = [i, i, i, i] + [d] * 15
-    lib.bc_condense.restype = ctypes.c_int
     ints = ctypes.POINTER(ctypes.c_int)
     lib.bc_condensed_qp.argtypes = [i] * 5 + [d, d, i, ints, d, d, i, ints] + [d] * 20
     lib.bc_condensed_qp.restype = ctypes.c_int
@@ -591,6 +555,26 @@ def _physical(params: RobotParameters) -> ctypes.Array:
             f"params must be a RobotParameters, got {type(params).__name__}"
         ) from None
     return _physical_array(tuple(physical))
+
+
+def _indices(values: ArrayLike, size: int, name: str) -> NDArray[np.intc]:
+    """Indices into ``size`` components as a C int array (checked: the kernel reads there)."""
+    indices = np.asarray(values)
+    if indices.ndim != 1 or (indices.size and indices.dtype.kind not in "iu"):
+        raise ValueError(f"{name} must be a 1-D array of integers, got {indices!r}")
+    if indices.size and (indices.min() < 0 or indices.max() >= size):
+        raise ValueError(f"{name} must index the {size} components, got {indices.tolist()}")
+    return np.array(indices, dtype=np.intc)  # a copy, C-contiguous
+
+
+def _optional_ptr(array: NDArray) -> ctypes.c_double | None:
+    """``_ptr(array)``, or NULL for an empty array (from_buffer refuses an empty buffer)."""
+    return _ptr(array) if array.size else None
+
+
+def _index_ptr(indices: NDArray[np.intc]) -> ctypes.c_int | None:
+    """The argument for an ``int *`` parameter (as :data:`_ptr`), NULL if there are none."""
+    return ctypes.c_int.from_buffer(indices) if indices.size else None
 
 
 # -- the kernels ---------------------------------------------------------------------------
@@ -772,128 +756,6 @@ def rollout_with_feedback(
     else:
         states[:, 0] = x0
     return states, applied
-
-
-def condense(
-    x0: ArrayLike,
-    A: ArrayLike,
-    B: ArrayLike,
-    c: ArrayLike,
-    C: ArrayLike,
-    d: ArrayLike,
-    r: ArrayLike,
-    Q: ArrayLike,
-) -> CondensedPrediction:
-    """Condensed prediction and output cost terms of the LTV-MPC (control horizon N).
-
-    The block of :meth:`brachiation_cosim.controllers.lmpc_core.LinearTimeVaryingMPC.solve`
-    from the condensed prediction to the constant term, for stacked per-stage data::
-
-        x_{k+1} = A_k x_k + B_k u_k + c_k,   y_k = C_k x_k + d_k   (k = 1..N: index k-1)
-        cost of the outputs = sum_k (y_k - r_k)' Q_k (y_k - r_k)
-                            = U' (H/2) U + g' U + constant
-
-    The input weight R and the input reference stay with the caller. Units are the caller's.
-
-    Parameters
-    ----------
-    x0 : array_like, shape (n,)
-        Current state.
-    A, B, c : array_like, shapes (N, n, n), (N, n, m), (N, n)
-        Prediction model, stages 0..N-1.
-    C, d : array_like, shapes (N, p, n), (N, p)
-        Output map at stages 1..N.
-    r : array_like, shape (N, p)
-        Output reference at stages 1..N.
-    Q : array_like, shape (N, p, p)
-        Output weights (used as given; the MPC passes symmetric ones).
-
-    Returns
-    -------
-    CondensedPrediction
-        ``x_free``, ``gamma``, ``y_gain``, ``y_err_free``, ``hessian_outputs``,
-        ``gradient_outputs``, ``constant_outputs`` (unpackable as a tuple).
-
-    Raises
-    ------
-    ValueError
-        If a shape is wrong or a dimension is zero.
-    RuntimeError
-        If the kernels are unavailable or out of memory.
-
-    Notes
-    -----
-    Causality is used (``gamma_{k+1}`` vanishes beyond the first (k+1) m columns): for
-    finite data the result is numpy's; a non-finite entry of ``A`` or ``C`` spreads NaN less
-    far than numpy's full products would.
-    """
-    x = _array(x0, "x0")
-    if x.ndim != 1 or x.size == 0:
-        raise ValueError(f"x0 must have shape (n,) with n >= 1, got {x.shape}")
-    n = x.size
-    a = _array(A, "A")
-    if a.ndim != 3 or a.shape[0] == 0 or a.shape[1:] != (n, n):
-        raise ValueError(f"A must have shape (N, n, n) = (N, {n}, {n}), N >= 1, got {a.shape}")
-    N = a.shape[0]
-    b = _array(B, "B")
-    if b.ndim != 3 or b.shape[:2] != (N, n) or b.shape[2] == 0:
-        raise ValueError(f"B must have shape (N, n, m) = ({N}, {n}, m), m >= 1, got {b.shape}")
-    m = b.shape[2]
-    c_ = _array(c, "c")
-    _check(c_, "c", (N, n), f"(N, n) = ({N}, {n})")
-    c_out = _array(C, "C")
-    if c_out.ndim != 3 or c_out.shape[0] != N or c_out.shape[1] == 0 or c_out.shape[2] != n:
-        raise ValueError(
-            f"C must have shape (N, p, n) = ({N}, p, {n}), p >= 1, got {c_out.shape}"
-        )
-    p = c_out.shape[1]
-    d_ = _array(d, "d")
-    _check(d_, "d", (N, p), f"(N, p) = ({N}, {p})")
-    r_ = _array(r, "r")
-    _check(r_, "r", (N, p), f"(N, p) = ({N}, {p})")
-    q = _array(Q, "Q")
-    _check(q, "Q", (N, p, p), f"(N, p, p) = ({N}, {p}, {p})")
-    lib = _load()
-    nv = N * m
-    x_free = np.empty((N + 1, n))
-    gamma = np.empty((N + 1, n, nv))
-    y_gain = np.empty((N * p, nv))
-    y_err_free = np.empty(N * p)
-    hessian = np.empty((nv, nv))
-    gradient = np.empty(nv)
-    constant = np.empty(1)
-    status = lib.bc_condense(
-        n, m, p, N, _ptr(x), _ptr(a), _ptr(b), _ptr(c_), _ptr(c_out), _ptr(d_), _ptr(r_),
-        _ptr(q), _ptr(x_free), _ptr(gamma), _ptr(y_gain), _ptr(y_err_free), _ptr(hessian),
-        _ptr(gradient), _ptr(constant),
-    )
-    if status != 0:
-        raise RuntimeError(
-            f"native condense: could not allocate its scratch ({p} x {nv} doubles)"
-        )
-    return CondensedPrediction(
-        x_free, gamma, y_gain, y_err_free, hessian, gradient, float(constant[0])
-    )
-
-
-def _indices(values: ArrayLike, size: int, name: str) -> NDArray[np.intc]:
-    """Indices into ``size`` components as a C int array (checked: the kernel reads there)."""
-    indices = np.asarray(values)
-    if indices.ndim != 1 or (indices.size and indices.dtype.kind not in "iu"):
-        raise ValueError(f"{name} must be a 1-D array of integers, got {indices!r}")
-    if indices.size and (indices.min() < 0 or indices.max() >= size):
-        raise ValueError(f"{name} must index the {size} components, got {indices.tolist()}")
-    return np.array(indices, dtype=np.intc)  # a copy, C-contiguous
-
-
-def _optional_ptr(array: NDArray) -> ctypes.c_double | None:
-    """``_ptr(array)``, or NULL for an empty array (from_buffer refuses an empty buffer)."""
-    return _ptr(array) if array.size else None
-
-
-def _index_ptr(indices: NDArray[np.intc]) -> ctypes.c_int | None:
-    """The argument for an ``int *`` parameter (as :data:`_ptr`), NULL if there are none."""
-    return ctypes.c_int.from_buffer(indices) if indices.size else None
 
 
 def condensed_qp(

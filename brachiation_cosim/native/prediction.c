@@ -4,8 +4,7 @@
  * its comment), on C-contiguous float64 arrays, for one batch per call: the numpy versions
  * spend their time in call overhead on arrays of a few elements, not in arithmetic. The
  * Python side (brachiation_cosim/native/__init__.py) checks the shapes, allocates the
- * outputs and documents the layouts; nothing here allocates except bc_condense's stage
- * scratch.
+ * outputs and documents the layouts; nothing here allocates.
  *
  * The model is the generated one (robot_equations.h, from brachiation_cosim/equations.py):
  * D(theta), the bias torques H + G + F_v omega and their partial derivatives. Only the
@@ -28,7 +27,7 @@
  * f_x), so the results agree with numpy's to rounding; matrix products cannot agree bit for
  * bit (numpy's BLAS sums in its own order).
  */
-#include <stdlib.h>
+#include <stddef.h>
 
 #include "kernels.h"
 
@@ -329,98 +328,6 @@ static inline void axpy(double *restrict y, double a, const double *restrict x, 
         y[j + 3] += a * x[j + 3];
     }
     for (; j < len; j++) y[j] += a * x[j];
-}
-
-/* The condensed prediction of lmpc_core.LinearTimeVaryingMPC.solve (stacked per-stage data,
- * control horizon N), from x_free to the output terms of the cost:
- *   x_k = x_free_k + gamma_k U, U = (u_0..u_{N-1}) stacked (N m),
- *   y_k - r_k = y_gain_k U + y_err_free_k (k = 1..N),
- *   hessian = 2 y_gain' Q y_gain, gradient = 2 y_gain' Q y_err_free,
- *   constant = y_err_free' Q y_err_free (Q block diagonal per stage).
- * Shapes: x0 (n); A (N, n, n); B (N, n, m); c (N, n); C (N, p, n); d, r (N, p); Q (N, p, p);
- * x_free (N + 1, n); gamma (N + 1, n, N m); y_gain (N p, N m); y_err_free (N p);
- * hessian (N m, N m); gradient (N m); constant (1).
- * Causality is used: gamma_{k+1} and stage k's rows of y_gain vanish beyond column (k+1) m,
- * so those zeros are written, not computed (the same values for finite data).
- * Returns 0, or 1 if the scratch of one stage (p N m doubles) could not be allocated. */
-BC_EXPORT int bc_condense(int n, int m, int p, int N, const double *x0, const double *A,
-                          const double *B, const double *c, const double *C, const double *d,
-                          const double *r, const double *Q, double *x_free, double *gamma,
-                          double *y_gain, double *y_err_free, double *hessian, double *gradient,
-                          double *constant) {
-    const size_t nv = (size_t)N * m;
-    const size_t gsize = (size_t)n * nv; /* one stage of gamma */
-    double *q_y = malloc(sizeof(double) * ((size_t)p * nv + (size_t)p));
-    double *q_err;
-    double total = 0.0;
-    size_t i, j, l, idx;
-    int k;
-    if (q_y == NULL) return 1;
-    q_err = q_y + (size_t)p * nv;
-
-    for (i = 0; i < (size_t)n; i++) x_free[i] = x0[i];
-    for (idx = 0; idx < gsize; idx++) gamma[idx] = 0.0;
-    for (idx = 0; idx < nv * nv; idx++) hessian[idx] = 0.0;
-    for (idx = 0; idx < nv; idx++) gradient[idx] = 0.0;
-
-    for (k = 0; k < N; k++) {
-        const double *A_k = A + (size_t)k * n * n, *B_k = B + (size_t)k * n * m;
-        const double *c_k = c + (size_t)k * n, *C_k = C + (size_t)k * p * n;
-        const double *d_k = d + (size_t)k * p, *r_k = r + (size_t)k * p;
-        const double *Q_k = Q + (size_t)k * p * p;
-        const double *g_prev = gamma + (size_t)k * gsize, *xf_prev = x_free + (size_t)k * n;
-        double *g_next = gamma + (size_t)(k + 1) * gsize, *xf_next = x_free + (size_t)(k + 1) * n;
-        double *yg_k = y_gain + (size_t)k * p * nv, *ye_k = y_err_free + (size_t)k * p;
-        const size_t filled = (size_t)k * m, live = (size_t)(k + 1) * m; /* nonzero columns */
-
-        /* x_free_{k+1} = A_k x_free_k + c_k; gamma_{k+1} = A_k gamma_k, block k += B_k.
-         * The products as row updates (out_row += a_il row_l, l ascending): the same sums in
-         * the same order as dot products, but without a serial dependency per element. */
-        for (i = 0; i < (size_t)n; i++) {
-            double *restrict g_row = g_next + i * nv;
-            double s = 0.0;
-            for (l = 0; l < (size_t)n; l++) s += A_k[i * n + l] * xf_prev[l];
-            xf_next[i] = s + c_k[i];
-            for (j = 0; j < filled; j++) g_row[j] = 0.0;
-            for (l = 0; l < (size_t)n; l++) axpy(g_row, A_k[i * n + l], g_prev + l * nv, filled);
-            for (j = 0; j < (size_t)m; j++) g_row[filled + j] = B_k[i * m + j];
-            for (j = live; j < nv; j++) g_row[j] = 0.0;
-        }
-        /* y_gain_k = C_k gamma_{k+1}; y_err_free_k = C_k x_free_{k+1} + d_k - r_k */
-        for (i = 0; i < (size_t)p; i++) {
-            double *restrict y_row = yg_k + i * nv;
-            double s = 0.0;
-            for (l = 0; l < (size_t)n; l++) s += C_k[i * n + l] * xf_next[l];
-            ye_k[i] = (s + d_k[i]) - r_k[i];
-            for (j = 0; j < live; j++) y_row[j] = 0.0;
-            for (l = 0; l < (size_t)n; l++) axpy(y_row, C_k[i * n + l], g_next + l * nv, live);
-            for (j = live; j < nv; j++) y_row[j] = 0.0;
-        }
-        /* q_y = Q_k y_gain_k, q_err = Q_k y_err_free_k (stage scratch) */
-        for (i = 0; i < (size_t)p; i++) {
-            double *restrict q_row = q_y + i * nv;
-            double s = 0.0;
-            for (l = 0; l < (size_t)p; l++) s += Q_k[i * p + l] * ye_k[l];
-            q_err[i] = s;
-            for (j = 0; j < live; j++) q_row[j] = 0.0;
-            for (l = 0; l < (size_t)p; l++) axpy(q_row, Q_k[i * p + l], yg_k + l * nv, live);
-        }
-        /* accumulate y_gain_k' q_y, y_gain_k' q_err, y_err_free_k' q_err */
-        for (l = 0; l < (size_t)p; l++) {
-            const double *restrict yrow = yg_k + l * nv, *restrict qrow = q_y + l * nv;
-            for (i = 0; i < live; i++) {
-                const double yi = yrow[i];
-                axpy(hessian + i * nv, yi, qrow, live);
-                gradient[i] += yi * q_err[l];
-            }
-            total += ye_k[l] * q_err[l];
-        }
-    }
-    for (idx = 0; idx < nv * nv; idx++) hessian[idx] *= 2.0;
-    for (idx = 0; idx < nv; idx++) gradient[idx] *= 2.0;
-    *constant = total;
-    free(q_y);
-    return 0;
 }
 
 /* swing_planner.lqr_recursion: the backward Riccati recursion of a single-input
