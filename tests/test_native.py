@@ -315,7 +315,7 @@ def test_condensed_qp_weighs_the_symmetric_part_of_q():
 
 def test_blocked_qp_of_the_ltv_mpc_is_the_blocked_condensed_prediction():
     """The control horizon (Nu < N) by the kernel's folding is the QP of the blocking
-    matrix M: M' (H + 2 R) M (symmetrised), M' (g - 2 R u_ref) and rows gamma M."""
+    matrix M: M' (H + 2 R) M (symmetrised), M' (g - 2 R u_ref) and rows gamma M (at unit norm)."""
     n, m, p, N, Nu = 6, 1, 2, 5, 2
     rng = np.random.default_rng(9)
     data = random_mpc_data(rng, n, m, p, N)
@@ -333,8 +333,11 @@ def test_blocked_qp_of_the_ltv_mpc_is_the_blocked_condensed_prediction():
     hessian = blocking.T @ (hessian + 2.0 * r_full) @ blocking
     assert_close(problem.H, 0.5 * (hessian + hessian.T))
     assert_close(problem.g, blocking.T @ (gradient - 2.0 * r_full @ u_ref[:, 0]))
-    assert_close(problem.C[Nu:], (gamma[1:, :3] @ blocking).reshape(3 * N, Nu))
-    assert_close(problem.l[Nu:], -50.0 - x_free[1:, :3].reshape(-1))
+    # The state rows are scaled to unit norm, their bounds with them.
+    rows = (gamma[1:, :3] @ blocking).reshape(3 * N, Nu)
+    scale = 1.0 / np.linalg.norm(rows, axis=1)
+    assert_close(problem.C[Nu:], rows * scale[:, None])
+    assert_close(problem.l[Nu:], (-50.0 - x_free[1:, :3].reshape(-1)) * scale)
 
 
 def test_condensed_qp_takes_per_stage_data_given_once():

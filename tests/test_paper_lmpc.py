@@ -145,6 +145,59 @@ def test_two_step_qp_matches_active_set_enumeration_and_kkt(x_max: float) -> Non
         assert np.max(solution.x[1:, 0]) == pytest.approx(x_max, abs=1e-6)
 
 
+def _double_integrator_with_a_small_output(horizon: int) -> LinearTimeVaryingMPC:
+    """Position and velocity, one input; output 1 is the position at 1e-4 scale (bounded)."""
+    return LinearTimeVaryingMPC(2, 1, 2, horizon, u_min=-2.0, u_max=2.0, bounded_outputs=(1,))
+
+
+def _small_output_sample(mpc: LinearTimeVaryingMPC, x0, rows_on: bool, bound: float):
+    sample_time, scale = 0.05, 1e-4
+    n = mpc.horizon
+    return mpc.solve(
+        x0,
+        A=[[1.0, sample_time], [0.0, 1.0]],
+        B=[[0.5 * sample_time**2], [sample_time]],
+        c=[0.0, 0.0],
+        C=[[1.0, 0.0], [scale if rows_on else 0.0, 0.0]],
+        d=[0.0, 0.0],
+        r=np.tile([1.0, 0.0], (n, 1)),
+        Q=np.diag([10.0, 0.0]),
+        R=[[0.01]],
+        y_max=np.full((n, 1), bound * scale if rows_on else np.inf),
+    )
+
+
+def test_bound_rows_are_scaled_to_unit_norm() -> None:
+    mpc = _double_integrator_with_a_small_output(horizon=10)
+    solution = _small_output_sample(mpc, [0.0, 0.0], rows_on=True, bound=0.6)
+    assert solution.solved
+    problem = mpc.last_problem
+    norms = np.linalg.norm(problem.C[mpc.n_var :], axis=1)
+    # Every stage's position depends on the inputs (stage 1's through 0.5 T^2 u_0).
+    np.testing.assert_allclose(norms, 1.0, rtol=1e-12)
+    # The scaled bound is the same constraint: the predicted output respects it.
+    assert np.max(solution.y[:, 1]) <= 0.6e-4 * (1 + 1e-6)
+
+
+def test_rows_that_appear_later_get_a_new_preconditioner() -> None:
+    # Output rows zero at the first solves (as the tuned controller's gripper rows away from
+    # the grasp), then filled with an active bound: with the preconditioner of the first QP
+    # and rows at 1e-4 scale, ProxSuite failed every solve after the rows appeared (measured
+    # before the rows were scaled and the preconditioner refreshed).
+    mpc = _double_integrator_with_a_small_output(horizon=20)
+    x = np.zeros(2)
+    flags = []
+    for k in range(10):
+        rows_on = k >= 4
+        solution = _small_output_sample(mpc, x, rows_on=rows_on, bound=0.6)
+        assert solution.solved, (k, solution.status)
+        if rows_on:
+            assert np.max(solution.y[:, 1]) <= 0.6e-4 * (1 + 1e-6)
+        flags.append(solution.preconditioned)
+        x = solution.x[1]
+    assert flags == [True, False, False, False, True, False, False, False, False, False]
+
+
 def test_control_horizon_blocks_inputs() -> None:
     assert np.array_equal(input_blocking_matrix(3, 1, 1), np.ones((3, 1)))
     qp = LinearTimeVaryingMPC(1, 1, 1, horizon=3, u_min=-5, u_max=5, control_horizon=1)

@@ -131,3 +131,37 @@ def test_a_shift_of_the_wrong_size_is_refused(first_swing) -> None:
     problem, plan = first_swing
     with pytest.raises(ValueError, match="initial_shift has 2 values"):
         sp.plan_swing(problem, PARAMS, plan.states, plan.torques, initial_shift=np.zeros(2))
+
+
+def test_trust_region_step_leaves_out_only_rows_it_cannot_reach() -> None:
+    # A random strictly convex subproblem with 60 rows, most of them far from their bounds:
+    # the step with the unreachable rows left out is the step of the full QP (solved here by
+    # ProxQP with every row), and it respects every row.
+    from proxsuite import proxqp
+
+    rng = np.random.default_rng(7)
+    n, rows_count, trust = 12, 60, 0.5
+    root = rng.normal(size=(n, n))
+    hessian = root @ root.T + 0.1 * np.eye(n)
+    gradient = rng.normal(size=n) * 10.0
+    rows = rng.normal(size=(rows_count, n))
+    reach = np.abs(rows).sum(axis=1) * trust
+    # A third of the rows can be reached from the box, the rest lie beyond it.
+    near = np.arange(rows_count) % 3 == 0
+    lower = np.where(near, -0.2 * reach, -2.0 * reach)
+    upper = np.where(near, 0.3 * reach, 2.0 * reach)
+    box = np.full(n, trust)
+    step = sp._trust_region_step(hessian, gradient, rows, lower, upper, reach, box)
+
+    full = proxqp.dense.QP(n, 0, rows_count, True)
+    full.settings.eps_abs = 1e-9
+    full.settings.verbose = False
+    full.init(hessian, gradient, None, None, rows, lower, upper, -box, box)
+    full.solve()
+    np.testing.assert_allclose(step, full.results.x, atol=1e-7)
+    values = rows @ step
+    assert np.all(values >= lower - 1e-8) and np.all(values <= upper + 1e-8)
+    assert np.all(np.abs(step) <= trust + 1e-9)
+    # The near rows bind: the test would see a step that ignored them.
+    binding = np.isclose(values, upper, atol=1e-7) | np.isclose(values, lower, atol=1e-7)
+    assert np.any(binding[near])

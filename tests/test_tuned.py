@@ -202,19 +202,27 @@ def test_qp_failure_takes_the_lqr_fallback_within_bounds(controller_factory) -> 
 
 @pytest.mark.parametrize(
     ("spacing", "plant"),
-    [(TARGET_DX, {}), (1.6 * PARAMS.l, {}), (1.9 * PARAMS.l, {}), (1.95 * PARAMS.l, {})],
-    ids=["2l nominal", "1.6l nominal", "1.9l nominal", "1.95l nominal"],
+    [
+        (TARGET_DX, {}),
+        (TARGET_DX, {"m2": 1.8}),
+        (1.6 * PARAMS.l, {}),
+        (1.9 * PARAMS.l, {}),
+        (1.95 * PARAMS.l, {}),
+        (1.98 * PARAMS.l, {}),
+    ],
+    ids=["2l nominal", "2l m2 x0.9", "1.6l nominal", "1.9l nominal", "1.95l nominal",
+         "1.98l nominal"],
 )
 def test_five_transfers_through_the_fmu(fmu_path, spacing, plant) -> None:
     """Five consecutive transfers (``--cycles 5``), each swing re-planned from the measured
     post-grasp state and tracked. At 2 l the later swings are found offline by continuation
     in the start state until the gait is periodic. Bent grasp poses (from the two-rung
     start): every swing is planned afresh by terminal continuation from the sampled
-    post-grasp state of the one before (at 1.9 l the second swing is walked over from the
-    gait at 1.85 l, ``swing_planner._bent_swing_from_closer_spacing``; at 1.95 l the gait is
-    found only with the end margin raised, ``tuned.BENT_MARGIN_FALLBACK``) and tracked with
-    the RK4 prediction model. Budget: 2 l ~20 s (offline planning ~15 s); 1.6 l ~25 s, 1.9 l
-    ~70 s and 1.95 l ~110 s (planning)."""
+    post-grasp state of the one before (at 1.98 l swings are walked over from closer
+    spacings, ``swing_planner._bent_swing_from_closer_spacing``, and the gait is found only
+    with the end margin raised, ``tuned.BENT_MARGIN_FALLBACK``) and tracked with the RK4
+    prediction model. "2l m2 x0.9" is a row of docs/robustness.md (the plant's body 10 %
+    lighter than the controller's model). Budget: ~5-12 s each (offline planning 4-10 s)."""
     cycles = 5
     bent = spacing < TARGET_DX
     start = model.rungs_start_state(spacing, PARAMS)

@@ -474,6 +474,51 @@ SHIFT_STALL_ITERATIONS = 3
 SHIFT_STALL_RATIO = 0.98
 
 
+def _trust_region_step(
+    hessian: NDArray,
+    gradient: NDArray,
+    rows: NDArray,
+    lower: NDArray,
+    upper: NDArray,
+    reach: NDArray,
+    box: NDArray,
+) -> NDArray:
+    """The step of one SQP subproblem of :func:`plan_swing`, by ProxQP.
+
+    minimise ``0.5 dv' hessian dv + gradient' dv`` s.t. ``lower <= rows dv <= upper`` and
+    ``|dv| <= box``, where ``reach`` bounds ``|rows dv|`` over the box. Rows that no step
+    inside the box can bring to a bound (``lower <= -reach`` and ``upper >= reach``) are
+    left out of the QP: that changes neither its feasible set nor its solution, and keeps
+    some 50-200 of the 5n - 1 rows (the joint bounds far from pi, the gripper far below the
+    line), which made the solves 3x faster (measured over the re-plans of a five-transfer
+    run). ``dv = 0`` is feasible by construction (the rows are relaxed to their current
+    violation), so ProxQP's infeasibility test is switched off: at its default threshold
+    (1e-4) it declared some of these QPs infeasible (3 of the 29 of those re-plans) and
+    returned a step far from their optimum (objective -3.2 against -619), which the ratio
+    test then rejected or took as a poor step. Solved to their optimum, the bent gaits are
+    found in 4-10 s instead of 13-105 s, and without the fallbacks up to 1.95 l (measured,
+    session 7).
+    """
+    live = (lower > -reach) | (upper < reach)
+    qp = proxqp.dense.QP(hessian.shape[0], 0, int(np.count_nonzero(live)), True)
+    qp.settings.eps_abs = 1e-9
+    qp.settings.eps_primal_inf = 1e-14
+    # An unfinished QP still gives a trial step; the ratio test of plan_swing judges it.
+    qp.settings.max_iter = 300
+    # ProxQP bounds only its outer iterations by max_iter; the inner loop (default 1500 per
+    # outer step) once ran for 40 s on one nearly infeasible subproblem (measured).
+    qp.settings.max_iter_in = 100
+    qp.settings.verbose = False
+    # Three equilibration sweeps, not ProxQP's ten: the QP is built afresh for every step,
+    # and the sweeps were a third of its time; with three the steps are the same to ~1e-9
+    # and the solves take as many iterations (one of 25 fewer), with none the hardest took
+    # 93 iterations instead of 59 (measured over the re-plans of a five-transfer run).
+    qp.settings.preconditioner_max_iter = 3
+    qp.init(hessian, gradient, None, None, rows[live], lower[live], upper[live], -box, box)
+    qp.solve()
+    return np.array(qp.results.x)
+
+
 def plan_swing(
     problem: SwingProblem,
     params: RobotParameters,
@@ -616,16 +661,6 @@ def plan_swing(
 
     lm = 1e-3
     trust = 5.0
-    n_in = n + 3 * n + (n - 1)
-    qp = proxqp.dense.QP(n, 0, n_in, True)  # box constraints (the trust region) built in
-    qp.settings.eps_abs = 1e-9
-    # An unfinished QP still gives a trial step; the ratio test below judges it.
-    qp.settings.max_iter = 300
-    # ProxQP bounds only its outer iterations by max_iter; the inner loop (default 1500 per
-    # outer step) once ran for 40 s on one nearly infeasible subproblem (measured).
-    qp.settings.max_iter_in = 100
-    qp.settings.verbose = False
-    qp_ready = False
     history: list[float] = []
     converged = False
     iteration = 0
@@ -688,17 +723,13 @@ def plan_swing(
             (np.maximum(theta_high[:, None], thetas) - thetas).ravel(),
             np.maximum(0.0, height) - height,
         ])
+        row_reach = np.abs(c_matrix).sum(axis=1)  # |row dv| <= row_reach * trust
         accepted = False
         while not accepted and trust > 1e-7:
             box = np.full(n, trust)
-            args = (hess + lm * eye_n, grad, None, None, c_matrix, c_low, c_high, -box, box)
-            if qp_ready:
-                qp.update(*args)
-            else:
-                qp.init(*args)
-                qp_ready = True
-            qp.solve()
-            step = qp.results.x
+            step = _trust_region_step(
+                hess + lm * eye_n, grad, c_matrix, c_low, c_high, row_reach * trust, box
+            )
             predicted = -(grad @ step + 0.5 * step @ (hess @ step))
             trial_states, trial_torques = rollout(states, torques + step, gains)
             trial_value, trial_residual = evaluate(trial_states, trial_torques)

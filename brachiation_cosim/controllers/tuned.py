@@ -43,8 +43,8 @@ each grasp). Spacings below 2 l (the bent gait, from ``start_state = "rungs"``):
 and five transfers meet the criteria at every spacing measured from 1.6 l to 1.98 l (every
 swing planned afresh by terminal continuation from the sampled post-grasp state of the one
 before, :func:`.swing_planner.sampled_post_grasp_state`, and tracked with the RK4 prediction
-model, ``prediction``; at 1.95 l and 1.98 l with the end margin raised,
-``BENT_MARGIN_FALLBACK``); robustness to model error is limited.
+model, ``prediction``; at 1.98 l with the end margin raised, ``BENT_MARGIN_FALLBACK``);
+robustness to model error is limited.
 
 The per-sample prediction model, output map and QP assembly, and the planner's rollouts, RK4
 Jacobians, Riccati recursions and sensitivities, run as compiled C kernels when a compiler is
@@ -108,8 +108,9 @@ REPLAN_MEMORY = 3
 GRIPPER_HEIGHT_OUTPUT = 7
 #: Bent gait: a gait not found in full with ``bent_end_margin`` is planned again with the
 #: margin raised by this much, m (see ``_gait``). With the 0.2 mm margin the second swing at
-#: 1.95 l and 1.98 l was not found, even walked over from closer spacings; with 0.3 mm it
-#: was (measured).
+#: 1.98 l is not found, even walked over from closer spacings; with 0.3 mm it is (measured;
+#: up to session 6, before the planner's subproblems were solved to their true optimum, see
+#: :func:`.swing_planner._trust_region_step`, at 1.95 l too).
 BENT_MARGIN_FALLBACK = 1e-4
 #: Values of ``TunedSettings.prediction``.
 PREDICTION_MODELS = ("auto", "rk4", "taylor2")

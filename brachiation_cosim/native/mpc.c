@@ -85,6 +85,22 @@ static int set_bounds(const double *row, size_t live, const InputBox *box, doubl
     return 0;
 }
 
+/* Scale one bound row (nonzero in its first live columns) and its bounds to unit Euclidean
+ * norm; a zero row stays as it is. ProxQP equilibrates the rows of the first QP only (its
+ * preconditioner is not recomputed per sample), so rows whose scale differs by orders of
+ * magnitude from that QP's (the gripper-height rows, 1e-4..1e-2 m per N m) cost it 25
+ * iterations per sample instead of 2-11 (measured). */
+static void normalise_row(double *row, size_t live, double *lower, double *upper) {
+    double norm = 0.0, scale;
+    size_t j;
+    for (j = 0; j < live; j++) norm += row[j] * row[j];
+    if (norm == 0.0) return;
+    scale = 1.0 / sqrt(norm);
+    for (j = 0; j < live; j++) row[j] *= scale;
+    *lower *= scale;
+    *upper *= scale;
+}
+
 /* The body of bc_condensed_qp (below), inlined into it twice: for n = 6 and any n. */
 static ALWAYS_INLINE int condensed_qp(int n, int m, int p, int N, int Nu,
                                       const double *u_min, const double *u_max, int n_states,
@@ -304,6 +320,7 @@ static ALWAYS_INLINE int condensed_qp(int n, int m, int p, int N, int Nu,
             fold_row(g_k + q * nu, nu, tail, sm, out);
             relaxed += set_bounds(out, live_v, &box, x_min[i] - xf[q], x_max[i] - xf[q],
                                   lower + row, upper + row);
+            normalise_row(out, live_v, lower + row, upper + row);
         }
     }
     for (k = 1; k <= N; k++) {
@@ -325,6 +342,7 @@ static ALWAYS_INLINE int condensed_qp(int n, int m, int p, int N, int Nu,
             relaxed += set_bounds(out, live_v, &box, y_min[stage * n_outputs + i] - y_free,
                                   y_max[stage * n_outputs + i] - y_free, lower + row,
                                   upper + row);
+            normalise_row(out, live_v, lower + row, upper + row);
         }
     }
     free(scratch);
