@@ -509,11 +509,6 @@ def _trust_region_step(
     # outer step) once ran for 40 s on one nearly infeasible subproblem (measured).
     qp.settings.max_iter_in = 100
     qp.settings.verbose = False
-    # Three equilibration sweeps, not ProxQP's ten: the QP is built afresh for every step,
-    # and the sweeps were a third of its time; with three the steps are the same to ~1e-9
-    # and the solves take as many iterations (one of 25 fewer), with none the hardest took
-    # 93 iterations instead of 59 (measured over the re-plans of a five-transfer run).
-    qp.settings.preconditioner_max_iter = 3
     qp.init(hessian, gradient, None, None, rows[live], lower[live], upper[live], -box, box)
     qp.solve()
     return np.array(qp.results.x)
