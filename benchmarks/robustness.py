@@ -151,18 +151,19 @@ WHY_CASES_FAIL = """
 * **too fast / off target** (m2 x1.1, m3 x0.9, noise): the final approach (0.04-0.05 m/s
   over the last 0.1 s) leaves little margin; a tracking error of a few mm and a few 0.01
   rad/s at the end of the swing closes the gripper above 0.1 m/s.
-* **5 cycles**: the nominal plant and m2 x0.9 pass; m3 x1.1 makes all five grasps but one
-  sample of the holding arm lies 2.1e-5 rad beyond -pi, which the strict joint criterion
-  counts as a failure. Each grasp's re-plan uses the nominal model, so with a model error
-  every later swing starts off its plan and the errors at the end of the swing repeat: m1
-  x0.9 closes the 3rd grasp just above 0.1 m/s (0.12), friction x3 misses the 2nd. These
-  runs are chaotic: changes of the QPs at the level of their tolerances move them. m2 x0.9
-  passed five cycles up to session 5, failed in session 6 (the planner's C kernels, the
-  same results to ~1e-15, changed the third re-plan enough), and passes again since session
-  7 (the planner's subproblems solved to their optimum, the MPC's rows scaled; measured). The
-  samples beyond +-pi in the cycle column otherwise come after the first failed grasp (a few
-  0.01 rad: the holding arm starts a few mrad above the line; several rad: the swing is
-  lost).
+* **5 cycles**: see the table for which pass. Each grasp's re-plan uses the nominal model,
+  so with a model error every later swing starts off its plan and the errors at the end of
+  the swing repeat (a grasp just above 0.1 m/s, or a miss). These runs are chaotic: a run is
+  reproducible, but any change of the code moves its rounding, even one that leaves the
+  arithmetic alone (OpenBLAS and Eigen pick their kernels by the alignment of the arrays,
+  so a change in what Python allocates changes the last bits; measured: torques 1e-4 N m
+  apart from the first sample after a change of Python glue only). So m2 x0.9 passed five
+  cycles up to session 5, failed in session 6, passed in session 7 and then failed again
+  after a change of the planner's equilibration; m3 x1.1 made all five grasps up to
+  session 5 and in session 7 with one sample 2e-5 rad beyond -pi. None of these five-cycle
+  successes is a margin, and none is a test. The samples beyond +-pi in the cycle column
+  otherwise come after the first failed grasp (a few 0.01 rad: the holding arm starts a few
+  mrad above the line; several rad: the swing is lost).
 * Tried and not taken: weighting the gripper position 100x more in the first swing as well
   makes 10 of the 12 single transfers succeed, but the first grasp then comes before the
   stretched pose and leaves the new holding arm above the line (theta1 < -pi) in every

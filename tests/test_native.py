@@ -261,7 +261,9 @@ QP_CASES = {
     "N = 1": (1, 1, 1, 1, 1, (0,), (0,)),
     "no bounded states": (3, 2, 2, 4, 1, (), (1,)),
 }
-BUFFERS = ("x_free", "gamma", "hessian", "gradient", "constraints", "lower", "upper")
+BUFFERS = (
+    "x_free", "gamma", "hessian", "gradient", "constraints", "lower", "upper", "row_present"
+)
 
 
 @pytest.mark.parametrize("case", sorted(QP_CASES))

@@ -80,6 +80,7 @@ Design choices (numerics)
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -289,7 +290,8 @@ def condensed_qp(
     outputs ``qp.output_index`` of stages 1..N (bounds ``y_min``/``y_max``, shape (N,
     len(qp.output_index))), each in terms of V; a row no V inside the input box can satisfy
     is lifted; the state and output rows are scaled to unit norm (their bounds with them).
-    Also written: ``qp.x_free`` and ``qp.gamma`` (per unit of U, all N inputs),
+    Also written: ``qp.row_present`` (1 for a nonzero row), ``qp.x_free`` and ``qp.gamma``
+    (per unit of U, all N inputs),
     ``x_k = x_free_k + gamma_k U``. Returns the constant and the number of lifted rows.
     Runs as the C kernel :func:`brachiation_cosim.native.condensed_qp` (by another
     algorithm, the same QP to rounding) when available.
@@ -331,6 +333,7 @@ def condensed_qp(
     _normalise_rows(state_rows, lo_x, hi_x)
     _normalise_rows(output_rows, lo_y, hi_y)
     qp.constraints[:] = np.concatenate([np.eye(nv), state_rows, output_rows])
+    qp.row_present[:] = qp.constraints.any(axis=1)
     qp.lower[:] = np.concatenate([np.tile(qp.u_min, Nu), lo_x, lo_y])
     qp.upper[:] = np.concatenate([np.tile(qp.u_max, Nu), hi_x, hi_y])
     return constant, relaxed
@@ -439,7 +442,7 @@ class LinearTimeVaryingMPC:
         self._qp.settings.max_iter = int(max_iter)
         self._qp.settings.verbose = False
         self._initialised = False
-        self._row_pattern: NDArray | None = None
+        self._row_pattern: bytes | None = None
         self._has_problem = False
         self._previous_v: NDArray | None = None
         self._u_lo = np.tile(self.u_min, self.control_horizon)
@@ -541,9 +544,9 @@ class LinearTimeVaryingMPC:
         c_in, l_in, u_in = problem.constraints, problem.lower, problem.upper
         qp = self._qp
         # Which rows are present (nonzero): the preconditioner is recomputed when that changes
-        # (see the module docstring).
-        pattern = c_in.any(axis=1)
-        preconditioned = not np.array_equal(pattern, self._row_pattern)
+        # (see the module docstring). As bytes: compared in well under a microsecond.
+        pattern = problem.row_present.tobytes()
+        preconditioned = pattern != self._row_pattern
         if not self._initialised:
             qp.init(hessian, gradient, None, None, c_in, l_in, u_in)
             qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
@@ -562,7 +565,8 @@ class LinearTimeVaryingMPC:
         info = qp.results.info
         v = np.array(qp.results.x, dtype=float)
         status = info.status.name
-        solved = status == "PROXQP_SOLVED" and bool(np.isfinite(v).all())
+        # (a NaN or inf entry makes the sum non-finite; an overflow would only be stricter)
+        solved = status == "PROXQP_SOLVED" and math.isfinite(float(v.sum()))
         iterations = int(info.iter)
         cold_retry = False
         if not solved and self.cold_retry:
@@ -577,7 +581,7 @@ class LinearTimeVaryingMPC:
             info = qp.results.info
             v = np.array(qp.results.x, dtype=float)
             status = info.status.name
-            solved = status == "PROXQP_SOLVED" and bool(np.isfinite(v).all())
+            solved = status == "PROXQP_SOLVED" and math.isfinite(float(v.sum()))
             iterations += int(info.iter)
         if solved:
             u_seq, x_pred, y_pred, quadratic = condensed_solution(v, problem)

@@ -187,6 +187,9 @@ class CondensedQP:
         bounds), the bounded states of stages 1..N, then the bounded outputs of stages 1..N.
     lower, upper : ndarray, shape (n_rows,)
         Their bounds (+-inf for a lifted row).
+    row_present : ndarray, shape (n_rows,)
+        1.0 for a nonzero row of ``constraints``, 0.0 for a zero one (which rows the sample
+        has: the solver's preconditioner is recomputed when that changes).
     """
 
     n_state: int
@@ -208,6 +211,7 @@ class CondensedQP:
     constraints: NDArray[np.float64] = field(init=False, repr=False)
     lower: NDArray[np.float64] = field(init=False, repr=False)
     upper: NDArray[np.float64] = field(init=False, repr=False)
+    row_present: NDArray[np.float64] = field(init=False, repr=False)
     #: the kernels' arguments (ctypes pointers to the arrays above, which the frozen
     #: instance keeps alive and never rebinds)
     _qp_arguments: tuple = field(init=False, repr=False)
@@ -250,6 +254,7 @@ class CondensedQP:
         put("constraints", np.zeros((n_rows, nv)))
         put("lower", np.zeros(n_rows))
         put("upper", np.zeros(n_rows))
+        put("row_present", np.zeros(n_rows))
         put("_constant", np.zeros(1))
         put("_quadratic", np.zeros(1))
         dimensions = (n, m, p, N, self.control_horizon)
@@ -260,7 +265,7 @@ class CondensedQP:
             *(_optional_ptr(array) for array in self.sample),
             *(_ptr(array) for array in (
                 self.x_free, self.gamma, self.hessian, self.gradient, self.constraints,
-                self.lower, self.upper, self._constant,
+                self.lower, self.upper, self._constant, self.row_present,
             )),
         ))
         put("_solution_arguments", (
@@ -411,7 +416,7 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.bc_rollout_with_feedback.argtypes = [d, i, d, d, d, d, f, f, d, d]
     lib.bc_rollout_with_feedback.restype = None
     ints = ctypes.POINTER(ctypes.c_int)
-    lib.bc_condensed_qp.argtypes = [i] * 5 + [d, d, i, ints, d, d, i, ints] + [d] * 20
+    lib.bc_condensed_qp.argtypes = [i] * 5 + [d, d, i, ints, d, d, i, ints] + [d] * 21
     lib.bc_condensed_qp.restype = ctypes.c_int
     lib.bc_condensed_solution.argtypes = [i] * 5 + [d] * 11
     lib.bc_condensed_solution.restype = None

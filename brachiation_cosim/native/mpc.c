@@ -86,19 +86,20 @@ static int set_bounds(const double *row, size_t live, const InputBox *box, doubl
 }
 
 /* Scale one bound row (nonzero in its first live columns) and its bounds to unit Euclidean
- * norm; a zero row stays as it is. ProxQP equilibrates the rows of the first QP only (its
+ * norm; a zero row stays as it is. Returns 1.0 for a nonzero row, 0.0 for a zero one. ProxQP equilibrates the rows of the first QP only (its
  * preconditioner is not recomputed per sample), so rows whose scale differs by orders of
  * magnitude from that QP's (the gripper-height rows, 1e-4..1e-2 m per N m) cost it 25
  * iterations per sample instead of 2-11 (measured). */
-static void normalise_row(double *row, size_t live, double *lower, double *upper) {
+static double normalise_row(double *row, size_t live, double *lower, double *upper) {
     double norm = 0.0, scale;
     size_t j;
     for (j = 0; j < live; j++) norm += row[j] * row[j];
-    if (norm == 0.0) return;
+    if (norm == 0.0) return 0.0;
     scale = 1.0 / sqrt(norm);
     for (j = 0; j < live; j++) row[j] *= scale;
     *lower *= scale;
     *upper *= scale;
+    return 1.0;
 }
 
 /* The body of bc_condensed_qp (below), inlined into it twice: for n = 6 and any n. */
@@ -113,7 +114,7 @@ static ALWAYS_INLINE int condensed_qp(int n, int m, int p, int N, int Nu,
                                       const double *y_min, const double *y_max,
                                       double *x_free, double *gamma, double *hessian,
                                       double *gradient, double *constraints, double *lower,
-                                      double *upper, double *constant) {
+                                      double *upper, double *constant, double *present) {
     const size_t sn = (size_t)n, sm = (size_t)m, sp = (size_t)p;
     const size_t nu = (size_t)N * sm, nv = (size_t)Nu * sm;
     const size_t tail = nv - sm; /* first column of V's last block */
@@ -307,6 +308,7 @@ static ALWAYS_INLINE int condensed_qp(int n, int m, int p, int N, int Nu,
     for (idx = 0; idx < nv * nv; idx++) constraints[idx] = 0.0;
     for (j = 0; j < nv; j++) {
         constraints[j * nv + j] = 1.0;
+        present[j] = 1.0;
         lower[j] = u_min[j % sm];
         upper[j] = u_max[j % sm];
     }
@@ -320,7 +322,7 @@ static ALWAYS_INLINE int condensed_qp(int n, int m, int p, int N, int Nu,
             fold_row(g_k + q * nu, nu, tail, sm, out);
             relaxed += set_bounds(out, live_v, &box, x_min[i] - xf[q], x_max[i] - xf[q],
                                   lower + row, upper + row);
-            normalise_row(out, live_v, lower + row, upper + row);
+            present[row] = normalise_row(out, live_v, lower + row, upper + row);
         }
     }
     for (k = 1; k <= N; k++) {
@@ -342,7 +344,7 @@ static ALWAYS_INLINE int condensed_qp(int n, int m, int p, int N, int Nu,
             relaxed += set_bounds(out, live_v, &box, y_min[stage * n_outputs + i] - y_free,
                                   y_max[stage * n_outputs + i] - y_free, lower + row,
                                   upper + row);
-            normalise_row(out, live_v, lower + row, upper + row);
+            present[row] = normalise_row(out, live_v, lower + row, upper + row);
         }
     }
     free(scratch);
@@ -366,14 +368,16 @@ static ALWAYS_INLINE int condensed_qp(int n, int m, int p, int N, int Nu,
  * Rows (over V): the identity (input bounds u_min..u_max per stage), the bounded states of
  * stages k = 1..N (x_min - x_free_k <= gamma_k[q] U <= x_max - x_free_k), then the bounded
  * outputs of stages 1..N (y_min_k - y_free_k <= C_k[o] gamma_k U <= y_max_k - y_free_k,
- * y_free_k = C_k x_free_k + d_k); a row no input inside the box can satisfy is lifted.
+ * y_free_k = C_k x_free_k + d_k); a row no input inside the box can satisfy is lifted; the
+ * state and output rows are scaled to unit norm with their bounds (normalise_row), and
+ * present (one per row) is 1 for a nonzero row, 0 for a zero one.
  *
  * Shapes: u_min, u_max (m); state_index, x_min, x_max (n_states); output_index
  * (n_outputs) (the fixed structure); x0 (n); A (N, n, n); B (N, n, m); c (N, n);
  * C (N, p, n); d, r (N, p); Q (N, p, p); R (N, m, m); u_ref (N, m); y_min, y_max
  * (N, n_outputs) (the sample's data); x_free (N + 1, n); gamma (N + 1, n, nu);
  * hessian (nv, nv); gradient (nv); constraints (nv + N (n_states + n_outputs), nv) and
- * lower, upper (its rows); constant (1) (written).
+ * lower, upper, present (its rows); constant (1) (written).
  * Returns the number of lifted rows, or -1 if the scratch could not be allocated. */
 BC_EXPORT int bc_condensed_qp(int n, int m, int p, int N, int Nu, const double *u_min,
                               const double *u_max, int n_states, const int *state_index,
@@ -384,19 +388,20 @@ BC_EXPORT int bc_condensed_qp(int n, int m, int p, int N, int Nu, const double *
                               const double *R, const double *u_ref, const double *y_min,
                               const double *y_max, double *x_free, double *gamma,
                               double *hessian, double *gradient, double *constraints,
-                              double *lower, double *upper, double *constant) {
+                              double *lower, double *upper, double *constant,
+                              double *present) {
     /* The robot's n = 6 states as a constant: gcc unrolls the short loops over the states
      * (a fifth fewer instructions, a third less time, measured). */
     if (n == 6) {
         return condensed_qp(6, m, p, N, Nu, u_min, u_max, n_states, state_index, x_min, x_max,
                             n_outputs, output_index, x0, A, B, c, C, d, r, Q, R, u_ref, y_min,
                             y_max, x_free, gamma, hessian, gradient, constraints, lower, upper,
-                            constant);
+                            constant, present);
     }
     return condensed_qp(n, m, p, N, Nu, u_min, u_max, n_states, state_index, x_min, x_max,
                         n_outputs, output_index, x0, A, B, c, C, d, r, Q, R, u_ref, y_min,
                         y_max, x_free, gamma, hessian, gradient, constraints, lower, upper,
-                        constant);
+                        constant, present);
 }
 
 /* lmpc_core.condensed_solution: a solution v (nv) of the QP of bc_condensed_qp in the
