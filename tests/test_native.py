@@ -441,14 +441,6 @@ BAD_QP_CALLS = {
 }
 
 
-@pytest.mark.parametrize("case", sorted(BAD_QP_CALLS))
-def test_bad_qp_arguments_raise_a_one_line_value_error_naming_them(case: str):
-    name, call = BAD_QP_CALLS[case]
-    with pytest.raises(ValueError, match=rf"^{name} must ") as excinfo:
-        call()
-    assert "\n" not in str(excinfo.value)
-
-
 def test_the_mpc_kernels_are_dispatched_from_their_numpy_code():
     for function in (condensed_qp, condensed_solution, tuned.gripper_output_map):
         assert callable(function.numpy) and function is not function.numpy
@@ -479,9 +471,10 @@ BAD_CALLS = {
 }
 
 
-@pytest.mark.parametrize("case", sorted(BAD_CALLS))
+@pytest.mark.parametrize("case", sorted(BAD_QP_CALLS) + sorted(BAD_CALLS))
 def test_bad_shapes_raise_a_one_line_value_error_naming_the_argument(case: str):
-    name, call = BAD_CALLS[case]
+    """The kernels' arguments (BAD_CALLS) and the condensed QP's (BAD_QP_CALLS)."""
+    name, call = {**BAD_QP_CALLS, **BAD_CALLS}[case]
     with pytest.raises(ValueError, match=rf"^{name} must ") as excinfo:
         call()
     assert "\n" not in str(excinfo.value)

@@ -38,9 +38,9 @@ Design choices (numerics)
 * ProxSuite starts every solve with the proximal parameter ``mu_in = INITIAL_MU_IN = 1e-3``
   of the inequality rows (its default 1e-1) and divides it by 10 per outer iteration: with
   the rows at unit scale, starting stiffer skips outer iterations that only shrink mu. Over
-  the QPs of a five-transfer run: 1232 iterations against 1954 with the default (grasp
-  windows 4.1 per sample against 9.7), 1155 with 1e-4; every QP solved, solutions within
-  2e-7 (measured).
+  the QPs of a five-transfer run, replayed: 1232 iterations against 1954 with the default
+  (grasp windows 4.1 per sample against 9.7), 1155 with 1e-4; every QP solved, solutions
+  within 2e-7 (measured).
 * Per sample, the whole QP (Hessian and gradient with the R and u_ref terms, symmetrised;
   the bound rows, lifted where unreachable, see below) is written by one call of
   :func:`condensed_qp` into buffers built once (:class:`brachiation_cosim.native.CondensedQP`)

@@ -86,10 +86,11 @@ static int set_bounds(const double *row, size_t live, const InputBox *box, doubl
 }
 
 /* Scale one bound row (nonzero in its first live columns) and its bounds to unit Euclidean
- * norm; a zero row stays as it is. Returns 1.0 for a nonzero row, 0.0 for a zero one. ProxQP equilibrates the rows of the first QP only (its
- * preconditioner is not recomputed per sample), so rows whose scale differs by orders of
- * magnitude from that QP's (the gripper-height rows, 1e-4..1e-2 m per N m) cost it 25
- * iterations per sample instead of 2-11 (measured). */
+ * norm; a zero row stays as it is. Returns 1.0 for a nonzero row, 0.0 for a zero one.
+ * ProxQP equilibrates the rows of the first QP only (its preconditioner is not recomputed
+ * per sample), so rows whose scale differs by orders of magnitude from that QP's (the
+ * gripper-height rows, 1e-4..1e-2 m per N m) cost it 25 iterations per sample instead of
+ * 2-11 (measured). */
 static double normalise_row(double *row, size_t live, double *lower, double *upper) {
     double norm = 0.0, scale;
     size_t j;
