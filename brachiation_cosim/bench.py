@@ -21,6 +21,7 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "paper": ("bench_paper.py", "paper LMPC: controller time per sample, whole-run wall time"),
     "tuned": ("bench_tuned.py", "tuned LMPC: time per sample, real-time factor of 5 cycles"),
     "native": ("bench_native.py", "C kernels of the controller and planner against numpy"),
+    "campaign": ("bench_campaign.py", "campaign runs/min with 1 and 2 Dask workers, task overhead"),
 }
 
 

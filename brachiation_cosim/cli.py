@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("brachiation_cosim.simulate", "simulate the plant FMU open loop (free swing)"),
     "run": ("brachiation_cosim.run", "closed-loop co-simulation: FMU plant + LMPC controller"),
     "analyze": ("brachiation_cosim.analysis.report", "controllability/linearization report"),
+    "campaign": ("brachiation_cosim.campaign", "Monte Carlo and grid sweeps of runs on Dask"),
     "bench": ("brachiation_cosim.bench", "benchmarks (medians over repeated runs)"),
 }
 
