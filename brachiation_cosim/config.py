@@ -11,7 +11,11 @@ A run configuration is one TOML document (a preset is the same document as a Pyt
     target_dx = 1.0             # m ahead of the pivot along the line (default 2 l of [model])
     grip = false                # close the free gripper when it reaches the line
     cycles = 1                  # stop after this many grasps (implies grip = true)
-    noise_std = 0.0             # rad and rad/s, Gaussian noise on the measured state
+    noise_std = 0.0             # rad, Gaussian noise on the measured angles
+    noise_rate_std = 0.0        # rad/s, Gaussian noise on the measured rates
+    actuation_delay = "none"    # or "one-sample": u(k) reaches the plant at sample k + 1
+    energy_reference = false    # also solve the minimum-energy transfer of the plant (IPOPT)
+                                # and report it in metrics.json (energy_reference_J)
     seed = 0
     success_distance_m = 0.01
     success_speed_m_s = 0.1
@@ -212,6 +216,7 @@ class PaperLMPCSettings:
 CONTROLLER_KINDS: dict[str, str] = {
     "paper_lmpc": "brachiation_cosim.config:PaperLMPCSettings",
     "tuned": "brachiation_cosim.controllers.tuned:TunedSettings",
+    "robust": "brachiation_cosim.controllers.robust:RobustSettings",
 }
 
 #: Presets defined here; controller modules add theirs through a module-level PRESETS dict.
@@ -277,6 +282,9 @@ class RunConfig:
     grip: bool = False
     cycles: int = 0
     noise_std: float = 0.0
+    noise_rate_std: float = 0.0
+    actuation_delay: str = "none"
+    energy_reference: bool = False
     seed: int = 0
     success_distance_m: float = 0.01
     success_speed_m_s: float = 0.1
@@ -500,6 +508,15 @@ def _check_run(config: RunConfig) -> None:
         raise ConfigError(f"cycles: must be >= 0, got {config.cycles}")
     if config.noise_std < 0:
         raise ConfigError(f"noise_std: must be >= 0, got {config.noise_std}")
+    if config.noise_rate_std < 0:
+        raise ConfigError(f"noise_rate_std: must be >= 0, got {config.noise_rate_std}")
+    from .cosim import ACTUATION_DELAYS
+
+    if config.actuation_delay not in ACTUATION_DELAYS:
+        raise ConfigError(
+            f"actuation_delay: must be one of {', '.join(ACTUATION_DELAYS)}, "
+            f"got {config.actuation_delay!r}"
+        )
     if config.success_distance_m <= 0:
         raise ConfigError(f"success_distance_m: must be > 0, got {config.success_distance_m}")
     if config.success_speed_m_s <= 0:

@@ -47,6 +47,11 @@ TORQUE_VIOLATION_TOLERANCE = 1e-6
 #: A joint angle beyond +-pi by more than this (rad) counts as a joint-bound violation (eq. 23);
 #: the start pose lies exactly on -pi.
 JOINT_VIOLATION_TOLERANCE = 1e-9
+#: ``actuation_delay`` values: "none" applies u(k) over the step that starts at the measurement
+#: it was computed from (computing takes no time); "one-sample" applies it one sample later, as
+#: a controller that computes for part of its period and writes its torque at the next sample
+#: (the first step gets zero torque).
+ACTUATION_DELAYS = ("none", "one-sample")
 #: Grasp-time localisation by bisection on the FMU's step (when it can save/restore its
 #: state): the event time is located to this width, s.
 GRASP_TIME_RESOLUTION_S = 1e-7
@@ -92,11 +97,13 @@ class GraspEvent:
 class CosimResult:
     """Everything a closed-loop run recorded; one row per sample (n samples).
 
-    Row k holds the true (noise-free) plant state measured at ``time[k]`` and the torque
-    ``u[k]`` the controller commanded for [time[k], time[k] + T); ``u_applied[k]`` is what the
-    FMU applied (saturated at its tau_max). The state at the end of the run is in
-    ``final_state``/``final_time``. Angles (rad), rates (rad/s), positions (m, world frame for
-    x_ee/y_ee/x_pivot), energies (J), torques (N m), times (s).
+    Row k holds the true (noise-free) plant state measured at ``time[k]``, the torque ``u[k]``
+    the plant received for [time[k], time[k] + T) and the torque ``u_command[k]`` the
+    controller computed from the measurement at ``time[k]`` (the same unless the run has an
+    ``actuation_delay``); ``u_applied[k]`` is what the FMU applied (saturated at its
+    tau_max). The state at the end of the run is in ``final_state``/``final_time``. Angles
+    (rad), rates (rad/s), positions (m, world frame for x_ee/y_ee/x_pivot), energies (J),
+    torques (N m), times (s).
     """
 
     time: NDArray
@@ -104,6 +111,7 @@ class CosimResult:
     measured_state: NDArray  # (n, 6) what the controller saw (with noise)
     u: NDArray
     u_applied: NDArray
+    u_command: NDArray
     x_ee: NDArray
     y_ee: NDArray
     energy: NDArray
@@ -125,6 +133,7 @@ class CosimResult:
     joint_violations: int = 0
     wall_time_s: float = 0.0
     stopped_on_grasps: bool = False
+    actuation_delay: str = "none"
 
     @property
     def theta(self) -> NDArray:
@@ -385,9 +394,11 @@ def run_closed_loop(
     grip: bool = False,
     target_dx: float | None = None,
     measurement_noise_std: float = 0.0,
+    measurement_noise_rate_std: float = 0.0,
     seed: int = 0,
     stop_on_grasps: int | None = None,
     progress: bool = False,
+    actuation_delay: str = "none",
 ) -> CosimResult:
     """Run the controller in closed loop with the plant FMU.
 
@@ -412,13 +423,17 @@ def run_closed_loop(
         (default: the controller's ``target_dx`` attribute, else 2 l of the plant).
     measurement_noise_std : float
         Standard deviation of Gaussian noise added to the measured angles (rad) the controller
-        sees (the recorded ``state`` stays noise-free; rates are not perturbed).
+        sees (the recorded ``state`` stays noise-free).
+    measurement_noise_rate_std : float
+        The same for the measured rates, rad/s.
     seed : int
         Seed of the noise generator.
     stop_on_grasps : int, optional
         End the run at the end of the step in which this many grasps have happened.
     progress : bool
         Show a progress bar on stderr (only if stderr is a terminal).
+    actuation_delay : {"none", "one-sample"}
+        When the torque computed from a measurement reaches the plant (:data:`ACTUATION_DELAYS`).
 
     Returns
     -------
@@ -430,8 +445,15 @@ def run_closed_loop(
         raise ConfigError(f"sample_time: must be > 0, got {T}")
     if not stop_time > 0:
         raise ConfigError(f"stop_time: must be > 0, got {stop_time}")
-    if measurement_noise_std < 0:
+    if not measurement_noise_std >= 0:
         raise ConfigError(f"noise_std: must be >= 0, got {measurement_noise_std}")
+    if not measurement_noise_rate_std >= 0:
+        raise ConfigError(f"noise_rate_std: must be >= 0, got {measurement_noise_rate_std}")
+    if actuation_delay not in ACTUATION_DELAYS:
+        raise ConfigError(
+            f"actuation_delay: must be one of {', '.join(ACTUATION_DELAYS)}, "
+            f"got {actuation_delay!r}"
+        )
     n_samples = max(1, int(round(stop_time / T)))
     start_state = model.PAPER_START_STATE if start_state is None else start_state
     own_plant = plant is None
@@ -446,11 +468,12 @@ def run_closed_loop(
             np.asarray(start_state, dtype=float),
             grip,
             target_dx,
-            measurement_noise_std,
+            (measurement_noise_std, measurement_noise_rate_std),
             seed,
             stop_on_grasps,
             progress,
             wall_start,
+            actuation_delay,
         )
     finally:
         if own_plant:
@@ -471,11 +494,12 @@ def _run(
     start_state: NDArray,
     grip: bool,
     target_dx: float | None,
-    noise_std: float,
+    noise_std: tuple[float, float],
     seed: int,
     stop_on_grasps: int | None,
     progress: bool,
     wall_start: float,
+    actuation_delay: str,
 ) -> CosimResult:
     parameters = plant.start(plant_parameters, start_state, grip)
     plant_model = _plant_model(parameters)
@@ -489,6 +513,7 @@ def _run(
     ints_log = np.empty((n, len(_INTEGER_OUTPUTS)), dtype=int)
     measured = np.empty((n, 6))
     u_log = np.empty(n)
+    u_command = np.empty(n)
     u_applied = np.empty(n)
     ctrl_time = np.empty(n)
     target_x = np.empty(n)
@@ -512,14 +537,20 @@ def _run(
     t = 0.0
     stopped = False
     k = 0
+    angle_noise, rate_noise = noise_std
+    pending = 0.0  # the torque waiting for the next sample under a one-sample delay
     for k in range(n):
         t = k * T
         reals_log[k] = reals
         ints_log[k] = ints
         target_x[k] = reals[i_pivot] + target_dx
         state = reals[:6].copy()
-        if noise_std > 0:
-            state[:3] += rng.normal(0.0, noise_std, 3)
+        if angle_noise > 0 or rate_noise > 0:
+            # Angles and rates drawn together, so a given seed gives the same angle noise
+            # whether or not the rates are noisy too.
+            draw = rng.normal(0.0, 1.0, 6)
+            state[:3] += angle_noise * draw[:3]
+            state[3:] += rate_noise * draw[3:]
         measured[k] = state
         meas = Measurement(
             time=t,
@@ -538,6 +569,9 @@ def _run(
             raise RuntimeError(f"controller returned a non-finite torque {u} at t = {t:.6g} s")
         if abs(u) > tau_max + TORQUE_VIOLATION_TOLERANCE:
             torque_violations += 1
+        u_command[k] = u
+        if actuation_delay == "one-sample":
+            u, pending = pending, u
         u_log[k] = u
         saved = plant.save_state() if locate else None
         plant.step(t, T, u)
@@ -588,6 +622,7 @@ def _run(
         measured_state=measured[:m],
         u=u_log[:m],
         u_applied=u_applied[:m],
+        u_command=u_command[:m],
         x_ee=reals_log[:m, 6].copy(),
         y_ee=reals_log[:m, 7].copy(),
         energy=reals_log[:m, 8].copy(),
@@ -609,6 +644,7 @@ def _run(
         joint_violations=joint_violations,
         wall_time_s=_time.perf_counter() - wall_start,
         stopped_on_grasps=stopped,
+        actuation_delay=actuation_delay,
     )
 
 

@@ -85,7 +85,7 @@ def compute_metrics(
     Success: without grasps requested (``cycles = 0``), the free gripper came within
     ``success_distance_m`` of the target at some sample with speed <= ``success_speed_m_s``.
     With ``cycles = K``, each of the K grasps closed within that distance of its target at that
-    speed, and all K happened.
+    speed, all K happened, and no sample exceeded the torque bound or the joint bounds +-pi.
     """
     params = _plant_model(result)
     distance = np.hypot(result.x_ee - result.target_x, result.y_ee)
@@ -116,7 +116,14 @@ def compute_metrics(
             }
         )
     if cycles > 0:
-        success = len(transfers) >= cycles and all(t["success"] for t in transfers[:cycles])
+        # The whole criterion of a brachiation run: every grasp on target and slow, and the
+        # torque and the joints within their bounds throughout (eq. 22-23).
+        success = (
+            len(transfers) >= cycles
+            and all(t["success"] for t in transfers[:cycles])
+            and result.torque_violations == 0
+            and result.joint_violations == 0
+        )
     else:
         success = bool(np.any(close))
     stats = result.controller_stats

@@ -59,7 +59,21 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--animate", action="store_true", help="also write brachiation.gif")
     parser.add_argument(
+        "--energy-reference",
+        action="store_true",
+        help="also solve the plant's minimum-energy transfer (CasADi + IPOPT) for metrics.json",
+    )
+    parser.add_argument(
         "--noise", type=float, default=None, help="std of measurement noise on the angles, rad"
+    )
+    parser.add_argument(
+        "--noise-rate", type=float, default=None, help="std of noise on the measured rates, rad/s"
+    )
+    parser.add_argument(
+        "--actuation-delay",
+        choices=["none", "one-sample"],
+        default=None,
+        help="apply each torque one sample after the measurement it was computed from",
     )
     parser.add_argument("--seed", type=int, default=None, help="seed of the noise")
     parser.add_argument("--fmu", type=Path, default=None, help="plant FMU (default: built-in)")
@@ -102,6 +116,12 @@ def _config_from_args(args: argparse.Namespace) -> RunConfig:
         changes["target_dx"] = float(args.target_dx)
     if args.noise is not None:
         changes["noise_std"] = float(args.noise)
+    if args.energy_reference:
+        changes["energy_reference"] = True
+    if args.noise_rate is not None:
+        changes["noise_rate_std"] = float(args.noise_rate)
+    if args.actuation_delay is not None:
+        changes["actuation_delay"] = args.actuation_delay
     if args.seed is not None:
         changes["seed"] = int(args.seed)
     if args.plant_param:
@@ -134,6 +154,8 @@ def execute(
         grip=config.grip_enabled,
         target_dx=config.target_distance,
         measurement_noise_std=config.noise_std,
+        measurement_noise_rate_std=config.noise_rate_std,
+        actuation_delay=config.actuation_delay,
         seed=config.seed,
         stop_on_grasps=config.stop_on_grasps,
         progress=progress,
@@ -147,6 +169,12 @@ def execute(
     planning = getattr(controller, "planning_summary", None)
     if planning is not None:
         extra["planning"] = planning()
+    if config.energy_reference:
+        from .analysis.energy_reference import reference_metrics
+        from .cosim import _plant_model
+
+        plant = _plant_model(result.plant_parameters)
+        extra.update(reference_metrics(plant, config.target_distance))
     relaxed = getattr(controller, "relaxed_state_bounds", None)
     if relaxed is not None:
         extra["relaxed_state_bounds"] = int(relaxed)

@@ -1,0 +1,535 @@
+"""The robust controller: successive linearisation to the grasp itself, one ProxSuite QP a sample.
+
+Why it is built this way. A controller that tracks a time-indexed swing and plans the grasp at
+the apex of the gripper's path, exactly at the line, needs that apex to ~0.01 mm: near the
+line the gripper decelerates at ~10 m/s^2, so its speed at the capture height is set by how
+far below the apex that height lies, and a few per cent of model error move the apex by more
+than the whole speed budget. This controller removes that sensitivity in two ways:
+
+1. **The grasp is a window, not an instant.** Each swing ends with an *approach segment* of
+   ``approach_samples`` samples in which the gripper is to rise at a constant
+   ``approach_speed`` (0.05 m/s) on a vertical line ``target_offset`` short of the target,
+   its height reference ending ``approach_overshoot`` (2.5 mm) *above* the capture height.
+   The capture height is crossed inside the segment, at the approach speed, whether the
+   gripper runs early or late by a few millimetres; holding the gripper's vertical
+   acceleration near zero there costs ~4 N m for 0.1 s (the torque moves the gripper's
+   vertical acceleration by ~1.9 m/s^2 per N m at that pose, measured), not a fight
+   against the swing.
+2. **Feedback to the very end.** Every sample solves one Gauss-Newton step (the paper's
+   successive linearisation, taken over the whole remaining swing) of the optimal-control
+   problem *to the grasp*: the remaining torques are the QP's variables, the nonlinear
+   model (RK4, 10 ms) is rolled out from the measured state under the previous solution
+   (shifted by one sample) and linearised along it, and the cost is
+   ``torque_weight * sum(u^2)`` plus the approach-segment errors. The horizon shrinks to the
+   planned grasp; if the gripper has not closed by then, it floats ``min_horizon`` samples
+   ahead until ``grasp_window`` has passed. A trust region (``trust_region``, N m) bounds
+   each sample's change of the plan, so that a poor linearisation never throws the swing.
+
+The QP has only box constraints (``|u| <= tau_max``, intersected with the trust region) and a
+Hessian ``2 (torque_weight + damping) I + 2 J^T W J``, built once per horizon length in
+ProxSuite's dense solver, updated and warm-started from the shifted solution.
+
+The first swing is planned offline by the same step iterated with a line search from zero
+torque; the following swings from the post-grasp state the model predicts (the impact map of
+:func:`brachiation_cosim.model.grasp_transition`), each warm-started from the swing before.
+At a grasp the measured post-grasp state replaces the predicted one: ``replan_iterations``
+line-searched steps adapt the stored plan within the sample.
+
+If the gripper has not closed ``grasp_window`` after the planned grasp, the transfer has
+failed: the controller stops trying, damps the body joint (``stop_damping``) and reports
+``stopped_reason`` in its planning summary (``metrics.json``).
+
+Scope: single transfers of the stretched gait. The swing after a grasp is planned from the
+predicted post-grasp state, but the planner does not find it: the first grasp leaves the
+shoulder 0.1 rad above the line (elbow up; the new holding arm starts beyond -pi) and the
+body spinning at ~3 rad/s, and the plans of the swings after it do not converge (measured,
+also with weights on the arms' pose and the joint rates at the end of the swing);
+``cycles > 1`` is refused. Also the stretched gait only (target_dx = 2 l of the
+controller's model). At closer spacings the offline planner does not converge from the
+two-rung start with zero torque (measured at 0.9 m and 0.8 m, also by continuation in the
+spacing in steps of 0.02 m); those spacings are served by the ``tuned`` preset.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import proxsuite
+from numpy.typing import NDArray
+
+from .. import model
+from ..errors import ConfigError
+from ..model import RobotParameters
+from .base import ControllerStats, Measurement
+from .swing_planner import rk4_step_with_jacobians, rollout_with_feedback
+
+__all__ = ["PRESETS", "RobustController", "RobustSettings", "gripper_outputs"]
+
+#: ProxSuite's absolute tolerance for the per-sample QPs (torques in N m; the Hessian's
+#: scale is set by the approach weights, 1e6 per m^2).
+QP_EPS_ABS = 1e-8
+#: ProxSuite's iteration limit per QP: the box QPs here take 5-30 iterations; one that
+#: needs more is a poor Gauss-Newton model, and its unfinished step is still inside the trust
+#: region (offline, the line search rejects it).
+QP_MAX_ITER = 200
+#: Line search of the offline plans: the damping is divided by this after an accepted step
+#: and multiplied by its square after a rejected one (Levenberg-Marquardt).
+DAMPING_FACTOR = 3.0
+#: Smallest and largest damping of the offline plans, 1/(N m)^2.
+DAMPING_MIN, DAMPING_MAX = 1e-6, 1e8
+
+
+@dataclass(frozen=True)
+class RobustSettings:
+    """Keys of the ``[robust]`` table (see the module docstring for the design).
+
+    Attributes
+    ----------
+    sample_time : float
+        T, s (the communication step of the co-simulation).
+    swing_duration : float
+        Planned time from release to grasp, s.
+    approach_samples : int
+        Samples of the approach segment at the end of each swing (>= 1).
+    approach_speed : float
+        Upward gripper speed along the approach segment, m/s (> 0, below the success speed).
+    approach_overshoot : float
+        Height of the segment's end above the capture height, m: the capture height is
+        crossed ``approach_overshoot / approach_speed`` before the planned end.
+    target_offset : float
+        The segment runs this far short of the target, m: at 2 l the target itself is the
+        stretched arm, a singular pose that cannot be approached from below.
+    capture_tolerance : float
+        The FMU's capture height below the line, m (its ``capture_tolerance`` parameter).
+    weight_height, weight_horizontal : float
+        Weights of the gripper's height and horizontal position errors on the segment, 1/m^2.
+    weight_vertical_speed, weight_horizontal_speed : float
+        Weights of the gripper's velocity errors on the segment, (s/m)^2.
+    guard_margin : float
+        For ``guard_samples`` samples before the segment the gripper is kept at least this
+        far below the capture height, m (a one-sided penalty with ``weight_height``): a
+        gripper that rises to the line early is captured short of the target. (Not from the
+        start: the released gripper starts on the line.)
+    guard_samples : int
+        Samples before the segment that carry the guard.
+    torque_weight : float
+        Weight of sum(u^2) over the swing, 1/(N m)^2: the energy-like part of the cost.
+    damping : float
+        Levenberg-Marquardt damping of the online step, 1/(N m)^2.
+    trust_region : float
+        Largest change of any planned torque in one sample, N m.
+    min_horizon : int
+        Samples the horizon keeps after the planned grasp time.
+    grasp_window : float
+        Time after the planned grasp within which the gripper must close, s; then the
+        transfer is given up (see the module docstring).
+    plan_iterations : int
+        Line-searched Gauss-Newton iterations of each offline plan.
+    replan_iterations : int
+        Line-searched iterations at the sample after a grasp, from the stored plan.
+    offline_swings : int
+        Swings planned offline; later transfers reuse the last one. One: several transfers
+        are not yet supported (see the module docstring).
+    stop_damping : float
+        Body-joint damping after a failed transfer, N m s/rad.
+    """
+
+    sample_time: float = 0.01
+    swing_duration: float = 1.0
+    approach_samples: int = 12
+    approach_speed: float = 0.05
+    approach_overshoot: float = 2.5e-3
+    target_offset: float = 5e-3
+    capture_tolerance: float = 1e-3
+    weight_height: float = 1e6
+    weight_horizontal: float = 1e6
+    weight_vertical_speed: float = 1e3
+    weight_horizontal_speed: float = 1e3
+    guard_margin: float = 2e-3
+    guard_samples: int = 20
+    torque_weight: float = 1e-3
+    damping: float = 0.1
+    trust_region: float = 1.0
+    min_horizon: int = 2
+    grasp_window: float = 0.15
+    plan_iterations: int = 100
+    replan_iterations: int = 3
+    offline_swings: int = 1
+    stop_damping: float = 2.0
+
+    def validate(self) -> None:
+        """Raise ConfigError naming the first bad key."""
+        positive = (
+            "sample_time", "swing_duration", "approach_speed", "capture_tolerance",
+            "weight_height", "weight_horizontal", "torque_weight", "trust_region",
+            "grasp_window",
+        )
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name}: must be > 0, got {getattr(self, name)}")
+        for name in (
+            "approach_overshoot", "target_offset", "weight_vertical_speed",
+            "weight_horizontal_speed", "guard_margin", "damping", "stop_damping",
+        ):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
+        if self.guard_samples < 0:
+            raise ConfigError(f"guard_samples: must be >= 0, got {self.guard_samples}")
+        for name in ("approach_samples", "min_horizon", "plan_iterations", "offline_swings"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name}: must be >= 1, got {getattr(self, name)}")
+        if self.replan_iterations < 0:
+            raise ConfigError(f"replan_iterations: must be >= 0, got {self.replan_iterations}")
+        if self.swing_samples <= self.approach_samples:
+            raise ConfigError(
+                f"swing_duration: {self.swing_duration} s leaves no samples before the "
+                f"{self.approach_samples}-sample approach"
+            )
+
+    @property
+    def swing_samples(self) -> int:
+        """Samples from release to the planned grasp."""
+        return int(round(self.swing_duration / self.sample_time))
+
+    def build(self, model_params: RobotParameters, run: Any) -> RobustController:
+        """The controller for a run with this configuration."""
+        if getattr(run, "cycles", 1) > 1:
+            raise ConfigError(
+                f"cycles: the robust controller plans single transfers (cycles = 1), got "
+                f"{run.cycles}; use preset tuned for several transfers"
+            )
+        return RobustController(
+            model_params,
+            self,
+            target_dx=run.target_distance,
+            start_state=np.asarray(run.initial_state, dtype=float),
+            actuation_delay=getattr(run, "actuation_delay", "none"),
+        )
+
+
+PRESETS = {
+    "robust": {
+        "controller": "robust",
+        "stop_time": 3.0,
+        "start_state": "rungs",
+        "grip": True,
+        "cycles": 1,
+        "robust": {},
+    },
+}
+
+
+def gripper_outputs(x: NDArray, params: RobotParameters) -> tuple[NDArray, NDArray]:
+    """The free gripper's (x, y, vx, vy) in the support frame and their Jacobian in the state.
+
+    Parameters
+    ----------
+    x : ndarray, shape (6,)
+        theta1..3 (rad), omega1..3 (rad/s).
+    params : RobotParameters
+        The link length ``l`` is used.
+
+    Returns
+    -------
+    z : ndarray, shape (4,)
+        Position (m) and velocity (m/s) of the gripper relative to the pivot.
+    jacobian : ndarray, shape (4, 6)
+        dz/dx.
+    """
+    l = params.l  # noqa: E741 - the paper's name
+    a, b = x[0], x[0] + x[2]  # absolute angles of the holding arm and of the free arm
+    da, db = x[3], x[3] + x[5]
+    ca, sa, cb, sb = math.cos(a), math.sin(a), math.cos(b), math.sin(b)
+    z = np.array([
+        l * (ca + cb),
+        l * (sa + sb),
+        -l * (sa * da + sb * db),
+        l * (ca * da + cb * db),
+    ])
+    jac = np.zeros((4, 6))
+    jac[0, 0], jac[0, 2] = -l * (sa + sb), -l * sb
+    jac[1, 0], jac[1, 2] = l * (ca + cb), l * cb
+    jac[2, 0], jac[2, 2] = -l * (ca * da + cb * db), -l * cb * db
+    jac[3, 0], jac[3, 2] = -l * (sa * da + sb * db), -l * sb * db
+    jac[2:, 3:] = jac[:2, :3]
+    return z, jac
+
+
+class _SwingProblem:
+    """The optimal-control problem of one swing, and its Gauss-Newton step (one QP)."""
+
+    def __init__(self, settings: RobustSettings, params: RobotParameters, target_x: float):
+        self.settings = settings
+        self.params = params
+        s = settings
+        self.target = np.array([target_x - s.target_offset, 0.0, 0.0, s.approach_speed])
+        self.weights = np.array([
+            s.weight_horizontal, s.weight_height, s.weight_horizontal_speed,
+            s.weight_vertical_speed,
+        ])
+        self.end_height = -s.capture_tolerance + s.approach_overshoot
+        self.guard_height = -s.capture_tolerance - s.guard_margin
+        self._qps: dict[int, Any] = {}
+
+    def _segment(self, n: int) -> list[tuple[int, NDArray]]:
+        """(stage, reference) of the approach segment of a horizon of n samples."""
+        s = self.settings
+        first = max(n - s.approach_samples, 1)
+        refs = []
+        for stage in range(first, n + 1):
+            ref = self.target.copy()
+            ref[1] = self.end_height + s.approach_speed * (stage - n) * s.sample_time
+            refs.append((stage, ref))
+        return refs
+
+    def _guard_excess(self, x: NDArray) -> float:
+        """How far the gripper is above the guard height, m (0 below it)."""
+        l = self.params.l  # noqa: E741 - the paper's name
+        height = l * (math.sin(x[0]) + math.sin(x[0] + x[2]))
+        return max(height - self.guard_height, 0.0)
+
+    def rollout(self, x0: NDArray, torques: NDArray) -> NDArray:
+        n = torques.size
+        states, _ = rollout_with_feedback(
+            x0, np.zeros((6, n + 1)), torques, np.zeros((n, 1, 6)),
+            self.settings.sample_time, math.inf, self.params,
+        )
+        return states
+
+    def cost(self, x0: NDArray, torques: NDArray) -> float:
+        states = self.rollout(x0, torques)
+        total = self.settings.torque_weight * float(torques @ torques)
+        for stage, ref in self._segment(torques.size):
+            z, _ = gripper_outputs(states[:, stage], self.params)
+            total += float(np.sum(self.weights * (z - ref) ** 2))
+        first = max(torques.size - self.settings.approach_samples, 1)
+        guard = max(first - self.settings.guard_samples, 1)
+        heights = model.gripper_position(states[:3, guard:first], self.params)[1]
+        excess = np.maximum(heights - self.guard_height, 0.0)
+        return total + self.settings.weight_height * float(excess @ excess)
+
+    def step(
+        self, x0: NDArray, torques: NDArray, damping: float, trust_region: float
+    ) -> NDArray:
+        """One Gauss-Newton step from ``torques``: the new torques (the QP's solution)."""
+        s = self.settings
+        n = torques.size
+        states = self.rollout(x0, torques)
+        _, a, b = rk4_step_with_jacobians(states[:, :n], torques, s.sample_time, self.params)
+        # Forward sensitivities of the states to the torques, only as far as the segment.
+        first = max(n - s.approach_samples, 1)
+        sens = np.zeros((6, n))
+        hessian = 2.0 * (s.torque_weight + damping) * np.eye(n)
+        gradient = 2.0 * s.torque_weight * torques
+        segment = dict(self._segment(n))
+        for k in range(n):
+            sens = a[k] @ sens
+            sens[:, k] += b[k, :, 0]
+            stage = k + 1
+            if stage < first - s.guard_samples:
+                continue
+            if stage < first:
+                excess = self._guard_excess(states[:, stage])
+                if excess > 0.0:
+                    _, jac = gripper_outputs(states[:, stage], self.params)
+                    row = jac[1] @ sens
+                    hessian += 2.0 * s.weight_height * np.outer(row, row)
+                    gradient += 2.0 * s.weight_height * excess * row
+            else:
+                z, jac = gripper_outputs(states[:, stage], self.params)
+                rows = jac @ sens
+                error = z - segment[stage]
+                hessian += 2.0 * rows.T @ (self.weights[:, None] * rows)
+                gradient += 2.0 * rows.T @ (self.weights * error)
+        limit = self.params.tau_max
+        lower = np.maximum(-limit - torques, -trust_region)
+        upper = np.minimum(limit - torques, trust_region)
+        qp = self._qps.get(n)
+        if qp is None:
+            qp = proxsuite.proxqp.dense.QP(n, 0, 0, True)
+            qp.settings.eps_abs = QP_EPS_ABS
+            qp.settings.max_iter = QP_MAX_ITER
+            qp.settings.verbose = False
+            qp.init(hessian, gradient, None, None, None, None, None, lower, upper)
+            self._qps[n] = qp
+        else:
+            qp.update(H=hessian, g=gradient, l_box=lower, u_box=upper)
+        qp.solve()
+        return np.clip(torques + np.asarray(qp.results.x, dtype=float), -limit, limit)
+
+    def plan(
+        self, x0: NDArray, torques: NDArray, iterations: int, damping: float = 1.0
+    ) -> tuple[NDArray, float]:
+        """Line-searched Gauss-Newton iterations (Levenberg-Marquardt on the damping)."""
+        best = self.cost(x0, torques)
+        for _ in range(iterations):
+            candidate = self.step(x0, torques, damping, math.inf)
+            value = self.cost(x0, candidate)
+            if value < best:
+                torques, best = candidate, value
+                damping = max(damping / DAMPING_FACTOR, DAMPING_MIN)
+            else:
+                damping *= DAMPING_FACTOR**2
+                if damping > DAMPING_MAX:
+                    break
+        return torques, best
+
+
+class RobustController:
+    """Shrinking-horizon successive-linearisation MPC to the grasp (see the module docstring).
+
+    Parameters
+    ----------
+    params : RobotParameters
+        The controller's (nominal) model.
+    settings : RobustSettings
+        Tuning.
+    target_dx : float
+        Spacing of the grasps, m; must be 2 l of the model (see the module docstring).
+    start_state : ndarray, shape (6,)
+        The state at t = 0, for the offline plan.
+    actuation_delay : {"none", "one-sample"}
+        With "one-sample" the torque computed now is applied at the next sample: the
+        controller plans from the state the model predicts there under the pending torque.
+    """
+
+    def __init__(
+        self,
+        params: RobotParameters | None = None,
+        settings: RobustSettings | None = None,
+        *,
+        target_dx: float | None = None,
+        start_state: NDArray | None = None,
+        actuation_delay: str = "none",
+    ) -> None:
+        self.params = RobotParameters() if params is None else params
+        self.settings = RobustSettings() if settings is None else settings
+        self.settings.validate()
+        self.sample_time = self.settings.sample_time
+        self.target_dx = 2.0 * self.params.l if target_dx is None else float(target_dx)
+        if abs(self.target_dx - 2.0 * self.params.l) > 1e-9 * self.params.l:
+            raise ConfigError(
+                f"target_dx: the robust controller plans the stretched gait only, "
+                f"target_dx = 2 l = {2.0 * self.params.l:g} m, got {self.target_dx:g} "
+                "(use preset tuned for closer spacings)"
+            )
+        self.delayed = actuation_delay == "one-sample"
+        start = model.PAPER_START_STATE if start_state is None else start_state
+        self.start_state = np.asarray(start, dtype=float)
+        self.stats = ControllerStats()
+        started = time.perf_counter()
+        self._plans = self._offline_plans()
+        self.planning_time_s = time.perf_counter() - started
+        self.reset(Measurement(time=0.0, state=self.start_state))
+
+    def _params_for(self, grasps: int) -> RobotParameters:
+        """The model in the labelling after ``grasps`` grasps (arms 1 and 3 swap roles)."""
+        p = self.params
+        if grasps % 2:
+            p = p.with_values(m1=p.m3, m3=p.m1)
+        return p
+
+    def _offline_plans(self) -> list[dict[str, Any]]:
+        s = self.settings
+        plans = []
+        x0 = self.start_state
+        torques = np.zeros(s.swing_samples)
+        for index in range(s.offline_swings):
+            problem = _SwingProblem(s, self._params_for(index), self.target_dx)
+            torques, value = problem.plan(x0, torques, s.plan_iterations)
+            states = problem.rollout(x0, torques)
+            grasp = self._capture_sample(states, problem.params)
+            plans.append({"torques": torques.copy(), "cost": value, "start": x0.copy(),
+                          "grasp_sample": grasp})
+            # The next swing starts where this one is captured, inside its approach segment.
+            x0, _, _ = model.grasp_transition(states[:, grasp], problem.params)
+        return plans
+
+    def _capture_sample(self, states: NDArray, params: RobotParameters) -> int:
+        """The first sample of a planned swing at or above the capture height (else the end).
+
+        As in the FMU, the capture is armed once the gripper has been two capture tolerances
+        below the line (the released gripper starts on it).
+        """
+        heights = model.gripper_position(states[:3], params)[1]
+        tolerance = self.settings.capture_tolerance
+        armed = np.flatnonzero(heights <= -2.0 * tolerance)
+        if armed.size:
+            above = np.flatnonzero(heights[armed[0]:] >= -tolerance)
+            if above.size:
+                return int(armed[0] + above[0])
+        return states.shape[1] - 1
+
+    def reset(self, measurement: Measurement) -> None:
+        self._grasps = measurement.grasp_count
+        self._start_swing(measurement.grasp_count, measurement.time, replan=None)
+        self._pending = 0.0
+        self.stopped_reason: str | None = None
+        self.transfer_log: list[dict[str, Any]] = []
+
+    def _start_swing(self, grasps: int, t: float, replan: NDArray | None) -> None:
+        s = self.settings
+        plan = self._plans[min(grasps, len(self._plans) - 1)]
+        self._problem = _SwingProblem(s, self._params_for(grasps), self.target_dx)
+        self._torques = plan["torques"].copy()
+        self._release_time = t
+        if replan is not None and s.replan_iterations:
+            self._torques, _ = self._problem.plan(
+                replan, self._torques, s.replan_iterations, damping=s.damping
+            )
+        if self.delayed:
+            # The torque of this sample's step was computed one sample ago: the plan the
+            # controller keeps starts with the next step.
+            self._torques = self._torques[1:]
+
+    def compute(self, measurement: Measurement) -> float:
+        tic = time.perf_counter()
+        s = self.settings
+        x = np.asarray(measurement.state, dtype=float)
+        if measurement.grasp_count != self._grasps:
+            self._grasps = measurement.grasp_count
+            self._start_swing(self._grasps, measurement.time, replan=x)
+        if self.stopped_reason is not None:
+            u = float(np.clip(-s.stop_damping * x[4], -self.params.tau_max, self.params.tau_max))
+        else:
+            u = self._mpc_sample(measurement, x)
+        if self.delayed:
+            self._pending = u
+        self.stats.solve_times_s.append(time.perf_counter() - tic)
+        return u
+
+    def _mpc_sample(self, measurement: Measurement, x: NDArray) -> float:
+        s = self.settings
+        late = measurement.time - self._release_time - s.swing_duration
+        if late > s.grasp_window:
+            self.stopped_reason = (
+                f"transfer {self._grasps + 1}: no grasp within {s.grasp_window:g} s of the "
+                f"planned time (released at {self._release_time:.3f} s); stopped"
+            )
+            return float(np.clip(-s.stop_damping * x[4], -self.params.tau_max,
+                                 self.params.tau_max))
+        if self.delayed:
+            # The pending torque acts over the coming step: plan from where it leads.
+            x = self._problem.rollout(x, np.array([self._pending]))[:, 1]
+        self._torques = self._problem.step(x, self._torques, s.damping, s.trust_region)
+        u = float(self._torques[0])
+        rest = self._torques[1:]
+        if rest.size < s.min_horizon:
+            rest = np.append(rest, np.full(s.min_horizon - rest.size, rest[-1] if rest.size
+                                           else u))
+        self._torques = rest
+        return u
+
+    def planning_summary(self) -> dict[str, Any]:
+        """What metrics.json reports about the offline plans and a stop."""
+        return {
+            "planning_time_s": self.planning_time_s,
+            "offline_swings": [
+                {"cost": p["cost"], "grasp_sample": p["grasp_sample"]} for p in self._plans
+            ],
+            "stopped_reason": self.stopped_reason,
+        }

@@ -1,0 +1,124 @@
+"""The robust controller (controllers/robust.py): single transfers at 2 l through the FMU.
+
+Every closed-loop test states its margin: the grasp criterion is 1 cm from the target and
+0.1 m/s; the design grasps ~4.5 mm from the target (``target_offset`` 5 mm) at ~0.05 m/s.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from brachiation_cosim import model
+from brachiation_cosim.config import resolve_config
+from brachiation_cosim.controllers.robust import RobustSettings, gripper_outputs
+from brachiation_cosim.errors import ConfigError
+from brachiation_cosim.run import execute
+
+#: Required margins of a successful grasp in these tests: speed at most 0.08 m/s (0.02 m/s
+#: below the criterion) and distance at most 7 mm (3 mm inside it).
+SPEED_LIMIT_M_S = 0.08
+DISTANCE_LIMIT_M = 0.007
+
+
+def _run(**document):
+    config = resolve_config(document, preset="robust")
+    return execute(config)
+
+
+def _assert_grasp_with_margin(metrics: dict) -> dict:
+    assert metrics["success"], metrics["grasps"]
+    (grasp,) = metrics["grasps"]
+    assert grasp["gripper_speed_m_s"] <= SPEED_LIMIT_M_S
+    assert grasp["target_distance_m"] <= DISTANCE_LIMIT_M
+    assert metrics["joint_violations"] == 0 and metrics["torque_violations"] == 0
+    return grasp
+
+
+def test_gripper_outputs_match_the_model_and_their_jacobian_central_differences():
+    rng = np.random.default_rng(3)
+    params = model.RobotParameters()
+    for _ in range(5):
+        x = rng.uniform(-2, 2, 6)
+        z, jac = gripper_outputs(x, params)
+        np.testing.assert_allclose(z[:2], model.gripper_position(x[:3], params).ravel(), atol=1e-14)
+        np.testing.assert_allclose(z[2:], model.gripper_velocity(x, params).ravel(), atol=1e-13)
+        numeric = np.empty((4, 6))
+        for j in range(6):
+            step = np.zeros(6)
+            step[j] = 1e-6
+            numeric[:, j] = (gripper_outputs(x + step, params)[0]
+                             - gripper_outputs(x - step, params)[0]) / 2e-6
+        np.testing.assert_allclose(jac, numeric, atol=1e-8)
+
+
+def test_nominal_single_transfer_grasps_slowly_inside_the_window():
+    _, metrics = _run()
+    grasp = _assert_grasp_with_margin(metrics)
+    # The capture comes inside the approach segment, before the planned end (1.0 s).
+    assert 0.85 < grasp["time_s"] < 1.0
+    assert metrics["planning"]["stopped_reason"] is None
+
+
+@pytest.mark.parametrize(
+    "plant",
+    [{"m2": 2.2}, {"m1": 0.9}, {"m3": 1.1}, {"fv1": 0.0, "fv2": 0.0, "fv3": 0.0}],
+    ids=["m2x1.1", "m1x0.9", "m3x1.1", "friction x0"],
+)
+def test_model_error_still_grasps_with_margin(plant):
+    _, metrics = _run(plant=plant)
+    _assert_grasp_with_margin(metrics)
+
+
+def test_noisy_measurements_still_grasp_with_margin():
+    _, metrics = _run(noise_std=1e-3, noise_rate_std=1e-2, seed=1)
+    _assert_grasp_with_margin(metrics)
+
+
+def test_a_torque_delayed_by_one_sample_still_grasps():
+    result, metrics = _run(actuation_delay="one-sample")
+    _assert_grasp_with_margin(metrics)
+    # The plant really got each torque one sample late.
+    np.testing.assert_array_equal(result.u[1:], result.u_command[:-1])
+    assert result.u[0] == 0.0
+
+
+def test_perturbing_the_start_by_1e_9_rad_changes_no_outcome():
+    start = np.array(model.PAPER_START_STATE, dtype=float)
+    speeds = []
+    for delta in (0.0, 1e-9, -1e-9):
+        _, metrics = _run(start_state=list(start + [delta, 0, 0, 0, 0, 0]))
+        speeds.append(_assert_grasp_with_margin(metrics)["gripper_speed_m_s"])
+    assert max(speeds) - min(speeds) < 1e-4
+
+
+def test_a_missed_transfer_stops_with_a_reason_in_bounded_time():
+    # With the gripper kept open the transfer can only fail; the controller must give up
+    # after its grasp window and say so, without a storm of re-plans.
+    result, metrics = _run(cycles=0, grip=False, stop_time=2.0)
+    reason = metrics["planning"]["stopped_reason"]
+    assert reason is not None and "no grasp within 0.15 s" in reason
+    assert metrics["controller_step_ms"]["max"] < 100.0
+    # After the stop it only damps the body joint: the torque is -2 N m s/rad times omega2.
+    late = result.time > 1.2
+    np.testing.assert_allclose(result.u[late], -2.0 * result.measured_state[late, 4], atol=1e-12)
+
+
+def test_arms_shorter_than_the_model_grasp_off_target():
+    # Geometry, not feedback: the controller measures angles and knows only its nominal
+    # length, so 5 % shorter arms close ~5 cm short of a target 2 l (nominal) away.
+    _, metrics = _run(plant={"l": 0.475})
+    (grasp,) = metrics["grasps"]
+    assert not metrics["success"]
+    assert 0.03 < grasp["target_distance_m"] < 0.07
+
+
+def test_settings_and_scope_errors_name_the_key():
+    with pytest.raises(ConfigError, match="approach_speed"):
+        resolve_config({"robust": {"approach_speed": 0.0}}, preset="robust")
+    with pytest.raises(ConfigError, match="swing_duration"):
+        RobustSettings(swing_duration=0.1).validate()
+    with pytest.raises(ConfigError, match="cycles"):
+        resolve_config({"cycles": 2}, preset="robust").build_controller()
+    with pytest.raises(ConfigError, match="target_dx"):
+        resolve_config({"target_dx": 0.9}, preset="robust").build_controller()
