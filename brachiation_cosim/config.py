@@ -216,7 +216,7 @@ class PaperLMPCSettings:
 CONTROLLER_KINDS: dict[str, str] = {
     "paper_lmpc": "brachiation_cosim.config:PaperLMPCSettings",
     "tuned": "brachiation_cosim.controllers.tuned:TunedSettings",
-    "robust": "brachiation_cosim.controllers.robust:RobustSettings",
+    "grasp_window": "brachiation_cosim.controllers.grasp_window:GraspWindowSettings",
 }
 
 #: Presets defined here; controller modules add theirs through a module-level PRESETS dict.

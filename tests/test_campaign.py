@@ -40,7 +40,6 @@ from brachiation_cosim.campaign import (  # noqa: E402
 )
 from brachiation_cosim.campaign.report import rate_text  # noqa: E402
 from brachiation_cosim.campaign.runner import read_journal, write_table  # noqa: E402
-from brachiation_cosim.config import available_presets  # noqa: E402
 from brachiation_cosim.errors import ConfigError  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
@@ -474,15 +473,8 @@ def test_fixed_cases_spec_is_the_former_table() -> None:
 
 
 def test_robustness_spec() -> None:
-    """The Monte Carlo spec: 3 spacings x 2 transfer counts x 100 plants. Its preset may not
-    exist yet: the spec then fails with one line naming it, and its structure is checked on
-    an existing preset."""
+    """The Monte Carlo spec: 3 spacings x 2 transfer counts x 100 plants."""
     document = tomllib.loads(ROBUSTNESS.read_text())
-    if "robust" not in available_presets():
-        with pytest.raises(ConfigError, match=r"preset: unknown preset 'robust'") as info:
-            generate_cases(load_spec(ROBUSTNESS))
-        assert "\n" not in str(info.value)
-        document["base"]["preset"] = "tuned"
     cases = generate_cases(parse_spec(document))
     assert len(cases) == 600
     for group, dx, low in (("2 l", 1.0, 1.0), ("1.8 l", 0.9, 0.95), ("1.6 l", 0.8, 0.95)):

@@ -197,8 +197,9 @@ def _success_figure(
             low, high = wilson_interval(k, n)
             xs.append(position + offset * width)
             ys.append(100.0 * k / n)
-            lows.append(100.0 * (k / n - low))
-            highs.append(100.0 * (high - k / n))
+            # Clamped: at k = 0 or k = n the interval's end equals k/n only to rounding.
+            lows.append(max(0.0, 100.0 * (k / n - low)))
+            highs.append(max(0.0, 100.0 * (high - k / n)))
         ax.errorbar(xs, ys, yerr=[lows, highs], fmt="o-", capsize=3, label=split)
     if categorical:
         ax.set_xticks([b[1] for b in bins], [b[0] for b in bins])

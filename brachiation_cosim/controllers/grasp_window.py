@@ -1,4 +1,4 @@
-"""The robust controller: successive linearisation to the grasp itself, one ProxSuite QP a sample.
+"""The grasp-window controller: successive linearisation to the grasp, one ProxSuite QP a sample.
 
 Why it is built this way. A controller that tracks a time-indexed swing and plans the grasp at
 the apex of the gripper's path, exactly at the line, needs that apex to ~0.01 mm: near the
@@ -67,7 +67,7 @@ from ..model import RobotParameters
 from .base import ControllerStats, Measurement
 from .swing_planner import rk4_step_with_jacobians, rollout_with_feedback
 
-__all__ = ["PRESETS", "RobustController", "RobustSettings", "gripper_outputs"]
+__all__ = ["PRESETS", "GraspWindowController", "GraspWindowSettings", "gripper_outputs"]
 
 #: ProxSuite's absolute tolerance for the per-sample QPs (torques in N m; the Hessian's
 #: scale is set by the approach weights, 1e6 per m^2).
@@ -84,8 +84,8 @@ DAMPING_MIN, DAMPING_MAX = 1e-6, 1e8
 
 
 @dataclass(frozen=True)
-class RobustSettings:
-    """Keys of the ``[robust]`` table (see the module docstring for the design).
+class GraspWindowSettings:
+    """Keys of the ``[grasp_window]`` table (see the module docstring for the design).
 
     Attributes
     ----------
@@ -195,14 +195,14 @@ class RobustSettings:
         """Samples from release to the planned grasp."""
         return int(round(self.swing_duration / self.sample_time))
 
-    def build(self, model_params: RobotParameters, run: Any) -> RobustController:
+    def build(self, model_params: RobotParameters, run: Any) -> GraspWindowController:
         """The controller for a run with this configuration."""
         if getattr(run, "cycles", 1) > 1:
             raise ConfigError(
-                f"cycles: the robust controller plans single transfers (cycles = 1), got "
+                f"cycles: the grasp-window controller plans single transfers (cycles = 1), got "
                 f"{run.cycles}; use preset tuned for several transfers"
             )
-        return RobustController(
+        return GraspWindowController(
             model_params,
             self,
             target_dx=run.target_distance,
@@ -212,13 +212,13 @@ class RobustSettings:
 
 
 PRESETS = {
-    "robust": {
-        "controller": "robust",
+    "grasp_window": {
+        "controller": "grasp_window",
         "stop_time": 3.0,
         "start_state": "rungs",
         "grip": True,
         "cycles": 1,
-        "robust": {},
+        "grasp_window": {},
     },
 }
 
@@ -262,7 +262,7 @@ def gripper_outputs(x: NDArray, params: RobotParameters) -> tuple[NDArray, NDArr
 class _SwingProblem:
     """The optimal-control problem of one swing, and its Gauss-Newton step (one QP)."""
 
-    def __init__(self, settings: RobustSettings, params: RobotParameters, target_x: float):
+    def __init__(self, settings: GraspWindowSettings, params: RobotParameters, target_x: float):
         self.settings = settings
         self.params = params
         s = settings
@@ -379,14 +379,14 @@ class _SwingProblem:
         return torques, best
 
 
-class RobustController:
+class GraspWindowController:
     """Shrinking-horizon successive-linearisation MPC to the grasp (see the module docstring).
 
     Parameters
     ----------
     params : RobotParameters
         The controller's (nominal) model.
-    settings : RobustSettings
+    settings : GraspWindowSettings
         Tuning.
     target_dx : float
         Spacing of the grasps, m; must be 2 l of the model (see the module docstring).
@@ -400,20 +400,20 @@ class RobustController:
     def __init__(
         self,
         params: RobotParameters | None = None,
-        settings: RobustSettings | None = None,
+        settings: GraspWindowSettings | None = None,
         *,
         target_dx: float | None = None,
         start_state: NDArray | None = None,
         actuation_delay: str = "none",
     ) -> None:
         self.params = RobotParameters() if params is None else params
-        self.settings = RobustSettings() if settings is None else settings
+        self.settings = GraspWindowSettings() if settings is None else settings
         self.settings.validate()
         self.sample_time = self.settings.sample_time
         self.target_dx = 2.0 * self.params.l if target_dx is None else float(target_dx)
         if abs(self.target_dx - 2.0 * self.params.l) > 1e-9 * self.params.l:
             raise ConfigError(
-                f"target_dx: the robust controller plans the stretched gait only, "
+                f"target_dx: the grasp-window controller plans the stretched gait only, "
                 f"target_dx = 2 l = {2.0 * self.params.l:g} m, got {self.target_dx:g} "
                 "(use preset tuned for closer spacings)"
             )

@@ -1,4 +1,4 @@
-"""The robust controller (controllers/robust.py): single transfers at 2 l through the FMU.
+"""The grasp-window controller (controllers/grasp_window.py): single transfers at 2 l.
 
 Every closed-loop test states its margin: the grasp criterion is 1 cm from the target and
 0.1 m/s; the design grasps ~4.5 mm from the target (``target_offset`` 5 mm) at ~0.05 m/s.
@@ -11,7 +11,7 @@ import pytest
 
 from brachiation_cosim import model
 from brachiation_cosim.config import resolve_config
-from brachiation_cosim.controllers.robust import RobustSettings, gripper_outputs
+from brachiation_cosim.controllers.grasp_window import GraspWindowSettings, gripper_outputs
 from brachiation_cosim.errors import ConfigError
 from brachiation_cosim.run import execute
 
@@ -22,7 +22,7 @@ DISTANCE_LIMIT_M = 0.007
 
 
 def _run(**document):
-    config = resolve_config(document, preset="robust")
+    config = resolve_config(document, preset="grasp_window")
     return execute(config)
 
 
@@ -115,10 +115,10 @@ def test_arms_shorter_than_the_model_grasp_off_target():
 
 def test_settings_and_scope_errors_name_the_key():
     with pytest.raises(ConfigError, match="approach_speed"):
-        resolve_config({"robust": {"approach_speed": 0.0}}, preset="robust")
+        resolve_config({"grasp_window": {"approach_speed": 0.0}}, preset="grasp_window")
     with pytest.raises(ConfigError, match="swing_duration"):
-        RobustSettings(swing_duration=0.1).validate()
+        GraspWindowSettings(swing_duration=0.1).validate()
     with pytest.raises(ConfigError, match="cycles"):
-        resolve_config({"cycles": 2}, preset="robust").build_controller()
+        resolve_config({"cycles": 2}, preset="grasp_window").build_controller()
     with pytest.raises(ConfigError, match="target_dx"):
-        resolve_config({"target_dx": 0.9}, preset="robust").build_controller()
+        resolve_config({"target_dx": 0.9}, preset="grasp_window").build_controller()
