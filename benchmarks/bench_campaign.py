@@ -16,6 +16,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import logging
 import statistics
 import sys
 import time
@@ -67,34 +68,43 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", default="1,2", help="worker counts to compare (default 1,2)")
     args = parser.parse_args(argv)
     counts = [int(w) for w in args.workers.split(",")]
+    logging.getLogger("distributed").setLevel(logging.ERROR)  # no INFO lines at shutdown
     tasks = {cycles: _task(args.preset, cycles) for cycles in RUNS}
-    rates: dict[tuple[int, int], float] = {}
-    for workers in counts:
-        client, cluster = open_client(workers)
-        try:
+    samples: dict[tuple[int, int], list[float]] = {(w, c): [] for w in counts for c in RUNS}
+    overheads: dict[int, list[tuple[float, float]]] = {w: [] for w in counts}
+    # All clusters up and warm at once, and their measurements interleaved: a load that
+    # drifts on a shared machine then biases no worker count more than the other.
+    clusters = {}
+    try:
+        for workers in counts:
+            clusters[workers] = open_client(workers)
             for task in tasks.values():  # every worker: imports, FMU, planning
-                client.run(run_case, task)
+                clusters[workers][0].run(run_case, task)
+        for _ in range(args.repeats):
             for cycles, task in tasks.items():
-                samples = [_throughput(client, task, RUNS[cycles]) for _ in range(args.repeats)]
-                rates[(workers, cycles)] = statistics.median(samples)
-                print(
-                    f"{workers} worker(s), {cycles} transfer(s) per run ({args.preset}): "
-                    f"{rates[(workers, cycles)]:.0f} runs/min (median of {args.repeats}; "
-                    f"{RUNS[cycles]} runs each)",
-                    flush=True,
-                )
-            overhead = [_overheads(client) for _ in range(args.repeats)]
-            print(
-                f"{workers} worker(s), no-op task: round trip "
-                f"{statistics.median(o[0] for o in overhead):.2f} ms one at a time, "
-                f"{statistics.median(o[1] for o in overhead):.3f} ms per task in a batch of "
-                f"{BATCH_TASKS}",
-                flush=True,
-            )
-        finally:
+                for workers in counts:
+                    client = clusters[workers][0]
+                    samples[(workers, cycles)].append(_throughput(client, task, RUNS[cycles]))
+            for workers in counts:
+                overheads[workers].append(_overheads(clusters[workers][0]))
+    finally:
+        for client, cluster in clusters.values():
             client.close()
             if cluster is not None:
                 cluster.close()
+    rates = {key: statistics.median(values) for key, values in samples.items()}
+    for (workers, cycles), rate in rates.items():
+        print(
+            f"{workers} worker(s), {cycles} transfer(s) per run ({args.preset}): {rate:.0f} "
+            f"runs/min (median of {args.repeats}; {RUNS[cycles]} runs each)"
+        )
+    for workers, values in overheads.items():
+        print(
+            f"{workers} worker(s), no-op task: round trip "
+            f"{statistics.median(o[0] for o in values):.2f} ms one at a time, "
+            f"{statistics.median(o[1] for o in values):.3f} ms per task in a batch of "
+            f"{BATCH_TASKS}"
+        )
     if 1 in counts:
         for other in (c for c in counts if c != 1):
             for cycles in RUNS:

@@ -36,7 +36,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import BrachiationError, ConfigError
 from .spec import CampaignSpec, Case, generate_cases, parse_spec
 
 __all__ = [
@@ -494,6 +494,10 @@ class CampaignSummary:
         return self.done == self.cases
 
 
+class ClusterError(BrachiationError, RuntimeError):
+    """The cluster failed under the campaign (not a run: those are rows); resumable."""
+
+
 class CampaignInterrupted(KeyboardInterrupt):
     """Ctrl-C during a campaign: the journal is intact; ``summary`` says how far it got."""
 
@@ -606,7 +610,8 @@ def open_client(workers: int | None = None, scheduler: str | None = None):
             n_workers=workers,
             threads_per_worker=1,
             processes=True,
-            dashboard_address=None,
+            # No fixed port: several campaigns (or a notebook's cluster) may run at once.
+            dashboard_address=":0",
             silence_logs=logging.ERROR,
         )
     client = Client(cluster)
@@ -678,20 +683,24 @@ def run_campaign(
     own = client is None
     cluster = None
     interrupted = False
+    futures: dict[Any, Case] = {}
     try:
         if todo:
             if own:
                 client, cluster = open_client(workers, scheduler)
-                from ._plugin import IgnoreInterrupts
+                if cluster is not None:  # our own workers only, not those of a user's cluster
+                    from ._plugin import IgnoreInterrupts
 
-                client.register_plugin(IgnoreInterrupts())
+                    client.register_plugin(IgnoreInterrupts())
             token = spec.hash[:10]
-            futures = {
-                client.submit(
-                    run_case, case.to_task(), key=f"brachiation-{token}-{case.id}", pure=False
-                ): case
-                for case in todo
-            }
+            futures.update(
+                {
+                    client.submit(
+                        run_case, case.to_task(), key=f"brachiation-{token}-{case.id}", pure=False
+                    ): case
+                    for case in todo
+                }
+            )
             last_table = time.perf_counter()
             for future in as_completed(list(futures)):
                 case = futures.pop(future)
@@ -709,6 +718,11 @@ def run_campaign(
                         error=f"KilledWorker: {' '.join(str(exc).split())}",
                         document=json.dumps(case.document, sort_keys=True),
                     )
+                except Exception as exc:  # the scheduler went away, a task was cancelled...
+                    raise ClusterError(
+                        f"the cluster failed ({type(exc).__name__}: {exc}); the finished runs "
+                        f"are in {out_dir / JOURNAL}: finish with --resume"
+                    ) from None
                 journal.append(row)
                 rows.append(row)
                 counts["ran"] += 1
@@ -721,6 +735,8 @@ def run_campaign(
                     last_table = time.perf_counter()
     except KeyboardInterrupt:
         interrupted = True
+        if not own and futures:  # a client we were lent: leave nothing running on it
+            client.cancel(list(futures))
     finally:
         journal.close()
         if bar is not None:
