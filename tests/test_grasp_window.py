@@ -116,9 +116,46 @@ def test_arms_shorter_than_the_model_grasp_off_target():
 def test_settings_and_scope_errors_name_the_key():
     with pytest.raises(ConfigError, match="approach_speed"):
         resolve_config({"grasp_window": {"approach_speed": 0.0}}, preset="grasp_window")
+    with pytest.raises(ConfigError, match="estimator_window"):
+        resolve_config({"grasp_window": {"estimator_window": 0}}, preset="grasp_window")
     with pytest.raises(ConfigError, match="swing_duration"):
         GraspWindowSettings(swing_duration=0.1).validate()
     with pytest.raises(ConfigError, match="cycles"):
         resolve_config({"cycles": 2}, preset="grasp_window").build_controller()
     with pytest.raises(ConfigError, match="target_dx"):
         resolve_config({"target_dx": 0.9}, preset="grasp_window").build_controller()
+
+
+@pytest.mark.parametrize(
+    "plant, noise",
+    [({"fv1": 0.03, "fv2": 0.03, "fv3": 0.03, "m2": 1.85}, {}),
+     ({"fv1": 0.0, "fv2": 0.02, "fv3": 0.005, "m1": 1.08}, {"noise_std": 1e-3,
+                                                              "noise_rate_std": 1e-2})],
+    ids=["noise-free", "noisy"],
+)
+def test_the_estimate_of_the_plant_converges_to_the_true_parameters(plant, noise):
+    _, metrics = _run(plant=plant, **noise)
+    _assert_grasp_with_margin(metrics)
+    estimate = metrics["planning"]["estimate"]
+    assert estimate["updates"] >= 8  # a window of 10 samples closes every 0.1 s
+    truth = {**model.RobotParameters().as_dict(), **plant}
+    noisy = bool(noise)
+    for name in ("m1", "m2", "m3", "l"):
+        error = abs(estimate["parameters"][name] - truth[name]) / truth[name]
+        assert error < (0.03 if noisy else 0.005), (name, estimate["parameters"][name])
+    for name in ("fv1", "fv2", "fv3"):
+        error = abs(estimate["parameters"][name] - truth[name])
+        assert error < (0.01 if noisy else 0.002), (name, estimate["parameters"][name])
+        # The posterior is narrower than the prior (std 0.01 N m s/rad).
+        assert estimate["std"][name] < 0.01
+
+
+def test_without_the_estimate_three_times_the_friction_is_missed():
+    # The same plant with the estimator off closes early and fast: the estimate is what
+    # makes friction x3 grasp.
+    plant = {"fv1": 0.03, "fv2": 0.03, "fv3": 0.03}
+    _, learned = _run(plant=plant)
+    _assert_grasp_with_margin(learned)
+    _, fixed = _run(plant=plant, grasp_window={"estimate_parameters": False})
+    assert not fixed["success"]
+    assert fixed["grasps"][0]["gripper_speed_m_s"] > 0.1

@@ -4,11 +4,12 @@ Why it is built this way. A controller that tracks a time-indexed swing and plan
 the apex of the gripper's path, exactly at the line, needs that apex to ~0.01 mm: near the
 line the gripper decelerates at ~10 m/s^2, so its speed at the capture height is set by how
 far below the apex that height lies, and a few per cent of model error move the apex by more
-than the whole speed budget. This controller removes that sensitivity in two ways:
+than the whole speed budget. This controller removes that sensitivity in three ways:
 
 1. **The grasp is a window, not an instant.** Each swing ends with an *approach segment* of
    ``approach_samples`` samples in which the gripper is to rise at a constant
-   ``approach_speed`` (0.05 m/s) on a vertical line ``target_offset`` short of the target,
+   ``approach_speed`` (0.05 m/s) on a vertical line ``target_offset`` (2 mm) short of the
+   target,
    its height reference ending ``approach_overshoot`` (2.5 mm) *above* the capture height.
    The capture height is crossed inside the segment, at the approach speed, whether the
    gripper runs early or late by a few millimetres; holding the gripper's vertical
@@ -24,6 +25,17 @@ than the whole speed budget. This controller removes that sensitivity in two way
    planned grasp; if the gripper has not closed by then, it floats ``min_horizon`` samples
    ahead until ``grasp_window`` has passed. A trust region (``trust_region``, N m) bounds
    each sample's change of the plan, so that a poor linearisation never throws the swing.
+3. **It learns the plant.** A Kalman filter on the masses, the link length and the joint
+   frictions (:class:`~brachiation_cosim.controllers.estimation.ParameterEstimator`) is
+   updated every ``estimator_window`` samples from the model's prediction error, and the
+   swing is planned with the estimate from then on. Without it, friction three times the
+   model's made the gripper rise to the line early and fast (0.87 m/s, 14 mm short);
+   with it the same plant grasps at 0.049 m/s (measured).
+
+The horizontal error on the segment is weighted lightly (``weight_horizontal``, 1 cm costs
+as much as 0.1 mm of height): at 2 l the arms pass the stretched pose, where the gripper's
+horizontal position barely depends on the joints, and a heavy weight there pulled the arms
+into a fight with the swing.
 
 The QP has only box constraints (``|u| <= tau_max``, intersected with the trust region) and a
 Hessian ``2 (torque_weight + damping) I + 2 J^T W J``, built once per horizon length in
@@ -39,11 +51,16 @@ If the gripper has not closed ``grasp_window`` after the planned grasp, the tran
 failed: the controller stops trying, damps the body joint (``stop_damping``) and reports
 ``stopped_reason`` in its planning summary (``metrics.json``).
 
-Scope: single transfers of the stretched gait. The swing after a grasp is planned from the
-predicted post-grasp state, but the planner does not find it: the first grasp leaves the
-shoulder 0.1 rad above the line (elbow up; the new holding arm starts beyond -pi) and the
-body spinning at ~3 rad/s, and the plans of the swings after it do not converge (measured,
-also with weights on the arms' pose and the joint rates at the end of the swing);
+Scope: single transfers of the stretched gait, 2 l of the *plant*. A plant whose arms are
+longer than the model's needs a bent grasp at the same spacing, and the planner finds none
+with an acceptable speed even with the true length (measured with the controller's model
+set to the plant: l x1.01 ends the planned swing crossing at 0.22 m/s, l x1.03 at 0.46 m/s):
+at a bent pose the one motor cannot hold both components of the gripper's acceleration
+near zero, so the window closes. The swing after a grasp is planned from the predicted
+post-grasp state, but the planner does not find it: the first grasp leaves the shoulder
+0.1 rad above the line (elbow up; the new holding arm starts beyond -pi) and the body
+spinning at ~3 rad/s, and the plans of the swings after it do not converge (measured, also
+with weights on the arms' pose and the joint rates at the end of the swing);
 ``cycles > 1`` is refused. Also the stretched gait only (target_dx = 2 l of the
 controller's model). At closer spacings the offline planner does not converge from the
 two-rung start with zero torque (measured at 0.9 m and 0.8 m, also by continuation in the
@@ -65,6 +82,7 @@ from .. import model
 from ..errors import ConfigError
 from ..model import RobotParameters
 from .base import ControllerStats, Measurement
+from .estimation import ESTIMATED_PARAMETERS, ParameterEstimator
 from .swing_planner import rk4_step_with_jacobians, rollout_with_feedback
 
 __all__ = ["PRESETS", "GraspWindowController", "GraspWindowSettings", "gripper_outputs"]
@@ -124,6 +142,22 @@ class GraspWindowSettings:
         Largest change of any planned torque in one sample, N m.
     min_horizon : int
         Samples the horizon keeps after the planned grasp time.
+    estimate_parameters : bool
+        Learn the plant's masses, length and friction from the measured motion and plan
+        with the estimate (:mod:`brachiation_cosim.controllers.estimation`).
+    estimator_window : int
+        Samples per prediction window of the estimator.
+    estimator_angle_std, estimator_rate_std : float
+        Measurement noise the estimator assumes on the angles (rad) and rates (rad/s).
+    min_horizon : int
+        Samples the horizon keeps after the planned grasp time.
+    estimate_parameters : bool
+        Learn the plant's masses, length and friction from the measured motion and plan
+        with the estimate (:mod:`brachiation_cosim.controllers.estimation`).
+    estimator_window : int
+        Samples per prediction window of the estimator.
+    estimator_angle_std, estimator_rate_std : float
+        Measurement noise the estimator assumes on the angles (rad) and rates (rad/s).
     grasp_window : float
         Time after the planned grasp within which the gripper must close, s; then the
         transfer is given up (see the module docstring).
@@ -143,10 +177,10 @@ class GraspWindowSettings:
     approach_samples: int = 12
     approach_speed: float = 0.05
     approach_overshoot: float = 2.5e-3
-    target_offset: float = 5e-3
+    target_offset: float = 2e-3
     capture_tolerance: float = 1e-3
     weight_height: float = 1e6
-    weight_horizontal: float = 1e6
+    weight_horizontal: float = 1e4
     weight_vertical_speed: float = 1e3
     weight_horizontal_speed: float = 1e3
     guard_margin: float = 2e-3
@@ -155,6 +189,10 @@ class GraspWindowSettings:
     damping: float = 0.1
     trust_region: float = 1.0
     min_horizon: int = 2
+    estimate_parameters: bool = True
+    estimator_window: int = 10
+    estimator_angle_std: float = 1e-3
+    estimator_rate_std: float = 1e-2
     grasp_window: float = 0.15
     plan_iterations: int = 100
     replan_iterations: int = 3
@@ -179,7 +217,13 @@ class GraspWindowSettings:
                 raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
         if self.guard_samples < 0:
             raise ConfigError(f"guard_samples: must be >= 0, got {self.guard_samples}")
-        for name in ("approach_samples", "min_horizon", "plan_iterations", "offline_swings"):
+        for name in ("estimator_angle_std", "estimator_rate_std"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
+        for name in (
+            "approach_samples", "estimator_window", "min_horizon", "plan_iterations",
+            "offline_swings",
+        ):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name}: must be >= 1, got {getattr(self, name)}")
         if self.replan_iterations < 0:
@@ -313,7 +357,11 @@ class _SwingProblem:
         return total + self.settings.weight_height * float(excess @ excess)
 
     def step(
-        self, x0: NDArray, torques: NDArray, damping: float, trust_region: float
+        self,
+        x0: NDArray,
+        torques: NDArray,
+        damping: float,
+        trust_region: float,
     ) -> NDArray:
         """One Gauss-Newton step from ``torques``: the new torques (the QP's solution)."""
         s = self.settings
@@ -421,14 +469,19 @@ class GraspWindowController:
         start = model.PAPER_START_STATE if start_state is None else start_state
         self.start_state = np.asarray(start, dtype=float)
         self.stats = ControllerStats()
+        self._estimator: ParameterEstimator | None = None
         started = time.perf_counter()
         self._plans = self._offline_plans()
         self.planning_time_s = time.perf_counter() - started
         self.reset(Measurement(time=0.0, state=self.start_state))
 
     def _params_for(self, grasps: int) -> RobotParameters:
-        """The model in the labelling after ``grasps`` grasps (arms 1 and 3 swap roles)."""
-        p = self.params
+        """The nominal model in the labelling after ``grasps`` grasps."""
+        return self._labelled(self.params, grasps)
+
+    @staticmethod
+    def _labelled(p: RobotParameters, grasps: int) -> RobotParameters:
+        """Parameters in the labelling after ``grasps`` grasps (arms 1 and 3 swap roles)."""
         if grasps % 2:
             p = p.with_values(m1=p.m3, m3=p.m1)
         return p
@@ -465,6 +518,15 @@ class GraspWindowController:
         return states.shape[1] - 1
 
     def reset(self, measurement: Measurement) -> None:
+        s = self.settings
+        self._estimator = (
+            ParameterEstimator(
+                self.params, s.sample_time, s.estimator_window, s.estimator_angle_std,
+                s.estimator_rate_std,
+            )
+            if s.estimate_parameters
+            else None
+        )
         self._grasps = measurement.grasp_count
         self._start_swing(measurement.grasp_count, measurement.time, replan=None)
         self._pending = 0.0
@@ -477,6 +539,11 @@ class GraspWindowController:
         self._problem = _SwingProblem(s, self._params_for(grasps), self.target_dx)
         self._torques = plan["torques"].copy()
         self._release_time = t
+        if self._estimator is not None:
+            # A prediction window cannot span a grasp (the support frame changes); the
+            # swing plans with the plant as estimated so far.
+            self._estimator.restart()
+            self._problem.params = self._labelled(self._estimator.parameters(), grasps)
         if replan is not None and s.replan_iterations:
             self._torques, _ = self._problem.plan(
                 replan, self._torques, s.replan_iterations, damping=s.damping
@@ -497,8 +564,11 @@ class GraspWindowController:
             u = float(np.clip(-s.stop_damping * x[4], -self.params.tau_max, self.params.tau_max))
         else:
             u = self._mpc_sample(measurement, x)
+        applied = self._pending if self.delayed else u
         if self.delayed:
             self._pending = u
+        if self._estimator is not None and self._estimator.observe(x, applied):
+            self._problem.params = self._labelled(self._estimator.parameters(), self._grasps)
         self.stats.solve_times_s.append(time.perf_counter() - tic)
         return u
 
@@ -532,4 +602,11 @@ class GraspWindowController:
                 {"cost": p["cost"], "grasp_sample": p["grasp_sample"]} for p in self._plans
             ],
             "stopped_reason": self.stopped_reason,
+            "estimate": None if self._estimator is None else {
+                "parameters": dict(zip(
+                    ESTIMATED_PARAMETERS, self._estimator.mean.tolist(), strict=True
+                )),
+                "std": self._estimator.standard_deviations(),
+                "updates": self._estimator.updates,
+            },
         }
