@@ -14,6 +14,7 @@ A run configuration is one TOML document (a preset is the same document as a Pyt
     noise_std = 0.0             # rad, Gaussian noise on the measured angles
     noise_rate_std = 0.0        # rad/s, Gaussian noise on the measured rates
     actuation_delay = "none"    # or "one-sample": u(k) reaches the plant at sample k + 1
+    stop_on_failure = false     # end the run at the first grasp that misses the criterion
     energy_reference = false    # also solve the minimum-energy transfer of the plant (IPOPT)
                                 # and report it in metrics.json (energy_reference_J)
     seed = 0
@@ -284,6 +285,7 @@ class RunConfig:
     noise_std: float = 0.0
     noise_rate_std: float = 0.0
     actuation_delay: str = "none"
+    stop_on_failure: bool = False
     energy_reference: bool = False
     seed: int = 0
     success_distance_m: float = 0.01

@@ -134,6 +134,7 @@ class CosimResult:
     wall_time_s: float = 0.0
     stopped_on_grasps: bool = False
     actuation_delay: str = "none"
+    stopped_on_failed_grasp: bool = False
 
     @property
     def theta(self) -> NDArray:
@@ -399,6 +400,7 @@ def run_closed_loop(
     stop_on_grasps: int | None = None,
     progress: bool = False,
     actuation_delay: str = "none",
+    stop_on_failed_grasp: tuple[float, float] | None = None,
 ) -> CosimResult:
     """Run the controller in closed loop with the plant FMU.
 
@@ -434,6 +436,9 @@ def run_closed_loop(
         Show a progress bar on stderr (only if stderr is a terminal).
     actuation_delay : {"none", "one-sample"}
         When the torque computed from a measurement reaches the plant (:data:`ACTUATION_DELAYS`).
+    stop_on_failed_grasp : (float, float), optional
+        (distance m, speed m/s): end the run at the end of the step of a grasp farther than
+        that from its target or faster (a campaign needs no more of a failed run).
 
     Returns
     -------
@@ -474,6 +479,7 @@ def run_closed_loop(
             progress,
             wall_start,
             actuation_delay,
+            stop_on_failed_grasp,
         )
     finally:
         if own_plant:
@@ -500,6 +506,7 @@ def _run(
     progress: bool,
     wall_start: float,
     actuation_delay: str,
+    stop_on_failed_grasp: tuple[float, float] | None,
 ) -> CosimResult:
     parameters = plant.start(plant_parameters, start_state, grip)
     plant_model = _plant_model(parameters)
@@ -538,6 +545,7 @@ def _run(
     stopped = False
     k = 0
     angle_noise, rate_noise = noise_std
+    failed_grasp = False
     pending = 0.0  # the torque waiting for the next sample under a one-sample delay
     for k in range(n):
         t = k * T
@@ -609,6 +617,15 @@ def _run(
         if stop_on_grasps is not None and len(grasps) >= stop_on_grasps:
             stopped = True
             break
+        if grasped and stop_on_failed_grasp is not None:
+            event = grasps[-1]
+            # "not <=" so that a grasp whose speed could not be located (NaN) fails too.
+            if not (
+                event.target_distance_m <= stop_on_failed_grasp[0]
+                and event.gripper_speed_m_s <= stop_on_failed_grasp[1]
+            ):
+                failed_grasp = True
+                break
     if bar is not None:
         bar.close()
     m = k + 1
@@ -645,6 +662,7 @@ def _run(
         wall_time_s=_time.perf_counter() - wall_start,
         stopped_on_grasps=stopped,
         actuation_delay=actuation_delay,
+        stopped_on_failed_grasp=failed_grasp,
     )
 
 

@@ -156,11 +156,17 @@ def execute(
         measurement_noise_std=config.noise_std,
         measurement_noise_rate_std=config.noise_rate_std,
         actuation_delay=config.actuation_delay,
+        stop_on_failed_grasp=(
+            (config.success_distance_m, config.success_speed_m_s)
+            if config.stop_on_failure
+            else None
+        ),
         seed=config.seed,
         stop_on_grasps=config.stop_on_grasps,
         progress=progress,
     )
     extra = {
+        "stopped_on_failed_grasp": result.stopped_on_failed_grasp,
         "preset": config.preset,
         "controller": config.controller,
         "config_source": config.source,

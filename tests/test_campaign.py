@@ -473,13 +473,14 @@ def test_fixed_cases_spec_is_the_former_table() -> None:
 
 
 def test_robustness_spec() -> None:
-    """The Monte Carlo spec: 3 spacings x 2 transfer counts x 100 plants."""
+    """The Monte Carlo spec: 2 presets x 3 spacings x 2 transfer counts x 100 plants."""
     document = tomllib.loads(ROBUSTNESS.read_text())
     cases = generate_cases(parse_spec(document))
-    assert len(cases) == 600
+    assert len(cases) == 1200
+    assert {c.document["preset"] for c in cases} == {"tuned", "grasp_window"}
     for group, dx, low in (("2 l", 1.0, 1.0), ("1.8 l", 0.9, 0.95), ("1.6 l", 0.8, 0.95)):
         mine = [c for c in cases if c.group_name == group]
-        assert len(mine) == 200
+        assert len(mine) == 400
         assert {c.document["target_dx"] for c in mine} == {dx}
         assert all(low <= c.inputs["plant.l"] <= 1.05 for c in mine)
         assert all(2 * c.document["plant"]["l"] >= dx for c in mine)  # reachable

@@ -231,3 +231,18 @@ def test_grasp_is_recorded_located_and_stops_the_run(plant) -> None:
 def test_grip_false_never_grasps(paper_run) -> None:
     assert paper_run.grasps == []
     assert np.all(paper_run.grasp_count == 0)
+
+
+def test_stop_on_failure_ends_the_run_at_the_first_failed_grasp():
+    from brachiation_cosim.config import resolve_config
+    from brachiation_cosim.run import execute
+
+    # A 10 % heavier holding arm makes the tuned preset's first grasp miss (far off target).
+    config = resolve_config(
+        {"plant": {"m1": 1.1}, "cycles": 3, "stop_time": 9.0, "stop_on_failure": True},
+        preset="tuned",
+    )
+    result, metrics = execute(config)
+    assert len(metrics["grasps"]) == 1 and not metrics["grasps"][0]["success"]
+    assert metrics["stopped_on_failed_grasp"] and not metrics["success"]
+    assert result.final_time < 3.0
