@@ -58,9 +58,11 @@ set to the plant: l x1.01 ends the planned swing crossing at 0.22 m/s, l x1.03 a
 at a bent pose the one motor cannot hold both components of the gripper's acceleration
 near zero, so the window closes. The swing after a grasp is planned from the predicted
 post-grasp state, but the planner does not find it: the first grasp leaves the shoulder
-0.1 rad above the line (elbow up; the new holding arm starts beyond -pi) and the body
-spinning at ~3 rad/s, and the plans of the swings after it do not converge (measured, also
-with weights on the arms' pose and the joint rates at the end of the swing);
+0.07 rad above the line (elbow up; the new holding arm starts beyond -pi) and the body
+spinning at ~3 rad/s. Measured: a penalty that keeps the free arm above the horizontal on the
+segment (elbow down) makes the capture fast (0.09-0.12 m/s: before the stretched pose the
+gripper still moves along the line), and the swings after it are found by continuation in the
+start state only with the body's rate at the grasp weighted, which costs 40-100 J a swing;
 ``cycles > 1`` is refused. Also the stretched gait only (target_dx = 2 l of the
 controller's model). At closer spacings the offline planner does not converge from the
 two-rung start with zero torque (measured at 0.9 m and 0.8 m, also by continuation in the
