@@ -370,18 +370,23 @@ class _SwingProblem:
         n = torques.size
         states = self.rollout(x0, torques)
         _, a, b = rk4_step_with_jacobians(states[:, :n], torques, s.sample_time, self.params)
-        # Forward sensitivities of the states to the torques, only as far as the segment.
         first = max(n - s.approach_samples, 1)
-        sens = np.zeros((6, n))
+        start = max(first - s.guard_samples, 1)  # the first stage that carries a cost
         hessian = 2.0 * (s.torque_weight + damping) * np.eye(n)
         gradient = 2.0 * s.torque_weight * torques
         segment = dict(self._segment(n))
-        for k in range(n):
-            sens = a[k] @ sens
-            sens[:, k] += b[k, :, 0]
-            stage = k + 1
-            if stage < first - s.guard_samples:
-                continue
+        # Sensitivities of the state at ``start`` to every torque before it, by a backward
+        # sweep of 6x6 products (the stages before it carry no cost); then forward, stage by
+        # stage, to the end of the segment.
+        sens = np.zeros((6, n))
+        transition = np.eye(6)
+        for j in range(start - 1, -1, -1):
+            sens[:, j] = transition @ b[j, :, 0]
+            transition = transition @ a[j]
+        for stage in range(start, n + 1):
+            if stage > start:
+                sens = a[stage - 1] @ sens
+                sens[:, stage - 1] += b[stage - 1, :, 0]
             if stage < first:
                 excess = self._guard_excess(states[:, stage])
                 if excess > 0.0:
