@@ -85,7 +85,11 @@ from ..errors import ConfigError
 from ..model import RobotParameters
 from .base import ControllerStats, Measurement
 from .estimation import ESTIMATED_PARAMETERS, ParameterEstimator
-from .swing_planner import rk4_step_with_jacobians, rollout_with_feedback
+from .swing_planner import (
+    closed_loop_sensitivities,
+    rk4_step_with_jacobians,
+    rollout_with_feedback,
+)
 
 __all__ = ["PRESETS", "GraspWindowController", "GraspWindowSettings", "gripper_outputs"]
 
@@ -144,6 +148,10 @@ class GraspWindowSettings:
         Largest change of any planned torque in one sample, N m.
     min_horizon : int
         Samples the horizon keeps after the planned grasp time.
+    free_samples, block_samples : int
+        Input blocking of the per-sample QP: the first ``free_samples`` torques move one
+        by one, the later ones in blocks of ``block_samples`` (1: no blocking). The
+        offline plans move every torque.
     estimate_parameters : bool
         Learn the plant's masses, length and friction from the measured motion and plan
         with the estimate (:mod:`brachiation_cosim.controllers.estimation`).
@@ -153,6 +161,10 @@ class GraspWindowSettings:
         Measurement noise the estimator assumes on the angles (rad) and rates (rad/s).
     min_horizon : int
         Samples the horizon keeps after the planned grasp time.
+    free_samples, block_samples : int
+        Input blocking of the per-sample QP: the first ``free_samples`` torques move one
+        by one, the later ones in blocks of ``block_samples`` (1: no blocking). The
+        offline plans move every torque.
     estimate_parameters : bool
         Learn the plant's masses, length and friction from the measured motion and plan
         with the estimate (:mod:`brachiation_cosim.controllers.estimation`).
@@ -191,6 +203,8 @@ class GraspWindowSettings:
     damping: float = 0.1
     trust_region: float = 1.0
     min_horizon: int = 2
+    free_samples: int = 10
+    block_samples: int = 4
     estimate_parameters: bool = True
     estimator_window: int = 10
     estimator_angle_std: float = 1e-3
@@ -217,6 +231,8 @@ class GraspWindowSettings:
         ):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
+        if self.free_samples < 0:
+            raise ConfigError(f"free_samples: must be >= 0, got {self.free_samples}")
         if self.guard_samples < 0:
             raise ConfigError(f"guard_samples: must be >= 0, got {self.guard_samples}")
         for name in ("estimator_angle_std", "estimator_rate_std"):
@@ -224,7 +240,7 @@ class GraspWindowSettings:
                 raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
         for name in (
             "approach_samples", "estimator_window", "min_horizon", "plan_iterations",
-            "offline_swings",
+            "offline_swings", "block_samples",
         ):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name}: must be >= 1, got {getattr(self, name)}")
@@ -274,35 +290,38 @@ def gripper_outputs(x: NDArray, params: RobotParameters) -> tuple[NDArray, NDArr
 
     Parameters
     ----------
-    x : ndarray, shape (6,)
-        theta1..3 (rad), omega1..3 (rad/s).
+    x : ndarray, shape (6,) or (6, k)
+        theta1..3 (rad), omega1..3 (rad/s); a batch of k states as columns.
     params : RobotParameters
         The link length ``l`` is used.
 
     Returns
     -------
-    z : ndarray, shape (4,)
+    z : ndarray, shape (4,) or (k, 4)
         Position (m) and velocity (m/s) of the gripper relative to the pivot.
-    jacobian : ndarray, shape (4, 6)
+    jacobian : ndarray, shape (4, 6) or (k, 4, 6)
         dz/dx.
     """
+    x = np.asarray(x, dtype=float)
+    single = x.ndim == 1
+    x = x.reshape(6, -1)
     l = params.l  # noqa: E741 - the paper's name
     a, b = x[0], x[0] + x[2]  # absolute angles of the holding arm and of the free arm
     da, db = x[3], x[3] + x[5]
-    ca, sa, cb, sb = math.cos(a), math.sin(a), math.cos(b), math.sin(b)
-    z = np.array([
+    ca, sa, cb, sb = np.cos(a), np.sin(a), np.cos(b), np.sin(b)
+    z = np.stack([
         l * (ca + cb),
         l * (sa + sb),
         -l * (sa * da + sb * db),
         l * (ca * da + cb * db),
-    ])
-    jac = np.zeros((4, 6))
-    jac[0, 0], jac[0, 2] = -l * (sa + sb), -l * sb
-    jac[1, 0], jac[1, 2] = l * (ca + cb), l * cb
-    jac[2, 0], jac[2, 2] = -l * (ca * da + cb * db), -l * cb * db
-    jac[3, 0], jac[3, 2] = -l * (sa * da + sb * db), -l * sb * db
-    jac[2:, 3:] = jac[:2, :3]
-    return z, jac
+    ], axis=1)
+    jac = np.zeros((x.shape[1], 4, 6))
+    jac[:, 0, 0], jac[:, 0, 2] = -l * (sa + sb), -l * sb
+    jac[:, 1, 0], jac[:, 1, 2] = l * (ca + cb), l * cb
+    jac[:, 2, 0], jac[:, 2, 2] = -l * (ca * da + cb * db), -l * cb * db
+    jac[:, 3, 0], jac[:, 3, 2] = -l * (sa * da + sb * db), -l * sb * db
+    jac[:, 2:, 3:] = jac[:, :2, :3]
+    return (z[0], jac[0]) if single else (z, jac)
 
 
 class _SwingProblem:
@@ -320,23 +339,29 @@ class _SwingProblem:
         self.end_height = -s.capture_tolerance + s.approach_overshoot
         self.guard_height = -s.capture_tolerance - s.guard_margin
         self._qps: dict[int, Any] = {}
+        self._blockings: dict[int, tuple[NDArray, NDArray]] = {}
 
-    def _segment(self, n: int) -> list[tuple[int, NDArray]]:
-        """(stage, reference) of the approach segment of a horizon of n samples."""
+    def _blocking(self, n: int) -> tuple[NDArray, NDArray]:
+        """The (n, m) 0/1 matrix that maps m block moves to n torques (the first
+        ``free_samples`` one each, the rest in blocks of ``block_samples``, the last one
+        shorter), and the first torque of each block; cached per n."""
+        cached = self._blockings.get(n)
+        if cached is None:
+            free = min(self.settings.free_samples, n)
+            starts = np.r_[np.arange(free), np.arange(free, n, self.settings.block_samples)]
+            matrix = np.zeros((n, starts.size))
+            ends = np.r_[starts[1:], n]
+            for column, (first, last) in enumerate(zip(starts, ends, strict=True)):
+                matrix[first:last, column] = 1.0
+            cached = self._blockings[n] = (matrix, starts.astype(np.intp))
+        return cached
+
+    def _references(self, n: int, stages: NDArray) -> NDArray:
+        """The segment's references at ``stages`` of a horizon of n samples, shape (k, 4)."""
         s = self.settings
-        first = max(n - s.approach_samples, 1)
-        refs = []
-        for stage in range(first, n + 1):
-            ref = self.target.copy()
-            ref[1] = self.end_height + s.approach_speed * (stage - n) * s.sample_time
-            refs.append((stage, ref))
+        refs = np.tile(self.target, (stages.size, 1))
+        refs[:, 1] = self.end_height + s.approach_speed * (stages - n) * s.sample_time
         return refs
-
-    def _guard_excess(self, x: NDArray) -> float:
-        """How far the gripper is above the guard height, m (0 below it)."""
-        l = self.params.l  # noqa: E741 - the paper's name
-        height = l * (math.sin(x[0]) + math.sin(x[0] + x[2]))
-        return max(height - self.guard_height, 0.0)
 
     def rollout(self, x0: NDArray, torques: NDArray) -> NDArray:
         n = torques.size
@@ -349,10 +374,11 @@ class _SwingProblem:
     def cost(self, x0: NDArray, torques: NDArray) -> float:
         states = self.rollout(x0, torques)
         total = self.settings.torque_weight * float(torques @ torques)
-        for stage, ref in self._segment(torques.size):
-            z, _ = gripper_outputs(states[:, stage], self.params)
-            total += float(np.sum(self.weights * (z - ref) ** 2))
-        first = max(torques.size - self.settings.approach_samples, 1)
+        n = torques.size
+        first = max(n - self.settings.approach_samples, 1)
+        stages = np.arange(first, n + 1)
+        z, _ = gripper_outputs(states[:, stages], self.params)
+        total += float(np.sum(self.weights * (z - self._references(n, stages)) ** 2))
         guard = max(first - self.settings.guard_samples, 1)
         heights = model.gripper_position(states[:3, guard:first], self.params)[1]
         excess = np.maximum(heights - self.guard_height, 0.0)
@@ -364,57 +390,69 @@ class _SwingProblem:
         torques: NDArray,
         damping: float,
         trust_region: float,
+        blocked: bool = False,
     ) -> NDArray:
-        """One Gauss-Newton step from ``torques``: the new torques (the QP's solution)."""
+        """One Gauss-Newton step from ``torques``: the new torques (the QP's solution).
+
+        ``blocked``: the step moves the torques beyond the first ``free_samples`` in blocks
+        of ``block_samples`` (input blocking: a QP of ~40 variables instead of 100).
+        """
         s = self.settings
         n = torques.size
         states = self.rollout(x0, torques)
         _, a, b = rk4_step_with_jacobians(states[:, :n], torques, s.sample_time, self.params)
         first = max(n - s.approach_samples, 1)
         start = max(first - s.guard_samples, 1)  # the first stage that carries a cost
+        # dx_k/du for every stage (the C kernel of the planner, with no feedback).
+        sens, _ = closed_loop_sensitivities(a, b, np.zeros((n, 1, 6)))
         hessian = 2.0 * (s.torque_weight + damping) * np.eye(n)
         gradient = 2.0 * s.torque_weight * torques
-        segment = dict(self._segment(n))
-        # Sensitivities of the state at ``start`` to every torque before it, by a backward
-        # sweep of 6x6 products (the stages before it carry no cost); then forward, stage by
-        # stage, to the end of the segment.
-        sens = np.zeros((6, n))
-        transition = np.eye(6)
-        for j in range(start - 1, -1, -1):
-            sens[:, j] = transition @ b[j, :, 0]
-            transition = transition @ a[j]
-        for stage in range(start, n + 1):
-            if stage > start:
-                sens = a[stage - 1] @ sens
-                sens[:, stage - 1] += b[stage - 1, :, 0]
-            if stage < first:
-                excess = self._guard_excess(states[:, stage])
-                if excess > 0.0:
-                    _, jac = gripper_outputs(states[:, stage], self.params)
-                    row = jac[1] @ sens
-                    hessian += 2.0 * s.weight_height * np.outer(row, row)
-                    gradient += 2.0 * s.weight_height * excess * row
-            else:
-                z, jac = gripper_outputs(states[:, stage], self.params)
-                rows = jac @ sens
-                error = z - segment[stage]
-                hessian += 2.0 * rows.T @ (self.weights[:, None] * rows)
-                gradient += 2.0 * rows.T @ (self.weights * error)
+        # The segment: every output of every stage, stacked into one least-squares block.
+        stages = np.arange(first, n + 1)
+        z, jac = gripper_outputs(states[:, stages], self.params)
+        rows = np.matmul(jac, sens[stages]).reshape(-1, n)
+        error = (z - self._references(n, stages)).ravel()
+        weights = np.tile(self.weights, stages.size)
+        hessian += 2.0 * rows.T @ (weights[:, None] * rows)
+        gradient += 2.0 * rows.T @ (weights * error)
+        # The guard before it: the heights above the guard height only (one-sided).
+        guard = np.arange(start, first)
+        if guard.size:
+            l = self.params.l  # noqa: E741 - the paper's name
+            x = states[:, guard]
+            excess = l * (np.sin(x[0]) + np.sin(x[0] + x[2])) - self.guard_height
+            above = guard[excess > 0.0]
+            if above.size:
+                _, jg = gripper_outputs(states[:, above], self.params)
+                rows = np.matmul(jg[:, 1:2, :], sens[above])[:, 0, :]
+                hessian += 2.0 * s.weight_height * rows.T @ rows
+                gradient += 2.0 * s.weight_height * rows.T @ excess[excess > 0.0]
         limit = self.params.tau_max
         lower = np.maximum(-limit - torques, -trust_region)
         upper = np.minimum(limit - torques, trust_region)
-        qp = self._qps.get(n)
+        if blocked:
+            blocks, starts = self._blocking(n)
+            hessian = blocks.T @ hessian @ blocks
+            gradient = blocks.T @ gradient
+            # A block's move must keep every torque of the block within its bounds.
+            lower = np.maximum.reduceat(lower, starts)
+            upper = np.minimum.reduceat(upper, starts)
+        m = gradient.size
+        qp = self._qps.get(m)
         if qp is None:
-            qp = proxsuite.proxqp.dense.QP(n, 0, 0, True)
+            qp = proxsuite.proxqp.dense.QP(m, 0, 0, True)
             qp.settings.eps_abs = QP_EPS_ABS
             qp.settings.max_iter = QP_MAX_ITER
             qp.settings.verbose = False
             qp.init(hessian, gradient, None, None, None, None, None, lower, upper)
-            self._qps[n] = qp
+            self._qps[m] = qp
         else:
             qp.update(H=hessian, g=gradient, l_box=lower, u_box=upper)
         qp.solve()
-        return np.clip(torques + np.asarray(qp.results.x, dtype=float), -limit, limit)
+        change = np.asarray(qp.results.x, dtype=float)
+        if blocked:
+            change = blocks @ change
+        return np.clip(torques + change, -limit, limit)
 
     def plan(
         self, x0: NDArray, torques: NDArray, iterations: int, damping: float = 1.0
@@ -592,7 +630,9 @@ class GraspWindowController:
         if self.delayed:
             # The pending torque acts over the coming step: plan from where it leads.
             x = self._problem.rollout(x, np.array([self._pending]))[:, 1]
-        self._torques = self._problem.step(x, self._torques, s.damping, s.trust_region)
+        self._torques = self._problem.step(
+            x, self._torques, s.damping, s.trust_region, blocked=s.block_samples > 1
+        )
         u = float(self._torques[0])
         rest = self._torques[1:]
         if rest.size < s.min_horizon:
