@@ -2,7 +2,7 @@
 
 1. Through fmpy's FMU2Slave at h = 10 ms with the FMU's default tolerance, the loop a
    controller runs each sample: set u, doStep, get the 8 outputs it measures (theta, omega,
-   x_ee, y_ee). Median steps/s over repeats (aim of issue 2: >= 20,000 on one core).
+   x_ee, y_ee). Median steps/s over repeats (aim: >= 20,000 on one core).
 2. The same loop in C alone (fmu/drivers/timing.c compiled with the FMU sources at -O2): the
    cost of one doStep without any importer overhead, median over repeats.
 

@@ -10,7 +10,7 @@ Reported, as medians over the repeats:
 * the whole run's wall time including FMU extraction and instantiation (a fresh plant).
 
 Run: ``python benchmarks/bench_paper.py [--repeats N] [--json FILE]`` or
-``brachiation-cosim bench paper``. Aims (issue 3): median <= 0.2 ms per sample, whole run < 1 s.
+``brachiation-cosim bench paper``. Aims: median <= 0.2 ms per sample, whole run < 1 s.
 """
 
 from __future__ import annotations

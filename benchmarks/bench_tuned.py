@@ -1,4 +1,4 @@
-"""Benchmark of the ``tuned`` controller: time per sample and real-time factor (issue 4).
+"""Benchmark of the ``tuned`` controller: time per sample and real-time factor.
 
 Reports, over ``--repeats`` closed-loop runs through the FMU (median of the per-run values):
 

@@ -20,6 +20,9 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "fmu": ("bench_fmu.py", "CS steps/s through fmpy at h = 10 ms, and one doStep in C"),
     "paper": ("bench_paper.py", "paper LMPC: controller time per sample, whole-run wall time"),
     "tuned": ("bench_tuned.py", "tuned LMPC: time per sample, real-time factor of 5 cycles"),
+    "grasp_window": (
+        "bench_grasp_window.py", "grasp-window LMPC: time per sample, real-time factor"
+    ),
     "native": ("bench_native.py", "C kernels of the controller and planner against numpy"),
     "campaign": ("bench_campaign.py", "campaign runs/min with 1 and 2 Dask workers, task overhead"),
 }

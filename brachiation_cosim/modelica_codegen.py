@@ -2,7 +2,7 @@
 
 The package is a self-contained Modelica model of the robot (no Modelica Standard Library
 needed), ``Brachiation.Robot``, with the FMU's interface: the same parameter, input and
-output names, units, descriptions and start values (the names are a contract, see issue 2).
+output names, units, descriptions and start values (the names are a contract with the FMU).
 A Modelica tool user can simulate it or export an FMU from it (``modelica/README.md``).
 
 Only the equation section is computed: the interface, the documentation and the annotations
@@ -92,7 +92,7 @@ def _state(name: str, unit: str, start: str, description: str) -> InterfaceVaria
     return InterfaceVariable(name, "output", unit, description, start, True)
 
 
-#: The public interface of issue 2's table, in declaration order. The descriptions are the
+#: The public interface (the FMU's variable table), in declaration order. The descriptions are the
 #: FMU's (fmu/modelDescription.xml); tests/test_modelica.py fails when the two differ.
 INTERFACE: tuple[InterfaceVariable, ...] = (
     _parameter(

@@ -79,7 +79,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fmu", type=Path, default=None, help="plant FMU (default: built-in)")
 
 
-#: Time a transfer may take from its release to its grasp, s (the success window of issue 4).
+#: Time a transfer may take from its release to its grasp, s (the success window).
 TRANSFER_TIME_S = 3.0
 
 
@@ -109,7 +109,7 @@ def _config_from_args(args: argparse.Namespace) -> RunConfig:
     if args.cycles is not None:
         changes["cycles"] = int(args.cycles)
         if args.stop_time is None:
-            # Each transfer may take up to TRANSFER_TIME_S after its release (issue 4), so a
+            # Each transfer may take up to TRANSFER_TIME_S after its release, so a
             # K-cycle run needs K of them; the run stops at the K-th grasp anyway.
             changes["stop_time"] = max(config.stop_time, int(args.cycles) * TRANSFER_TIME_S)
     if args.target_dx is not None:

@@ -283,7 +283,7 @@ def test_energy_conserved_without_friction():
     )
     assert solution.success
     energy = model.mechanical_energy(solution.y, params)
-    # The FMU's criterion (issue 2): drift <= 1e-8 (m1 + m2 + m3) g l.
+    # The FMU's criterion: drift <= 1e-8 (m1 + m2 + m3) g l.
     bound = 1e-8 * (params.m1 + params.m2 + params.m3) * params.g * params.l
     assert np.max(np.abs(energy - energy[0])) <= bound
     # ... and the motion is not trivial (it swings through a large range).

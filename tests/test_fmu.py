@@ -1,4 +1,4 @@
-"""The plant FMU (issue 2): standard conformance, accuracy, derivatives, FMU state, instances.
+"""The plant FMU: standard conformance, accuracy, derivatives, FMU state, instances.
 
 Every test runs against the FMU built from the working tree once per session (``fmu_path``
 in conftest.py). References are independent of the C code: scipy's DOP853 on the Python

@@ -1,5 +1,5 @@
 """Every bad input to the FMU gives fmi2Error and a logged message naming the culprit, never a
-crash or a silent NaN; the instance stays usable afterwards (issue 2)."""
+crash or a silent NaN; the instance stays usable afterwards."""
 
 from __future__ import annotations
 

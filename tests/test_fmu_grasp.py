@@ -1,4 +1,4 @@
-"""Grasp and release in the FMU (issue 4's FMU part): the capture event, the impact model, the
+"""Grasp and release in the FMU: the capture event, the impact model, the
 relabelling to the new support frame, ME/CS agreement and the discrete state in FMU states."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The FMU in tools other than fmpy's FMU2Slave (issue 2): another FMI importer from PyPI
+"""The FMU in tools other than fmpy's FMU2Slave: another FMI importer from PyPI
 (libcosim, via libcosimpy) gives the same CS result, and fmpy's build_platform_binary rebuilds
 the binary from the archive's sources alone."""
 

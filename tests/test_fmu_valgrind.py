@@ -1,5 +1,5 @@
 """Memory: 1000 instantiate/initialize/step/free cycles and every bad-input case under
-valgrind memcheck report no leak and no invalid access (issue 2).
+valgrind memcheck report no leak and no invalid access.
 
 The driver (fmu/drivers/memcheck.c) is compiled together with the FMU sources, so valgrind
 sees the FMU's code with debug information; it also fails by itself if a bad input is

@@ -28,7 +28,7 @@ from brachiation_cosim.errors import ConfigError
 
 PARAMS = model.RobotParameters()
 TARGET_DX = 2 * PARAMS.l
-#: Success criteria of issue 4.
+#: Success criteria of a brachiation run.
 DISTANCE_M = 0.01
 SPEED_M_S = 0.1
 #: The FMU's default capture tolerance (m): the gripper closes when y_ee rises through -tol.

@@ -1,4 +1,4 @@
-"""Controllability and linearization analysis of the brachiation robot (issue 5).
+"""Controllability and linearization analysis of the brachiation robot.
 
 - :mod:`.linear`: plain functions on (A, B) pairs: discretizations, controllability rank with a
   stated tolerance and scaling, the PBH test, reachability Gramians of time-varying discrete

@@ -496,8 +496,7 @@ def _trust_region_step(
     (1e-4) it declared some of these QPs infeasible (3 of the 29 of those re-plans) and
     returned a step far from their optimum (objective -3.2 against -619), which the ratio
     test then rejected or took as a poor step. Solved to their optimum, the bent gaits are
-    found in 4-10 s instead of 13-105 s, and without the fallbacks up to 1.95 l (measured,
-    session 7).
+    found in 4-10 s instead of 13-105 s, and without the fallbacks up to 1.95 l (measured).
     """
     live = (lower > -reach) | (upper < reach)
     qp = proxqp.dense.QP(hessian.shape[0], 0, int(np.count_nonzero(live)), True)

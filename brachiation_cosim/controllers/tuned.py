@@ -108,9 +108,7 @@ REPLAN_MEMORY = 3
 GRIPPER_HEIGHT_OUTPUT = 7
 #: Bent gait: a gait not found in full with ``bent_end_margin`` is planned again with the
 #: margin raised by this much, m (see ``_gait``). With the 0.2 mm margin the second swing at
-#: 1.98 l is not found, even walked over from closer spacings; with 0.3 mm it is (measured;
-#: up to session 6, before the planner's subproblems were solved to their true optimum, see
-#: :func:`.swing_planner._trust_region_step`, at 1.95 l too).
+#: 1.98 l is not found, even walked over from closer spacings; with 0.3 mm it is (measured).
 BENT_MARGIN_FALLBACK = 1e-4
 #: Values of ``TunedSettings.prediction``.
 PREDICTION_MODELS = ("auto", "rk4", "taylor2")
@@ -211,8 +209,8 @@ class TunedSettings:
         Bent gait: the planner's continuations carry the augmented-Lagrangian shift from step
         to step (:attr:`.swing_planner.SwingProblem.carry_shift`, see
         :func:`.swing_planner.plan_bent_swing`). True: single transfers succeed at the seven
-        spacings measured from 1.6 l to 1.98 l, five at 1.6 l and 1.7 l; false (the
-        planner of session 4): five also at 1.8 l, but 1.9 l fails (measured, README).
+        spacings measured from 1.6 l to 1.98 l, five at 1.6 l and 1.7 l; false: five
+        also at 1.8 l, but 1.9 l fails (measured with an earlier planner).
     """
 
     sample_time: float = 0.01

@@ -1,0 +1,73 @@
+"""Benchmark of the ``grasp_window`` controller: time per sample and real-time factor.
+
+Reports, over ``--repeats`` single transfers at 2 l through the FMU (medians of the per-run
+values): the controller's time per sample (median, p95 and max over the samples of a run),
+the real-time factor of the closed loop (simulated time / wall time of ``run_closed_loop``)
+and the offline planning time. Two cases: the nominal plant, and a plant off its model
+(m2 x1.1, friction x3) with measurement noise (1e-3 rad, 1e-2 rad/s), where the parameter
+estimator works.
+
+Usage::
+
+    python benchmarks/bench_grasp_window.py [--repeats 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+from brachiation_cosim import cosim, model
+from brachiation_cosim.controllers.grasp_window import GraspWindowController
+
+CASES = {
+    "nominal": ({}, 0.0, 0.0),
+    "m2 x1.1, friction x3, noise": (
+        {"m2": 2.2, "fv1": 0.03, "fv2": 0.03, "fv3": 0.03}, 1e-3, 1e-2,
+    ),
+}
+
+
+def _run(plant: cosim.FMUPlant, parameters: dict, angle_noise: float, rate_noise: float):
+    started = time.perf_counter()
+    controller = GraspWindowController(model.RobotParameters())
+    planning = time.perf_counter() - started
+    result = cosim.run_closed_loop(
+        controller, plant=plant, stop_time=1.3, grip=True, plant_parameters=parameters,
+        measurement_noise_std=angle_noise, measurement_noise_rate_std=rate_noise, seed=1,
+        stop_on_grasps=1,
+    )
+    times = np.asarray(result.controller_time_s) * 1e3
+    return {
+        "median_ms": float(np.median(times)),
+        "p95_ms": float(np.percentile(times, 95)),
+        "max_ms": float(np.max(times)),
+        "rtf": result.final_time / result.wall_time_s,
+        "planning_s": planning,
+        "grasped": len(result.grasps) == 1,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args(argv)
+    with cosim.FMUPlant() as plant:
+        _run(plant, {}, 0.0, 0.0)  # warm-up: imports, kernels, FMU
+        for name, (parameters, angle_noise, rate_noise) in CASES.items():
+            runs = [_run(plant, parameters, angle_noise, rate_noise) for _ in range(args.repeats)]
+            med = {k: statistics.median(r[k] for r in runs) for k in runs[0] if k != "grasped"}
+            print(
+                f"grasp_window, {name}: per sample median {med['median_ms']:.3f} ms, "
+                f"p95 {med['p95_ms']:.3f} ms, max {med['max_ms']:.2f} ms; real-time factor "
+                f"{med['rtf']:.1f}; offline planning {med['planning_s']:.2f} s; grasped in "
+                f"{sum(r['grasped'] for r in runs)}/{len(runs)} (medians of {args.repeats})"
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
