@@ -25,6 +25,7 @@ __all__ = [
     "motor_energy_per_step",
     "summary_table",
     "write_animation",
+    "write_estimate_figure",
     "write_figures",
     "write_metrics",
     "write_outputs",
@@ -407,6 +408,44 @@ def summary_table(metrics: dict[str, Any]) -> str:
     return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
 
 
+def write_estimate_figure(
+    estimate: dict[str, Any], plant: dict[str, float], path: str | Path
+) -> Path:
+    """``estimate.png``: the controller's estimate of each plant parameter over the run.
+
+    One panel per parameter: the estimate after each update with its one-sigma band, the
+    nominal value the controller started from, and the plant's true value (``plant``, the
+    FMU's parameters), all divided by the nominal value (frictions in N m s/rad as they are,
+    since their nominal may be near zero).
+    """
+    history = estimate["history"]
+    names = list(estimate["nominal"])
+    fig = _new_figure(9.0, 5.0)
+    times = np.array([0.0] + [h["time_s"] for h in history])
+    for index, name in enumerate(names):
+        ax = fig.add_subplot(2, (len(names) + 1) // 2, index + 1)
+        nominal = estimate["nominal"][name]
+        friction = name.startswith("fv")
+        scale = 1.0 if friction else nominal
+        means = np.array([nominal] + [h["parameters"][name] for h in history]) / scale
+        stds = np.array([np.nan] + [h["std"][name] for h in history]) / scale
+        ax.fill_between(times, means - stds, means + stds, color="C0", alpha=0.25, lw=0)
+        ax.plot(times, means, "C0.-", label="estimate")
+        ax.axhline(nominal / scale, color="0.5", ls=":", label="model")
+        if name in plant:
+            ax.axhline(plant[name] / scale, color="C3", ls="--", label="plant")
+        ax.set_title(name + (" (N m s/rad)" if friction else " / nominal"), fontsize=9)
+        ax.tick_params(labelsize=8)
+        if index == 0:
+            ax.legend(fontsize=7)
+    fig.supxlabel("time (s)", fontsize=9)
+    fig.suptitle("Estimate of the plant's parameters", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path)
+    return path
+
+
 def write_outputs(
     result: CosimResult,
     metrics: dict[str, Any],
@@ -423,6 +462,11 @@ def write_outputs(
         write_metrics(metrics, out_dir / "metrics.json"),
     ]
     written += write_figures(result, out_dir, title=title)
+    estimate = (metrics.get("planning") or {}).get("estimate")
+    if estimate and estimate.get("history"):
+        written.append(
+            write_estimate_figure(estimate, metrics["plant_parameters"], out_dir / "estimate.png")
+        )
     if animate:
         written.append(write_animation(result, out_dir / "brachiation.gif"))
     return written

@@ -197,7 +197,11 @@ def execute(
 
 
 def planning_warnings(metrics: dict, target_dx: float, arm_length: float) -> list[str]:
-    """One warning line per offline swing the planner did not find (from metrics.json)."""
+    """One warning line per offline swing the planner did not find (from metrics.json).
+
+    Only planners that report convergence per swing (``converged``, ``terminal_residual``:
+    the tuned preset's) can be warned about; others' swings are skipped.
+    """
     hint = (
         f"below 2 l = {2 * arm_length:g} m the gait is measured at 1.6-1.98 l (five "
         'transfers at 1.6-1.7 l) from start_state = "rungs"'
@@ -209,7 +213,7 @@ def planning_warnings(metrics: dict, target_dx: float, arm_length: float) -> lis
         f"{swing['terminal_residual']:.3g}); its transfer will likely fail "
         f"(target_dx {target_dx:g} m: {hint})"
         for index, swing in enumerate(metrics.get("planning", {}).get("offline_swings", []), 1)
-        if not swing["converged"]
+        if not swing.get("converged", True)
     ]
 
 

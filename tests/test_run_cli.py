@@ -181,3 +181,19 @@ def test_planning_warnings_name_the_swing_and_the_spacing() -> None:
     assert "swing 2" in lines[0] and "0.48" in lines[0] and "below 2 l" in lines[0]
     assert "below 2 l" not in planning_warnings(metrics, target_dx=1.0, arm_length=0.5)[0]
     assert planning_warnings({}, target_dx=1.0, arm_length=0.5) == []
+
+
+def test_grasp_window_run_writes_the_estimate_figure(fmu_path, tmp_path) -> None:
+    # A plant off the model: the CLI run succeeds, and estimate.png shows the controller's
+    # estimate of the plant; metrics.json carries the estimate's history.
+    args = ["--preset", "grasp_window", "--plant-param", "m2=2.2", "--plant-param", "fv2=0.03",
+            "--out", str(tmp_path)]
+    done = _run_cli(args, fmu_path, tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "Traceback" not in done.stderr
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["success"] is True
+    estimate = metrics["planning"]["estimate"]
+    assert len(estimate["history"]) == estimate["updates"] >= 8
+    assert abs(estimate["parameters"]["m2"] - 2.2) < 0.02
+    assert (tmp_path / "estimate.png").stat().st_size > 10_000

@@ -92,6 +92,9 @@ class ParameterEstimator:
         # carried through the window (to first order the same size).
         self._noise = np.diag(2.0 * np.r_[np.full(3, angle**2), np.full(3, rate**2)])
         self.updates = 0
+        self.samples = 0  # measurements observed
+        #: The estimate after each update: time since the start (s), means and std.
+        self.history: list[dict] = []
         self.restart()
 
     def restart(self) -> None:
@@ -121,6 +124,7 @@ class ParameterEstimator:
         Returns True when a window closed and the estimate was updated.
         """
         state = np.asarray(state, dtype=float)
+        self.samples += 1
         if self._start is None:
             self._start = state.copy()
             self._torques = [float(applied_torque)]
@@ -151,6 +155,11 @@ class ParameterEstimator:
         self.covariance = (np.eye(self.mean.size) - gain @ jacobian) @ self.covariance
         self.covariance = 0.5 * (self.covariance + self.covariance.T)
         self.updates += 1
+        self.history.append({
+            "time_s": (self.samples - 1) * self.sample_time,
+            "parameters": dict(zip(ESTIMATED_PARAMETERS, self.mean.tolist(), strict=True)),
+            "std": self.standard_deviations(),
+        })
         return True
 
     def standard_deviations(self) -> dict[str, float]:

@@ -655,5 +655,11 @@ class GraspWindowController:
                 )),
                 "std": self._estimator.standard_deviations(),
                 "updates": self._estimator.updates,
+                "nominal": dict(zip(
+                    ESTIMATED_PARAMETERS,
+                    [getattr(self.params, name) for name in ESTIMATED_PARAMETERS],
+                    strict=True,
+                )),
+                "history": self._estimator.history,
             },
         }
