@@ -159,3 +159,39 @@ def test_without_the_estimate_three_times_the_friction_is_missed():
     _, fixed = _run(plant=plant, grasp_window={"estimate_parameters": False})
     assert not fixed["success"]
     assert fixed["grasps"][0]["gripper_speed_m_s"] > 0.1
+
+
+_BLAS_PROBE = """
+import json, threadpoolctl
+from brachiation_cosim.config import resolve_config
+from brachiation_cosim.run import execute
+plant = {"m2": 2.2, "fv1": 0.03, "fv2": 0.03, "fv3": 0.03}
+_, m = execute(resolve_config({"plant": plant, "noise_std": 1e-3, "noise_rate_std": 1e-2,
+                               "seed": 2}, preset="grasp_window"))
+kernels = [d.get("architecture") for d in threadpoolctl.threadpool_info()]
+print(json.dumps({"success": m["success"], "speed": m["grasps"][0]["gripper_speed_m_s"],
+                  "kernels": kernels}))
+"""
+
+
+def test_the_blas_kernel_choice_changes_no_outcome(fmu_path):
+    # OpenBLAS picks its kernels by processor type; a generic old one (Prescott) and the
+    # machine's own must give the same success and nearly the same grasp speed.
+    import json
+    import os
+    import subprocess
+    import sys
+
+    outcomes = []
+    for coretype in (None, "Prescott"):
+        env = {**os.environ, "BRACHIATION_FMU": str(fmu_path)}
+        env.pop("OPENBLAS_CORETYPE", None)
+        if coretype:
+            env["OPENBLAS_CORETYPE"] = coretype
+        done = subprocess.run([sys.executable, "-c", _BLAS_PROBE], env=env, capture_output=True,
+                              text=True, timeout=300, check=True)
+        outcomes.append(json.loads(done.stdout.strip().splitlines()[-1]))
+    assert outcomes[0]["kernels"] != outcomes[1]["kernels"]  # the kernel really changed
+    assert all(o["success"] for o in outcomes)
+    assert abs(outcomes[0]["speed"] - outcomes[1]["speed"]) < 1e-3
+    assert max(o["speed"] for o in outcomes) <= SPEED_LIMIT_M_S
