@@ -195,3 +195,11 @@ def test_the_blas_kernel_choice_changes_no_outcome(fmu_path):
     assert all(o["success"] for o in outcomes)
     assert abs(outcomes[0]["speed"] - outcomes[1]["speed"]) < 1e-3
     assert max(o["speed"] for o in outcomes) <= SPEED_LIMIT_M_S
+
+
+def test_power_weight_lowers_the_energy_and_the_joint_guard_keeps_the_bound():
+    _, plain = _run()
+    _, weighted = _run(grasp_window={"power_weight": 1e-2, "joint_margin": 0.002})
+    _assert_grasp_with_margin(weighted)  # joint_violations == 0 included
+    # Measured 3.96 J and 3.19 J: the power weight saves ~0.8 J of the motor's work.
+    assert weighted["energy_input_J"] < plain["energy_input_J"] - 0.5

@@ -142,6 +142,15 @@ class GraspWindowSettings:
         Samples before the segment that carry the guard.
     torque_weight : float
         Weight of sum(u^2) over the swing, 1/(N m)^2: the energy-like part of the cost.
+    power_weight : float
+        Extra weight of u^2 per (rad/s)^2 of the body joint's rate, 1/(N m rad/s)^2: makes
+        torque cheap where the motor does little work. 1e-2 lowers the motor energy from a
+        median of 5.2 J to 3.6 J in the 2 l Monte Carlo (98/100 either way) but with the
+        torque one sample late 88/100 succeed instead of 96/100 (measured), so it is off.
+    joint_margin : float
+        The holding arm's angle is kept within +-(pi - joint_margin) by a one-sided penalty
+        (``weight_height`` per rad^2), rad; the start pose lies on -pi, so with 0 only
+        excursions beyond it are penalised.
     damping : float
         Levenberg-Marquardt damping of the online step, 1/(N m)^2.
     trust_region : float
@@ -200,6 +209,8 @@ class GraspWindowSettings:
     guard_margin: float = 2e-3
     guard_samples: int = 20
     torque_weight: float = 1e-3
+    power_weight: float = 0.0
+    joint_margin: float = 0.0
     damping: float = 0.1
     trust_region: float = 1.0
     min_horizon: int = 2
@@ -227,7 +238,8 @@ class GraspWindowSettings:
                 raise ConfigError(f"{name}: must be > 0, got {getattr(self, name)}")
         for name in (
             "approach_overshoot", "target_offset", "weight_vertical_speed",
-            "weight_horizontal_speed", "guard_margin", "damping", "stop_damping",
+            "weight_horizontal_speed", "guard_margin", "power_weight", "joint_margin",
+            "damping", "stop_damping",
         ):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
@@ -356,6 +368,19 @@ class _SwingProblem:
             cached = self._blockings[n] = (matrix, starts.astype(np.intp))
         return cached
 
+    def _joint_excess(self, theta1: NDArray) -> NDArray:
+        """How far the holding arm is beyond +-(pi - joint_margin), rad (0 inside)."""
+        bound = math.pi - self.settings.joint_margin
+        return np.maximum(np.abs(theta1) - bound, 0.0)
+
+    def _torque_weights(self, states: NDArray, n: int) -> NDArray:
+        """Per-sample weights of u^2: ``torque_weight`` plus ``power_weight`` times the body
+        joint's rate squared along the rollout (the motor's power (u omega2)^2, its rate
+        held fixed in the Gauss-Newton step)."""
+        s = self.settings
+        rate = states[4, :n]
+        return s.torque_weight + s.power_weight * rate * rate
+
     def _references(self, n: int, stages: NDArray) -> NDArray:
         """The segment's references at ``stages`` of a horizon of n samples, shape (k, 4)."""
         s = self.settings
@@ -373,7 +398,7 @@ class _SwingProblem:
 
     def cost(self, x0: NDArray, torques: NDArray) -> float:
         states = self.rollout(x0, torques)
-        total = self.settings.torque_weight * float(torques @ torques)
+        total = float(self._torque_weights(states, torques.size) @ torques**2)
         n = torques.size
         first = max(n - self.settings.approach_samples, 1)
         stages = np.arange(first, n + 1)
@@ -382,7 +407,9 @@ class _SwingProblem:
         guard = max(first - self.settings.guard_samples, 1)
         heights = model.gripper_position(states[:3, guard:first], self.params)[1]
         excess = np.maximum(heights - self.guard_height, 0.0)
-        return total + self.settings.weight_height * float(excess @ excess)
+        total += self.settings.weight_height * float(excess @ excess)
+        beyond = self._joint_excess(states[0, 1:])
+        return total + self.settings.weight_height * float(beyond @ beyond)
 
     def step(
         self,
@@ -405,8 +432,9 @@ class _SwingProblem:
         start = max(first - s.guard_samples, 1)  # the first stage that carries a cost
         # dx_k/du for every stage (the C kernel of the planner, with no feedback).
         sens, _ = closed_loop_sensitivities(a, b, np.zeros((n, 1, 6)))
-        hessian = 2.0 * (s.torque_weight + damping) * np.eye(n)
-        gradient = 2.0 * s.torque_weight * torques
+        weights_u = self._torque_weights(states, n)
+        hessian = np.diag(2.0 * (weights_u + damping))
+        gradient = 2.0 * weights_u * torques
         # The segment: every output of every stage, stacked into one least-squares block.
         stages = np.arange(first, n + 1)
         z, jac = gripper_outputs(states[:, stages], self.params)
@@ -427,6 +455,15 @@ class _SwingProblem:
                 rows = np.matmul(jg[:, 1:2, :], sens[above])[:, 0, :]
                 hessian += 2.0 * s.weight_height * rows.T @ rows
                 gradient += 2.0 * s.weight_height * rows.T @ excess[excess > 0.0]
+        # The holding arm's joint bound (eq. 23) on every stage, one-sided: the start pose
+        # lies on it.
+        beyond = self._joint_excess(states[0, 1:])
+        if np.any(beyond > 0.0):
+            stages_b = np.flatnonzero(beyond > 0.0) + 1
+            signs = np.sign(states[0, stages_b])
+            rows = signs[:, None] * sens[stages_b, 0, :]
+            hessian += 2.0 * s.weight_height * rows.T @ rows
+            gradient += 2.0 * s.weight_height * rows.T @ beyond[stages_b - 1]
         limit = self.params.tau_max
         lower = np.maximum(-limit - torques, -trust_region)
         upper = np.minimum(limit - torques, trust_region)
