@@ -168,19 +168,6 @@ class GraspWindowSettings:
         Samples per prediction window of the estimator.
     estimator_angle_std, estimator_rate_std : float
         Measurement noise the estimator assumes on the angles (rad) and rates (rad/s).
-    min_horizon : int
-        Samples the horizon keeps after the planned grasp time.
-    free_samples, block_samples : int
-        Input blocking of the per-sample QP: the first ``free_samples`` torques move one
-        by one, the later ones in blocks of ``block_samples`` (1: no blocking). The
-        offline plans move every torque.
-    estimate_parameters : bool
-        Learn the plant's masses, length and friction from the measured motion and plan
-        with the estimate (:mod:`brachiation_cosim.controllers.estimation`).
-    estimator_window : int
-        Samples per prediction window of the estimator.
-    estimator_angle_std, estimator_rate_std : float
-        Measurement noise the estimator assumes on the angles (rad) and rates (rad/s).
     grasp_window : float
         Time after the planned grasp within which the gripper must close, s; then the
         transfer is given up (see the module docstring).
