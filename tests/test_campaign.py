@@ -65,6 +65,38 @@ def _env(fmu_path: Path) -> dict[str, str]:
     return env
 
 
+def _start_until_rows(
+    out: Path, fmu_path: Path, cwd: Path, rows: int, *extra: str
+) -> subprocess.Popen:
+    """Start the smoke campaign in its own process group; return once the journal holds
+    ``rows`` rows (or the process ended, or 240 s passed)."""
+    process = subprocess.Popen(
+        [sys.executable, "-m", "brachiation_cosim.cli", "campaign", str(SMOKE), "--out",
+         str(out), "--workers", "2", *extra],
+        cwd=cwd,
+        env=_env(fmu_path),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    journal = out / "runs.jsonl"
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and process.poll() is None:
+        if journal.is_file() and journal.read_bytes().count(b"\n") >= rows:
+            break
+        time.sleep(0.01)
+    return process
+
+
+def _kill_group(process: subprocess.Popen) -> None:
+    """SIGKILL whatever the process group left behind (its workers)."""
+    try:
+        os.killpg(process.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+
+
 def _cli(args: list[str], fmu_path: Path, cwd: Path, timeout: float = 300):
     return subprocess.run(
         [sys.executable, "-m", "brachiation_cosim.cli", "campaign", *args],
@@ -131,39 +163,13 @@ def test_sigkill_of_the_client_then_resume_gives_the_same_table(
     smoke_run, fmu_path, tmp_path
 ) -> None:
     out = tmp_path / "killed"
-    process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "brachiation_cosim.cli",
-            "campaign",
-            str(SMOKE),
-            "--out",
-            str(out),
-            "--workers",
-            "2",
-            "--quiet",
-        ],
-        cwd=tmp_path,
-        env=_env(fmu_path),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        start_new_session=True,
-    )
     journal = out / "runs.jsonl"
+    process = _start_until_rows(out, fmu_path, tmp_path, 2, "--quiet")
     try:
-        deadline = time.monotonic() + 240
-        while time.monotonic() < deadline and process.poll() is None:
-            if journal.is_file() and journal.read_bytes().count(b"\n") >= 2:
-                break
-            time.sleep(0.01)
         os.kill(process.pid, signal.SIGKILL)
         process.wait(timeout=30)
     finally:
-        try:  # the workers it left behind
-            os.killpg(process.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+        _kill_group(process)
     at_kill = read_journal(journal)
     assert 2 <= len(at_kill) < 8, "the campaign must be killed part-way"
     again = _cli([str(SMOKE), "--out", str(out), "--workers", "2"], fmu_path, tmp_path)
@@ -221,40 +227,14 @@ def test_worker_killed_mid_campaign_loses_nothing(
 
 def test_sigint_ends_cleanly_with_status_130(fmu_path, tmp_path) -> None:
     out = tmp_path / "run"
-    process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "brachiation_cosim.cli",
-            "campaign",
-            str(SMOKE),
-            "--out",
-            str(out),
-            "--workers",
-            "2",
-        ],
-        cwd=tmp_path,
-        env=_env(fmu_path),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
-    )
     journal = out / "runs.jsonl"
+    process = _start_until_rows(out, fmu_path, tmp_path, 1)
     try:
-        deadline = time.monotonic() + 240
-        while time.monotonic() < deadline and process.poll() is None:
-            if journal.is_file() and journal.read_bytes().count(b"\n") >= 1:
-                break
-            time.sleep(0.01)
         # As a Ctrl-C at a terminal: the whole process group, workers included.
         os.killpg(process.pid, signal.SIGINT)
         _, stderr = process.communicate(timeout=120)
     finally:
-        try:
-            os.killpg(process.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+        _kill_group(process)
     assert process.returncode == 130, stderr
     assert "--resume" in stderr.splitlines()[-1]
     assert "Traceback" not in stderr

@@ -203,3 +203,12 @@ def test_power_weight_lowers_the_energy_and_the_joint_guard_keeps_the_bound():
     _assert_grasp_with_margin(weighted)  # joint_violations == 0 included
     # Measured 3.96 J and 3.19 J: the power weight saves ~0.8 J of the motor's work.
     assert weighted["energy_input_J"] < plain["energy_input_J"] - 0.5
+
+
+def test_after_its_grasp_the_controller_only_damps_the_body():
+    # grip on but no stop at the grasp: the run goes on after the transfer it planned.
+    result, metrics = _run(cycles=0, grip=True, stop_time=1.4)
+    assert len(result.grasps) >= 1
+    assert "grasped" in metrics["planning"]["stopped_reason"]
+    after = result.time > result.grasps[0].time_s + 0.02
+    np.testing.assert_allclose(result.u[after], -2.0 * result.measured_state[after, 4], atol=1e-12)

@@ -41,11 +41,9 @@ The QP has only box constraints (``|u| <= tau_max``, intersected with the trust 
 Hessian ``2 (torque_weight + damping) I + 2 J^T W J``, built once per horizon length in
 ProxSuite's dense solver, updated and warm-started from the shifted solution.
 
-The first swing is planned offline by the same step iterated with a line search from zero
-torque; the following swings from the post-grasp state the model predicts (the impact map of
-:func:`brachiation_cosim.model.grasp_transition`), each warm-started from the swing before.
-At a grasp the measured post-grasp state replaces the predicted one: ``replan_iterations``
-line-searched steps adapt the stored plan within the sample.
+The swing is planned offline by the same step iterated with a line search from zero torque.
+After the grasp the controller's work is done: it damps the body joint (``stop_damping``) and
+says so in ``stopped_reason``.
 
 If the gripper has not closed ``grasp_window`` after the planned grasp, the transfer has
 failed: the controller stops trying, damps the body joint (``stop_damping``) and reports
@@ -56,8 +54,8 @@ longer than the model's needs a bent grasp at the same spacing, and the planner 
 with an acceptable speed even with the true length (measured with the controller's model
 set to the plant: l x1.01 ends the planned swing crossing at 0.22 m/s, l x1.03 at 0.46 m/s):
 at a bent pose the one motor cannot hold both components of the gripper's acceleration
-near zero, so the window closes. The swing after a grasp is planned from the predicted
-post-grasp state, but the planner does not find it: the first grasp leaves the shoulder
+near zero, so the window closes. A second swing, planned from the predicted post-grasp
+state, was not found (measured): the first grasp leaves the shoulder
 0.07 rad above the line (elbow up; the new holding arm starts beyond -pi) and the body
 spinning at ~3 rad/s. Measured: a penalty that keeps the free arm above the horizontal on the
 segment (elbow down) makes the capture fast (0.09-0.12 m/s: before the stretched pose the
@@ -173,11 +171,6 @@ class GraspWindowSettings:
         transfer is given up (see the module docstring).
     plan_iterations : int
         Line-searched Gauss-Newton iterations of each offline plan.
-    replan_iterations : int
-        Line-searched iterations at the sample after a grasp, from the stored plan.
-    offline_swings : int
-        Swings planned offline; later transfers reuse the last one. One: several transfers
-        are not yet supported (see the module docstring).
     stop_damping : float
         Body-joint damping after a failed transfer, N m s/rad.
     """
@@ -209,8 +202,6 @@ class GraspWindowSettings:
     estimator_rate_std: float = 1e-2
     grasp_window: float = 0.15
     plan_iterations: int = 100
-    replan_iterations: int = 3
-    offline_swings: int = 1
     stop_damping: float = 2.0
 
     def validate(self) -> None:
@@ -239,12 +230,10 @@ class GraspWindowSettings:
                 raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
         for name in (
             "approach_samples", "estimator_window", "min_horizon", "plan_iterations",
-            "offline_swings", "block_samples",
+            "block_samples",
         ):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name}: must be >= 1, got {getattr(self, name)}")
-        if self.replan_iterations < 0:
-            raise ConfigError(f"replan_iterations: must be >= 0, got {self.replan_iterations}")
         if self.swing_samples <= self.approach_samples:
             raise ConfigError(
                 f"swing_duration: {self.swing_duration} s leaves no samples before the "
@@ -540,44 +529,25 @@ class GraspWindowController:
         self.stats = ControllerStats()
         self._estimator: ParameterEstimator | None = None
         started = time.perf_counter()
-        self._plans = self._offline_plans()
+        problem = _SwingProblem(self.settings, self.params, self.target_dx)
+        torques, cost = problem.plan(
+            self.start_state, np.zeros(self.settings.swing_samples), self.settings.plan_iterations
+        )
+        self._plan = {
+            "torques": torques,
+            "cost": cost,
+            "grasp_sample": self._capture_sample(problem.rollout(self.start_state, torques)),
+        }
         self.planning_time_s = time.perf_counter() - started
         self.reset(Measurement(time=0.0, state=self.start_state))
 
-    def _params_for(self, grasps: int) -> RobotParameters:
-        """The nominal model in the labelling after ``grasps`` grasps."""
-        return self._labelled(self.params, grasps)
-
-    @staticmethod
-    def _labelled(p: RobotParameters, grasps: int) -> RobotParameters:
-        """Parameters in the labelling after ``grasps`` grasps (arms 1 and 3 swap roles)."""
-        if grasps % 2:
-            p = p.with_values(m1=p.m3, m3=p.m1)
-        return p
-
-    def _offline_plans(self) -> list[dict[str, Any]]:
-        s = self.settings
-        plans = []
-        x0 = self.start_state
-        torques = np.zeros(s.swing_samples)
-        for index in range(s.offline_swings):
-            problem = _SwingProblem(s, self._params_for(index), self.target_dx)
-            torques, value = problem.plan(x0, torques, s.plan_iterations)
-            states = problem.rollout(x0, torques)
-            grasp = self._capture_sample(states, problem.params)
-            plans.append({"torques": torques.copy(), "cost": value, "start": x0.copy(),
-                          "grasp_sample": grasp})
-            # The next swing starts where this one is captured, inside its approach segment.
-            x0, _, _ = model.grasp_transition(states[:, grasp], problem.params)
-        return plans
-
-    def _capture_sample(self, states: NDArray, params: RobotParameters) -> int:
-        """The first sample of a planned swing at or above the capture height (else the end).
+    def _capture_sample(self, states: NDArray) -> int:
+        """The first sample of the planned swing at or above the capture height (else the end).
 
         As in the FMU, the capture is armed once the gripper has been two capture tolerances
         below the line (the released gripper starts on it).
         """
-        heights = model.gripper_position(states[:3], params)[1]
+        heights = model.gripper_position(states[:3], self.params)[1]
         tolerance = self.settings.capture_tolerance
         armed = np.flatnonzero(heights <= -2.0 * tolerance)
         if armed.size:
@@ -597,47 +567,35 @@ class GraspWindowController:
             else None
         )
         self._grasps = measurement.grasp_count
-        self._start_swing(measurement.grasp_count, measurement.time, replan=None)
+        self._release_time = measurement.time
+        self._problem = _SwingProblem(s, self.params, self.target_dx)
+        # The torque of the first step under a one-sample delay was never computed (the
+        # master applies zero): the plan the controller keeps starts with the next step.
+        self._torques = self._plan["torques"][1 if self.delayed else 0:].copy()
         self._pending = 0.0
         self.stopped_reason: str | None = None
-        self.transfer_log: list[dict[str, Any]] = []
-
-    def _start_swing(self, grasps: int, t: float, replan: NDArray | None) -> None:
-        s = self.settings
-        plan = self._plans[min(grasps, len(self._plans) - 1)]
-        self._problem = _SwingProblem(s, self._params_for(grasps), self.target_dx)
-        self._torques = plan["torques"].copy()
-        self._release_time = t
-        if self._estimator is not None:
-            # A prediction window cannot span a grasp (the support frame changes); the
-            # swing plans with the plant as estimated so far.
-            self._estimator.restart()
-            self._problem.params = self._labelled(self._estimator.parameters(), grasps)
-        if replan is not None and s.replan_iterations:
-            self._torques, _ = self._problem.plan(
-                replan, self._torques, s.replan_iterations, damping=s.damping
-            )
-        if self.delayed:
-            # The torque of this sample's step was computed one sample ago: the plan the
-            # controller keeps starts with the next step.
-            self._torques = self._torques[1:]
 
     def compute(self, measurement: Measurement) -> float:
         tic = time.perf_counter()
-        s = self.settings
         x = np.asarray(measurement.state, dtype=float)
-        if measurement.grasp_count != self._grasps:
-            self._grasps = measurement.grasp_count
-            self._start_swing(self._grasps, measurement.time, replan=x)
+        if measurement.grasp_count != self._grasps and self.stopped_reason is None:
+            self.stopped_reason = (
+                f"transfer 1 grasped by {measurement.time:.3f} s; the grasp-window controller "
+                "plans one transfer, so it now only damps the body joint"
+            )
         if self.stopped_reason is not None:
-            u = float(np.clip(-s.stop_damping * x[4], -self.params.tau_max, self.params.tau_max))
+            u = self._damp(x)
         else:
             u = self._mpc_sample(measurement, x)
         applied = self._pending if self.delayed else u
         if self.delayed:
             self._pending = u
-        if self._estimator is not None and self._estimator.observe(x, applied):
-            self._problem.params = self._labelled(self._estimator.parameters(), self._grasps)
+        if (
+            self._estimator is not None
+            and self.stopped_reason is None
+            and self._estimator.observe(x, applied)
+        ):
+            self._problem.params = self._estimator.parameters()
         self.stats.solve_times_s.append(time.perf_counter() - tic)
         return u
 
@@ -646,11 +604,10 @@ class GraspWindowController:
         late = measurement.time - self._release_time - s.swing_duration
         if late > s.grasp_window:
             self.stopped_reason = (
-                f"transfer {self._grasps + 1}: no grasp within {s.grasp_window:g} s of the "
+                f"transfer 1: no grasp within {s.grasp_window:g} s of the "
                 f"planned time (released at {self._release_time:.3f} s); stopped"
             )
-            return float(np.clip(-s.stop_damping * x[4], -self.params.tau_max,
-                                 self.params.tau_max))
+            return self._damp(x)
         if self.delayed:
             # The pending torque acts over the coming step: plan from where it leads.
             x = self._problem.rollout(x, np.array([self._pending]))[:, 1]
@@ -665,13 +622,18 @@ class GraspWindowController:
         self._torques = rest
         return u
 
+    def _damp(self, x: NDArray) -> float:
+        """The torque once the controller has stopped: damping of the body joint, N m."""
+        limit = self.params.tau_max
+        return float(np.clip(-self.settings.stop_damping * x[4], -limit, limit))
+
     def planning_summary(self) -> dict[str, Any]:
         """What metrics.json reports about the offline plans and a stop."""
         return {
             "planning_time_s": self.planning_time_s,
-            "offline_swings": [
-                {"cost": p["cost"], "grasp_sample": p["grasp_sample"]} for p in self._plans
-            ],
+            "offline_swing": {
+                "cost": self._plan["cost"], "grasp_sample": self._plan["grasp_sample"]
+            },
             "stopped_reason": self.stopped_reason,
             "estimate": None if self._estimator is None else {
                 "parameters": dict(zip(
