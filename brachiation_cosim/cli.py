@@ -20,6 +20,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("brachiation_cosim.simulate", "simulate the plant FMU open loop (free swing)"),
     "run": ("brachiation_cosim.run", "closed-loop co-simulation: FMU plant + LMPC controller"),
     "analyze": ("brachiation_cosim.analysis.report", "controllability/linearization report"),
+    "limits": (
+        "brachiation_cosim.analysis.capture_limits",
+        "what a slow grasp allows: apex window and success bound per spacing",
+    ),
     "campaign": ("brachiation_cosim.campaign", "Monte Carlo and grid sweeps of runs on Dask"),
     "bench": ("brachiation_cosim.bench", "benchmarks (medians over repeated runs)"),
 }

@@ -33,6 +33,8 @@ __all__ = [
     "link_endpoints",
     "mechanical_energy",
     "grasp_transition",
+    "arm_pose",
+    "free_gripper_acceleration",
 ]
 
 #: The paper's initial pose (section 4): stretched along the support line, at rest.
@@ -335,3 +337,63 @@ def grasp_transition(
     new_omega = np.array([w1 + w3, w2 - w3, -w3])
     new_params = params.with_values(m1=params.m3, m3=params.m1)
     return np.concatenate([new_theta, new_omega]), new_params, float(loss)
+
+
+def arm_pose(
+    gripper_xy: ArrayLike, params: RobotParameters, shoulder_below: bool = True
+) -> tuple[float, float]:
+    """(theta1, theta3) that put the free gripper at ``gripper_xy`` (support frame, m).
+
+    The two arms form an isosceles triangle with the pivot; ``shoulder_below`` picks the
+    pose whose shoulder lies to the right of the pivot-gripper line (below the support line
+    for a gripper ahead of the pivot), else the mirror pose.
+
+    Raises
+    ------
+    ValueError
+        If the point is farther than 2 l from the pivot.
+    """
+    x, y = (float(v) for v in np.asarray(gripper_xy, dtype=float))
+    reach = math.hypot(x, y)
+    if not reach <= 2.0 * params.l * (1.0 + 1e-9):
+        raise ValueError(f"gripper position ({x}, {y}) m is beyond the arms' reach 2 l")
+    half = math.acos(min(reach / (2.0 * params.l), 1.0))
+    direction = math.atan2(y, x)
+    sign = 1.0 if shoulder_below else -1.0
+    return direction - sign * half, 2.0 * sign * half
+
+
+def free_gripper_acceleration(
+    theta1: float, theta3: float, params: RobotParameters
+) -> tuple[NDArray, NDArray]:
+    """The part of the free gripper's acceleration that no torque can change, arms at rest.
+
+    With the arms at rest (theta1, theta3 fixed, omega1 = omega3 = 0) the shoulder can only
+    accelerate across arm 1: a_S = s n1, n(phi) = (-sin phi, cos phi). The free arm is a
+    passive uniform rod hinged at the shoulder, so its angular acceleration follows from a_S
+    and gravity alone, and the gripper's acceleration is
+
+        a = s (n1 - 1.5 cos(phi1 - phi3) n3) - 1.5 g cos(phi3) n3,
+
+    phi1 = theta1, phi3 = theta1 + theta3 the absolute angles. Whatever the motor, the body's
+    state, the masses or the joint friction (joint 3's is zero at rest), the acceleration lies
+    on this line: the motor moves it along ``direction`` only, and its component across that
+    line, ``free``, is fixed by the pose, g and l. A slow grasp leaves the arms nearly at rest,
+    so near the line the gripper follows ``free`` across ``direction``: at 2 l (stretched
+    arms) ``free`` is 0 and the motor controls the gripper's height; at bent poses it points
+    almost straight down at 10-12 m/s^2, and the approach to the line is ballistic.
+
+    Returns
+    -------
+    direction : ndarray, shape (2,)
+        Unit vector along which the torque moves the gripper's acceleration.
+    free : ndarray, shape (2,)
+        The acceleration's component across ``direction``, m/s^2 (support frame).
+    """
+    phi1, phi3 = theta1, theta1 + theta3
+    n1 = np.array([-math.sin(phi1), math.cos(phi1)])
+    n3 = np.array([-math.sin(phi3), math.cos(phi3)])
+    direction = n1 - 1.5 * math.cos(phi1 - phi3) * n3
+    direction /= np.linalg.norm(direction)
+    drift = -1.5 * params.g * math.cos(phi3) * n3
+    return direction, drift - (drift @ direction) * direction

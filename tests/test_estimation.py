@@ -10,7 +10,11 @@ import numpy as np
 import pytest
 
 from brachiation_cosim import model
-from brachiation_cosim.controllers.estimation import ESTIMATED_PARAMETERS, ParameterEstimator
+from brachiation_cosim.controllers.estimation import (
+    ESTIMATED_PARAMETERS,
+    JointEstimator,
+    ParameterEstimator,
+)
 from brachiation_cosim.controllers.swing_planner import rk4_step
 
 
@@ -57,3 +61,44 @@ def test_the_estimate_stays_within_its_bounds():
 def test_a_window_must_hold_a_sample():
     with pytest.raises(ValueError, match="window"):
         ParameterEstimator(model.RobotParameters(), 0.01, window=0)
+
+
+def test_the_joint_filter_identifies_every_parameter_from_the_known_start():
+    nominal = model.RobotParameters()
+    plant = nominal.with_values(m1=1.07, m2=1.85, m3=0.94, l=0.51, fv1=0.0, fv2=0.025, fv3=0.02)
+    # Noise-free measurements, but the filter assumes the campaigns' noise (1e-3 rad,
+    # 1e-2 rad/s): an EKF told its measurements are exact trusts its linearisation too much.
+    estimator = JointEstimator(nominal, 0.01)
+    states, torques = _swing(plant, 100)
+    estimator.start(states[0])
+    for x, u in zip(states[1:], torques, strict=True):
+        filtered = estimator.update(x, u)
+    np.testing.assert_allclose(filtered, states[-1], atol=1e-3)
+    found = estimator.parameters()
+    for name in ESTIMATED_PARAMETERS:
+        assert getattr(found, name) == pytest.approx(getattr(plant, name), abs=2e-3, rel=2e-3)
+    assert len(estimator.history) == 10  # one entry every 10 samples
+
+
+def test_with_noise_the_joint_filter_beats_the_windows():
+    # The same noisy swing: the filter that uses the known start and every sample once is
+    # closer to the plant than the one that restarts each window from a noisy measurement.
+    nominal = model.RobotParameters()
+    plant = nominal.with_values(m2=2.15, l=0.51, fv1=0.02, fv2=0.02, fv3=0.02)
+    states, torques = _swing(plant, 100, seed=1)
+    rng = np.random.default_rng(5)
+    noise = np.r_[np.full(3, 1e-3), np.full(3, 1e-2)]
+    measured = [x + noise * rng.standard_normal(6) for x in states]
+    joint = JointEstimator(nominal, 0.01)
+    joint.start(states[0])
+    windows = ParameterEstimator(nominal, 0.01)
+    for k, u in enumerate(torques):
+        windows.observe(measured[k], u)
+        joint.update(measured[k + 1], u)
+
+    def error(estimate):
+        return max(abs(getattr(estimate, n) - getattr(plant, n)) / getattr(plant, n)
+                   for n in ("m1", "m2", "m3", "l"))
+
+    assert error(joint.parameters()) < 0.5 * error(windows.parameters())
+    assert joint.parameters().l == pytest.approx(plant.l, rel=2e-3)

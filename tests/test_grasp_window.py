@@ -1,7 +1,7 @@
-"""The grasp-window controller (controllers/grasp_window.py): single transfers at 2 l.
+"""The grasp-window controller (controllers/grasp_window.py): single transfers, any spacing.
 
 Every closed-loop test states its margin: the grasp criterion is 1 cm from the target and
-0.1 m/s; the design grasps ~4.5 mm from the target (``target_offset`` 5 mm) at ~0.05 m/s.
+0.1 m/s; the design grasps ~2 mm from the target (``target_offset``) at ~0.05 m/s.
 """
 
 from __future__ import annotations
@@ -55,8 +55,8 @@ def test_gripper_outputs_match_the_model_and_their_jacobian_central_differences(
 def test_nominal_single_transfer_grasps_slowly_inside_the_window():
     _, metrics = _run()
     grasp = _assert_grasp_with_margin(metrics)
-    # The capture comes inside the approach segment, before the planned end (1.0 s).
-    assert 0.85 < grasp["time_s"] < 1.0
+    # The capture comes inside the approach segment, before the planned end (0.9 s).
+    assert 0.75 < grasp["time_s"] < 0.9
     assert metrics["planning"]["stopped_reason"] is None
 
 
@@ -104,9 +104,32 @@ def test_a_missed_transfer_stops_with_a_reason_in_bounded_time():
     np.testing.assert_allclose(result.u[late], -2.0 * result.measured_state[late, 4], atol=1e-12)
 
 
+@pytest.mark.parametrize("spacing", [0.9, 0.8], ids=["1.8 l", "1.6 l"])
+@pytest.mark.parametrize(
+    "plant",
+    [{}, {"m2": 2.2}, {"m1": 0.9}, {"l": 0.51}],
+    ids=["nominal", "m2x1.1", "m1x0.9", "lx1.02"],
+)
+def test_bent_grasps_at_closer_spacings_coast_to_the_line_slowly(spacing, plant):
+    # Noise-free plants with model error: the gripper coasts to the line on the free
+    # acceleration and grasps with the margins above.
+    _, metrics = _run(target_dx=spacing, plant=plant)
+    _assert_grasp_with_margin(metrics)
+
+
+@pytest.mark.parametrize("spacing", [0.9, 0.8])
+def test_without_the_free_acceleration_a_bent_grasp_is_fast(spacing):
+    # The approach reference without the acceleration no torque can change (trust -> 0 by a
+    # huge capture_speed): the plan asks for a hover the robot cannot do, and the gripper
+    # crosses at > 0.3 m/s.
+    _, metrics = _run(target_dx=spacing, grasp_window={"capture_speed": 1e3})
+    assert not metrics["success"]
+    assert metrics["grasps"][0]["gripper_speed_m_s"] > 0.3
+
+
 def test_arms_shorter_than_the_model_grasp_off_target():
-    # Geometry, not feedback: the controller measures angles and knows only its nominal
-    # length, so 5 % shorter arms close ~5 cm short of a target 2 l (nominal) away.
+    # Geometry: 5 % shorter arms cannot reach a target 2 l (nominal) away; the estimate of
+    # l tells the controller, which plans the stretched pose nearest and closes ~5 cm short.
     _, metrics = _run(plant={"l": 0.475})
     (grasp,) = metrics["grasps"]
     assert not metrics["success"]
@@ -123,7 +146,9 @@ def test_settings_and_scope_errors_name_the_key():
     with pytest.raises(ConfigError, match="cycles"):
         resolve_config({"cycles": 2}, preset="grasp_window").build_controller()
     with pytest.raises(ConfigError, match="target_dx"):
-        resolve_config({"target_dx": 0.9}, preset="grasp_window").build_controller()
+        resolve_config({"target_dx": 1.2}, preset="grasp_window").build_controller()
+    with pytest.raises(ConfigError, match="estimator"):
+        resolve_config({"grasp_window": {"estimator": "magic"}}, preset="grasp_window")
 
 
 @pytest.mark.parametrize(

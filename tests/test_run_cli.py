@@ -194,6 +194,8 @@ def test_grasp_window_run_writes_the_estimate_figure(fmu_path, tmp_path) -> None
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["success"] is True
     estimate = metrics["planning"]["estimate"]
-    assert len(estimate["history"]) == estimate["updates"] >= 8
+    # One update per sample, one history entry per 10 samples.
+    assert estimate["updates"] >= 10 * (len(estimate["history"]) - 1) and len(
+        estimate["history"]) >= 8
     assert abs(estimate["parameters"]["m2"] - 2.2) < 0.02
     assert (tmp_path / "estimate.png").stat().st_size > 10_000

@@ -612,7 +612,9 @@ def open_client(workers: int | None = None, scheduler: str | None = None):
             processes=True,
             # No fixed port: several campaigns (or a notebook's cluster) may run at once.
             dashboard_address=":0",
-            silence_logs=logging.ERROR,
+            # Task errors reach the client as exceptions (rows with their error); what the
+            # workers would log besides is the noise of a teardown after Ctrl-C.
+            silence_logs=logging.CRITICAL,
         )
     client = Client(cluster)
     return client, cluster
@@ -735,6 +737,11 @@ def run_campaign(
                     last_table = time.perf_counter()
     except KeyboardInterrupt:
         interrupted = True
+        # Tearing the cluster down mid-run makes the client's event loop log the callbacks
+        # that the interrupt cut short (tracebacks from tornado and distributed, seen on a
+        # loaded machine); the summary below says what happened, in one line.
+        for name in ("tornado", "distributed", "asyncio"):
+            logging.getLogger(name).setLevel(logging.CRITICAL + 1)
         if not own and futures:  # a client we were lent: leave nothing running on it
             client.cancel(list(futures))
     finally:

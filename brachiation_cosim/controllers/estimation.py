@@ -27,7 +27,9 @@ from numpy.typing import NDArray
 from ..model import RobotParameters
 from .swing_planner import rollout_with_feedback
 
-__all__ = ["ESTIMATED_PARAMETERS", "PRIOR_STD_FRACTION", "ParameterEstimator"]
+__all__ = [
+    "ESTIMATED_PARAMETERS", "PRIOR_STD_FRACTION", "JointEstimator", "ParameterEstimator",
+]
 
 #: The parameters estimated, in the order of the estimate vector.
 ESTIMATED_PARAMETERS = ("m1", "m2", "m3", "l", "fv1", "fv2", "fv3")
@@ -167,3 +169,135 @@ class ParameterEstimator:
         return dict(
             zip(ESTIMATED_PARAMETERS, np.sqrt(np.diag(self.covariance)).tolist(), strict=True)
         )
+
+
+
+class JointEstimator:
+    """Extended Kalman filter of the state and the parameters together, from a known start.
+
+    The augmented state is ``(x, p)``: the six joint states and the seven parameters of
+    :data:`ESTIMATED_PARAMETERS`. Each sample the model (RK4 over the sample, the applied
+    torque held) predicts x; the parameters are constant. Its Jacobian in x is exact
+    (``rk4_step_with_jacobians``), in p forward differences. Every measurement of the six
+    states corrects both. Unlike :class:`ParameterEstimator`, whose windows start from a
+    measured (noisy) state, it uses the start the swing leaves from (at rest on the rungs,
+    known) and every sample once, which is what the Cramér-Rao bound of
+    :mod:`brachiation_cosim.analysis.capture_limits` assumes.
+
+    Parameters
+    ----------
+    nominal : RobotParameters
+        Prior mean of the parameters (prior spread :data:`PRIOR_STD_FRACTION`).
+    sample_time : float
+        T, s.
+    angle_std, rate_std : float
+        Measurement noise on the angles (rad) and rates (rad/s).
+    acceleration_std : float
+        Process noise on the joint accelerations, rad/s^2 (what the parameters do not
+        explain: the FMU's integrator, unmodelled effects).
+    record_every : int
+        Samples between two entries of :attr:`history`.
+    """
+
+    def __init__(
+        self,
+        nominal: RobotParameters,
+        sample_time: float,
+        angle_std: float = 1e-3,
+        rate_std: float = 1e-2,
+        acceleration_std: float = 0.05,
+        record_every: int = 10,
+    ) -> None:
+        from .swing_planner import rk4_step_with_jacobians
+
+        self._step = rk4_step_with_jacobians
+        self.nominal = nominal
+        self.sample_time = float(sample_time)
+        values = np.array([getattr(nominal, name) for name in ESTIMATED_PARAMETERS])
+        self._scale = np.array([
+            max(abs(v), 1e-3) * PRIOR_STD_FRACTION[name]
+            for name, v in zip(ESTIMATED_PARAMETERS, values, strict=True)
+        ])
+        self._lower = ESTIMATE_BOUNDS[0] * np.maximum(values, 1e-3)
+        self._upper = ESTIMATE_BOUNDS[1] * np.maximum(values, 1e-3)
+        self._lower[4:] = 0.0
+        angle = max(angle_std, ParameterEstimator.NOISE_FLOOR[0])
+        rate = max(rate_std, ParameterEstimator.NOISE_FLOOR[1])
+        self._measurement = np.diag(np.r_[np.full(3, angle**2), np.full(3, rate**2)])
+        t = self.sample_time
+        lever = np.r_[np.full(3, 0.5 * t * t), np.full(3, t)]
+        self._process = np.zeros((13, 13))
+        self._process[:6, :6] = acceleration_std**2 * np.kron(np.eye(2), np.eye(3)) * np.outer(
+            lever, lever
+        )
+        self.record_every = int(record_every)
+        self.mean = np.r_[np.zeros(6), values]
+        self.covariance = np.zeros((13, 13))
+        self.covariance[6:, 6:] = np.diag(self._scale**2)
+        self.samples = 0
+        self.updates = 0
+        self.history: list[dict] = []
+        self._started = False
+
+    def start(self, state: NDArray, known: bool = True) -> None:
+        """Begin from ``state``: exactly known (``known``) or as one measurement."""
+        self.mean[:6] = np.asarray(state, dtype=float)
+        self.covariance[:6, :] = 0.0
+        self.covariance[:, :6] = 0.0
+        if not known:
+            self.covariance[:6, :6] = self._measurement
+        self._started = True
+
+    @property
+    def state(self) -> NDArray:
+        """The filtered joint state (a copy)."""
+        return self.mean[:6].copy()
+
+    def parameters(self) -> RobotParameters:
+        """The current parameter estimate as RobotParameters."""
+        values = dict(zip(ESTIMATED_PARAMETERS, self.mean[6:].tolist(), strict=True))
+        return replace(self.nominal, **values)
+
+    def standard_deviations(self) -> dict[str, float]:
+        """The posterior standard deviation of each parameter."""
+        std = np.sqrt(np.diag(self.covariance)[6:])
+        return dict(zip(ESTIMATED_PARAMETERS, std.tolist(), strict=True))
+
+    def update(self, measured: NDArray, applied_torque: float) -> NDArray:
+        """Predict over the last sample under ``applied_torque`` (N m), correct with the
+        measurement; return the filtered state."""
+        measured = np.asarray(measured, dtype=float)
+        self.samples += 1
+        if not self._started:
+            self.start(measured, known=False)
+            return self.state
+        x = self.mean[:6, None]
+        u = np.array([float(applied_torque)])
+        params = self.parameters()
+        nxt, a, _ = self._step(x, u, self.sample_time, params)
+        jac = np.eye(13)
+        jac[:6, :6] = a[0]
+        for j, name in enumerate(ESTIMATED_PARAMETERS):
+            step = DIFFERENCE_STEP * max(abs(self.mean[6 + j]), 1e-2)
+            shifted = replace(params, **{name: self.mean[6 + j] + step})
+            jac[:6, 6 + j] = (self._step(x, u, self.sample_time, shifted)[0][:, 0]
+                              - nxt[:, 0]) / step
+        mean = np.r_[nxt[:, 0], self.mean[6:]]
+        cov = jac @ self.covariance @ jac.T + self._process
+        innovation = measured - mean[:6]
+        gain = np.linalg.solve(cov[:6, :6] + self._measurement, cov[:6, :]).T
+        mean = mean + gain @ innovation
+        mean[6:] = np.clip(mean[6:], self._lower, self._upper)
+        cov = cov - gain @ cov[:6, :]
+        self.mean = mean
+        self.covariance = 0.5 * (cov + cov.T)
+        self.updates += 1
+        if self.samples % self.record_every == 0:
+            self.history.append({
+                "time_s": (self.samples - 1) * self.sample_time,
+                "parameters": dict(zip(ESTIMATED_PARAMETERS, self.mean[6:].tolist(),
+                                       strict=True)),
+                "std": self.standard_deviations(),
+            })
+        return self.state
+

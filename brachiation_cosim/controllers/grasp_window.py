@@ -4,67 +4,67 @@ Why it is built this way. A controller that tracks a time-indexed swing and plan
 the apex of the gripper's path, exactly at the line, needs that apex to ~0.01 mm: near the
 line the gripper decelerates at ~10 m/s^2, so its speed at the capture height is set by how
 far below the apex that height lies, and a few per cent of model error move the apex by more
-than the whole speed budget. This controller removes that sensitivity in three ways:
+than the whole speed budget. This controller reduces that sensitivity in four ways:
 
 1. **The grasp is a window, not an instant.** Each swing ends with an *approach segment* of
-   ``approach_samples`` samples in which the gripper is to rise at a constant
-   ``approach_speed`` (0.05 m/s) on a vertical line ``target_offset`` (2 mm) short of the
-   target,
-   its height reference ending ``approach_overshoot`` (2.5 mm) *above* the capture height.
-   The capture height is crossed inside the segment, at the approach speed, whether the
-   gripper runs early or late by a few millimetres; holding the gripper's vertical
-   acceleration near zero there costs ~4 N m for 0.1 s (the torque moves the gripper's
-   vertical acceleration by ~1.9 m/s^2 per N m at that pose, measured), not a fight
-   against the swing.
-2. **Feedback to the very end.** Every sample solves one Gauss-Newton step (the paper's
+   ``approach_samples`` samples on which the gripper is to cross the capture height straight
+   up at ``approach_speed`` (0.05 m/s), ``target_offset`` (2 mm) short of the target,
+   ``approach_overshoot / approach_speed`` (50 ms) before the planned end.
+2. **The approach follows what physics leaves free.** With the arms at rest the motor moves
+   the gripper's acceleration along one direction only; its component across it is fixed by
+   the pose (:func:`brachiation_cosim.model.free_gripper_acceleration`). The segment's
+   reference accelerates the gripper by exactly that (:func:`approach_acceleration`):
+   - at 2 l (stretched arms) it is ~0: the torque holds the gripper's vertical acceleration
+     near zero and the capture height is crossed at ~0.05 m/s however early or late the
+     gripper runs (the torque moves that acceleration by ~1.9 m/s^2 per N m there);
+   - at bent poses (closer spacings, longer arms) it points down at 9-12 m/s^2: the gripper
+     coasts to the line like a thrown ball, and the reference asks for the coast that
+     crosses at the approach speed. A reference without it asks for a hover the robot
+     cannot do, and the gripper crosses at > 0.4 m/s (measured at 1.8 l and 1.6 l).
+   Near the stretched pose the arms can turn while the gripper is slow, so the rest value is
+   trusted by a weight that falls to ~0 there (see :func:`approach_acceleration`).
+3. **Feedback to the very end.** Every sample solves one Gauss-Newton step (the paper's
    successive linearisation, taken over the whole remaining swing) of the optimal-control
    problem *to the grasp*: the remaining torques are the QP's variables, the nonlinear
-   model (RK4, 10 ms) is rolled out from the measured state under the previous solution
+   model (RK4, 10 ms) is rolled out from the estimated state under the previous solution
    (shifted by one sample) and linearised along it, and the cost is
-   ``torque_weight * sum(u^2)`` plus the approach-segment errors. The horizon shrinks to the
-   planned grasp; if the gripper has not closed by then, it floats ``min_horizon`` samples
-   ahead until ``grasp_window`` has passed. A trust region (``trust_region``, N m) bounds
-   each sample's change of the plan, so that a poor linearisation never throws the swing.
-3. **It learns the plant.** A Kalman filter on the masses, the link length and the joint
-   frictions (:class:`~brachiation_cosim.controllers.estimation.ParameterEstimator`) is
-   updated every ``estimator_window`` samples from the model's prediction error, and the
-   swing is planned with the estimate from then on. Without it, friction three times the
-   model's made the gripper rise to the line early and fast (0.87 m/s, 14 mm short);
-   with it the same plant grasps at 0.049 m/s (measured).
+   ``torque_weight * sum(u^2)`` plus the approach-segment errors, a guard that keeps the
+   gripper below the line before the segment, and the joint bounds (|theta_i| <= pi). The
+   horizon shrinks to the planned grasp; if the gripper has not closed by then, it floats
+   ``min_horizon`` samples ahead until ``grasp_window`` has passed. A trust region
+   (``trust_region``, N m) bounds each sample's change of the plan.
+4. **It learns the plant.** :class:`~brachiation_cosim.controllers.estimation.JointEstimator`
+   filters the state and the masses, the link length and the joint frictions together,
+   from the known start (at rest on the rungs) and every measurement; each sample plans from
+   the filtered state with the current estimate. In the 1.8 l Monte Carlo (campaign noise,
+   random plants) 44/100 grasp with it, 18/100 with the windowed
+   :class:`~brachiation_cosim.controllers.estimation.ParameterEstimator` (``estimator =
+   "window"``) and 1/100 with no estimate (measured).
 
-The horizontal error on the segment is weighted lightly (``weight_horizontal``, 1 cm costs
-as much as 0.1 mm of height): at 2 l the arms pass the stretched pose, where the gripper's
-horizontal position barely depends on the joints, and a heavy weight there pulled the arms
-into a fight with the swing.
+The horizontal error on the segment is weighted at ``weight_horizontal`` (1e5 per m^2: 1 cm
+costs as much as 3 mm of height): at 2 l the gripper's horizontal position barely depends on
+the joints, and a heavier weight pulls the arms into a fight with the swing; at bent poses
+it is what puts the gripper within the 1 cm.
 
 The QP has only box constraints (``|u| <= tau_max``, intersected with the trust region) and a
 Hessian ``2 (torque_weight + damping) I + 2 J^T W J``, built once per horizon length in
 ProxSuite's dense solver, updated and warm-started from the shifted solution.
 
-The swing is planned offline by the same step iterated with a line search from zero torque.
-After the grasp the controller's work is done: it damps the body joint (``stop_damping``) and
-says so in ``stopped_reason``.
+The swing (``swing_duration`` 0.9 s, the duration of least cost at 2 l, 1.8 l and 1.6 l among
+0.7-1.2 s, measured) is planned offline by the same step iterated with a line search from
+zero torque. After the grasp the controller's work is done: it damps the body joint
+(``stop_damping``) and says so in ``stopped_reason``. If the gripper has not closed
+``grasp_window`` after the planned grasp, the transfer has failed: the controller stops
+trying, damps the body joint and reports ``stopped_reason`` in its planning summary
+(``metrics.json``).
 
-If the gripper has not closed ``grasp_window`` after the planned grasp, the transfer has
-failed: the controller stops trying, damps the body joint (``stop_damping``) and reports
-``stopped_reason`` in its planning summary (``metrics.json``).
-
-Scope: single transfers of the stretched gait, 2 l of the *plant*. A plant whose arms are
-longer than the model's needs a bent grasp at the same spacing, and the planner finds none
-with an acceptable speed even with the true length (measured with the controller's model
-set to the plant: l x1.01 ends the planned swing crossing at 0.22 m/s, l x1.03 at 0.46 m/s):
-at a bent pose the one motor cannot hold both components of the gripper's acceleration
-near zero, so the window closes. A second swing, planned from the predicted post-grasp
-state, was not found (measured): the first grasp leaves the shoulder
-0.07 rad above the line (elbow up; the new holding arm starts beyond -pi) and the body
-spinning at ~3 rad/s. Measured: a penalty that keeps the free arm above the horizontal on the
-segment (elbow down) makes the capture fast (0.09-0.12 m/s: before the stretched pose the
-gripper still moves along the line), and the swings after it are found by continuation in the
-start state only with the body's rate at the grasp weighted, which costs 40-100 J a swing;
-``cycles > 1`` is refused. Also the stretched gait only (target_dx = 2 l of the
-controller's model). At closer spacings the offline planner does not converge from the
-two-rung start with zero torque (measured at 0.9 m and 0.8 m, also by continuation in the
-spacing in steps of 0.02 m); those spacings are served by the ``tuned`` preset.
+Limits. Single transfers only (``cycles > 1`` is refused): at 2 l the grasp leaves the
+shoulder above the line (the new holding arm would start beyond -pi), and the swings after a
+bent grasp start with the body turning and are not planned here. At bent poses the coast to
+the line puts the apex within v^2 / (2 a) of the capture height (0.41 mm at 1.8 l), and the
+measurement noise of the campaigns lets no estimator know the gripper's height that well:
+:mod:`brachiation_cosim.analysis.capture_limits` bounds the success of a swing at ~77 %
+there, whatever the controller.
 """
 
 from __future__ import annotations
@@ -82,7 +82,7 @@ from .. import model
 from ..errors import ConfigError
 from ..model import RobotParameters
 from .base import ControllerStats, Measurement
-from .estimation import ESTIMATED_PARAMETERS, ParameterEstimator
+from .estimation import ESTIMATED_PARAMETERS, JointEstimator, ParameterEstimator
 from .swing_planner import (
     closed_loop_sensitivities,
     rk4_step_with_jacobians,
@@ -127,6 +127,10 @@ class GraspWindowSettings:
         stretched arm, a singular pose that cannot be approached from below.
     capture_tolerance : float
         The FMU's capture height below the line, m (its ``capture_tolerance`` parameter).
+    capture_speed : float
+        The success speed of a grasp, m/s: arm rates that keep the gripper slower than this
+        set how far the approach's free acceleration is trusted near the stretched pose
+        (:func:`approach_acceleration`).
     weight_height, weight_horizontal : float
         Weights of the gripper's height and horizontal position errors on the segment, 1/m^2.
     weight_vertical_speed, weight_horizontal_speed : float
@@ -166,6 +170,13 @@ class GraspWindowSettings:
         Samples per prediction window of the estimator.
     estimator_angle_std, estimator_rate_std : float
         Measurement noise the estimator assumes on the angles (rad) and rates (rad/s).
+    estimator : {"window", "joint"}
+        ``"window"``: :class:`~.estimation.ParameterEstimator` (the parameters from windows of
+        ``estimator_window`` samples, planning from the raw measurement); ``"joint"``:
+        :class:`~.estimation.JointEstimator` (state and parameters in one filter from the
+        known start, planning from the filtered state).
+    process_acceleration_std : float
+        Process noise of the joint estimator, rad/s^2.
     grasp_window : float
         Time after the planned grasp within which the gripper must close, s; then the
         transfer is given up (see the module docstring).
@@ -176,14 +187,15 @@ class GraspWindowSettings:
     """
 
     sample_time: float = 0.01
-    swing_duration: float = 1.0
+    swing_duration: float = 0.9
     approach_samples: int = 12
     approach_speed: float = 0.05
     approach_overshoot: float = 2.5e-3
     target_offset: float = 2e-3
     capture_tolerance: float = 1e-3
+    capture_speed: float = 0.2
     weight_height: float = 1e6
-    weight_horizontal: float = 1e4
+    weight_horizontal: float = 1e5
     weight_vertical_speed: float = 1e3
     weight_horizontal_speed: float = 1e3
     guard_margin: float = 2e-3
@@ -200,6 +212,8 @@ class GraspWindowSettings:
     estimator_window: int = 10
     estimator_angle_std: float = 1e-3
     estimator_rate_std: float = 1e-2
+    estimator: str = "joint"
+    process_acceleration_std: float = 0.05
     grasp_window: float = 0.15
     plan_iterations: int = 100
     stop_damping: float = 2.0
@@ -209,7 +223,7 @@ class GraspWindowSettings:
         positive = (
             "sample_time", "swing_duration", "approach_speed", "capture_tolerance",
             "weight_height", "weight_horizontal", "torque_weight", "trust_region",
-            "grasp_window",
+            "grasp_window", "capture_speed",
         )
         for name in positive:
             if not getattr(self, name) > 0:
@@ -217,10 +231,12 @@ class GraspWindowSettings:
         for name in (
             "approach_overshoot", "target_offset", "weight_vertical_speed",
             "weight_horizontal_speed", "guard_margin", "power_weight", "joint_margin",
-            "damping", "stop_damping",
+            "damping", "stop_damping", "process_acceleration_std",
         ):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
+        if self.estimator not in ("window", "joint"):
+            raise ConfigError(f"estimator: must be 'window' or 'joint', got {self.estimator!r}")
         if self.free_samples < 0:
             raise ConfigError(f"free_samples: must be >= 0, got {self.free_samples}")
         if self.guard_samples < 0:
@@ -312,6 +328,33 @@ def gripper_outputs(x: NDArray, params: RobotParameters) -> tuple[NDArray, NDArr
     return (z[0], jac[0]) if single else (z, jac)
 
 
+def approach_acceleration(
+    gripper_xy: NDArray, params: RobotParameters, shoulder_below: bool, capture_speed: float
+) -> NDArray:
+    """The acceleration the gripper cannot escape as it reaches ``gripper_xy``, m/s^2.
+
+    :func:`model.free_gripper_acceleration` gives it for arms at rest. A gripper slower than
+    ``capture_speed`` leaves the arms at rest only up to rates of ``capture_speed / s`` (s
+    the smallest singular value of the arms' Jacobian), whose centripetal accelerations,
+    ``l (capture_speed / s)^2``, the torque does not reach either. Near the stretched pose s
+    vanishes: the gripper can be slow while the arms turn, the rest value says little, and
+    it is trusted by the weight ``|free|^2 / (|free|^2 + centripetal^2)`` (~0.25 at 2 mm
+    short of 2 l, ~1 at 1.8 l and below).
+    """
+    reach = float(np.hypot(*gripper_xy))
+    # An estimate of l may put the target out of reach: then the stretched pose nearest.
+    scale = min(1.0, 2.0 * params.l / reach) if reach > 0.0 else 1.0
+    theta1, theta3 = model.arm_pose(scale * np.asarray(gripper_xy), params, shoulder_below)
+    _, free = model.free_gripper_acceleration(theta1, theta3, params)
+    arms = model.gripper_jacobian(np.array([theta1, 0.0, theta3]), params)[:, [0, 2]]
+    smallest = float(np.linalg.svd(arms, compute_uv=False)[-1])
+    if smallest <= 0.0:
+        return np.zeros(2)
+    centripetal = params.l * (capture_speed / smallest) ** 2
+    size = float(free @ free)
+    return free * (size / (size + centripetal**2))
+
+
 class _SwingProblem:
     """The optimal-control problem of one swing, and its Gauss-Newton step (one QP)."""
 
@@ -344,10 +387,10 @@ class _SwingProblem:
             cached = self._blockings[n] = (matrix, starts.astype(np.intp))
         return cached
 
-    def _joint_excess(self, theta1: NDArray) -> NDArray:
-        """How far the holding arm is beyond +-(pi - joint_margin), rad (0 inside)."""
+    def _joint_excess(self, theta: NDArray) -> NDArray:
+        """How far each joint is beyond +-(pi - joint_margin), rad (0 inside), shape (3, k)."""
         bound = math.pi - self.settings.joint_margin
-        return np.maximum(np.abs(theta1) - bound, 0.0)
+        return np.maximum(np.abs(theta) - bound, 0.0)
 
     def _torque_weights(self, states: NDArray, n: int) -> NDArray:
         """Per-sample weights of u^2: ``torque_weight`` plus ``power_weight`` times the body
@@ -357,11 +400,25 @@ class _SwingProblem:
         rate = states[4, :n]
         return s.torque_weight + s.power_weight * rate * rate
 
-    def _references(self, n: int, stages: NDArray) -> NDArray:
-        """The segment's references at ``stages`` of a horizon of n samples, shape (k, 4)."""
+    def _references(self, n: int, stages: NDArray, states: NDArray) -> NDArray:
+        """The segment's references at ``stages`` of a horizon of n samples, shape (k, 4).
+
+        The gripper crosses the capture height at ``approach_speed`` straight up,
+        ``approach_overshoot / approach_speed`` before the end, and follows the acceleration
+        that no torque can change at the grasp pose (:func:`approach_acceleration`; the pose
+        on the side of the line where the rollout ends with its shoulder).
+        """
         s = self.settings
-        refs = np.tile(self.target, (stages.size, 1))
-        refs[:, 1] = self.end_height + s.approach_speed * (stages - n) * s.sample_time
+        lead = s.approach_overshoot / s.approach_speed
+        crossing = np.array([self.target[0], -s.capture_tolerance])
+        free = approach_acceleration(
+            crossing, self.params, math.sin(states[0, -1]) < 0.0, s.capture_speed
+        )
+        tau = (stages - n) * s.sample_time + lead
+        speed = np.array([0.0, s.approach_speed])
+        refs = np.empty((stages.size, 4))
+        refs[:, :2] = crossing + np.outer(tau, speed) + 0.5 * np.outer(tau**2, free)
+        refs[:, 2:] = speed + np.outer(tau, free)
         return refs
 
     def rollout(self, x0: NDArray, torques: NDArray) -> NDArray:
@@ -379,13 +436,13 @@ class _SwingProblem:
         first = max(n - self.settings.approach_samples, 1)
         stages = np.arange(first, n + 1)
         z, _ = gripper_outputs(states[:, stages], self.params)
-        total += float(np.sum(self.weights * (z - self._references(n, stages)) ** 2))
+        total += float(np.sum(self.weights * (z - self._references(n, stages, states)) ** 2))
         guard = max(first - self.settings.guard_samples, 1)
         heights = model.gripper_position(states[:3, guard:first], self.params)[1]
         excess = np.maximum(heights - self.guard_height, 0.0)
         total += self.settings.weight_height * float(excess @ excess)
-        beyond = self._joint_excess(states[0, 1:])
-        return total + self.settings.weight_height * float(beyond @ beyond)
+        beyond = self._joint_excess(states[:3, 1:])
+        return total + self.settings.weight_height * float(np.sum(beyond**2))
 
     def step(
         self,
@@ -415,7 +472,7 @@ class _SwingProblem:
         stages = np.arange(first, n + 1)
         z, jac = gripper_outputs(states[:, stages], self.params)
         rows = np.matmul(jac, sens[stages]).reshape(-1, n)
-        error = (z - self._references(n, stages)).ravel()
+        error = (z - self._references(n, stages, states)).ravel()
         weights = np.tile(self.weights, stages.size)
         hessian += 2.0 * rows.T @ (weights[:, None] * rows)
         gradient += 2.0 * rows.T @ (weights * error)
@@ -431,15 +488,15 @@ class _SwingProblem:
                 rows = np.matmul(jg[:, 1:2, :], sens[above])[:, 0, :]
                 hessian += 2.0 * s.weight_height * rows.T @ rows
                 gradient += 2.0 * s.weight_height * rows.T @ excess[excess > 0.0]
-        # The holding arm's joint bound (eq. 23) on every stage, one-sided: the start pose
-        # lies on it.
-        beyond = self._joint_excess(states[0, 1:])
-        if np.any(beyond > 0.0):
-            stages_b = np.flatnonzero(beyond > 0.0) + 1
-            signs = np.sign(states[0, stages_b])
-            rows = signs[:, None] * sens[stages_b, 0, :]
+        # The joint bounds (eq. 23) on every stage, one-sided: the start pose lies on the
+        # holding arm's.
+        beyond = self._joint_excess(states[:3, 1:])
+        joints, stages_b = np.nonzero(beyond > 0.0)
+        if joints.size:
+            signs = np.sign(states[joints, stages_b + 1])
+            rows = signs[:, None] * sens[stages_b + 1, joints, :]
             hessian += 2.0 * s.weight_height * rows.T @ rows
-            gradient += 2.0 * s.weight_height * rows.T @ beyond[stages_b - 1]
+            gradient += 2.0 * s.weight_height * rows.T @ beyond[joints, stages_b]
         limit = self.params.tau_max
         lower = np.maximum(-limit - torques, -trust_region)
         upper = np.minimum(limit - torques, trust_region)
@@ -517,11 +574,10 @@ class GraspWindowController:
         self.settings.validate()
         self.sample_time = self.settings.sample_time
         self.target_dx = 2.0 * self.params.l if target_dx is None else float(target_dx)
-        if abs(self.target_dx - 2.0 * self.params.l) > 1e-9 * self.params.l:
+        if not 0.0 < self.target_dx <= 2.0 * self.params.l:
             raise ConfigError(
-                f"target_dx: the grasp-window controller plans the stretched gait only, "
-                f"target_dx = 2 l = {2.0 * self.params.l:g} m, got {self.target_dx:g} "
-                "(use preset tuned for closer spacings)"
+                f"target_dx: must lie in (0, 2 l = {2.0 * self.params.l:g} m], got "
+                f"{self.target_dx:g}"
             )
         self.delayed = actuation_delay == "one-sample"
         start = model.PAPER_START_STATE if start_state is None else start_state
@@ -541,6 +597,16 @@ class GraspWindowController:
         self.planning_time_s = time.perf_counter() - started
         self.reset(Measurement(time=0.0, state=self.start_state))
 
+    @property
+    def offline_torques(self) -> NDArray:
+        """The offline plan of the first swing, N m per sample (a copy)."""
+        return self._plan["torques"].copy()
+
+    @property
+    def offline_grasp_sample(self) -> int:
+        """The sample at which the offline plan's gripper reaches the capture height."""
+        return int(self._plan["grasp_sample"])
+
     def _capture_sample(self, states: NDArray) -> int:
         """The first sample of the planned swing at or above the capture height (else the end).
 
@@ -558,14 +624,20 @@ class GraspWindowController:
 
     def reset(self, measurement: Measurement) -> None:
         s = self.settings
-        self._estimator = (
-            ParameterEstimator(
+        self._estimator: ParameterEstimator | JointEstimator | None = None
+        if s.estimate_parameters and s.estimator == "joint":
+            self._estimator = JointEstimator(
+                self.params, s.sample_time, s.estimator_angle_std, s.estimator_rate_std,
+                s.process_acceleration_std, record_every=s.estimator_window,
+            )
+            # The swing leaves from the configured start, at rest on the rungs.
+            self._estimator.start(self.start_state, known=measurement.time == 0.0)
+        elif s.estimate_parameters:
+            self._estimator = ParameterEstimator(
                 self.params, s.sample_time, s.estimator_window, s.estimator_angle_std,
                 s.estimator_rate_std,
             )
-            if s.estimate_parameters
-            else None
-        )
+        self._last_applied = 0.0
         self._grasps = measurement.grasp_count
         self._release_time = measurement.time
         self._problem = _SwingProblem(s, self.params, self.target_dx)
@@ -574,6 +646,7 @@ class GraspWindowController:
         self._torques = self._plan["torques"][1 if self.delayed else 0:].copy()
         self._pending = 0.0
         self.stopped_reason: str | None = None
+        self._first = True
 
     def compute(self, measurement: Measurement) -> float:
         tic = time.perf_counter()
@@ -583,15 +656,27 @@ class GraspWindowController:
                 f"transfer 1 grasped by {measurement.time:.3f} s; the grasp-window controller "
                 "plans one transfer, so it now only damps the body joint"
             )
+        joint = isinstance(self._estimator, JointEstimator)
         if self.stopped_reason is not None:
             u = self._damp(x)
         else:
-            u = self._mpc_sample(measurement, x)
+            x_plan = x
+            if joint:
+                # The first sample is the start itself; later ones are predicted and
+                # corrected by the measurement.
+                if not self._first:
+                    self._estimator.update(x, self._last_applied)
+                    self._problem.params = self._estimator.parameters()
+                x_plan = self._estimator.state
+            u = self._mpc_sample(measurement, x_plan)
+        self._first = False
         applied = self._pending if self.delayed else u
+        self._last_applied = applied
         if self.delayed:
             self._pending = u
         if (
-            self._estimator is not None
+            not joint
+            and self._estimator is not None
             and self.stopped_reason is None
             and self._estimator.observe(x, applied)
         ):
@@ -637,7 +722,9 @@ class GraspWindowController:
             "stopped_reason": self.stopped_reason,
             "estimate": None if self._estimator is None else {
                 "parameters": dict(zip(
-                    ESTIMATED_PARAMETERS, self._estimator.mean.tolist(), strict=True
+                    ESTIMATED_PARAMETERS,
+                    [getattr(self._estimator.parameters(), n) for n in ESTIMATED_PARAMETERS],
+                    strict=True,
                 )),
                 "std": self._estimator.standard_deviations(),
                 "updates": self._estimator.updates,
