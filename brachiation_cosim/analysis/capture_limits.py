@@ -134,13 +134,9 @@ def capture_window(
 
 
 def _prior_std(params: RobotParameters) -> tuple[tuple[str, ...], NDArray]:
-    from ..controllers.estimation import ESTIMATED_PARAMETERS, PRIOR_STD_FRACTION
+    from ..controllers.estimation import ESTIMATED_PARAMETERS, parameter_prior
 
-    std = np.array([
-        max(abs(getattr(params, name)), 1e-3) * PRIOR_STD_FRACTION[name]
-        for name in ESTIMATED_PARAMETERS
-    ])
-    return ESTIMATED_PARAMETERS, std
+    return ESTIMATED_PARAMETERS, parameter_prior(params)[1]
 
 
 def _rollout(start: NDArray, torques: NDArray, params: RobotParameters, h: float) -> NDArray:

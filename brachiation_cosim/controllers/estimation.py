@@ -29,6 +29,7 @@ from .swing_planner import rollout_with_feedback
 
 __all__ = [
     "ESTIMATED_PARAMETERS", "PRIOR_STD_FRACTION", "JointEstimator", "ParameterEstimator",
+    "parameter_prior",
 ]
 
 #: The parameters estimated, in the order of the estimate vector.
@@ -43,6 +44,21 @@ PRIOR_STD_FRACTION = {"m1": 0.058, "m2": 0.058, "m3": 0.058, "l": 0.029, "fv1": 
 ESTIMATE_BOUNDS = (0.5, 4.0)
 #: Relative step of the forward differences of the prediction in the parameters.
 DIFFERENCE_STEP = 1e-6
+
+
+def parameter_prior(nominal: RobotParameters) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """Prior of :data:`ESTIMATED_PARAMETERS` around ``nominal``: mean, standard deviation
+    (:data:`PRIOR_STD_FRACTION`) and the bounds of the estimate (:data:`ESTIMATE_BOUNDS`;
+    friction down to 0)."""
+    values = np.array([getattr(nominal, name) for name in ESTIMATED_PARAMETERS])
+    std = np.array([
+        max(abs(v), 1e-3) * PRIOR_STD_FRACTION[name]
+        for name, v in zip(ESTIMATED_PARAMETERS, values, strict=True)
+    ])
+    lower = ESTIMATE_BOUNDS[0] * np.maximum(values, 1e-3)
+    upper = ESTIMATE_BOUNDS[1] * np.maximum(values, 1e-3)
+    lower[4:] = 0.0  # friction may vanish
+    return values, std, lower, upper
 
 
 class ParameterEstimator:
@@ -78,16 +94,9 @@ class ParameterEstimator:
         self.nominal = nominal
         self.sample_time = float(sample_time)
         self.window = int(window)
-        values = np.array([getattr(nominal, name) for name in ESTIMATED_PARAMETERS])
-        self._scale = np.array([
-            max(abs(v), 1e-3) * PRIOR_STD_FRACTION[name]
-            for name, v in zip(ESTIMATED_PARAMETERS, values, strict=True)
-        ])
+        values, self._scale, self._lower, self._upper = parameter_prior(nominal)
         self.mean = values.copy()
         self.covariance = np.diag(self._scale**2)
-        self._lower = ESTIMATE_BOUNDS[0] * np.maximum(values, 1e-3)
-        self._upper = ESTIMATE_BOUNDS[1] * np.maximum(values, 1e-3)
-        self._lower[4:] = 0.0  # friction may vanish
         angle = max(angle_std, self.NOISE_FLOOR[0])
         rate = max(rate_std, self.NOISE_FLOOR[1])
         # Both ends of a window are measured: the error of the end, and that of the start
@@ -213,14 +222,7 @@ class JointEstimator:
         self._step = rk4_step_with_jacobians
         self.nominal = nominal
         self.sample_time = float(sample_time)
-        values = np.array([getattr(nominal, name) for name in ESTIMATED_PARAMETERS])
-        self._scale = np.array([
-            max(abs(v), 1e-3) * PRIOR_STD_FRACTION[name]
-            for name, v in zip(ESTIMATED_PARAMETERS, values, strict=True)
-        ])
-        self._lower = ESTIMATE_BOUNDS[0] * np.maximum(values, 1e-3)
-        self._upper = ESTIMATE_BOUNDS[1] * np.maximum(values, 1e-3)
-        self._lower[4:] = 0.0
+        values, self._scale, self._lower, self._upper = parameter_prior(nominal)
         angle = max(angle_std, ParameterEstimator.NOISE_FLOOR[0])
         rate = max(rate_std, ParameterEstimator.NOISE_FLOOR[1])
         self._measurement = np.diag(np.r_[np.full(3, angle**2), np.full(3, rate**2)])
