@@ -339,13 +339,18 @@ class FMUPlant:
         )
         return reals, ints
 
-    def step(self, t: float, h: float, u: float) -> None:
-        """Set the torque and advance the FMU from t by h, s."""
+    def step(self, t: float, h: float, u: float, may_restore: bool = False) -> None:
+        """Set the torque and advance the FMU from t by h, s.
+
+        ``may_restore``: the caller holds a state saved at or before t and may set it again
+        after this step. FMI 2.0 (``noSetFMUStatePriorToCurrentPoint``) lets the FMU discard
+        its history otherwise, so the flag is passed truthfully.
+        """
         fmu = self._fmu
         self._u_buf[0] = u
         fmu.fmi2SetReal(fmu.component, self._u_vr, 1, self._u_buf)
         try:
-            fmu.fmi2DoStep(fmu.component, t, h, 1)
+            fmu.fmi2DoStep(fmu.component, t, h, 0 if may_restore else 1)
         except Exception as exc:  # fmpy raises FMICallException on fmi2Error/Discard
             raise FMUError(f"doStep at t = {t:.6g} s failed: {exc}") from None
 
@@ -373,7 +378,7 @@ def _locate_grasp(
     while hi - lo > GRASP_TIME_RESOLUTION_S:
         mid = 0.5 * (lo + hi)
         plant.restore_state(saved)
-        plant.step(t, mid, u)
+        plant.step(t, mid, u, may_restore=True)
         reals, ints = plant.read()
         if ints[0] > grasps_before:
             hi = mid
@@ -582,7 +587,7 @@ def _run(
             u, pending = pending, u
         u_log[k] = u
         saved = plant.save_state() if locate else None
-        plant.step(t, T, u)
+        plant.step(t, T, u, may_restore=saved is not None)
         new_reals, new_ints = plant.read()
         u_applied[k] = new_reals[i_u_applied]
         # Motor energy over the step: trapezoid of |u omega2| between the samples; at a grasp
@@ -693,7 +698,7 @@ def _grasp_event(
             located = True
         # Put the FMU back exactly where the uninstrumented step left it.
         plant.restore_state(saved)
-        plant.step(t, T, u)
+        plant.step(t, T, u, may_restore=True)
     return GraspEvent(
         time_s=event_time,
         target_x_m=float(target_x),

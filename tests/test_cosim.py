@@ -246,3 +246,50 @@ def test_stop_on_failure_ends_the_run_at_the_first_failed_grasp():
     assert len(metrics["grasps"]) == 1 and not metrics["grasps"][0]["success"]
     assert metrics["stopped_on_failed_grasp"] and not metrics["success"]
     assert result.final_time < 3.0
+
+
+class _HistoryEnforcingFMU:
+    """Wraps the plant's fmpy slave and fails as an FMU that honours
+    ``noSetFMUStatePriorToCurrentPoint`` would: after a doStep that promised no return, a
+    state saved before it can no longer be set."""
+
+    def __init__(self, slave) -> None:
+        self._slave = slave
+        self._step = slave.fmi2DoStep
+        self._steps = 0
+        self._saved_at: dict[int, int] = {}
+        self.promised_at: list[int] = []  # step counts of the doSteps with the flag true
+        self.flags: list[int] = []
+
+    def __getattr__(self, name):
+        return getattr(self._slave, name)
+
+    def fmi2DoStep(self, component, t, h, no_set_prior):  # noqa: N802 - the FMI name
+        self._steps += 1
+        self.flags.append(int(no_set_prior))
+        if no_set_prior:
+            self.promised_at.append(self._steps)
+        return self._step(component, t, h, no_set_prior)
+
+    def getFMUState(self):  # noqa: N802
+        state = self._slave.getFMUState()
+        self._saved_at[id(state)] = self._steps
+        return state
+
+    def setFMUState(self, state):  # noqa: N802
+        saved = self._saved_at[id(state)]
+        if any(step > saved for step in self.promised_at):
+            raise AssertionError("setFMUState to a state before a doStep that promised not to")
+        return self._slave.setFMUState(state)
+
+
+def test_the_master_keeps_its_promise_about_earlier_states(fmu_path) -> None:
+    # The grasp locator sets states saved before a step: those steps must say so.
+    with FMUPlant(fmu_path) as open_plant:
+        spy = _HistoryEnforcingFMU(open_plant._fmu)
+        open_plant._fmu = spy
+        result = run_closed_loop(
+            ConstantTorque(0.0), plant=open_plant, stop_time=3.0, grip=True, stop_on_grasps=1
+        )
+    assert result.grasps and result.grasps[0].located
+    assert 0 in spy.flags  # the steps that keep a state to return to say so
