@@ -108,8 +108,11 @@ def test_limits_command_writes_its_table_and_refuses_bad_noise(tmp_path):
 
     (row,) = json.loads((out / "limits.json").read_text())
     assert row["apex_window_m"] == pytest.approx(4.07e-4, rel=0.01)
-    # The bound at the campaigns' noise (1e-3 rad, 1e-2 rad/s) is far below 95 %.
+    # The bound at the campaigns' noise (1e-3 rad, 1e-2 rad/s) is far below 95 %, and lower
+    # still from the measurements up to 5, 10, 20 samples before the grasp.
     assert 0.5 < row["success_bound"] < 0.9
+    earlier = [e["success_bound"] for e in row["measured_until"]]
+    assert earlier == sorted(earlier, reverse=True) and earlier[0] < row["success_bound"]
     bad = subprocess.run(
         [sys.executable, "-m", "brachiation_cosim.cli", "limits", "--noise", "-1",
          "--out", str(out)],

@@ -28,7 +28,9 @@ of the gripper's height. No estimator does better to first order. Even if the co
 could then place the apex exactly where it believes it to be, up to the grasp itself, the
 success probability is at most ``2 Phi(w / (2 sigma_h)) - 1`` (apex aimed at the middle of
 the window ``w``): the **success bound**. It is optimistic (the last samples leave no time to
-act), so a controller that falls below it may still be improved, but none exceeds it.
+act), so a controller that falls below it may still be improved, but none exceeds it; the
+bound from the measurements up to k samples before the grasp is what a controller that
+loses its authority over the apex k samples early can reach.
 
 ``brachiation-cosim limits`` writes these numbers for the spacings it is given, on the swings
 the ``grasp_window`` controller plans for the nominal model.
@@ -60,6 +62,9 @@ __all__ = [
     "command",
 ]
 
+#: The success bound is also given from the measurements up to this many samples before the
+#: grasp: what a controller that loses its authority over the apex that early can use.
+LOST_AUTHORITY_SAMPLES = (5, 10, 20)
 #: Relative step of the forward differences of the rollout in the parameters (the rollout
 #: is smooth; 1e-6 keeps the truncation and the rounding error below 1e-6 relative).
 DIFFERENCE_STEP = 1e-6
@@ -254,6 +259,17 @@ def capture_limits(
                 "success_bound": success_bound(window.apex_window_m, std),
             })
         std = height_std_bound(sens, grad, prior, angle_std, rate_std)
+        # A controller that can no longer move the apex in the last k samples acts on what
+        # it knew k samples before the grasp.
+        earlier = []
+        for k in LOST_AUTHORITY_SAMPLES:
+            early = height_std_bound(sens[: sens.shape[0] - k], grad, prior, angle_std,
+                                     rate_std)
+            earlier.append({
+                "samples_before_grasp": k,
+                "height_std_m": early,
+                "success_bound": success_bound(window.apex_window_m, early),
+            })
         rows.append({
             **asdict(window),
             "swing_samples": int(grasp),
@@ -262,6 +278,7 @@ def capture_limits(
             "height_std_m": std,
             "success_bound": success_bound(window.apex_window_m, std),
             "noise_curve": curve,
+            "measured_until": earlier,
         })
     return rows
 
@@ -316,8 +333,9 @@ def _markdown(rows: list[dict[str, Any]]) -> str:
         "`brachiation_cosim/analysis/capture_limits.py`.",
         "",
         "| spacing | free acceleration (x, y) | apex window | height std (bound) "
-        "| success bound |",
-        "|---|---|---|---|---|",
+        "| success bound | the same from measurements until "
+        + ", ".join(f"{k}" for k in LOST_AUTHORITY_SAMPLES) + " samples before |",
+        "|---|---|---|---|---|---|",
     ]
     for row in rows:
         ax, ay = row["free_acceleration"]
@@ -327,7 +345,9 @@ def _markdown(rows: list[dict[str, Any]]) -> str:
         )
         lines.append(
             f"| {row['spacing_m']:g} m | ({ax:.2f}, {ay:.2f}) m/s² | {window_text} | "
-            f"{1000 * row['height_std_m']:.3f} mm | {100 * row['success_bound']:.1f} % |"
+            f"{1000 * row['height_std_m']:.3f} mm | {100 * row['success_bound']:.1f} % | "
+            + ", ".join(f"{100 * e['success_bound']:.1f} %" for e in row["measured_until"])
+            + " |"
         )
     return "\n".join(lines) + "\n"
 
