@@ -490,10 +490,12 @@ RUNGS_START = "rungs"
 
 
 def _check_run(config: RunConfig) -> None:
-    if config.stop_time <= 0:
-        raise ConfigError(f"stop_time: must be > 0, got {config.stop_time}")
-    if config.target_dx is not None and config.target_dx <= 0:
-        raise ConfigError(f"target_dx: must be > 0, got {config.target_dx}")
+    if not (math.isfinite(config.stop_time) and config.stop_time > 0):
+        raise ConfigError(f"stop_time: must be a finite number > 0, got {config.stop_time}")
+    if config.target_dx is not None and not (
+        math.isfinite(config.target_dx) and config.target_dx > 0
+    ):
+        raise ConfigError(f"target_dx: must be a finite number > 0, got {config.target_dx}")
     if isinstance(config.start_state, str):
         if config.start_state != RUNGS_START:
             raise ConfigError(
@@ -506,12 +508,18 @@ def _check_run(config: RunConfig) -> None:
             )
     elif len(config.start_state) != 6:
         raise ConfigError(f"start_state: must have 6 entries, got {len(config.start_state)}")
+    reach = 2.0 * max(config.model.l, float(config.plant.get("l", config.model.l)))
+    if config.target_distance > reach * (1.0 + 1e-12):
+        raise ConfigError(
+            f"target_dx: {config.target_distance:g} m is beyond the arms' reach 2 l = "
+            f"{reach:g} m"
+        )
     if config.cycles < 0:
         raise ConfigError(f"cycles: must be >= 0, got {config.cycles}")
-    if config.noise_std < 0:
-        raise ConfigError(f"noise_std: must be >= 0, got {config.noise_std}")
-    if config.noise_rate_std < 0:
-        raise ConfigError(f"noise_rate_std: must be >= 0, got {config.noise_rate_std}")
+    for name in ("noise_std", "noise_rate_std"):
+        value = getattr(config, name)
+        if not (math.isfinite(value) and value >= 0):
+            raise ConfigError(f"{name}: must be a finite number >= 0, got {value}")
     from .cosim import ACTUATION_DELAYS
 
     if config.actuation_delay not in ACTUATION_DELAYS:
@@ -519,10 +527,10 @@ def _check_run(config: RunConfig) -> None:
             f"actuation_delay: must be one of {', '.join(ACTUATION_DELAYS)}, "
             f"got {config.actuation_delay!r}"
         )
-    if config.success_distance_m <= 0:
-        raise ConfigError(f"success_distance_m: must be > 0, got {config.success_distance_m}")
-    if config.success_speed_m_s <= 0:
-        raise ConfigError(f"success_speed_m_s: must be > 0, got {config.success_speed_m_s}")
+    for name in ("success_distance_m", "success_speed_m_s"):
+        value = getattr(config, name)
+        if not (math.isfinite(value) and value > 0):
+            raise ConfigError(f"{name}: must be a finite number > 0, got {value}")
 
 
 def load_config(path: str | Path, *, preset: str | None = None) -> RunConfig:

@@ -195,7 +195,11 @@ class FMUPlant:
         self.path = Path(fmu_path)
         if not self.path.is_file():
             raise FMUError(f"FMU not found: {self.path}")
-        self.description = read_model_description(str(self.path))
+        try:
+            self.description = read_model_description(str(self.path))
+        except Exception as exc:  # noqa: BLE001 - fmpy raises zip, XML and schema errors
+            detail = " ".join(str(exc).split()) or type(exc).__name__
+            raise FMUError(f"{self.path}: not an FMU 2.0 ({detail})") from None
         if self.description.coSimulation is None:
             raise FMUError(f"{self.path}: no Co-Simulation interface")
         self.variables = {v.name: v for v in self.description.modelVariables}
@@ -214,7 +218,12 @@ class FMUPlant:
             modelIdentifier=self.description.coSimulation.modelIdentifier,
             instanceName="plant",
         )
-        self._fmu.instantiate()
+        from .fmu import recording_callbacks
+
+        #: The FMU's error messages (fmi2Error, fmi2Fatal) of this instance, latest last.
+        self.errors: list[str] = []
+        self._callbacks = recording_callbacks(self.errors)  # alive as long as the instance
+        self._fmu.instantiate(callbacks=self._callbacks)
         self._used = False
         # Cached value references and ctypes buffers for the per-step calls.
         present = [n for n in _REAL_OUTPUTS if n in self.variables]
@@ -259,6 +268,11 @@ class FMUPlant:
             shutil.rmtree(self._unzip_dir, ignore_errors=True)
             self._unzip_dir = None
 
+    def _last_error(self, exc: BaseException) -> str:
+        """The FMU's last logged error message, else the exception's text (one line)."""
+        text = self.errors[-1] if self.errors else str(exc)
+        return " ".join(text.split())
+
     def parameter_value(self, name: str) -> float:
         """Current value of a real parameter of the FMU."""
         return float(self._fmu.getReal([self.variables[name].valueReference])[0])
@@ -292,16 +306,26 @@ class FMUPlant:
         fmu.setupExperiment(startTime=0.0)
         for name, value in parameters.items():
             variable = self.variables[name]
-            if variable.type == "Real":
-                fmu.setReal([variable.valueReference], [float(value)])
-            elif variable.type == "Integer":
-                fmu.setInteger([variable.valueReference], [int(value)])
-            elif variable.type == "Boolean":
-                fmu.setBoolean([variable.valueReference], [bool(value)])
+            try:
+                if variable.type == "Real":
+                    fmu.setReal([variable.valueReference], [float(value)])
+                elif variable.type == "Integer":
+                    fmu.setInteger([variable.valueReference], [int(value)])
+                elif variable.type == "Boolean":
+                    fmu.setBoolean([variable.valueReference], [bool(value)])
+            except Exception as exc:  # fmpy raises FMICallException on fmi2Error
+                # The FMU refused the value and logged why (e.g. "m1 must be positive").
+                raise ConfigError(
+                    f"plant parameter {name} = {value}: {self._last_error(exc)}"
+                ) from None
         start_state = np.asarray(start_state, dtype=float).reshape(6)
-        fmu.setReal(
-            [self.variables[n].valueReference for n in STATE_NAMES], [float(v) for v in start_state]
-        )
+        try:
+            fmu.setReal(
+                [self.variables[n].valueReference for n in STATE_NAMES],
+                [float(v) for v in start_state],
+            )
+        except Exception as exc:  # fmpy raises FMICallException on fmi2Error
+            raise ConfigError(f"start_state: {self._last_error(exc)}") from None
         if self.has_grip:
             fmu.setBoolean([self.variables["grip"].valueReference], [bool(grip)])
             self._grip_buf[0] = int(bool(grip))
@@ -309,7 +333,7 @@ class FMUPlant:
             fmu.enterInitializationMode()
             fmu.exitInitializationMode()
         except Exception as exc:  # fmpy raises FMICallException on fmi2Error
-            raise FMUError(f"FMU initialisation failed: {exc}") from None
+            raise FMUError(f"FMU initialisation failed: {self._last_error(exc)}") from None
         values = {}
         for name in self.parameter_names:
             if self.variables[name].type == "Real":
@@ -352,7 +376,7 @@ class FMUPlant:
         try:
             fmu.fmi2DoStep(fmu.component, t, h, 0 if may_restore else 1)
         except Exception as exc:  # fmpy raises FMICallException on fmi2Error/Discard
-            raise FMUError(f"doStep at t = {t:.6g} s failed: {exc}") from None
+            raise FMUError(f"doStep at t = {t:.6g} s failed: {self._last_error(exc)}") from None
 
     def save_state(self) -> Any:
         return self._fmu.getFMUState()

@@ -32,11 +32,43 @@ __all__ = [
     "fmi_include_dir",
     "build_fmu",
     "default_fmu_path",
+    "recording_callbacks",
     "configure_parser",
     "command",
 ]
 
 MODEL_IDENTIFIER = "BrachiationRobot"
+
+
+def recording_callbacks(errors: list[str]):  # noqa: ANN201 - fmpy's ctypes struct
+    """fmi2CallbackFunctions whose logger keeps the FMU's error messages in ``errors``.
+
+    Messages with fmi2Error or fmi2Fatal name the culprit; the caller passes the last one on
+    as a one-line error. Other messages (warnings, with logging on) go to stderr, never into
+    a command's summary on stdout. Keep the returned object alive as long as the instance:
+    the FMU calls back into it.
+    """
+    from fmpy import calloc, free
+    from fmpy.fmi2 import (
+        fmi2CallbackAllocateMemoryTYPE,
+        fmi2CallbackFreeMemoryTYPE,
+        fmi2CallbackFunctions,
+        fmi2CallbackLoggerTYPE,
+    )
+
+    def logger(component, instance_name, status, category, message) -> None:  # noqa: ANN001
+        # the FMU escapes '%' for printf-style loggers; this one does not format
+        text = message.decode("utf-8", "replace").replace("%%", "%")
+        if status >= 3:  # fmi2Error, fmi2Fatal
+            errors.append(text)
+        else:
+            print(f"FMU {instance_name.decode('utf-8', 'replace')}: {text}", file=sys.stderr)
+
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    return callbacks
 
 _PACKAGE_DIR = Path(__file__).resolve().parent
 

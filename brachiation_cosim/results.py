@@ -84,7 +84,8 @@ def compute_metrics(
     """The metrics of a run (the content of metrics.json).
 
     Success: without grasps requested (``cycles = 0``), the free gripper came within
-    ``success_distance_m`` of the target at some sample with speed <= ``success_speed_m_s``.
+    ``success_distance_m`` of the target at some sample with speed <= ``success_speed_m_s``,
+    and every grasp that did happen (``grip = true``) met that criterion.
     With ``cycles = K``, each of the K grasps closed within that distance of its target at that
     speed, all K happened, and no sample exceeded the torque bound or the joint bounds +-pi.
     """
@@ -126,7 +127,7 @@ def compute_metrics(
             and result.joint_violations == 0
         )
     else:
-        success = bool(np.any(close))
+        success = bool(np.any(close)) and all(t["success"] for t in transfers)
     stats = result.controller_stats
     simulated = result.final_time
     metrics: dict[str, Any] = {
@@ -376,24 +377,48 @@ def write_animation(result: CosimResult, path: str | Path) -> Path:
     return path
 
 
-def summary_table(metrics: dict[str, Any]) -> str:
-    """A short plain-text table of the main metrics."""
+def verdict(metrics: dict[str, Any]) -> str:
+    """One line: the run's success, or the first criterion it missed and by how much."""
+    criterion = metrics["success_criterion"]
+    distance, speed = criterion["distance_m"], criterion["speed_m_s"]
+    wanted = int(criterion.get("cycles", 0))
+    grasps = metrics["grasps"]
+    if metrics["success"]:
+        if wanted:
+            return f"success: {wanted} of {wanted} grasps on target and slow"
+        return "success: the gripper came within the criterion"
+    for grasp in grasps[: wanted or len(grasps)]:
+        if not grasp["success"]:
+            found = grasp["gripper_speed_m_s"]
+            found_text = "n/a" if found is None or not math.isfinite(found) else f"{found:.3f}"
+            return (
+                f"FAILED: grasp {grasp['index']} at {grasp['time_s']:.3f} s, "
+                f"{1000 * grasp['target_distance_m']:.1f} mm from the target "
+                f"(limit {1000 * distance:g} mm), {found_text} m/s (limit {speed:g} m/s)"
+            )
+    if not wanted:
+        return (
+            f"FAILED: the gripper never came within {1000 * distance:g} mm of the target at "
+            f"<= {speed:g} m/s (closest {1000 * metrics['min_target_distance_m']:.1f} mm)"
+        )
+    if len(grasps) < wanted:
+        return f"FAILED: {len(grasps)} of {wanted} grasps before the end of the run"
+    if metrics["torque_violations"]:
+        return f"FAILED: {metrics['torque_violations']} samples beyond the torque bound"
+    if metrics["joint_violations"]:
+        return (
+            f"FAILED: {metrics['joint_violations']} samples with a joint beyond +-pi "
+            f"(up to {metrics['max_abs_theta_rad']:.3f} rad)"
+        )
+    return "FAILED"
+
+
+def summary_table(
+    metrics: dict[str, Any], extra_rows: list[tuple[str, str]] | None = None
+) -> str:
+    """A short plain-text table of the main metrics, the verdict first, ``extra_rows`` last."""
     step = metrics["controller_step_ms"]
-    rows = [
-        ("success", str(metrics["success"])),
-        ("min distance to target", f"{metrics['min_target_distance_m']:.4f} m"),
-        ("  at time", f"{metrics['time_of_min_distance_s']:.2f} s"),
-        ("  gripper speed there", f"{metrics['gripper_speed_at_min_m_s']:.3f} m/s"),
-        ("max |u|", f"{metrics['max_abs_u_Nm']:.3f} N m (bound {metrics['tau_max_Nm']:g})"),
-        ("energy input", f"{metrics['energy_input_J']:.4f} J"),
-        ("constraint violations", str(metrics["constraint_violations"])),
-        ("QP failures", str(metrics["qp_failures"])),
-        (
-            "controller step",
-            f"median {step['median']:.3f} ms, p95 {step['p95']:.3f} ms, max {step['max']:.3f} ms",
-        ),
-        ("wall time", f"{metrics['wall_time_s']:.3f} s for {metrics['simulated_time_s']:.2f} s"),
-    ]
+    rows = [("result", verdict(metrics))]
     for grasp in metrics["grasps"]:
         speed = grasp["gripper_speed_m_s"]
         speed_text = "n/a" if speed is None or not math.isfinite(speed) else f"{speed:.3f} m/s"
@@ -404,6 +429,28 @@ def summary_table(metrics: dict[str, Any]) -> str:
                 f"{speed_text}, {'ok' if grasp['success'] else 'FAIL'}",
             )
         )
+    if not metrics["grasps"]:
+        # Without grasps the sampled trajectory is all there is to judge by.
+        rows += [
+            ("min distance to target", f"{metrics['min_target_distance_m']:.4f} m"),
+            ("  at time", f"{metrics['time_of_min_distance_s']:.2f} s"),
+            ("  gripper speed there", f"{metrics['gripper_speed_at_min_m_s']:.3f} m/s"),
+        ]
+    rows += [
+        ("max |u|", f"{metrics['max_abs_u_Nm']:.3f} N m (bound {metrics['tau_max_Nm']:g})"),
+        ("energy input", f"{metrics['energy_input_J']:.4f} J"),
+        ("constraint violations", str(metrics["constraint_violations"])),
+        ("QP failures", str(metrics["qp_failures"])),
+        (
+            "controller step",
+            f"median {step['median']:.3f} ms, p95 {step['p95']:.3f} ms, max {step['max']:.3f} ms",
+        ),
+        (
+            "loop wall time",
+            f"{metrics['wall_time_s']:.3f} s for {metrics['simulated_time_s']:.2f} s simulated",
+        ),
+        *(extra_rows or []),
+    ]
     width = max(len(r[0]) for r in rows)
     return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
 

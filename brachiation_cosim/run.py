@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 from .config import (
@@ -221,6 +222,7 @@ def command(args: argparse.Namespace) -> int:
     """Run the co-simulation and write its outputs; exit status 0 (success is in metrics)."""
     from .results import summary_table
 
+    started = time.perf_counter()
     config = _config_from_args(args)
     samples = config.stop_time / getattr(config.settings, "sample_time", 0.01)
     _, metrics = execute(
@@ -233,6 +235,9 @@ def command(args: argparse.Namespace) -> int:
     print(f"brachiation-cosim run: preset {config.preset}, controller {config.controller}")
     for line in planning_warnings(metrics, config.target_distance, config.model.l):
         print(line, file=sys.stderr)
-    print(summary_table(metrics))
+    elapsed = time.perf_counter() - started
+    print(summary_table(
+        metrics, [("command wall time", f"{elapsed:.3f} s (planning and outputs included)")]
+    ))
     print(f"outputs in {args.out}")
     return 0

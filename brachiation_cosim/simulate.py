@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from .config import parse_assignments
 from .errors import ConfigError, FMUError
+from .fmu import recording_callbacks
 
 __all__ = ["OUTPUTS", "parse_start_values", "simulate_free_swing", "configure_parser", "command"]
 
@@ -94,7 +95,7 @@ def simulate_free_swing(
     # Our own instance with our own callbacks: passing `logger=` to simulate_fmu would
     # re-point fmpy's process-wide logger proxy at a callback that is freed when the call
     # returns, and crash later FMU instances that log (seen with fmpy 0.3.32).
-    callbacks = _recording_callbacks(errors)
+    callbacks = recording_callbacks(errors)
     md = read_model_description(str(fmu_path))
     with tempfile.TemporaryDirectory(prefix="brachiation-simulate-") as tmp:
         unzipdir = extract(str(fmu_path), tmp)
@@ -125,28 +126,6 @@ def simulate_free_swing(
                 fmu.freeInstance()
             else:
                 fmu.freeLibrary()
-
-
-def _recording_callbacks(errors: list[str]):  # noqa: ANN202 - fmpy's ctypes struct
-    """fmi2CallbackFunctions whose logger keeps the FMU's error messages in `errors`."""
-    from fmpy import calloc, free
-    from fmpy.fmi2 import (
-        fmi2CallbackAllocateMemoryTYPE,
-        fmi2CallbackFreeMemoryTYPE,
-        fmi2CallbackFunctions,
-        fmi2CallbackLoggerTYPE,
-    )
-
-    def logger(component, instance_name, status, category, message) -> None:  # noqa: ANN001
-        # the FMU escapes '%' for printf-style loggers; this one does not format
-        if status >= 3:  # fmi2Error, fmi2Fatal: the message names the culprit
-            errors.append(message.decode("utf-8", "replace").replace("%%", "%"))
-
-    callbacks = fmi2CallbackFunctions()
-    callbacks.logger = fmi2CallbackLoggerTYPE(logger)
-    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-    return callbacks
 
 
 def _settable_names(fmu_path: Path) -> set[str]:

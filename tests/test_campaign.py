@@ -306,8 +306,11 @@ def test_bad_spec_exits_2_with_one_line(edit, message, fmu_path, tmp_path) -> No
             '[vary]\n"plant.fv1" = [0.0]\nf = { factor = [2.0], applies_to = ["plant.fv1"] }\n',
             "plant.fv1 is set by both vary.plant.fv1 and vary.f",
         ),
-        ("[vary]\ntarget_dx = [1.0, -1.0]\n", "case g0-p1-s0: target_dx: must be > 0"),
-        ("[base]\nstop_time = -1.0\n", "base: stop_time: must be > 0"),
+        (
+            "[vary]\ntarget_dx = [1.0, -1.0]\n",
+            "case g0-p1-s0: target_dx: must be a finite number > 0",
+        ),
+        ("[base]\nstop_time = -1.0\n", "base: stop_time: must be a finite number > 0"),
         (
             '[vary]\nnoise_std = { value = "normal", mean = 0.0, std = 1e-3 }\n',
             "vary.noise_std: value range gives invalid values for noise_std",

@@ -74,7 +74,7 @@ R = 0.5
 BAD_FILES = [
     ("colour = 1", "colour: unknown key"),
     ("stop_time = 'long'", "stop_time: must be a number"),
-    ("stop_time = -1.0", "stop_time: must be > 0"),
+    ("stop_time = -1.0", "stop_time: must be a finite number > 0"),
     ("[paper_lmpc]\nhorizon = -2", "paper_lmpc.horizon: must be >= 1"),
     ("[paper_lmpc]\nhorizon = 0", "paper_lmpc.horizon: must be >= 1"),
     ("[paper_lmpc]\nhorizon = 2.5", "paper_lmpc.horizon: must be an integer"),

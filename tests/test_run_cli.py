@@ -199,3 +199,65 @@ def test_grasp_window_run_writes_the_estimate_figure(fmu_path, tmp_path) -> None
         estimate["history"]) >= 8
     assert abs(estimate["parameters"]["m2"] - 2.2) < 0.02
     assert (tmp_path / "estimate.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    ("assignment", "message"),
+    [
+        ("m1=-1", "m1 must be positive, got -1"),
+        ("l=0", "l must be positive, got 0"),
+        ("g=-9.81", "g must be non-negative"),
+        ("fv1=-1", "fv1 must be non-negative"),
+        ("tolerance=0", "tolerance must be within"),
+    ],
+)
+def test_a_value_the_fmu_refuses_is_its_one_line_error(fmu_path, tmp_path, assignment,
+                                                       message) -> None:
+    # The FMU logs why it refuses the value; the command passes that on, exit 2.
+    name = assignment.split("=")[0]
+    done = _run_cli(["--plant-param", assignment, "--out", str(tmp_path)], fmu_path, tmp_path)
+    _assert_clean_error(done, f"plant parameter {name}", message)
+    config = tmp_path / "plant.toml"
+    config.write_text(f"[plant]\n{assignment.replace('=', ' = ')}\n")
+    done = _run_cli(["--config", str(config), "--out", str(tmp_path)], fmu_path, tmp_path)
+    _assert_clean_error(done, f"plant parameter {name}", message)
+
+
+def test_non_finite_numbers_an_unreachable_target_and_a_non_fmu_exit_2(fmu_path, tmp_path):
+    _assert_clean_error(_run_cli(["--stop-time", "inf"], None, tmp_path), "stop_time", "finite")
+    _assert_clean_error(_run_cli(["--noise", "nan"], None, tmp_path), "noise_std", "finite")
+    _assert_clean_error(_run_cli(["--target-dx", "5"], None, tmp_path), "target_dx", "reach")
+    not_fmu = tmp_path / "plant.fmu"
+    not_fmu.write_text("not a zip file")
+    done = _run_cli(["--fmu", str(not_fmu), "--out", str(tmp_path / "o")], None, tmp_path)
+    _assert_clean_error(done, "plant.fmu", "not an FMU")
+
+
+def test_the_summary_leads_with_the_verdict_and_its_reason(fmu_path, tmp_path) -> None:
+    # The tuned controller with a 10 % heavier body closes on target but too fast.
+    done = _run_cli(["--preset", "tuned", "--plant-param", "m2=2.2", "--out", str(tmp_path)],
+                    fmu_path, tmp_path)
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert lines[1].startswith("result") and "FAILED: grasp 1" in lines[1]
+    assert "0.355 m/s (limit 0.1 m/s)" in lines[1]
+    assert not any(line.startswith("min distance") for line in lines)  # judged by the grasp
+    assert any(line.startswith("command wall time") for line in lines)
+
+
+def test_the_verdict_of_each_kind_of_failure() -> None:
+    from brachiation_cosim.results import verdict
+
+    base = {"success": False, "success_criterion": {"distance_m": 0.01, "speed_m_s": 0.1,
+                                                     "cycles": 2},
+            "grasps": [], "torque_violations": 0, "joint_violations": 0,
+            "max_abs_theta_rad": 3.0, "min_target_distance_m": 0.05}
+    ok = {"index": 1, "time_s": 1.0, "target_distance_m": 0.001, "gripper_speed_m_s": 0.05,
+          "success": True}
+    assert verdict({**base, "grasps": [ok]}) == "FAILED: 1 of 2 grasps before the end of the run"
+    assert "joint beyond" in verdict({**base, "grasps": [ok, ok], "joint_violations": 3})
+    assert verdict({**base, "success": True}).startswith("success: 2 of 2")
+    no_grasps = {**base, "success_criterion": {**base["success_criterion"], "cycles": 0}}
+    assert "never came within 10 mm" in verdict(no_grasps)
+    fast = {**ok, "index": 2, "gripper_speed_m_s": 0.46, "success": False}
+    assert "grasp 2" in verdict({**no_grasps, "grasps": [ok, fast]})
