@@ -42,6 +42,11 @@ PRIOR_STD_FRACTION = {"m1": 0.058, "m2": 0.058, "m3": 0.058, "l": 0.029, "fv1": 
 #: Each estimate stays within this factor of its nominal value (a guard against a poorly
 #: excited window pushing a mass or the length to nonsense).
 ESTIMATE_BOUNDS = (0.5, 4.0)
+#: The order of ESTIMATED_PARAMETERS after a grasp: the holding and the free arm swap roles.
+_SWAPPED = tuple(
+    ESTIMATED_PARAMETERS.index({"m1": "m3", "m3": "m1", "fv1": "fv3", "fv3": "fv1"}.get(n, n))
+    for n in ESTIMATED_PARAMETERS
+)
 #: Relative step of the forward differences of the prediction in the parameters.
 DIFFERENCE_STEP = 1e-6
 
@@ -106,6 +111,16 @@ class ParameterEstimator:
         self.samples = 0  # measurements observed
         #: The estimate after each update: time since the start (s), means and std.
         self.history: list[dict] = []
+        self.restart()
+
+    def swap_arms(self) -> None:
+        """After a grasp: the arms swap roles (m1 with m3, fv1 with fv3); a new window."""
+        order = np.array(_SWAPPED)
+        self.mean = self.mean[order]
+        self.covariance = self.covariance[np.ix_(order, order)]
+        self._scale, self._lower, self._upper = (
+            self._scale[order], self._lower[order], self._upper[order]
+        )
         self.restart()
 
     def restart(self) -> None:
@@ -248,6 +263,22 @@ class JointEstimator:
         self.covariance[:, :6] = 0.0
         if not known:
             self.covariance[:6, :6] = self._measurement
+        self._started = True
+
+    def swap_arms(self, measured: NDArray) -> None:
+        """After a grasp: the arms swap roles (m1 with m3, fv1 with fv3) and the state, now
+        in the new support frame, restarts from the measurement."""
+        swapped = np.array(_SWAPPED)
+        order = np.r_[np.arange(6), 6 + swapped]
+        self.mean = self.mean[order]
+        self.covariance = self.covariance[np.ix_(order, order)]
+        self._scale, self._lower, self._upper = (
+            self._scale[swapped], self._lower[swapped], self._upper[swapped]
+        )
+        self.mean[:6] = np.asarray(measured, dtype=float)
+        self.covariance[:6, :] = 0.0
+        self.covariance[:, :6] = 0.0
+        self.covariance[:6, :6] = self._measurement
         self._started = True
 
     @property

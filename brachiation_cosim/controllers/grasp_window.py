@@ -263,17 +263,13 @@ class GraspWindowSettings:
 
     def build(self, model_params: RobotParameters, run: Any) -> GraspWindowController:
         """The controller for a run with this configuration."""
-        if getattr(run, "cycles", 1) > 1:
-            raise ConfigError(
-                f"cycles: the grasp-window controller plans single transfers (cycles = 1), got "
-                f"{run.cycles}; use preset tuned for several transfers"
-            )
         return GraspWindowController(
             model_params,
             self,
             target_dx=run.target_distance,
             start_state=np.asarray(run.initial_state, dtype=float),
             actuation_delay=getattr(run, "actuation_delay", "none"),
+            transfers=max(int(getattr(run, "cycles", 1)), 1),
         )
 
 
@@ -358,17 +354,25 @@ def approach_acceleration(
 class _SwingProblem:
     """The optimal-control problem of one swing, and its Gauss-Newton step (one QP)."""
 
-    def __init__(self, settings: GraspWindowSettings, params: RobotParameters, target_x: float):
+    def __init__(
+        self,
+        settings: GraspWindowSettings,
+        params: RobotParameters,
+        target_x: float,
+        pivot_height: float = 0.0,
+    ):
         self.settings = settings
         self.params = params
         s = settings
+        # Heights are relative to the pivot. It lies on the line at the start; after a grasp
+        # it is where the gripper was captured, capture_tolerance below the line.
+        self.capture_height = -s.capture_tolerance - pivot_height
         self.target = np.array([target_x - s.target_offset, 0.0, 0.0, s.approach_speed])
         self.weights = np.array([
             s.weight_horizontal, s.weight_height, s.weight_horizontal_speed,
             s.weight_vertical_speed,
         ])
-        self.end_height = -s.capture_tolerance + s.approach_overshoot
-        self.guard_height = -s.capture_tolerance - s.guard_margin
+        self.guard_height = self.capture_height - s.guard_margin
         self._qps: dict[int, Any] = {}
         self._blockings: dict[int, tuple[NDArray, NDArray]] = {}
 
@@ -410,7 +414,7 @@ class _SwingProblem:
         """
         s = self.settings
         lead = s.approach_overshoot / s.approach_speed
-        crossing = np.array([self.target[0], -s.capture_tolerance])
+        crossing = np.array([self.target[0], self.capture_height])
         free = approach_acceleration(
             crossing, self.params, math.sin(states[0, -1]) < 0.0, s.capture_speed
         )
@@ -568,8 +572,10 @@ class GraspWindowController:
         target_dx: float | None = None,
         start_state: NDArray | None = None,
         actuation_delay: str = "none",
+        transfers: int = 1,
     ) -> None:
         self.params = RobotParameters() if params is None else params
+        self.transfers = int(transfers)
         self.settings = GraspWindowSettings() if settings is None else settings
         self.settings.validate()
         self.sample_time = self.settings.sample_time
@@ -585,17 +591,35 @@ class GraspWindowController:
         self.stats = ControllerStats()
         self._estimator: ParameterEstimator | None = None
         started = time.perf_counter()
-        problem = _SwingProblem(self.settings, self.params, self.target_dx)
-        torques, cost = problem.plan(
-            self.start_state, np.zeros(self.settings.swing_samples), self.settings.plan_iterations
-        )
-        self._plan = {
-            "torques": torques,
-            "cost": cost,
-            "grasp_sample": self._capture_sample(problem.rollout(self.start_state, torques)),
-        }
+        self._plans = self._plan_swings()
+        self._plan = self._plans[0]
         self.planning_time_s = time.perf_counter() - started
         self.reset(Measurement(time=0.0, state=self.start_state))
+
+    def _plan_swings(self) -> list[dict[str, Any]]:
+        """The offline plans of every transfer: each later swing from the state the model
+        predicts after the grasp of the one before (:func:`model.grasp_transition`, the
+        arms' roles swapped), planned from zero torque like the first (warm-started with the
+        previous swing's torques, the planner ended in a violent swing of 20-30 N m that
+        missed the line, measured at 1.8 l)."""
+        plans = []
+        params, start = self.params, self.start_state
+        for index in range(self.transfers):
+            problem = _SwingProblem(self.settings, params, self.target_dx, self._pivot(index))
+            torques, cost = problem.plan(
+                start, np.zeros(self.settings.swing_samples), self.settings.plan_iterations
+            )
+            states = problem.rollout(start, torques)
+            grasp = self._capture_sample(states, problem.capture_height)
+            plans.append({"torques": torques, "cost": cost, "grasp_sample": grasp,
+                          "start": start, "params": params})
+            start, params, _ = model.grasp_transition(states[:, grasp], params)
+        return plans
+
+    def _pivot(self, transfer: int) -> float:
+        """Height of the pivot above the line in ``transfer`` (0-based), m: on the line for
+        the first, at the capture height for every later one."""
+        return 0.0 if transfer == 0 else -self.settings.capture_tolerance
 
     @property
     def offline_torques(self) -> NDArray:
@@ -607,17 +631,18 @@ class GraspWindowController:
         """The sample at which the offline plan's gripper reaches the capture height."""
         return int(self._plan["grasp_sample"])
 
-    def _capture_sample(self, states: NDArray) -> int:
-        """The first sample of the planned swing at or above the capture height (else the end).
+    def _capture_sample(self, states: NDArray, capture_height: float) -> int:
+        """The first sample of the planned swing at or above ``capture_height`` (relative to
+        the pivot, m), else the end.
 
         As in the FMU, the capture is armed once the gripper has been two capture tolerances
         below the line (the released gripper starts on it).
         """
-        heights = model.gripper_position(states[:3], self.params)[1]
+        heights = model.gripper_position(states[:3], self.params)[1] - capture_height
         tolerance = self.settings.capture_tolerance
-        armed = np.flatnonzero(heights <= -2.0 * tolerance)
+        armed = np.flatnonzero(heights <= -tolerance)
         if armed.size:
-            above = np.flatnonzero(heights[armed[0]:] >= -tolerance)
+            above = np.flatnonzero(heights[armed[0]:] >= 0.0)
             if above.size:
                 return int(armed[0] + above[0])
         return states.shape[1] - 1
@@ -652,10 +677,14 @@ class GraspWindowController:
         tic = time.perf_counter()
         x = np.asarray(measurement.state, dtype=float)
         if measurement.grasp_count != self._grasps and self.stopped_reason is None:
-            self.stopped_reason = (
-                f"transfer 1 grasped by {measurement.time:.3f} s; the grasp-window controller "
-                "plans one transfer, so it now only damps the body joint"
-            )
+            self._grasps = measurement.grasp_count
+            if self._grasps >= self.transfers:
+                self.stopped_reason = (
+                    f"transfer {self._grasps} of {self.transfers} grasped by "
+                    f"{measurement.time:.3f} s; the controller now only damps the body joint"
+                )
+            else:
+                self._next_swing(measurement, x)
         joint = isinstance(self._estimator, JointEstimator)
         if self.stopped_reason is not None:
             u = self._damp(x)
@@ -683,6 +712,23 @@ class GraspWindowController:
             self._problem.params = self._estimator.parameters()
         self.stats.solve_times_s.append(time.perf_counter() - tic)
         return u
+
+    def _next_swing(self, measurement: Measurement, x: NDArray) -> None:
+        """After a grasp: the arms' roles swap; follow the next offline swing from here."""
+        plan = self._plans[min(self._grasps, len(self._plans) - 1)]
+        self._release_time = measurement.time
+        self._torques = plan["torques"][1 if self.delayed else 0:].copy()
+        current = self._problem.params
+        swapped = current.with_values(m1=current.m3, m3=current.m1, fv1=current.fv3,
+                                      fv3=current.fv1)
+        self._problem = _SwingProblem(
+            self.settings, swapped, self.target_dx, self._pivot(self._grasps)
+        )
+        if isinstance(self._estimator, JointEstimator):
+            self._estimator.swap_arms(x)
+        elif self._estimator is not None:
+            self._estimator.swap_arms()
+        self._first = isinstance(self._estimator, JointEstimator)
 
     def _mpc_sample(self, measurement: Measurement, x: NDArray) -> float:
         s = self.settings
