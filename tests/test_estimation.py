@@ -102,3 +102,30 @@ def test_with_noise_the_joint_filter_beats_the_windows():
 
     assert error(joint.parameters()) < 0.5 * error(windows.parameters())
     assert joint.parameters().l == pytest.approx(plant.l, rel=2e-3)
+
+
+def test_after_a_grasp_the_arms_swap_roles_in_both_estimators():
+    nominal = model.RobotParameters()
+    plant = nominal.with_values(m1=1.07, m3=0.94, fv1=0.0, fv3=0.02)
+    states, torques = _swing(plant, 60)
+    joint = JointEstimator(nominal, 0.01)
+    joint.start(states[0])
+    windows = ParameterEstimator(nominal, 0.01)
+    for k, u in enumerate(torques):
+        windows.observe(states[k], u)
+        joint.update(states[k + 1], u)
+    for estimator in (joint, windows):
+        before = estimator.parameters()
+        std = estimator.standard_deviations()
+        if estimator is joint:
+            relabelled = np.r_[states[-1][:3] + 0.1, states[-1][3:]]
+            estimator.swap_arms(relabelled)
+            np.testing.assert_array_equal(estimator.state, relabelled)
+        else:
+            estimator.swap_arms()
+        after = estimator.parameters()
+        assert (after.m1, after.m3, after.fv1, after.fv3) == (
+            before.m3, before.m1, before.fv3, before.fv1)
+        assert (after.m2, after.l, after.fv2) == (before.m2, before.l, before.fv2)
+        swapped = estimator.standard_deviations()
+        assert swapped["m1"] == std["m3"] and swapped["fv3"] == std["fv1"]

@@ -1,4 +1,4 @@
-"""The grasp-window controller (controllers/grasp_window.py): single transfers, any spacing.
+"""The grasp-window controller (controllers/grasp_window.py): transfers at any spacing.
 
 Every closed-loop test states its margin: the grasp criterion is 1 cm from the target and
 0.1 m/s; the design grasps ~2 mm from the target (``target_offset``) at ~0.05 m/s.
@@ -127,6 +127,24 @@ def test_without_the_free_acceleration_a_bent_grasp_is_fast(spacing):
     assert metrics["grasps"][0]["gripper_speed_m_s"] > 0.3
 
 
+@pytest.mark.parametrize(
+    ("spacing", "plant"),
+    [(0.9, {}), (0.9, {"l": 0.51}), (0.8, {"m2": 2.2}), (0.8, {"fv1": 0.0, "fv2": 0.0,
+                                                              "fv3": 0.0})],
+    ids=["1.8 l nominal", "1.8 l lx1.02", "1.6 l m2x1.1", "1.6 l friction x0"],
+)
+def test_five_bent_transfers_in_a_row(spacing, plant):
+    # Noise-free: each later swing starts from the grasp before it (the arms' roles swapped,
+    # the pivot at the capture height); every grasp with the margins above.
+    _, metrics = _run(target_dx=spacing, plant=plant, cycles=5, stop_time=6.0)
+    assert metrics["success"], metrics["grasps"]
+    assert len(metrics["grasps"]) == 5
+    for grasp in metrics["grasps"]:
+        assert grasp["gripper_speed_m_s"] <= SPEED_LIMIT_M_S
+        assert grasp["target_distance_m"] <= DISTANCE_LIMIT_M
+    assert metrics["joint_violations"] == 0 and metrics["torque_violations"] == 0
+
+
 def test_arms_shorter_than_the_model_grasp_off_target():
     # Geometry: 5 % shorter arms cannot reach a target 2 l (nominal) away; the estimate of
     # l tells the controller, which plans the stretched pose nearest and closes ~5 cm short.
@@ -143,8 +161,6 @@ def test_settings_and_scope_errors_name_the_key():
         resolve_config({"grasp_window": {"estimator_window": 0}}, preset="grasp_window")
     with pytest.raises(ConfigError, match="swing_duration"):
         GraspWindowSettings(swing_duration=0.1).validate()
-    with pytest.raises(ConfigError, match="cycles"):
-        resolve_config({"cycles": 2}, preset="grasp_window").build_controller()
     with pytest.raises(ConfigError, match="target_dx"):
         resolve_config({"target_dx": 1.2}, preset="grasp_window").build_controller()
     with pytest.raises(ConfigError, match="estimator"):
