@@ -4,8 +4,8 @@ Reports, over ``--repeats`` single transfers through the FMU (medians of the per
 values): the controller's time per sample (median, p95 and max over the samples of a run),
 the real-time factor of the closed loop (simulated time / wall time of ``run_closed_loop``)
 and the offline planning time. Three cases: the nominal plant at 2 l, a plant off its model
-(m2 x1.1, friction x3) with measurement noise (1e-3 rad, 1e-2 rad/s) at 2 l, and m2 x1.1 with that
-noise at 1.8 l (a bent grasp from the two-rung start).
+(m2 x1.1, friction x3) with measurement noise (1e-3 rad, 1e-2 rad/s) at 2 l, m2 x1.1 with that
+noise at 1.8 l (a bent grasp from the two-rung start), and five transfers at 1.8 l.
 
 Usage::
 
@@ -24,29 +24,33 @@ from brachiation_cosim import cosim, model
 from brachiation_cosim.controllers.grasp_window import GraspWindowController
 
 _OFF_MODEL = {"m2": 2.2, "fv1": 0.03, "fv2": 0.03, "fv3": 0.03}
-#: name -> (spacing as a multiple of l, plant parameters, angle noise, rate noise)
+#: name -> (spacing as a multiple of l, plant parameters, angle noise, rate noise, transfers)
 CASES = {
-    "nominal, 2 l": (2.0, {}, 0.0, 0.0),
-    "m2 x1.1, friction x3, noise, 2 l": (2.0, _OFF_MODEL, 1e-3, 1e-2),
-    "m2 x1.1, noise, 1.8 l": (1.8, {"m2": 2.2}, 1e-3, 1e-2),
+    "nominal, 2 l": (2.0, {}, 0.0, 0.0, 1),
+    "m2 x1.1, friction x3, noise, 2 l": (2.0, _OFF_MODEL, 1e-3, 1e-2, 1),
+    "m2 x1.1, noise, 1.8 l": (1.8, {"m2": 2.2}, 1e-3, 1e-2, 1),
+    "nominal, five transfers, 1.8 l": (1.8, {}, 0.0, 0.0, 5),
 }
 
 
 def _run(
     plant: cosim.FMUPlant, spacing: float, parameters: dict, angle_noise: float,
-    rate_noise: float,
+    rate_noise: float, transfers: int = 1,
 ):
     nominal = model.RobotParameters()
     target = spacing * nominal.l
     start = model.rungs_start_state(target, nominal)
     started = time.perf_counter()
-    controller = GraspWindowController(nominal, target_dx=target, start_state=start)
+    controller = GraspWindowController(
+        nominal, target_dx=target, start_state=start, transfers=transfers
+    )
     planning = time.perf_counter() - started
     result = cosim.run_closed_loop(
-        controller, plant=plant, stop_time=1.3, grip=True, plant_parameters=parameters,
+        controller, plant=plant, stop_time=1.2 * transfers + 0.1, grip=True,
+        plant_parameters=parameters,
         start_state=start, target_dx=target,
         measurement_noise_std=angle_noise, measurement_noise_rate_std=rate_noise, seed=1,
-        stop_on_grasps=1,
+        stop_on_grasps=transfers,
     )
     times = np.asarray(result.controller_time_s) * 1e3
     return {
@@ -55,7 +59,7 @@ def _run(
         "max_ms": float(np.max(times)),
         "rtf": result.final_time / result.wall_time_s,
         "planning_s": planning,
-        "grasped": len(result.grasps) == 1,
+        "grasped": len(result.grasps) == transfers,
     }
 
 

@@ -58,11 +58,18 @@ zero torque. After the grasp the controller's work is done: it damps the body jo
 trying, damps the body joint and reports ``stopped_reason`` in its planning summary
 (``metrics.json``).
 
-Limits. Single transfers only (``cycles > 1`` is refused): at 2 l the grasp leaves the
-shoulder above the line (the new holding arm would start beyond -pi), and the swings after a
-bent grasp start with the body turning and are not planned here. At bent poses the coast to
-the line puts the apex within v^2 / (2 a) of the capture height (0.41 mm at 1.8 l), and the
-measurement noise of the campaigns lets no estimator know the gripper's height that well:
+Several transfers (``cycles = K``). Each later swing is planned offline, from zero torque,
+from the state the model predicts after the grasp before it (:func:`model.grasp_transition`:
+the arms swap roles, in the model and in the estimators, and the new pivot lies at the
+capture height, ``capture_tolerance`` below the line, so later swings are planned to cross
+the line's capture height relative to it). Online, each swing starts with its plan and the
+measured post-grasp state.
+
+Limits. At 2 l the grasp leaves the shoulder above the line, so the new holding arm starts
+beyond -pi and the second transfer fails (keeping the shoulder below made the first grasp
+cross at 0.09-0.12 m/s, measured). At bent poses the coast to the line puts the apex within
+v^2 / (2 a) of the capture height (0.41 mm at 1.8 l), and the measurement noise of the
+campaigns lets no estimator know the gripper's height that well:
 :mod:`brachiation_cosim.analysis.capture_limits` bounds the success of a swing at ~77 %
 there, whatever the controller.
 """
