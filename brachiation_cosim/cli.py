@@ -59,8 +59,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not hasattr(args, "_module"):
         parser.error(f"unknown command {args.command!r}")
+    from .threads import single_threaded
+
     try:
-        return int(args._module.command(args) or 0)
+        with single_threaded():
+            return int(args._module.command(args) or 0)
     except (BrachiationError, ValueError, OSError) as exc:
         message = " ".join(str(exc).split()) or type(exc).__name__
         print(f"brachiation-cosim {args.command}: error: {message}", file=sys.stderr)

@@ -141,7 +141,24 @@ def execute(
     fmu_path: str | Path | None = None,
     progress: bool = False,
 ):
-    """Run a configuration; write the outputs if ``out_dir``. Returns (result, metrics)."""
+    """Run a configuration; write the outputs if ``out_dir``. Returns (result, metrics).
+
+    BLAS and OpenMP run on one thread meanwhile (:mod:`brachiation_cosim.threads`).
+    """
+    from .threads import single_threaded
+
+    with single_threaded():
+        return _execute(config, out_dir, animate=animate, fmu_path=fmu_path, progress=progress)
+
+
+def _execute(
+    config: RunConfig,
+    out_dir: str | Path | None,
+    *,
+    animate: bool,
+    fmu_path: str | Path | None,
+    progress: bool,
+):
     from .cosim import run_closed_loop
     from .results import compute_metrics, write_outputs
 

@@ -261,3 +261,21 @@ def test_the_verdict_of_each_kind_of_failure() -> None:
     assert "never came within 10 mm" in verdict(no_grasps)
     fast = {**ok, "index": 2, "gripper_speed_m_s": 0.46, "success": False}
     assert "grasp 2" in verdict({**no_grasps, "grasps": [ok, fast]})
+
+
+def test_runs_keep_blas_and_openmp_to_one_thread(monkeypatch) -> None:
+    # Whatever the caller's thread settings, a run computes on one BLAS/OpenMP thread.
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from brachiation_cosim import run
+
+    seen = []
+    monkeypatch.setattr(
+        run, "_execute",
+        lambda *a, **k: seen.append([i["num_threads"] for i in threadpool_info()]) or (None, {}),
+    )
+    from brachiation_cosim.config import resolve_config
+
+    with threadpool_limits(limits=2):
+        run.execute(resolve_config({}, preset="paper"))
+    assert seen and seen[0] and all(n == 1 for n in seen[0])

@@ -456,17 +456,12 @@ def start_pose_study(params: RobotParameters, sample_time: float) -> dict:
 
 
 def single_threaded_blas() -> contextlib.AbstractContextManager:
-    """A context with BLAS limited to one thread (when threadpoolctl is installed).
-
-    The analysis works on 6x6 and 7x7 matrices, for which BLAS threads cost far more than they
-    save: on this project's 2-core machine under load a 7x7 ``scipy.linalg.expm`` took 3-7 ms
-    with OpenBLAS's default two threads and 12 us on one.
+    """A context with BLAS limited to one thread: the analysis works on 6x6 and 7x7 matrices,
+    for which BLAS threads cost far more than they save (see :mod:`brachiation_cosim.threads`).
     """
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # optional: the analysis is only slower without it
-        return contextlib.nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
+    from ..threads import single_threaded
+
+    return single_threaded()
 
 
 def full_study(
