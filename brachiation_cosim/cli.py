@@ -40,6 +40,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         description="Simulate and control the three-link brachiation robot: a plant FMU, "
         "linear MPC controllers on ProxSuite, and a controllability analysis.",
     )
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for name, (module_name, help_text) in COMMANDS.items():

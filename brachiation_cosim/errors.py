@@ -14,3 +14,7 @@ class ConfigError(BrachiationError, ValueError):
 
 class FMUError(BrachiationError, RuntimeError):
     """The FMU could not be built, loaded or stepped."""
+
+
+class OutputError(BrachiationError, OSError):
+    """An output folder cannot be written (e.g. another run is writing into it)."""

@@ -11,6 +11,9 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
+import shutil
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -493,6 +496,14 @@ def write_estimate_figure(
     return path
 
 
+#: Every file a run may write into its output folder. A new run replaces all of them: what it
+#: does not write this time (the GIF of an earlier ``--animate`` run, say) is removed.
+RUN_FILES = (
+    "trajectory.csv", "metrics.json", "joints.png", "xy.png", "torque.png", "estimate.png",
+    "brachiation.gif",
+)
+
+
 def write_outputs(
     result: CosimResult,
     metrics: dict[str, Any],
@@ -501,19 +512,35 @@ def write_outputs(
     animate: bool = False,
     title: str = "",
 ) -> list[Path]:
-    """Write trajectory.csv, metrics.json, the three figures (and the GIF) to ``out_dir``."""
+    """Write trajectory.csv, metrics.json, the figures (and the GIF) to ``out_dir``.
+
+    Whole or not at all: everything is written into a staging folder inside ``out_dir``
+    first, then moved into place with metrics.json last (the old one removed first), so a
+    metrics.json with ``"complete": true`` always belongs to the files beside it; an
+    interruption leaves the previous run's files, or none.
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    written = [
-        write_trajectory_csv(result, out_dir / "trajectory.csv"),
-        write_metrics(metrics, out_dir / "metrics.json"),
-    ]
-    written += write_figures(result, out_dir, title=title)
-    estimate = (metrics.get("planning") or {}).get("estimate")
-    if estimate and estimate.get("history"):
-        written.append(
-            write_estimate_figure(estimate, metrics["plant_parameters"], out_dir / "estimate.png")
-        )
-    if animate:
-        written.append(write_animation(result, out_dir / "brachiation.gif"))
+    staging = Path(tempfile.mkdtemp(prefix=".staging-", dir=out_dir))
+    try:
+        produced = [write_trajectory_csv(result, staging / "trajectory.csv")]
+        produced += write_figures(result, staging, title=title)
+        estimate = (metrics.get("planning") or {}).get("estimate")
+        if estimate and estimate.get("history"):
+            produced.append(write_estimate_figure(
+                estimate, metrics["plant_parameters"], staging / "estimate.png"
+            ))
+        if animate:
+            produced.append(write_animation(result, staging / "brachiation.gif"))
+        produced.append(write_metrics({**metrics, "complete": True}, staging / "metrics.json"))
+        names = {p.name for p in produced}
+        (out_dir / "metrics.json").unlink(missing_ok=True)
+        for name in RUN_FILES:
+            if name not in names:
+                (out_dir / name).unlink(missing_ok=True)
+        written = []
+        for path in sorted(produced, key=lambda p: p.name == "metrics.json"):
+            written.append(Path(os.replace(path, out_dir / path.name) or out_dir / path.name))
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     return written

@@ -8,8 +8,10 @@ TOML key, unknown plant parameter...) ends with one line on stderr and exit stat
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 from .config import (
@@ -20,7 +22,7 @@ from .config import (
     resolve_config,
     with_overrides,
 )
-from .errors import ConfigError
+from .errors import ConfigError, OutputError
 
 __all__ = ["configure_parser", "command", "parse_plant_params", "execute", "planning_warnings"]
 
@@ -140,15 +142,45 @@ def execute(
     animate: bool = False,
     fmu_path: str | Path | None = None,
     progress: bool = False,
+    command_line: list[str] | None = None,
 ):
     """Run a configuration; write the outputs if ``out_dir``. Returns (result, metrics).
 
-    BLAS and OpenMP run on one thread meanwhile (:mod:`brachiation_cosim.threads`).
+    BLAS and OpenMP run on one thread meanwhile (:mod:`brachiation_cosim.threads`). With
+    ``out_dir`` the folder is locked for the whole run: a second run into it fails at once
+    with :class:`~brachiation_cosim.errors.OutputError`. ``command_line`` is recorded in
+    metrics.json.
     """
     from .threads import single_threaded
 
-    with single_threaded():
-        return _execute(config, out_dir, animate=animate, fmu_path=fmu_path, progress=progress)
+    with single_threaded(), _output_lock(out_dir):
+        return _execute(
+            config, out_dir, animate=animate, fmu_path=fmu_path, progress=progress,
+            command_line=command_line,
+        )
+
+
+@contextlib.contextmanager
+def _output_lock(out_dir: str | Path | None) -> Iterator[None]:
+    """An exclusive lock on ``out_dir`` (a ``.run.lock`` file in it) while a run writes there."""
+    if out_dir is None:
+        yield
+        return
+    import fcntl
+
+    folder = Path(out_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / ".run.lock", "w") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise OutputError(
+                f"--out {folder}: another run is writing into this folder"
+            ) from None
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 def _execute(
@@ -158,6 +190,7 @@ def _execute(
     animate: bool,
     fmu_path: str | Path | None,
     progress: bool,
+    command_line: list[str] | None,
 ):
     from .cosim import run_closed_loop
     from .results import compute_metrics, write_outputs
@@ -183,7 +216,11 @@ def _execute(
         stop_on_grasps=config.stop_on_grasps,
         progress=progress,
     )
+    from . import __version__
+
     extra = {
+        "version": __version__,
+        "command_line": command_line,
         "stopped_on_failed_grasp": result.stopped_on_failed_grasp,
         "preset": config.preset,
         "controller": config.controller,
@@ -248,6 +285,8 @@ def command(args: argparse.Namespace) -> int:
         animate=args.animate,
         fmu_path=args.fmu,
         progress=samples >= PROGRESS_MIN_SAMPLES,
+        command_line=["brachiation-cosim", "run", *sys.argv[2:]] if sys.argv[1:2] == ["run"]
+        else None,
     )
     print(f"brachiation-cosim run: preset {config.preset}, controller {config.controller}")
     for line in planning_warnings(metrics, config.target_distance, config.model.l):

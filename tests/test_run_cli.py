@@ -279,3 +279,58 @@ def test_runs_keep_blas_and_openmp_to_one_thread(monkeypatch) -> None:
     with threadpool_limits(limits=2):
         run.execute(resolve_config({}, preset="paper"))
     assert seen and seen[0] and all(n == 1 for n in seen[0])
+
+
+def test_metrics_say_complete_version_and_command(paper_outputs) -> None:
+    import brachiation_cosim
+
+    out, _ = paper_outputs
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["complete"] is True
+    assert metrics["version"] == brachiation_cosim.__version__
+    assert metrics["command_line"][:2] == ["brachiation-cosim", "run"]
+    assert not list(out.glob(".staging-*"))
+
+
+def test_version_flag(tmp_path) -> None:
+    import brachiation_cosim
+
+    done = subprocess.run([sys.executable, "-m", "brachiation_cosim.cli", "--version"],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and brachiation_cosim.__version__ in done.stdout
+
+
+def test_outputs_are_whole_or_the_previous_ones(fmu_path, tmp_path, monkeypatch) -> None:
+    from brachiation_cosim import results
+    from brachiation_cosim.config import resolve_config
+    from brachiation_cosim.run import execute
+
+    config = resolve_config({"stop_time": 0.3}, preset="paper")
+    execute(config, tmp_path, animate=True, fmu_path=fmu_path)
+    first = (tmp_path / "metrics.json").read_text()
+    assert (tmp_path / "brachiation.gif").is_file()
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt  # as Ctrl-C while the figures are drawn
+
+    with monkeypatch.context() as patch:
+        patch.setattr(results, "write_figures", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            execute(config, tmp_path, fmu_path=fmu_path)
+    # Nothing of the interrupted run: the first run's files, whole, and no staging folder.
+    assert (tmp_path / "metrics.json").read_text() == first
+    assert (tmp_path / "brachiation.gif").is_file()
+    assert not list(tmp_path.glob(".staging-*"))
+    # A new run replaces the run files: the GIF it does not write is gone.
+    execute(config, tmp_path, fmu_path=fmu_path)
+    assert not (tmp_path / "brachiation.gif").exists()
+    assert json.loads((tmp_path / "metrics.json").read_text())["complete"] is True
+
+
+def test_a_second_run_into_a_busy_folder_exits_2(fmu_path, tmp_path) -> None:
+    from brachiation_cosim.run import _output_lock
+
+    with _output_lock(tmp_path):
+        done = _run_cli(["--stop-time", "0.2", "--out", str(tmp_path)], fmu_path, tmp_path)
+    _assert_clean_error(done, "another run is writing")
+    assert not (tmp_path / "metrics.json").exists()
