@@ -341,15 +341,18 @@ def approach_acceleration(
     the smallest singular value of the arms' Jacobian), whose centripetal accelerations,
     ``l (capture_speed / s)^2``, the torque does not reach either. Near the stretched pose s
     vanishes: the gripper can be slow while the arms turn, the rest value says little, and
-    it is trusted by the weight ``|free|^2 / (|free|^2 + centripetal^2)`` (~0.25 at 2 mm
-    short of 2 l, ~1 at 1.8 l and below).
+    it is trusted by the weight ``|free|^2 / (|free|^2 + centripetal^2)`` (~0.02 at 2 mm
+    short of 2 l with ``capture_speed`` 0.2 m/s, ~1 at 1.8 l and below).
     """
     reach = float(np.hypot(*gripper_xy))
     # An estimate of l may put the target out of reach: then the stretched pose nearest.
     scale = min(1.0, 2.0 * params.l / reach) if reach > 0.0 else 1.0
     theta1, theta3 = model.arm_pose(scale * np.asarray(gripper_xy), params, shoulder_below)
     _, free = model.free_gripper_acceleration(theta1, theta3, params)
-    arms = model.gripper_jacobian(np.array([theta1, 0.0, theta3]), params)[:, [0, 2]]
+    # The arms' Jacobian d(gripper)/d(theta1, theta3) = l [n1 + n3, n3], n(phi) = (-sin, cos).
+    n1 = np.array([-math.sin(theta1), math.cos(theta1)])
+    n3 = np.array([-math.sin(theta1 + theta3), math.cos(theta1 + theta3)])
+    arms = params.l * np.column_stack([n1 + n3, n3])
     smallest = float(np.linalg.svd(arms, compute_uv=False)[-1])
     if smallest <= 0.0:
         return np.zeros(2)
