@@ -244,8 +244,8 @@ def _world_endpoints(result: CosimResult, k: int, params: model.RobotParameters)
 
 
 def _grasp_lines(ax, result: CosimResult) -> None:
-    for grasp in result.grasps:
-        ax.axvline(grasp.time_s, color="0.6", lw=0.8, ls=":")
+    for j, grasp in enumerate(result.grasps):
+        ax.axvline(grasp.time_s, color="0.6", lw=0.8, ls=":", label="grasp" if j == 0 else None)
 
 
 def write_figures(result: CosimResult, out_dir: str | Path, title: str = "") -> list[Path]:

@@ -116,3 +116,18 @@ def test_bad_arguments_exit_2(tmp_path, args):
     assert done.returncode == 2
     assert "Traceback" not in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
+
+
+def test_a_simulate_csv_is_analysed_by_its_u_applied_column(tmp_path, fmu_path):
+    # `simulate --out` names its torque column u_applied; `analyze --trajectory` takes it.
+    swing = tmp_path / "swing.csv"
+    env = {**__import__("os").environ, "BRACHIATION_FMU": str(fmu_path), "MPLBACKEND": "Agg"}
+    made = subprocess.run(
+        [sys.executable, "-m", "brachiation_cosim.cli", "simulate", "--stop-time", "0.5",
+         "--out", str(swing)], capture_output=True, text=True, timeout=120, env=env,
+    )
+    assert made.returncode == 0, made.stderr
+    assert "u_applied" in swing.read_text().splitlines()[0].split(",")
+    done = _analyze("--trajectory", str(swing), "--out", str(tmp_path / "o"), "--no-fmu")
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "o" / "analysis.json").is_file()

@@ -341,7 +341,8 @@ def build_document(study: dict, figures: dict[str, Path]) -> list[tuple]:
                 f"{int(gram['from_start']['rank'][1])}, and W_N reaches rank 6 only at N = "
                 f"{s['gramian_full_rank_from_start']} from the start "
                 f"({s['gramian_full_rank_from_fastest']} mid-swing).",
-                f"Within the paper's horizon of 2 samples, full torque ({_fmt(tau)} N m) moves "
+                f"Within 2 samples (the paper's LMPC horizon, used here whatever controller "
+                f"ran the trajectory), full torque ({_fmt(tau)} N m) moves "
                 f"the free gripper by at most {_fmt(1e3 * s['reach_fd_max'])} mm in the "
                 f"prediction model (eq. 7; median {_fmt(1e3 * s['reach_fd_median'])} mm)"
                 + (

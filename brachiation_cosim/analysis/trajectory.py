@@ -95,7 +95,8 @@ def _check_times(time: NDArray, origin: str) -> float:
 
 
 def load_trajectory(path: str | Path) -> Trajectory:
-    """Read and validate a ``trajectory.csv``.
+    """Read and validate a ``trajectory.csv`` (of ``run``, or of ``simulate``, whose torque
+    column is ``u_applied``).
 
     Raises
     ------
@@ -118,6 +119,9 @@ def load_trajectory(path: str | Path) -> Trajectory:
         expected = ", ".join(REQUIRED_COLUMNS)
         raise ConfigError(f"{origin}: empty file, expected a CSV header with {expected}")
     header = [cell.strip() for cell in rows[0]]
+    if "u" not in header and "u_applied" in header:
+        # `brachiation-cosim simulate --out` records the torque the FMU applied as u_applied.
+        header[header.index("u_applied")] = "u"
     missing = [name for name in REQUIRED_COLUMNS if name not in header]
     if missing:
         raise ConfigError(f"{origin}: missing column(s) {', '.join(missing)}")
