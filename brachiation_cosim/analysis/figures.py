@@ -33,8 +33,12 @@ def ctrb_singular_values(study: dict, out: Path) -> Path:
         2, 1, figsize=(8, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1]}
     )
     sv = np.asarray(fd["ctrb_singular_values"])
+    # Singular values far below the rank tolerance are zero to rounding (1e-31 at the start
+    # pose); drawn at a floor three decades under the tolerance, they do not squash the axis.
+    floor = 1e-3 * float(np.min(fd["ctrb_tolerance"]))
     for i in range(sv.shape[1]):
-        ax.semilogy(time, sv[:, i], label=f"$\\sigma_{i + 1}$")
+        ax.semilogy(time, np.maximum(sv[:, i], floor), label=f"$\\sigma_{i + 1}$")
+    ax.set_ylim(bottom=0.5 * floor)
     ax.semilogy(time, fd["ctrb_tolerance"], "k--", lw=1, label="rank tolerance")
     ax.semilogy(time, fd["pbh_weakest_sigma"], "k:", lw=1.2, label="weakest PBH (relative)")
     ax.set_ylabel("singular value (scaled units)")
