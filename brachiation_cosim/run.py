@@ -32,12 +32,22 @@ PROGRESS_MIN_SAMPLES = 1000
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``run`` to its sub-parser."""
+    from .config import available_presets
+
+    parser.epilog = (
+        "A TOML config (--config) holds every key of a run: the top-level keys (stop_time, "
+        "target_dx, cycles, noise_std, ...), [model] and [plant] tables of parameters, and a "
+        "table per controller kind; the options above override it. The keys, their units "
+        "and defaults: the module docstring of brachiation_cosim/config.py and the settings "
+        "classes it names (python -c 'import brachiation_cosim.config as c; help(c)')."
+    )
     parser.add_argument(
         "--preset",
         default=None,
-        help="start from this preset (default: paper; e.g. paper, tuned)",
+        help="start from this preset (default: paper): "
+        + ", ".join(sorted(available_presets())),
     )
-    parser.add_argument("--config", type=Path, default=None, help="TOML file (see config.py)")
+    parser.add_argument("--config", type=Path, default=None, help="TOML file of run keys")
     parser.add_argument("--stop-time", type=float, default=None, help="simulated time, s")
     parser.add_argument(
         "--out", type=Path, default=Path("brachiation-run"), help="output directory"
