@@ -295,7 +295,11 @@ def check_generated() -> list[Path]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m brachiation_cosim.codegen",
+        description="Generate the model code (C for the FMU, Python for the controllers, the "
+        "Modelica package) from brachiation_cosim/equations.py.",
+    )
     parser.add_argument("--check", action="store_true", help="only report drifted files")
     args = parser.parse_args(argv)
     if args.check:
