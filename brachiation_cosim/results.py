@@ -343,9 +343,13 @@ def write_animation(result: CosimResult, path: str | Path) -> Path:
     reach = 3.2 * params.l
     x_lo = min(float(np.min(result.x_pivot)), float(np.min(result.x_ee))) - 0.3 * params.l
     x_hi = max(float(np.max(result.x_pivot)), float(np.max(result.target_x))) + 0.3 * params.l
-    fig = _new_figure(5.0, 3.2)
+    y_lo, y_hi = -reach, 0.4 * params.l
+    # The figure takes the scene's aspect, so equal axes leave no white band around it.
+    width = 5.0
+    height = min(max(width * (y_hi - y_lo) / (x_hi - x_lo), 1.5), 6.0)
+    fig = _new_figure(width, height)
     fig.set_dpi(72)
-    ax = fig.add_subplot()
+    ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
     ax.axhline(0.0, color="k", lw=1.5)
     targets = np.unique(np.round(result.target_x, 9))
     ax.plot(targets, np.zeros_like(targets), "r*", ms=9)
@@ -354,11 +358,15 @@ def write_animation(result: CosimResult, path: str | Path) -> Path:
     (trace,) = ax.plot([], [], "-", color="C0", lw=0.6, alpha=0.5)
     label = ax.text(0.02, 0.04, "", transform=ax.transAxes, fontsize=8)
     ax.set_xlim(x_lo, x_hi)
-    ax.set_ylim(-reach, 0.4 * params.l)
-    ax.set_aspect("equal")
-    ax.set_xticks([])
-    ax.set_yticks([])
-    fig.tight_layout()
+    ax.set_ylim(y_lo, y_hi)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_axis_off()
+    # A scale bar of one link length, lower right.
+    bar_x = x_hi - 0.15 * params.l - params.l
+    bar_y = y_lo + 0.15 * params.l
+    ax.plot([bar_x, bar_x + params.l], [bar_y, bar_y], "k-", lw=2)
+    ax.text(bar_x + 0.5 * params.l, bar_y + 0.05 * params.l, f"{params.l:g} m", ha="center",
+            va="bottom", fontsize=8)
     images = []
     for k in frames_idx:
         pts = _world_endpoints(result, int(k), params)
