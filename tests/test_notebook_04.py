@@ -1,7 +1,7 @@
 """notebooks/04_slow_grasp.ipynb executes from top to bottom without errors."""
 
 
-def test_notebook_04_executes(run_notebook) -> None:
+def test_notebook_04_executes(run_notebook, tmp_path) -> None:
     outputs = run_notebook("04_slow_grasp.ipynb", timeout=180)
     text = "".join(o.get("text", "") for o in outputs)
     assert "spacing 0.9 m: free acceleration (0.91, -12.29) m/s^2, apex window 0.41 mm" in text
@@ -9,3 +9,4 @@ def test_notebook_04_executes(run_notebook) -> None:
     assert "success bound" in text
     images = [o for o in outputs if "image/png" in o.get("data", {})]
     assert len(images) == 3
+    assert not list(tmp_path.iterdir())  # nothing left in the folder it ran in

@@ -13,4 +13,4 @@ def test_notebook_02_executes(run_notebook, tmp_path: Path) -> None:
     assert all(row.rstrip().endswith("| yes |") for row in grasp_rows), tables[0]
     assert any("image/png" in o.get("data", {}) for o in outputs)  # the time plots
     assert any("image/gif" in o.get("data", {}) for o in outputs)
-    assert (tmp_path / "brachiation.gif").stat().st_size > 0
+    assert not list(tmp_path.iterdir())  # nothing left in the folder it ran in
