@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from .errors import BrachiationError
@@ -66,7 +67,14 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         with single_threaded():
-            return int(args._module.command(args) or 0)
+            status = int(args._module.command(args) or 0)
+        sys.stdout.flush()  # here, so that a closed pipe is caught below, not at exit
+        return status
+    except BrokenPipeError:
+        # The reader of our output went away (`... | head`): the work is done; stop quietly.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 1
     except (BrachiationError, ValueError, OSError) as exc:
         message = " ".join(str(exc).split()) or type(exc).__name__
         print(f"brachiation-cosim {args.command}: error: {message}", file=sys.stderr)

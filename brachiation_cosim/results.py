@@ -292,7 +292,7 @@ def write_figures(result: CosimResult, out_dir: str | Path, title: str = "") -> 
     targets = np.unique(np.round(result.target_x, 9))
     ax.plot(targets, np.zeros_like(targets), "r*", ms=10, label="target")
     ax.axhline(0.0, color="k", lw=1.5, label="support line")
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal")  # the figure already has the scene's aspect (within the clamp)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title("Trajectory on the XY plane" + suffix)
@@ -359,7 +359,7 @@ def write_animation(result: CosimResult, path: str | Path) -> Path:
     label = ax.text(0.02, 0.04, "", transform=ax.transAxes, fontsize=8)
     ax.set_xlim(x_lo, x_hi)
     ax.set_ylim(y_lo, y_hi)
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal")  # the figure already has the scene's aspect (within the clamp)
     ax.set_axis_off()
     # A scale bar of one link length, lower right.
     bar_x = x_hi - 0.15 * params.l - params.l

@@ -334,3 +334,18 @@ def test_a_second_run_into_a_busy_folder_exits_2(fmu_path, tmp_path) -> None:
         done = _run_cli(["--stop-time", "0.2", "--out", str(tmp_path)], fmu_path, tmp_path)
     _assert_clean_error(done, "another run is writing")
     assert not (tmp_path / "metrics.json").exists()
+
+
+def test_a_reader_that_goes_away_ends_the_command_quietly(fmu_path, tmp_path) -> None:
+    # `brachiation-cosim run ... | head -1`: no traceback and no error line.
+    env = {**os.environ, "BRACHIATION_FMU": str(fmu_path), "MPLBACKEND": "Agg",
+           "PYTHONPATH": str(REPO)}
+    env.pop("PYTHONUNBUFFERED", None)  # stdout block-buffered, as in a plain shell
+    process = subprocess.Popen(
+        [sys.executable, "-m", "brachiation_cosim.cli", "run", "--stop-time", "0.3", "--out",
+         str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=tmp_path,
+    )
+    process.stdout.close()  # the reader is gone before the command prints anything
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode in (0, 1)
+    assert b"Traceback" not in stderr and b"Broken pipe" not in stderr
