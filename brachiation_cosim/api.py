@@ -79,23 +79,15 @@ def run_simulation(
     ConfigError
         A bad key or value, one line naming it.
     """
-    from .config import RunConfig, load_config, resolve_config
+    from .config import RunConfig, load_config, resolve_config, with_overrides
     from .run import execute
 
-    if isinstance(config, RunConfig):
-        if keys:
-            from .config import with_overrides
-
-            config = with_overrides(config, **keys)
-    elif isinstance(config, (str, Path)):
+    if isinstance(config, (str, Path)):
         config = load_config(config, preset=preset)
-        if keys:
-            from .config import with_overrides
-
-            config = with_overrides(config, **keys)
+    if isinstance(config, RunConfig):
+        config = with_overrides(config, **keys) if keys else config
     else:
-        document = {**(config or {}), **keys}
-        config = resolve_config(document, preset=preset, source="")
+        config = resolve_config({**(config or {}), **keys}, preset=preset)
     result, metrics = execute(config, out, animate=animate, fmu_path=fmu_path)
     return RunOutcome(config=config, result=result, metrics=metrics)
 

@@ -340,22 +340,27 @@ def grasp_transition(
 
 
 def arm_pose(
-    gripper_xy: ArrayLike, params: RobotParameters, shoulder_below: bool = True
+    gripper_xy: ArrayLike,
+    params: RobotParameters,
+    shoulder_below: bool = True,
+    nearest: bool = False,
 ) -> tuple[float, float]:
     """(theta1, theta3) that put the free gripper at ``gripper_xy`` (support frame, m).
 
     The two arms form an isosceles triangle with the pivot; ``shoulder_below`` picks the
     pose whose shoulder lies to the right of the pivot-gripper line (below the support line
-    for a gripper ahead of the pivot), else the mirror pose.
+    for a gripper ahead of the pivot), else the mirror pose. With ``nearest`` a point beyond
+    the reach gives the stretched pose towards it (an estimate of l may put a target just
+    out of reach).
 
     Raises
     ------
     ValueError
-        If the point is farther than 2 l from the pivot.
+        If the point is farther than 2 l from the pivot (and not ``nearest``).
     """
     x, y = (float(v) for v in np.asarray(gripper_xy, dtype=float))
     reach = math.hypot(x, y)
-    if not reach <= 2.0 * params.l * (1.0 + 1e-9):
+    if not (nearest or reach <= 2.0 * params.l * (1.0 + 1e-9)):
         raise ValueError(f"gripper position ({x}, {y}) m is beyond the arms' reach 2 l")
     half = math.acos(min(reach / (2.0 * params.l), 1.0))
     direction = math.atan2(y, x)

@@ -42,8 +42,10 @@ T = 0.01
 
 @pytest.fixture(autouse=True)
 def _one_blas_thread():
-    """As the analysis itself does (study.single_threaded_blas): tiny matrices, no threads."""
-    with study.single_threaded_blas():
+    """As the analysis itself does (threads.single_threaded): tiny matrices, no threads."""
+    from brachiation_cosim.threads import single_threaded
+
+    with single_threaded():
         yield
 
 

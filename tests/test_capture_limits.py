@@ -56,6 +56,9 @@ def test_the_arm_pose_puts_the_gripper_there_on_either_side():
             assert (cross < 0) == below
     with pytest.raises(ValueError, match="reach"):
         model.arm_pose((1.2, 0.0), params)
+    # nearest: beyond the reach, the stretched pose towards the point.
+    theta1, theta3 = model.arm_pose((1.2, -0.1), params, nearest=True)
+    assert theta3 == 0.0 and theta1 == pytest.approx(np.arctan2(-0.1, 1.2))
 
 
 def test_the_apex_window_at_each_spacing():

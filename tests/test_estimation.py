@@ -28,6 +28,17 @@ def _swing(plant: model.RobotParameters, samples: int, seed: int = 0):
     return states, torques
 
 
+def _both_estimators(nominal, start, measured, torques):
+    """The joint filter (from the known start) and the windowed estimator fed one swing."""
+    joint = JointEstimator(nominal, 0.01)
+    joint.start(start)
+    windows = ParameterEstimator(nominal, 0.01)
+    for k, u in enumerate(torques):
+        windows.observe(measured[k], u)
+        joint.update(measured[k + 1], u)
+    return joint, windows
+
+
 def test_a_noise_free_swing_identifies_every_parameter():
     nominal = model.RobotParameters()
     plant = nominal.with_values(m1=1.07, m2=1.85, m3=0.94, l=0.51, fv1=0.0, fv2=0.025, fv3=0.02)
@@ -89,12 +100,7 @@ def test_with_noise_the_joint_filter_beats_the_windows():
     rng = np.random.default_rng(5)
     noise = np.r_[np.full(3, 1e-3), np.full(3, 1e-2)]
     measured = [x + noise * rng.standard_normal(6) for x in states]
-    joint = JointEstimator(nominal, 0.01)
-    joint.start(states[0])
-    windows = ParameterEstimator(nominal, 0.01)
-    for k, u in enumerate(torques):
-        windows.observe(measured[k], u)
-        joint.update(measured[k + 1], u)
+    joint, windows = _both_estimators(nominal, states[0], measured, torques)
 
     def error(estimate):
         return max(abs(getattr(estimate, n) - getattr(plant, n)) / getattr(plant, n)
@@ -108,12 +114,7 @@ def test_after_a_grasp_the_arms_swap_roles_in_both_estimators():
     nominal = model.RobotParameters()
     plant = nominal.with_values(m1=1.07, m3=0.94, fv1=0.0, fv3=0.02)
     states, torques = _swing(plant, 60)
-    joint = JointEstimator(nominal, 0.01)
-    joint.start(states[0])
-    windows = ParameterEstimator(nominal, 0.01)
-    for k, u in enumerate(torques):
-        windows.observe(states[k], u)
-        joint.update(states[k + 1], u)
+    joint, windows = _both_estimators(nominal, states[0], states, torques)
     for estimator in (joint, windows):
         before = estimator.parameters()
         std = estimator.standard_deviations()

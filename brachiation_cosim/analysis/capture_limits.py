@@ -121,9 +121,9 @@ def capture_window(
     """
     if not 0.0 < spacing <= 2.0 * params.l:
         raise ValueError(f"spacing must lie in (0, 2 l = {2 * params.l} m], got {spacing}")
-    point = np.array([spacing, -capture_tolerance])
-    point *= min(1.0, 2.0 * params.l / float(np.hypot(*point)))
-    theta1, theta3 = model.arm_pose(point, params, shoulder_below=True)
+    theta1, theta3 = model.arm_pose(
+        (spacing, -capture_tolerance), params, shoulder_below=True, nearest=True
+    )
     direction, free = model.free_gripper_acceleration(theta1, theta3, params)
     downward = float(-free[1])
     window = success_speed**2 / (2.0 * downward) if downward > 1e-9 else math.inf

@@ -8,7 +8,6 @@ those of :mod:`.linear` (scaled state, rank tolerance ``sigma_max * n * eps``, P
 
 from __future__ import annotations
 
-import contextlib
 import math
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from ..model import (
     linearize,
     state_derivative,
 )
+from ..threads import single_threaded
 from . import linear
 from .linearizations import compare_linearizations
 from .trajectory import Trajectory
@@ -41,7 +41,6 @@ __all__ = [
     "equilibrium_family_study",
     "start_pose_study",
     "full_study",
-    "single_threaded_blas",
     "to_jsonable",
     "slowest_swing_samples",
 ]
@@ -455,20 +454,12 @@ def start_pose_study(params: RobotParameters, sample_time: float) -> dict:
     return point
 
 
-def single_threaded_blas() -> contextlib.AbstractContextManager:
-    """A context with BLAS limited to one thread: the analysis works on 6x6 and 7x7 matrices,
-    for which BLAS threads cost far more than they save (see :mod:`brachiation_cosim.threads`).
-    """
-    from ..threads import single_threaded
-
-    return single_threaded()
-
-
 def full_study(
     trajectory: Trajectory, params: RobotParameters, fmu_path: str | Path | None = None
 ) -> dict:
     """Run every part of the analysis on a trajectory; the report renders this dictionary."""
-    with single_threaded_blas():
+    # 6x6 and 7x7 matrices: BLAS threads cost far more than they save.
+    with single_threaded():
         return _full_study(trajectory, params, fmu_path)
 
 

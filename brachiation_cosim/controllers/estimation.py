@@ -47,6 +47,20 @@ _SWAPPED = tuple(
     ESTIMATED_PARAMETERS.index({"m1": "m3", "m3": "m1", "fv1": "fv3", "fv3": "fv1"}.get(n, n))
     for n in ESTIMATED_PARAMETERS
 )
+
+
+def _swap_roles(estimator: ParameterEstimator | JointEstimator, offset: int) -> None:
+    """Reorder an estimator's parameters (after ``offset`` leading states) for the arms'
+    swapped roles: mean, covariance, prior scale and bounds."""
+    swapped = np.array(_SWAPPED)
+    order = np.r_[np.arange(offset), offset + swapped]
+    estimator.mean = estimator.mean[order]
+    estimator.covariance = estimator.covariance[np.ix_(order, order)]
+    estimator._scale = estimator._scale[swapped]
+    estimator._lower = estimator._lower[swapped]
+    estimator._upper = estimator._upper[swapped]
+
+
 #: Relative step of the forward differences of the prediction in the parameters.
 DIFFERENCE_STEP = 1e-6
 
@@ -115,12 +129,7 @@ class ParameterEstimator:
 
     def swap_arms(self) -> None:
         """After a grasp: the arms swap roles (m1 with m3, fv1 with fv3); a new window."""
-        order = np.array(_SWAPPED)
-        self.mean = self.mean[order]
-        self.covariance = self.covariance[np.ix_(order, order)]
-        self._scale, self._lower, self._upper = (
-            self._scale[order], self._lower[order], self._upper[order]
-        )
+        _swap_roles(self, 0)
         self.restart()
 
     def restart(self) -> None:
@@ -268,13 +277,7 @@ class JointEstimator:
     def swap_arms(self, measured: NDArray) -> None:
         """After a grasp: the arms swap roles (m1 with m3, fv1 with fv3) and the state, now
         in the new support frame, restarts from the measurement."""
-        swapped = np.array(_SWAPPED)
-        order = np.r_[np.arange(6), 6 + swapped]
-        self.mean = self.mean[order]
-        self.covariance = self.covariance[np.ix_(order, order)]
-        self._scale, self._lower, self._upper = (
-            self._scale[swapped], self._lower[swapped], self._upper[swapped]
-        )
+        _swap_roles(self, 6)
         self.mean[:6] = np.asarray(measured, dtype=float)
         self.covariance[:6, :] = 0.0
         self.covariance[:, :6] = 0.0

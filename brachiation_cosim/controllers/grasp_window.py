@@ -344,10 +344,7 @@ def approach_acceleration(
     it is trusted by the weight ``|free|^2 / (|free|^2 + centripetal^2)`` (~0.02 at 2 mm
     short of 2 l with ``capture_speed`` 0.2 m/s, ~1 at 1.8 l and below).
     """
-    reach = float(np.hypot(*gripper_xy))
-    # An estimate of l may put the target out of reach: then the stretched pose nearest.
-    scale = min(1.0, 2.0 * params.l / reach) if reach > 0.0 else 1.0
-    theta1, theta3 = model.arm_pose(scale * np.asarray(gripper_xy), params, shoulder_below)
+    theta1, theta3 = model.arm_pose(gripper_xy, params, shoulder_below, nearest=True)
     _, free = model.free_gripper_acceleration(theta1, theta3, params)
     # The arms' Jacobian d(gripper)/d(theta1, theta3) = l [n1 + n3, n3], n(phi) = (-sin, cos).
     n1 = np.array([-math.sin(theta1), math.cos(theta1)])
@@ -665,8 +662,8 @@ class GraspWindowController:
                 self.params, s.sample_time, s.estimator_angle_std, s.estimator_rate_std,
                 s.process_acceleration_std, record_every=s.estimator_window,
             )
-            # The swing leaves from the configured start, at rest on the rungs.
-            self._estimator.start(self.start_state, known=measurement.time == 0.0)
+            # The run leaves from the configured start, at rest on the rungs.
+            self._estimator.start(self.start_state)
         elif s.estimate_parameters:
             self._estimator = ParameterEstimator(
                 self.params, s.sample_time, s.estimator_window, s.estimator_angle_std,
