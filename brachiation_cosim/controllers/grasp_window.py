@@ -36,10 +36,11 @@ than the whole speed budget. This controller reduces that sensitivity in four wa
 4. **It learns the plant.** :class:`~brachiation_cosim.controllers.estimation.JointEstimator`
    filters the state and the masses, the link length and the joint frictions together,
    from the known start (at rest on the rungs) and every measurement; each sample plans from
-   the filtered state with the current estimate. In the 1.8 l Monte Carlo (campaign noise,
-   random plants) 44/100 grasp with it, 18/100 with the windowed
+   the filtered state with the current estimate. In the 1.8 l Monte Carlo of
+   ``campaigns/estimators.toml`` (campaign noise, random plants) 49/100 grasp with it,
+   14/100 with the windowed
    :class:`~brachiation_cosim.controllers.estimation.ParameterEstimator` (``estimator =
-   "window"``) and 1/100 with no estimate (measured).
+   "window"``) and 1/100 with no estimate.
 
 The horizontal error on the segment is weighted at ``weight_horizontal`` (1e5 per m^2: 1 cm
 costs as much as 3 mm of height): at 2 l the gripper's horizontal position barely depends on
