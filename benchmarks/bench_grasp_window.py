@@ -1,11 +1,14 @@
-"""Benchmark of the ``grasp_window`` controller: time per sample and real-time factor.
+"""Benchmark of the ``grasp_window`` controller: latency per sample and real-time factor.
 
-Reports, over ``--repeats`` single transfers through the FMU (medians of the per-run
-values): the controller's time per sample (median, p95 and max over the samples of a run),
-the real-time factor of the closed loop (simulated time / wall time of ``run_closed_loop``)
-and the offline planning time. Three cases: the nominal plant at 2 l, a plant off its model
-(m2 x1.1, friction x3) with measurement noise (1e-3 rad, 1e-2 rad/s) at 2 l, m2 x1.1 with that
-noise at 1.8 l (a bent grasp from the two-rung start), and five transfers at 1.8 l.
+Reports, over ``--repeats`` runs through the FMU of each case: the controller's latency per
+sample (p50, p99, p99.9 and max over the samples of a run), the samples over the 2 ms deadline
+(:data:`brachiation_cosim.cosim.DEADLINE_S`), the real-time factor of the closed loop
+(simulated time / wall time of ``run_closed_loop``) and the offline planning time; each as
+min / median / max over the repeats, so that the machine's noise shows. Cases: the nominal
+plant at 2 l; a plant off its model (m2 x1.1, friction x3) with measurement noise (1e-3 rad,
+1e-2 rad/s) at 2 l; m2 x1.1 with that noise at 1.8 l (a bent grasp from the two-rung start);
+five transfers at 1.8 l; and the nominal 2 l transfer with each torque applied when the
+controller has computed it (``actuation_delay = "measured"``).
 
 Usage::
 
@@ -22,27 +25,31 @@ import numpy as np
 
 from brachiation_cosim import cosim, model
 from brachiation_cosim.controllers.grasp_window import GraspWindowController
+from brachiation_cosim.results import latency_quantiles_ms
 
 _OFF_MODEL = {"m2": 2.2, "fv1": 0.03, "fv2": 0.03, "fv3": 0.03}
-#: name -> (spacing as a multiple of l, plant parameters, angle noise, rate noise, transfers)
+#: name -> (spacing as a multiple of l, plant parameters, angle noise, rate noise, transfers,
+#: actuation delay)
 CASES = {
-    "nominal, 2 l": (2.0, {}, 0.0, 0.0, 1),
-    "m2 x1.1, friction x3, noise, 2 l": (2.0, _OFF_MODEL, 1e-3, 1e-2, 1),
-    "m2 x1.1, noise, 1.8 l": (1.8, {"m2": 2.2}, 1e-3, 1e-2, 1),
-    "nominal, five transfers, 1.8 l": (1.8, {}, 0.0, 0.0, 5),
+    "nominal, 2 l": (2.0, {}, 0.0, 0.0, 1, "none"),
+    "m2 x1.1, friction x3, noise, 2 l": (2.0, _OFF_MODEL, 1e-3, 1e-2, 1, "none"),
+    "m2 x1.1, noise, 1.8 l": (1.8, {"m2": 2.2}, 1e-3, 1e-2, 1, "none"),
+    "nominal, five transfers, 1.8 l": (1.8, {}, 0.0, 0.0, 5, "none"),
+    "nominal, 2 l, torque applied when computed": (2.0, {}, 0.0, 0.0, 1, "measured"),
 }
 
 
 def _run(
     plant: cosim.FMUPlant, spacing: float, parameters: dict, angle_noise: float,
-    rate_noise: float, transfers: int = 1,
+    rate_noise: float, transfers: int = 1, delay: str = "none",
 ):
     nominal = model.RobotParameters()
     target = spacing * nominal.l
     start = model.rungs_start_state(target, nominal)
     started = time.perf_counter()
     controller = GraspWindowController(
-        nominal, target_dx=target, start_state=start, transfers=transfers
+        nominal, target_dx=target, start_state=start, transfers=transfers,
+        actuation_delay=delay,
     )
     planning = time.perf_counter() - started
     result = cosim.run_closed_loop(
@@ -50,17 +57,23 @@ def _run(
         plant_parameters=parameters,
         start_state=start, target_dx=target,
         measurement_noise_std=angle_noise, measurement_noise_rate_std=rate_noise, seed=1,
-        stop_on_grasps=transfers,
+        stop_on_grasps=transfers, actuation_delay=delay,
     )
-    times = np.asarray(result.controller_time_s) * 1e3
+    latency = latency_quantiles_ms(result.controller_time_s)
     return {
-        "median_ms": float(np.median(times)),
-        "p95_ms": float(np.percentile(times, 95)),
-        "max_ms": float(np.max(times)),
+        **{f"{name}_ms": value for name, value in latency.items()},
+        "over_deadline": int(np.count_nonzero(result.controller_time_s > cosim.DEADLINE_S)),
+        "samples": int(result.time.size),
         "rtf": result.final_time / result.wall_time_s,
         "planning_s": planning,
         "grasped": len(result.grasps) == transfers,
     }
+
+
+def _spread(runs: list[dict], key: str, digits: int) -> str:
+    values = [r[key] for r in runs]
+    return (f"{min(values):.{digits}f} / {statistics.median(values):.{digits}f} / "
+            f"{max(values):.{digits}f}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -69,14 +82,17 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     with cosim.FMUPlant() as plant:
         _run(plant, 2.0, {}, 0.0, 0.0)  # warm-up: imports, kernels, FMU
+        print("grasp_window: min / median / max over the repeats")
         for name, case in CASES.items():
             runs = [_run(plant, *case) for _ in range(args.repeats)]
-            med = {k: statistics.median(r[k] for r in runs) for k in runs[0] if k != "grasped"}
             print(
-                f"grasp_window, {name}: per sample median {med['median_ms']:.3f} ms, "
-                f"p95 {med['p95_ms']:.3f} ms, max {med['max_ms']:.2f} ms; real-time factor "
-                f"{med['rtf']:.1f}; offline planning {med['planning_s']:.2f} s; grasped in "
-                f"{sum(r['grasped'] for r in runs)}/{len(runs)} (medians of {args.repeats})"
+                f"grasp_window, {name}: per sample p50 {_spread(runs, 'p50_ms', 3)} ms, "
+                f"p99 {_spread(runs, 'p99_ms', 3)} ms, p99.9 {_spread(runs, 'p99.9_ms', 3)} ms, "
+                f"max {_spread(runs, 'max_ms', 2)} ms; over {1e3 * cosim.DEADLINE_S:g} ms "
+                f"{_spread(runs, 'over_deadline', 0)} of {runs[0]['samples']} samples; "
+                f"real-time factor {_spread(runs, 'rtf', 1)}; offline planning "
+                f"{_spread(runs, 'planning_s', 2)} s; grasped in "
+                f"{sum(r['grasped'] for r in runs)}/{len(runs)}"
             )
     return 0
 

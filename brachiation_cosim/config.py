@@ -13,7 +13,9 @@ A run configuration is one TOML document (a preset is the same document as a Pyt
     cycles = 1                  # stop after this many grasps (implies grip = true)
     noise_std = 0.0             # rad, Gaussian noise on the measured angles
     noise_rate_std = 0.0        # rad/s, Gaussian noise on the measured rates
-    actuation_delay = "none"    # or "one-sample": u(k) reaches the plant at sample k + 1
+    actuation_delay = "none"    # or "one-sample": u(k) reaches the plant at sample k + 1,
+                                # or "measured": after the controller's computing time
+    deadline_s = 0.002          # computing budget per sample; metrics count the misses
     stop_on_failure = false     # end the run at the first grasp that misses the criterion
     energy_reference = false    # also solve the minimum-energy transfer of the plant (IPOPT)
                                 # and report it in metrics.json (energy_reference_J)
@@ -53,6 +55,7 @@ from typing import Any
 
 import numpy as np
 
+from .cosim import ACTUATION_DELAYS, DEADLINE_S
 from .errors import ConfigError
 from .model import PAPER_START_STATE, RobotParameters, rungs_start_state
 
@@ -285,6 +288,7 @@ class RunConfig:
     noise_std: float = 0.0
     noise_rate_std: float = 0.0
     actuation_delay: str = "none"
+    deadline_s: float = DEADLINE_S
     stop_on_failure: bool = False
     energy_reference: bool = False
     seed: int = 0
@@ -520,14 +524,12 @@ def _check_run(config: RunConfig) -> None:
         value = getattr(config, name)
         if not (math.isfinite(value) and value >= 0):
             raise ConfigError(f"{name}: must be a finite number >= 0, got {value}")
-    from .cosim import ACTUATION_DELAYS
-
     if config.actuation_delay not in ACTUATION_DELAYS:
         raise ConfigError(
             f"actuation_delay: must be one of {', '.join(ACTUATION_DELAYS)}, "
             f"got {config.actuation_delay!r}"
         )
-    for name in ("success_distance_m", "success_speed_m_s"):
+    for name in ("success_distance_m", "success_speed_m_s", "deadline_s"):
         value = getattr(config, name)
         if not (math.isfinite(value) and value > 0):
             raise ConfigError(f"{name}: must be a finite number > 0, got {value}")

@@ -47,11 +47,22 @@ TORQUE_VIOLATION_TOLERANCE = 1e-6
 #: A joint angle beyond +-pi by more than this (rad) counts as a joint-bound violation (eq. 23);
 #: the start pose lies exactly on -pi.
 JOINT_VIOLATION_TOLERANCE = 1e-9
-#: ``actuation_delay`` values: "none" applies u(k) over the step that starts at the measurement
-#: it was computed from (computing takes no time); "one-sample" applies it one sample later, as
-#: a controller that computes for part of its period and writes its torque at the next sample
-#: (the first step gets zero torque).
-ACTUATION_DELAYS = ("none", "one-sample")
+#: ``actuation_delay`` values:
+#:
+#: - "none" applies u(k) over the step that starts at the measurement it was computed from
+#:   (computing takes no time);
+#: - "one-sample" applies it one sample later, as a controller that computes for part of its
+#:   period and writes its torque at the next sample (the first step gets zero torque);
+#: - "measured" applies it when it is ready: the FMU is stepped to t(k) + c(k), c(k) the
+#:   controller's measured computing time, with the torque still on the motor (zero at the
+#:   start), and then on to t(k) + T with u(k). A torque not ready within its period
+#:   (c(k) >= T) takes effect at the next sample. The run then depends on the machine's speed
+#:   and load, as a real controller's would.
+ACTUATION_DELAYS = ("none", "one-sample", "measured")
+#: The controller's computing budget per sample, s, unless a run sets ``deadline_s``: a fifth
+#: of the 10 ms period, which leaves the rest of it for the I/O, the drive and a torque that
+#: arrives late (``actuation_delay = "measured"``). The metrics count the samples over it.
+DEADLINE_S = 2e-3
 #: Grasp-time localisation by bisection on the FMU's step (when it can save/restore its
 #: state): the event time is located to this width, s.
 GRASP_TIME_RESOLUTION_S = 1e-7
@@ -98,10 +109,15 @@ class CosimResult:
     """Everything a closed-loop run recorded; one row per sample (n samples).
 
     Row k holds the true (noise-free) plant state measured at ``time[k]``, the torque ``u[k]``
-    the plant received for [time[k], time[k] + T) and the torque ``u_command[k]`` the
-    controller computed from the measurement at ``time[k]`` (the same unless the run has an
-    ``actuation_delay``); ``u_applied[k]`` is what the FMU applied (saturated at its
-    tau_max). The state at the end of the run is in ``final_state``/``final_time``. Angles
+    the plant received for [time[k] + actuation_time_s[k], time[k] + T) and the torque
+    ``u_command[k]`` the controller computed from the measurement at ``time[k]`` (the same
+    unless the run has an ``actuation_delay``); before ``actuation_time_s[k]`` (0 unless the
+    delay is "measured") the plant still received ``u[k - 1]``. ``u_applied[k]`` is what the
+    FMU applied at the end of the step (saturated at its tau_max), ``motor_energy_J[k]`` the
+    integral of |u omega2| over the step (trapezoid per constant-torque part; a part with a
+    grasp uses the rate at its start for both ends, since the relabelled omega2 after the
+    impact is not the motor's rate before it). The state at the end of the run is in
+    ``final_state``/``final_time``. Angles
     (rad), rates (rad/s), positions (m, world frame for x_ee/y_ee/x_pivot), energies (J),
     torques (N m), times (s).
     """
@@ -120,6 +136,8 @@ class CosimResult:
     support_arm: NDArray
     impact_loss_J: NDArray
     controller_time_s: NDArray
+    actuation_time_s: NDArray  # when u[k] reached the motor, s after time[k]
+    motor_energy_J: NDArray  # |u omega2| over each step, J
     target_x: NDArray  # world x of the current transfer's target
     final_time: float
     final_state: NDArray
@@ -166,6 +184,7 @@ class CosimResult:
             support_arm=self.support_arm,
             impact_loss_J=self.impact_loss_J,
             controller_time_s=self.controller_time_s,
+            actuation_time_s=self.actuation_time_s,
         )
         return cols
 
@@ -463,7 +482,7 @@ def run_closed_loop(
         End the run at the end of the step in which this many grasps have happened.
     progress : bool
         Show a progress bar on stderr (only if stderr is a terminal).
-    actuation_delay : {"none", "one-sample"}
+    actuation_delay : {"none", "one-sample", "measured"}
         When the torque computed from a measurement reaches the plant (:data:`ACTUATION_DELAYS`).
     stop_on_failed_grasp : (float, float), optional
         (distance m, speed m/s): end the run at the end of the step of a grasp farther than
@@ -552,6 +571,8 @@ def _run(
     u_command = np.empty(n)
     u_applied = np.empty(n)
     ctrl_time = np.empty(n)
+    actuation_time = np.zeros(n)
+    step_energy = np.zeros(n)
     target_x = np.empty(n)
     grasps: list[GraspEvent] = []
     i_u_applied = _REAL_OUTPUTS.index("u_applied")
@@ -575,7 +596,7 @@ def _run(
     k = 0
     angle_noise, rate_noise = noise_std
     failed_grasp = False
-    pending = 0.0  # the torque waiting for the next sample under a one-sample delay
+    held = 0.0  # the torque on the motor before the first one is ready, and between them
     for k in range(n):
         t = k * T
         reals_log[k] = reals
@@ -607,39 +628,59 @@ def _run(
         if abs(u) > tau_max + TORQUE_VIOLATION_TOLERANCE:
             torque_violations += 1
         u_command[k] = u
+        # The step as parts of constant torque: (start offset, duration, torque).
         if actuation_delay == "one-sample":
-            u, pending = pending, u
-        u_log[k] = u
-        saved = plant.save_state() if locate else None
-        plant.step(t, T, u, may_restore=saved is not None)
-        new_reals, new_ints = plant.read()
-        u_applied[k] = new_reals[i_u_applied]
-        # Motor energy over the step: trapezoid of |u omega2| between the samples; at a grasp
-        # the relabelled omega2 after the impact is not the motor's rate before it, so the
-        # step's energy uses the value at its start only.
-        w2_start = reals[4]
-        grasped = new_ints[0] > ints[0]
-        w2_end = w2_start if grasped else new_reals[4]
-        transfer_energy += 0.5 * T * (abs(u * w2_start) + abs(u * w2_end))
-        if grasped:
-            grasps.append(
-                _grasp_event(
-                    plant,
-                    saved,
-                    t,
-                    T,
-                    u,
-                    ints[0],
-                    reals,
-                    new_reals,
-                    target_x[k],
-                    transfer_energy,
-                    plant_model,
+            parts = ((0.0, T, held),)
+            held = u
+        elif actuation_delay == "measured":
+            ready = min(float(ctrl_time[k]), T)
+            if ready >= T:
+                parts = ((0.0, T, held),)
+            elif ready > 0.0:
+                parts = ((0.0, ready, held), (ready, T - ready, u))
+            else:
+                parts = ((0.0, T, u),)
+            actuation_time[k] = ready
+            held = u
+        else:
+            parts = ((0.0, T, u),)
+        u_log[k] = parts[-1][2]
+        part_reals, part_ints = reals, ints
+        for offset, h, u_part in parts:
+            saved = plant.save_state() if locate else None
+            plant.step(t + offset, h, u_part, may_restore=saved is not None)
+            new_reals, new_ints = plant.read()
+            # Motor energy over the part: trapezoid of |u omega2| between its ends; at a grasp
+            # the relabelled omega2 after the impact is not the motor's rate before it, so the
+            # part's energy uses the value at its start only.
+            w2_start = part_reals[4]
+            grasped = new_ints[0] > part_ints[0]
+            w2_end = w2_start if grasped else new_reals[4]
+            energy = 0.5 * h * (abs(u_part * w2_start) + abs(u_part * w2_end))
+            step_energy[k] += energy
+            transfer_energy += energy
+            if grasped:
+                grasps.append(
+                    _grasp_event(
+                        plant,
+                        saved,
+                        t + offset,
+                        h,
+                        u_part,
+                        part_ints[0],
+                        part_reals,
+                        new_reals,
+                        target_x[k],
+                        transfer_energy,
+                        plant_model,
+                    )
                 )
-            )
-            transfer_energy = 0.0
-        if saved is not None:
-            plant.free_state(saved)
+                transfer_energy = 0.0
+            if saved is not None:
+                plant.free_state(saved)
+            part_reals, part_ints = new_reals, new_ints
+        u_applied[k] = new_reals[i_u_applied]
+        grasped = new_ints[0] > ints[0]
         reals, ints = new_reals, new_ints
         if bar is not None:
             bar.update()
@@ -677,6 +718,8 @@ def _run(
         support_arm=ints_log[:m, 1].copy(),
         impact_loss_J=reals_log[:m, i_loss].copy(),
         controller_time_s=ctrl_time[:m],
+        actuation_time_s=actuation_time[:m],
+        motor_energy_J=step_energy[:m],
         target_x=target_x[:m],
         final_time=m * T,
         final_state=reals[:6].copy(),

@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import model
-from .cosim import CosimResult
+from .cosim import DEADLINE_S, CosimResult
 
 __all__ = [
     "compute_metrics",
@@ -52,26 +52,32 @@ def _plant_model(result: CosimResult) -> model.RobotParameters:
 
 
 def motor_energy_per_step(result: CosimResult) -> NDArray:
-    """|u omega2| integrated over each sample period by the trapezoid rule, J per step.
+    """|u omega2| integrated over each sample period, J per step.
 
-    In a step that contains a grasp the relabelled omega2 after the impact is no longer the
-    motor's rate before it, so that step uses the rate at its start for both ends.
+    The master integrates it while it steps the FMU (:class:`~brachiation_cosim.cosim.
+    CosimResult`'s ``motor_energy_J``): the trapezoid rule over each part of constant torque;
+    a part with a grasp uses the rate at its start for both ends, since the relabelled omega2
+    after the impact is no longer the motor's rate before it.
     """
-    w2 = result.state[:, 4]
-    w2_next = np.append(w2[1:], result.final_state[4])
-    counts_next = np.append(result.grasp_count[1:], len(result.grasps))
-    grasped = counts_next > result.grasp_count
-    w2_next = np.where(grasped, w2, w2_next)
-    return 0.5 * result.sample_time * (np.abs(result.u * w2) + np.abs(result.u * w2_next))
+    return np.asarray(result.motor_energy_J, dtype=float)
 
 
-def _percentile_ms(values_s: NDArray) -> dict[str, float]:
-    if values_s.size == 0:
-        return {"median": math.nan, "p95": math.nan, "max": math.nan}
-    ms = 1e3 * values_s
+#: The latency quantiles of metrics.json's ``controller_step_ms``, percent.
+LATENCY_QUANTILES = {"p50": 50.0, "p95": 95.0, "p99": 99.0, "p99.9": 99.9}
+
+
+def latency_quantiles_ms(values_s: NDArray) -> dict[str, float]:
+    """The controller's time per sample: p50, p95, p99, p99.9 and max, ms.
+
+    Quantiles by linear interpolation between the samples (numpy's default): p99.9 of a run of
+    fewer than 1000 samples lies between its two slowest ones.
+    """
+    ms = 1e3 * np.asarray(values_s, dtype=float)
+    if ms.size == 0:
+        return {**{name: math.nan for name in LATENCY_QUANTILES}, "max": math.nan}
+    quantiles = np.percentile(ms, list(LATENCY_QUANTILES.values()))
     return {
-        "median": float(np.median(ms)),
-        "p95": float(np.percentile(ms, 95)),
+        **{name: float(q) for name, q in zip(LATENCY_QUANTILES, quantiles, strict=True)},
         "max": float(np.max(ms)),
     }
 
@@ -82,6 +88,7 @@ def compute_metrics(
     success_distance_m: float = 0.01,
     success_speed_m_s: float = 0.1,
     cycles: int = 0,
+    deadline_s: float = DEADLINE_S,
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The metrics of a run (the content of metrics.json).
@@ -154,7 +161,12 @@ def compute_metrics(
         "max_abs_theta_rad": float(np.max(np.abs(result.state[:, :3]))),
         "qp_failures": int(stats.qp_failures),
         "fallbacks": int(stats.fallbacks),
-        "controller_step_ms": _percentile_ms(result.controller_time_s),
+        "controller_step_ms": latency_quantiles_ms(result.controller_time_s),
+        "deadline_s": float(deadline_s),
+        # Samples whose controller took longer than the deadline (the delay is "measured" or
+        # not: this is what a real-time loop would have missed).
+        "deadline_misses": int(np.count_nonzero(result.controller_time_s > deadline_s)),
+        "actuation_delay": result.actuation_delay,
         "samples": int(result.time.size),
         "sample_time_s": result.sample_time,
         "simulated_time_s": simulated,
@@ -454,7 +466,13 @@ def summary_table(
         ("QP failures", str(metrics["qp_failures"])),
         (
             "controller step",
-            f"median {step['median']:.3f} ms, p95 {step['p95']:.3f} ms, max {step['max']:.3f} ms",
+            f"p50 {step['p50']:.3f} ms, p99 {step['p99']:.3f} ms, p99.9 {step['p99.9']:.3f} ms, "
+            f"max {step['max']:.3f} ms",
+        ),
+        (
+            "deadline",
+            f"{metrics['deadline_misses']} of {metrics['samples']} samples over "
+            f"{1e3 * metrics['deadline_s']:g} ms (actuation delay {metrics['actuation_delay']})",
         ),
         (
             "loop wall time",

@@ -22,6 +22,7 @@ from .config import (
     resolve_config,
     with_overrides,
 )
+from .cosim import ACTUATION_DELAYS
 from .errors import ConfigError, OutputError
 
 __all__ = ["configure_parser", "command", "parse_plant_params", "execute", "planning_warnings"]
@@ -84,9 +85,18 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--actuation-delay",
-        choices=["none", "one-sample"],
+        choices=ACTUATION_DELAYS,
         default=None,
-        help="apply each torque one sample after the measurement it was computed from",
+        help="apply each torque one sample after the measurement it was computed from, or "
+        "when the controller has computed it (measured)",
+    )
+    parser.add_argument(
+        "--deadline",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="the controller's computing budget per sample; metrics.json counts the samples "
+        "over it (default 0.002)",
     )
     parser.add_argument("--seed", type=int, default=None, help="seed of the noise")
     parser.add_argument("--fmu", type=Path, default=None, help="plant FMU (default: built-in)")
@@ -135,6 +145,8 @@ def _config_from_args(args: argparse.Namespace) -> RunConfig:
         changes["noise_rate_std"] = float(args.noise_rate)
     if args.actuation_delay is not None:
         changes["actuation_delay"] = args.actuation_delay
+    if args.deadline is not None:
+        changes["deadline_s"] = args.deadline
     if args.seed is not None:
         changes["seed"] = int(args.seed)
     if args.plant_param:
@@ -254,6 +266,7 @@ def _execute(
         success_distance_m=config.success_distance_m,
         success_speed_m_s=config.success_speed_m_s,
         cycles=config.cycles,
+        deadline_s=config.deadline_s,
         extra=extra,
     )
     if out_dir is not None:

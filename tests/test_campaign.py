@@ -54,6 +54,7 @@ VOLATILE = {
     "controller_ms_median",
     "controller_ms_p99",
     "controller_ms_max",
+    "deadline_misses",
 }
 
 

@@ -95,6 +95,8 @@ BAD_FILES = [
     ("controller = 'fuzzy'", "controller: unknown controller kind 'fuzzy'"),
     ("preset = 'nope'", "preset: unknown preset 'nope'"),
     ("stop_time = [", "invalid TOML"),
+    ("deadline_s = 0.0", "deadline_s: must be a finite number > 0"),
+    ("actuation_delay = 'later'", "actuation_delay: must be one of none, one-sample, measured"),
 ]
 
 

@@ -83,6 +83,18 @@ def test_a_torque_delayed_by_one_sample_still_grasps():
     assert result.u[0] == 0.0
 
 
+@pytest.mark.parametrize("spacing", [1.0, 0.9], ids=["2 l", "1.8 l"])
+def test_a_torque_applied_when_computed_still_grasps(spacing):
+    # The controller times itself and plans from where the torque still on the motor leads
+    # until its answer is ready (without that, the nominal 2 l transfer missed the line by
+    # 37 mm under a ~1.2 ms delay, measured).
+    result, metrics = _run(actuation_delay="measured", target_dx=spacing)
+    _assert_grasp_with_margin(metrics)
+    assert np.all(result.actuation_time_s > 0.0)
+    np.testing.assert_array_equal(result.u, result.u_command)
+    assert metrics["actuation_delay"] == "measured"
+
+
 def test_perturbing_the_start_by_1e_9_rad_changes_no_outcome():
     start = np.array(model.PAPER_START_STATE, dtype=float)
     speeds = []

@@ -81,7 +81,7 @@ def test_paper_run_writes_all_outputs(paper_outputs) -> None:
         "grasps",
     ):
         assert key in metrics, key
-    assert set(metrics["controller_step_ms"]) == {"median", "p95", "max"}
+    assert set(metrics["controller_step_ms"]) == {"p50", "p95", "p99", "p99.9", "max"}
     assert metrics["success"] is False  # the paper's controller does not reach the target
     assert metrics["max_abs_u_Nm"] <= 30.0
     assert metrics["max_abs_u_Nm"] == pytest.approx(
@@ -227,6 +227,7 @@ def test_non_finite_numbers_an_unreachable_target_and_a_non_fmu_exit_2(fmu_path,
     _assert_clean_error(_run_cli(["--stop-time", "inf"], None, tmp_path), "stop_time", "finite")
     _assert_clean_error(_run_cli(["--noise", "nan"], None, tmp_path), "noise_std", "finite")
     _assert_clean_error(_run_cli(["--target-dx", "5"], None, tmp_path), "target_dx", "reach")
+    _assert_clean_error(_run_cli(["--deadline", "-1"], None, tmp_path), "deadline_s", "> 0")
     not_fmu = tmp_path / "plant.fmu"
     not_fmu.write_text("not a zip file")
     done = _run_cli(["--fmu", str(not_fmu), "--out", str(tmp_path / "o")], None, tmp_path)

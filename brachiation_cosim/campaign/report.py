@@ -345,6 +345,7 @@ def write_report(out_dir: str | Path) -> dict[str, Path]:
             "wall time, s",
             "simulated, s",
             "controller p99, ms",
+            "over deadline",
             "transfers",
             "success",
         ],
@@ -355,6 +356,7 @@ def write_report(out_dir: str | Path) -> dict[str, Path]:
                 _fmt(r.get("wall_time_s")),
                 _fmt(r.get("simulated_time_s")),
                 _fmt(r.get("controller_ms_p99")),
+                _fmt(r.get("deadline_misses")),
                 _fmt(r.get("transfers")),
                 "yes" if r.get("success") else "no",
             ]

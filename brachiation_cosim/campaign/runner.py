@@ -90,6 +90,7 @@ OUTCOME_COLUMNS = (
     "controller_ms_median",
     "controller_ms_p99",
     "controller_ms_max",
+    "deadline_misses",
     "qp_failures",
     "fallbacks",
     "simulated_time_s",
@@ -116,6 +117,11 @@ def _limit_threads() -> None:
         # Kept for the life of the worker process: BLAS is loaded with numpy, before any task.
         threadpool_limits(limits=1)
         _threads_limited = True
+
+
+def _number(value: float) -> float | None:
+    """A finite float, or None (a run without samples has no latency)."""
+    return float(value) if math.isfinite(value) else None
 
 
 def _worst(values: list[float], wanted: int) -> float | None:
@@ -179,12 +185,7 @@ def outcome_columns(config: Any, result: Any, metrics: dict[str, Any]) -> dict[s
         worst_v = float(metrics["gripper_speed_at_min_m_s"])
     criterion = metrics["success_criterion"]
     within = metrics["torque_violations"] == 0 and metrics["joint_violations"] == 0
-    steps_ms = 1e3 * np.asarray(result.controller_time_s, dtype=float)
-    timing = (
-        (float(np.median(steps_ms)), float(np.percentile(steps_ms, 99)), float(np.max(steps_ms)))
-        if steps_ms.size
-        else (None, None, None)
-    )
+    step_ms = metrics["controller_step_ms"]
     columns: dict[str, Any] = {
         "success": bool(metrics["success"] and within),
         "grasps_ok": bool(metrics["success"]),
@@ -205,9 +206,10 @@ def outcome_columns(config: Any, result: Any, metrics: dict[str, Any]) -> dict[s
         "joint_violations": int(metrics["joint_violations"]),
         "max_abs_theta_rad": float(metrics["max_abs_theta_rad"]),
         "energy_input_J": float(metrics["energy_input_J"]),
-        "controller_ms_median": timing[0],
-        "controller_ms_p99": timing[1],
-        "controller_ms_max": timing[2],
+        "controller_ms_median": _number(step_ms["p50"]),
+        "controller_ms_p99": _number(step_ms["p99"]),
+        "controller_ms_max": _number(step_ms["max"]),
+        "deadline_misses": int(metrics["deadline_misses"]),
         "qp_failures": int(metrics["qp_failures"]),
         "fallbacks": int(metrics["fallbacks"]),
         "simulated_time_s": float(metrics["simulated_time_s"]),

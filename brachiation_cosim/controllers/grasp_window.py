@@ -93,6 +93,7 @@ from .base import ControllerStats, Measurement
 from .estimation import ESTIMATED_PARAMETERS, JointEstimator, ParameterEstimator
 from .swing_planner import (
     closed_loop_sensitivities,
+    rk4_step,
     rk4_step_with_jacobians,
     rollout_with_feedback,
 )
@@ -567,9 +568,13 @@ class GraspWindowController:
         Spacing of the grasps, m; must be 2 l of the model (see the module docstring).
     start_state : ndarray, shape (6,)
         The state at t = 0, for the offline plan.
-    actuation_delay : {"none", "one-sample"}
+    actuation_delay : {"none", "one-sample", "measured"}
         With "one-sample" the torque computed now is applied at the next sample: the
         controller plans from the state the model predicts there under the pending torque.
+        With "measured" it is applied when the controller has computed it: the controller
+        times itself, plans from the state the model predicts when its previous sample's
+        computing time has passed (under the torque still on the motor), and feeds its
+        estimator the torque that acted on average over each step.
     """
 
     def __init__(
@@ -594,6 +599,7 @@ class GraspWindowController:
                 f"{self.target_dx:g}"
             )
         self.delayed = actuation_delay == "one-sample"
+        self.timed = actuation_delay == "measured"
         start = model.PAPER_START_STATE if start_state is None else start_state
         self.start_state = np.asarray(start, dtype=float)
         self.stats = ControllerStats()
@@ -678,6 +684,7 @@ class GraspWindowController:
         # master applies zero): the plan the controller keeps starts with the next step.
         self._torques = self._plan["torques"][1 if self.delayed else 0:].copy()
         self._pending = 0.0
+        self._latency_s = 0.0  # the previous sample's computing time (measured delay)
         self.stopped_reason: str | None = None
         self._first = True
 
@@ -708,8 +715,15 @@ class GraspWindowController:
             u = self._mpc_sample(measurement, x_plan)
         self._first = False
         applied = self._pending if self.delayed else u
+        if self.timed:
+            # The motor keeps the previous torque until this one is written (the master
+            # measures the same time, to a few microseconds), so over the coming step it
+            # acts on average as this blend.
+            self._latency_s = min(time.perf_counter() - tic, self.sample_time)
+            share = self._latency_s / self.sample_time
+            applied = share * self._pending + (1.0 - share) * u
         self._last_applied = applied
-        if self.delayed:
+        if self.delayed or self.timed:
             self._pending = u
         if (
             not joint
@@ -743,13 +757,17 @@ class GraspWindowController:
         late = measurement.time - self._release_time - s.swing_duration
         if late > s.grasp_window:
             self.stopped_reason = (
-                f"transfer 1: no grasp within {s.grasp_window:g} s of the "
+                f"transfer {self._grasps + 1}: no grasp within {s.grasp_window:g} s of the "
                 f"planned time (released at {self._release_time:.3f} s); stopped"
             )
             return self._damp(x)
         if self.delayed:
             # The pending torque acts over the coming step: plan from where it leads.
             x = self._problem.rollout(x, np.array([self._pending]))[:, 1]
+        elif self.timed and self._latency_s > 0.0:
+            # The torque on the motor acts until this sample's answer is ready, expected as
+            # late as the previous one's: plan from there.
+            x = rk4_step(x, self._pending, self._latency_s, self._problem.params)
         self._torques = self._problem.step(
             x, self._torques, s.damping, s.trust_region, blocked=s.block_samples > 1
         )

@@ -1,0 +1,132 @@
+"""Real-time accounting of the co-simulation master: deadlines, latency, a torque that is late.
+
+A controller here sleeps to stand for its computing time; the sleeps are several times the
+deadline or the split they are checked against, so that the machine's own timing noise
+(microseconds for these controllers) cannot decide a test.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from brachiation_cosim.controllers.base import ControllerStats, Measurement
+from brachiation_cosim.cosim import DEADLINE_S, FMUPlant, run_closed_loop
+from brachiation_cosim.results import compute_metrics, latency_quantiles_ms, summary_table
+
+SAMPLE_TIME = 0.01
+START = np.array([-2.6, 0.4, 0.9, 0.0, 0.0, 0.0])
+
+
+class SleepyController:
+    """Returns ``torques[k]`` at sample k after sleeping ``sleeps[k]`` seconds."""
+
+    def __init__(self, torques: list[float], sleeps: list[float]) -> None:
+        self.torques, self.sleeps = torques, sleeps
+        self.sample_time = SAMPLE_TIME
+        self.stats = ControllerStats()
+        self._k = 0
+
+    def reset(self, measurement: Measurement) -> None:
+        self._k = 0
+
+    def compute(self, measurement: Measurement) -> float:
+        k = self._k
+        self._k += 1
+        if self.sleeps[k] > 0:
+            time.sleep(self.sleeps[k])
+        return self.torques[k]
+
+
+@pytest.fixture(scope="module")
+def plant(fmu_path):
+    with FMUPlant(fmu_path) as open_plant:
+        yield open_plant
+
+
+def _run(plant, torques, sleeps, delay):
+    return run_closed_loop(
+        SleepyController(torques, sleeps),
+        plant=plant,
+        stop_time=len(torques) * SAMPLE_TIME,
+        start_state=START,
+        actuation_delay=delay,
+    )
+
+
+def test_samples_over_the_deadline_are_counted_as_missed(plant) -> None:
+    # 4 of 40 samples sleep 3x the deadline; the others return at once.
+    sleeps = [3 * DEADLINE_S if k % 10 == 3 else 0.0 for k in range(40)]
+    result = _run(plant, [0.5] * 40, sleeps, "none")
+    metrics = compute_metrics(result)
+    assert metrics["deadline_s"] == DEADLINE_S
+    assert metrics["deadline_misses"] == 4
+    step = metrics["controller_step_ms"]
+    assert step["max"] >= 3e3 * DEADLINE_S
+    assert step["p50"] < 1e3 * DEADLINE_S
+    assert step["p50"] <= step["p95"] <= step["p99"] <= step["p99.9"] <= step["max"]
+    # A looser deadline misses none of them.
+    assert compute_metrics(result, deadline_s=4 * DEADLINE_S)["deadline_misses"] == 0
+    assert "4 of 40 samples over 2 ms" in summary_table(metrics)
+
+
+def test_latency_quantiles_interpolate_between_samples() -> None:
+    times = np.arange(1, 1001) * 1e-6  # 1 .. 1000 us
+    q = latency_quantiles_ms(times)
+    assert q["p50"] == pytest.approx(0.5005, rel=1e-12)
+    assert q["p99.9"] == pytest.approx(0.999001, rel=1e-9)
+    assert q["max"] == pytest.approx(1.0, rel=1e-12)
+
+
+def test_a_measured_delay_applies_each_torque_when_it_is_ready(plant) -> None:
+    # Each torque takes ~3 ms to compute; the FMU must see the previous torque until then.
+    torques = [2.0, -1.5, 3.0, 0.5, -2.5]
+    result = _run(plant, torques, [3e-3] * 5, "measured")
+    ready = result.actuation_time_s
+    assert np.all(ready >= 3e-3) and np.all(ready < SAMPLE_TIME)
+    np.testing.assert_array_equal(ready, result.controller_time_s)
+    np.testing.assert_array_equal(result.u, torques)
+    # The same FMU stepped by hand: [t, t + ready) with the torque before, then the new one;
+    # the motor energy is the trapezoid of |u omega2| over each part.
+    plant.start({}, START, grip=False)
+    before = 0.0
+    for k, (u, split) in enumerate(zip(torques, ready, strict=True)):
+        t = k * SAMPLE_TIME
+        x = plant.read()[0][:6]
+        np.testing.assert_array_equal(x, result.state[k])
+        plant.step(t, split, before)
+        x_split = plant.read()[0][:6]
+        plant.step(t + split, SAMPLE_TIME - split, u)
+        x_end = plant.read()[0][:6]
+        energy = 0.5 * split * abs(before) * (abs(x[4]) + abs(x_split[4])) + 0.5 * (
+            SAMPLE_TIME - split
+        ) * abs(u) * (abs(x_split[4]) + abs(x_end[4]))
+        assert result.motor_energy_J[k] == pytest.approx(energy, rel=1e-12, abs=1e-15)
+        before = u
+    np.testing.assert_array_equal(plant.read()[0][:6], result.final_state)
+    assert compute_metrics(result)["energy_input_J"] == pytest.approx(
+        float(np.sum(result.motor_energy_J)), rel=1e-12
+    )
+    # Without the delay the torque acts 3 ms earlier in every step: a different motion.
+    prompt = _run(plant, torques, [0.0] * 5, "none")
+    assert np.max(np.abs(prompt.final_state - result.final_state)) > 1e-4
+
+
+def test_a_torque_not_ready_within_its_period_takes_effect_at_the_next_sample(plant) -> None:
+    torques = [1.0, 2.0, 3.0, 4.0]
+    sleeps = [0.0, 1.5 * SAMPLE_TIME, 0.0, 0.0]
+    result = _run(plant, torques, sleeps, "measured")
+    assert result.actuation_time_s[1] == SAMPLE_TIME
+    # Sample 1 held torque 1.0 over its whole step; torque 2.0 acts from the start of step 2
+    # until torque 3.0 is ready.
+    assert result.u[1] == 1.0
+    plant.start({}, START, grip=False)
+    plant.step(0.0, result.actuation_time_s[0], 0.0)
+    plant.step(result.actuation_time_s[0], SAMPLE_TIME - result.actuation_time_s[0], 1.0)
+    plant.step(SAMPLE_TIME, SAMPLE_TIME, 1.0)
+    split = result.actuation_time_s[2]
+    plant.step(2 * SAMPLE_TIME, split, 2.0)
+    plant.step(2 * SAMPLE_TIME + split, SAMPLE_TIME - split, 3.0)
+    np.testing.assert_array_equal(plant.read()[0][:6], result.state[3])
