@@ -146,7 +146,7 @@ def _cases(params: model.RobotParameters) -> list[tuple[str, Callable, Callable]
         ),
         (
             "gripper_output_map N=30",
-            lambda: tuned.gripper_output_map.numpy(points, params),
+            lambda: sp.gripper_output_map.numpy(points, params),
             lambda: native.gripper_output_map(points, params),
         ),
     ]

@@ -43,6 +43,11 @@ PAPER_START_STATE = np.array([-math.pi, 0.0, 0.0, 0.0, 0.0, 0.0])
 HANGING_STATE = np.array([-math.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0])
 
 
+#: The order of :attr:`RobotParameters.physical`: the argument of the generated functions
+#: (:data:`brachiation_cosim.equations.PARAMETER_NAMES`) and of the C kernels.
+PHYSICAL_NAMES = ("m1", "m2", "m3", "l", "g", "fv1", "fv2", "fv3")
+
+
 @dataclass(frozen=True)
 class RobotParameters:
     """Physical parameters of the robot (SI units).

@@ -6,7 +6,7 @@ function that dispatches to it (:func:`brachiation_cosim.native.accelerated`):
 ``swing_planner.rollout_with_feedback``, ``swing_planner.lqr_recursion``,
 ``swing_planner.closed_loop_sensitivities``, and the kernels of ``mpc.c``
 (``lmpc_core.condensed_qp``, whose numpy code builds on ``lmpc_core.condense``,
-``lmpc_core.condensed_solution`` and ``tuned.gripper_output_map``; plus a check against the
+``lmpc_core.condensed_solution`` and ``sp.gripper_output_map``; plus a check against the
 QP that ``LinearTimeVaryingMPC.solve`` builds).
 
 Tolerance: ``rtol = 1e-12`` per element, with ``atol = 1e-12`` times the largest magnitude
@@ -134,6 +134,31 @@ def test_rk4_step_with_jacobians_matches_numpy(params: RobotParameters, count: i
         strict=True,
     ):
         assert_close(actual, desired)
+
+
+@pytest.mark.parametrize("count", [1, 8])
+def test_rk4_step_per_parameters_matches_numpy_and_the_batched_step(count: int):
+    rng = np.random.default_rng(200 + count)
+    x = random_states(rng, 1)[:, 0]
+    sets = np.array([
+        PARAMETERS["default"].physical if k % 2 == 0 else PARAMETERS["changed"].physical
+        for k in range(count)
+    ]) * rng.uniform(0.9, 1.1, (count, 8))
+    actual = native.rk4_step_per_parameters(x, 3.5, 0.01, sets)
+    assert_close(actual, sp.rk4_step_per_parameters.numpy(x, 3.5, 0.01, sets))
+    # Each column is the RK4 step of its own parameters, as the batched kernel computes it.
+    for k, row in enumerate(sets):
+        params = RobotParameters(**dict(zip(model.PHYSICAL_NAMES, row, strict=True)))
+        step = native.rk4_step_with_jacobians(x[:, None], [3.5], 0.01, params)[0][:, 0]
+        assert_close(actual[:, k], step)
+
+
+def test_physical_names_are_the_order_of_the_generated_functions():
+    from brachiation_cosim.equations import PARAMETER_NAMES
+
+    params = PARAMETERS["changed"]
+    assert model.PHYSICAL_NAMES == PARAMETER_NAMES
+    assert params.physical == tuple(getattr(params, n) for n in model.PHYSICAL_NAMES)
 
 
 def _planner_setup(params: RobotParameters, count: int, seed: int):
@@ -378,7 +403,7 @@ def test_gripper_output_map_matches_numpy(params: RobotParameters, count: int):
     points = random_states(rng, count)
     for actual, desired in zip(
         native.gripper_output_map(points, params),
-        tuned.gripper_output_map.numpy(points, params),
+        sp.gripper_output_map.numpy(points, params),
         strict=True,
     ):
         assert_close(actual, desired)
@@ -442,7 +467,7 @@ BAD_QP_CALLS = {
 
 
 def test_the_mpc_kernels_are_dispatched_from_their_numpy_code():
-    for function in (condensed_qp, condensed_solution, tuned.gripper_output_map):
+    for function in (condensed_qp, condensed_solution, sp.gripper_output_map):
         assert callable(function.numpy) and function is not function.numpy
 
 
@@ -460,6 +485,10 @@ BAD_CALLS = {
     "u_bar: text": ("u_bar", lambda: native.prediction_model(X3, ["a", "b", "c"], P, 0.01)),
     "x: rows": ("x", lambda: native.rk4_step_with_jacobians(np.zeros((3, 6)), U3, 0.01, P)),
     "u: 2-D": ("u", lambda: native.rk4_step_with_jacobians(X3, np.zeros((3, 1)), 0.01, P)),
+    "x: one state": ("x", lambda: native.rk4_step_per_parameters(
+        np.zeros(5), 0.0, 0.01, np.zeros((2, 8)))),
+    "physical: columns": ("physical", lambda: native.rk4_step_per_parameters(
+        np.zeros(6), 0.0, 0.01, np.zeros((2, 7)))),
     "start": ("start", lambda: native.rollout_with_feedback(
         np.zeros(5), np.zeros((6, 4)), U3, G3, 0.01, 1.0, P)),
     "nominal": ("nominal", lambda: native.rollout_with_feedback(
@@ -592,7 +621,7 @@ def test_accelerated_functions_run_the_kernel_unless_switched_off(monkeypatch):
         assert_close(a, b)
     for function in (
         sp.rk4_step_with_jacobians, sp.rollout_with_feedback, sp.lqr_recursion,
-        sp.closed_loop_sensitivities, tuned.prediction_model, tuned.gripper_output_map,
+        sp.closed_loop_sensitivities, tuned.prediction_model, sp.gripper_output_map,
         condensed_qp, condensed_solution,
     ):
         assert callable(function.numpy) and function is not function.numpy

@@ -24,6 +24,7 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import model
 from ..model import RobotParameters
 from .swing_planner import rollout_with_feedback
 
@@ -63,6 +64,10 @@ def _swap_roles(estimator: ParameterEstimator | JointEstimator, offset: int) -> 
 
 #: Relative step of the forward differences of the prediction in the parameters.
 DIFFERENCE_STEP = 1e-6
+#: Where each estimated parameter sits in ``RobotParameters.physical``.
+_PHYSICAL_INDEX = np.array(
+    [model.PHYSICAL_NAMES.index(name) for name in ESTIMATED_PARAMETERS]
+)
 
 
 def parameter_prior(nominal: RobotParameters) -> tuple[NDArray, NDArray, NDArray, NDArray]:
@@ -241,9 +246,10 @@ class JointEstimator:
         acceleration_std: float = 0.05,
         record_every: int = 10,
     ) -> None:
-        from .swing_planner import rk4_step_with_jacobians
+        from .swing_planner import rk4_step_per_parameters, rk4_step_with_jacobians
 
         self._step = rk4_step_with_jacobians
+        self._steps_per_parameters = rk4_step_per_parameters
         self.nominal = nominal
         self.sample_time = float(sample_time)
         values, self._scale, self._lower, self._upper = parameter_prior(nominal)
@@ -313,11 +319,13 @@ class JointEstimator:
         nxt, a, _ = self._step(x, u, self.sample_time, params)
         jac = np.eye(13)
         jac[:6, :6] = a[0]
-        for j, name in enumerate(ESTIMATED_PARAMETERS):
-            step = DIFFERENCE_STEP * max(abs(self.mean[6 + j]), 1e-2)
-            shifted = replace(params, **{name: self.mean[6 + j] + step})
-            jac[:6, 6 + j] = (self._step(x, u, self.sample_time, shifted)[0][:, 0]
-                              - nxt[:, 0]) / step
+        # The parameter columns by forward differences, all in one call: the first set is
+        # the estimate itself, so that both ends of each difference round alike.
+        steps = DIFFERENCE_STEP * np.maximum(np.abs(self.mean[6:]), 1e-2)
+        sets = np.tile(np.asarray(params.physical, dtype=float), (1 + steps.size, 1))
+        sets[1 + np.arange(steps.size), _PHYSICAL_INDEX] += steps
+        ends = self._steps_per_parameters(x[:, 0], float(u[0]), self.sample_time, sets)
+        jac[:6, 6:] = (ends[:, 1:] - ends[:, :1]) / steps
         mean = np.r_[nxt[:, 0], self.mean[6:]]
         cov = jac @ self.covariance @ jac.T + self._process
         innovation = measured - mean[:6]

@@ -93,6 +93,7 @@ from .base import ControllerStats, Measurement
 from .estimation import ESTIMATED_PARAMETERS, JointEstimator, ParameterEstimator
 from .swing_planner import (
     closed_loop_sensitivities,
+    gripper_output_map,
     rk4_step,
     rk4_step_with_jacobians,
     rollout_with_feedback,
@@ -313,23 +314,11 @@ def gripper_outputs(x: NDArray, params: RobotParameters) -> tuple[NDArray, NDArr
     """
     x = np.asarray(x, dtype=float)
     single = x.ndim == 1
-    x = x.reshape(6, -1)
-    l = params.l  # noqa: E741 - the paper's name
-    a, b = x[0], x[0] + x[2]  # absolute angles of the holding arm and of the free arm
-    da, db = x[3], x[3] + x[5]
-    ca, sa, cb, sb = np.cos(a), np.sin(a), np.cos(b), np.sin(b)
-    z = np.stack([
-        l * (ca + cb),
-        l * (sa + sb),
-        -l * (sa * da + sb * db),
-        l * (ca * da + cb * db),
-    ], axis=1)
-    jac = np.zeros((x.shape[1], 4, 6))
-    jac[:, 0, 0], jac[:, 0, 2] = -l * (sa + sb), -l * sb
-    jac[:, 1, 0], jac[:, 1, 2] = l * (ca + cb), l * cb
-    jac[:, 2, 0], jac[:, 2, 2] = -l * (ca * da + cb * db), -l * cb * db
-    jac[:, 3, 0], jac[:, 3, 2] = -l * (sa * da + sb * db), -l * sb * db
-    jac[:, 2:, 3:] = jac[:, :2, :3]
+    points = np.ascontiguousarray(x.reshape(6, -1))
+    # The linearisation of both MPCs (a C kernel): the outputs are its rows times the point
+    # plus its offsets.
+    jac, offsets = gripper_output_map(points, params)
+    z = offsets + np.einsum("kij,jk->ki", jac, points)
     return (z[0], jac[0]) if single else (z, jac)
 
 
@@ -348,11 +337,17 @@ def approach_acceleration(
     """
     theta1, theta3 = model.arm_pose(gripper_xy, params, shoulder_below, nearest=True)
     _, free = model.free_gripper_acceleration(theta1, theta3, params)
-    # The arms' Jacobian d(gripper)/d(theta1, theta3) = l [n1 + n3, n3], n(phi) = (-sin, cos).
-    n1 = np.array([-math.sin(theta1), math.cos(theta1)])
-    n3 = np.array([-math.sin(theta1 + theta3), math.cos(theta1 + theta3)])
-    arms = params.l * np.column_stack([n1 + n3, n3])
-    smallest = float(np.linalg.svd(arms, compute_uv=False)[-1])
+    # The arms' Jacobian d(gripper)/d(theta1, theta3) = l [n1 + n3, n3], n(phi) = (-sin, cos),
+    # and its smallest singular value in closed form (numpy's SVD of a 2x2 costs more than
+    # the rest of this function): |det| over the largest, s_max^2 = (S + sqrt(S^2 - 4 det^2))
+    # / 2 with S the sum of its squares, free of cancellation near the stretched pose.
+    n1x, n1y = -math.sin(theta1), math.cos(theta1)
+    n3x, n3y = -math.sin(theta1 + theta3), math.cos(theta1 + theta3)
+    l2 = params.l * params.l
+    squares = l2 * ((n1x + n3x) ** 2 + (n1y + n3y) ** 2 + n3x**2 + n3y**2)
+    det = l2 * (n1x * n3y - n3x * n1y)
+    largest = math.sqrt(0.5 * (squares + math.sqrt(max(squares**2 - 4.0 * det**2, 0.0))))
+    smallest = abs(det) / largest if largest > 0.0 else 0.0
     if smallest <= 0.0:
         return np.zeros(2)
     centripetal = params.l * (capture_speed / smallest) ** 2
@@ -479,12 +474,32 @@ class _SwingProblem:
         # dx_k/du for every stage (the C kernel of the planner, with no feedback).
         sens, _ = closed_loop_sensitivities(a, b, np.zeros((n, 1, 6)))
         weights_u = self._torque_weights(states, n)
-        hessian = np.diag(2.0 * (weights_u + damping))
-        gradient = 2.0 * weights_u * torques
+        limit = self.params.tau_max
+        lower = np.maximum(-limit - torques, -trust_region)
+        upper = np.minimum(limit - torques, trust_region)
+        # Moves blocked or not, the QP is built in the space of its variables: each block of
+        # least-squares rows is mapped there before its product (cheaper than forming the
+        # n x n Hessian and reducing it).
+        if blocked:
+            blocks, starts = self._blocking(n)
+            # The blocks are disjoint, so a diagonal stays diagonal.
+            hessian = np.diag(blocks.T @ (2.0 * (weights_u + damping)))
+            gradient = blocks.T @ (2.0 * weights_u * torques)
+            # A block's move must keep every torque of the block within its bounds.
+            lower = np.maximum.reduceat(lower, starts)
+            upper = np.minimum.reduceat(upper, starts)
+        else:
+            blocks = None
+            hessian = np.diag(2.0 * (weights_u + damping))
+            gradient = 2.0 * weights_u * torques
+
+        def variables(rows: NDArray) -> NDArray:
+            return rows if blocks is None else rows @ blocks
+
         # The segment: every output of every stage, stacked into one least-squares block.
         stages = np.arange(first, n + 1)
         z, jac = gripper_outputs(states[:, stages], self.params)
-        rows = np.matmul(jac, sens[stages]).reshape(-1, n)
+        rows = variables(np.matmul(jac, sens[stages]).reshape(-1, n))
         error = (z - self._references(n, stages, states)).ravel()
         weights = np.tile(self.weights, stages.size)
         hessian += 2.0 * rows.T @ (weights[:, None] * rows)
@@ -498,7 +513,7 @@ class _SwingProblem:
             above = guard[excess > 0.0]
             if above.size:
                 _, jg = gripper_outputs(states[:, above], self.params)
-                rows = np.matmul(jg[:, 1:2, :], sens[above])[:, 0, :]
+                rows = variables(np.matmul(jg[:, 1:2, :], sens[above])[:, 0, :])
                 hessian += 2.0 * s.weight_height * rows.T @ rows
                 gradient += 2.0 * s.weight_height * rows.T @ excess[excess > 0.0]
         # The joint bounds (eq. 23) on every stage, one-sided: the start pose lies on the
@@ -507,19 +522,9 @@ class _SwingProblem:
         joints, stages_b = np.nonzero(beyond > 0.0)
         if joints.size:
             signs = np.sign(states[joints, stages_b + 1])
-            rows = signs[:, None] * sens[stages_b + 1, joints, :]
+            rows = variables(signs[:, None] * sens[stages_b + 1, joints, :])
             hessian += 2.0 * s.weight_height * rows.T @ rows
             gradient += 2.0 * s.weight_height * rows.T @ beyond[joints, stages_b]
-        limit = self.params.tau_max
-        lower = np.maximum(-limit - torques, -trust_region)
-        upper = np.minimum(limit - torques, trust_region)
-        if blocked:
-            blocks, starts = self._blocking(n)
-            hessian = blocks.T @ hessian @ blocks
-            gradient = blocks.T @ gradient
-            # A block's move must keep every torque of the block within its bounds.
-            lower = np.maximum.reduceat(lower, starts)
-            upper = np.minimum.reduceat(upper, starts)
         m = gradient.size
         qp = self._qps.get(m)
         if qp is None:
@@ -533,7 +538,7 @@ class _SwingProblem:
             qp.update(H=hessian, g=gradient, l_box=lower, u_box=upper)
         qp.solve()
         change = np.asarray(qp.results.x, dtype=float)
-        if blocked:
+        if blocks is not None:
             change = blocks @ change
         return np.clip(torques + change, -limit, limit)
 

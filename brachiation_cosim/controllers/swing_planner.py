@@ -210,6 +210,47 @@ def rk4_step(x: ArrayLike, u: ArrayLike, h: float, params: RobotParameters) -> N
     return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
+@native.accelerated(native.gripper_output_map)
+def gripper_output_map(points: NDArray, params: RobotParameters) -> tuple[NDArray, NDArray]:
+    """The gripper's outputs (position, velocity) linearised at states (both MPCs).
+
+    At each point (points (6, N): rad, rad/s), with the gripper Jacobian J: ``rows`` (N, 4, 6)
+    ``= [[J, 0], [d(J omega)/d(theta), J]]`` and ``offsets`` (N, 4) ``= (position, J omega) -
+    rows x``, so that (x, y, vx, vy) ~ rows x + offsets near the point (m, m/s). Runs as the C
+    kernel :func:`brachiation_cosim.native.gripper_output_map` when available.
+    """
+    n = points.shape[1]
+    jac = np.moveaxis(model.gripper_jacobian(points[:3], params), -1, 0)  # (N, 2, 3)
+    hess = eq.gripper_position_hessian(params.physical, points[:3]).reshape(2, 3, 3, n)
+    rows = np.zeros((n, 4, 6))
+    rows[:, :2, :3] = jac
+    rows[:, 2:, :3] = np.moveaxis(np.einsum("ikjl,kl->ijl", hess, points[3:]), -1, 0)
+    rows[:, 2:, 3:] = jac
+    position = model.gripper_position(points[:3], params).T
+    velocity = np.einsum("kij,jk->ki", jac, points[3:])
+    offsets = np.empty((n, 4))
+    offsets[:, :2] = position - np.einsum("kij,jk->ki", rows[:, :2], points)
+    offsets[:, 2:] = velocity - np.einsum("kij,jk->ki", rows[:, 2:], points)
+    return rows, offsets
+
+
+@native.accelerated(native.rk4_step_per_parameters)
+def rk4_step_per_parameters(x: ArrayLike, u: float, h: float, physical: ArrayLike) -> NDArray:
+    """One RK4 step of the state ``x`` (6,) under the torque ``u`` (N m, held) for each row
+    of ``physical`` ((k, 8), the order of ``RobotParameters.physical``), shape (6, k).
+
+    The joint estimator's sensitivities to the parameters, by differences, in one call.
+    """
+    sets = np.atleast_2d(np.asarray(physical, dtype=float))
+    steps = [
+        rk4_step(
+            x, u, h, RobotParameters(**dict(zip(model.PHYSICAL_NAMES, row.tolist(), strict=True)))
+        )
+        for row in sets
+    ]
+    return np.column_stack(steps) if steps else np.empty((6, 0))
+
+
 @native.accelerated(native.rk4_step_with_jacobians)
 def rk4_step_with_jacobians(
     x: NDArray, u: NDArray, h: float, params: RobotParameters

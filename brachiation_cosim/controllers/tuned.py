@@ -64,7 +64,6 @@ from numpy.typing import NDArray
 
 from .. import model, native
 from ..errors import ConfigError
-from ..generated import robot_equations as eq
 from ..model import RobotParameters
 from .base import ControllerStats, Measurement
 from .lmpc_core import LinearTimeVaryingMPC
@@ -72,6 +71,7 @@ from .swing_planner import (
     SwingPlan,
     SwingProblem,
     continue_start,
+    gripper_output_map,
     is_bent,
     lqr_recursion,
     plan_bent_swing,
@@ -422,30 +422,6 @@ def prediction_model(
     x_next = x_bar.T + T * f + half * (f_x @ f[..., None])[..., 0]
     c = x_next - (a @ x_bar.T[..., None])[..., 0] - (b @ u_bar[:, None, None])[..., 0]
     return a, b, c
-
-
-@native.accelerated(native.gripper_output_map)
-def gripper_output_map(points: NDArray, params: RobotParameters) -> tuple[NDArray, NDArray]:
-    """The MPC's gripper outputs (position, velocity) linearised at states.
-
-    At each point (points (6, N): rad, rad/s), with the gripper Jacobian J: ``rows`` (N, 4, 6)
-    ``= [[J, 0], [d(J omega)/d(theta), J]]`` and ``offsets`` (N, 4) ``= (position, J omega) -
-    rows x``, so that (x, y, vx, vy) ~ rows x + offsets near the point (m, m/s). Runs as the C
-    kernel :func:`brachiation_cosim.native.gripper_output_map` when available.
-    """
-    n = points.shape[1]
-    jac = np.moveaxis(model.gripper_jacobian(points[:3], params), -1, 0)  # (N, 2, 3)
-    hess = eq.gripper_position_hessian(params.physical, points[:3]).reshape(2, 3, 3, n)
-    rows = np.zeros((n, 4, 6))
-    rows[:, :2, :3] = jac
-    rows[:, 2:, :3] = np.moveaxis(np.einsum("ikjl,kl->ijl", hess, points[3:]), -1, 0)
-    rows[:, 2:, 3:] = jac
-    position = model.gripper_position(points[:3], params).T
-    velocity = np.einsum("kij,jk->ki", jac, points[3:])
-    offsets = np.empty((n, 4))
-    offsets[:, :2] = position - np.einsum("kij,jk->ki", rows[:, :2], points)
-    offsets[:, 2:] = velocity - np.einsum("kij,jk->ki", rows[:, 2:], points)
-    return rows, offsets
 
 
 def rk4_prediction_model(

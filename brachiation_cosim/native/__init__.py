@@ -10,14 +10,17 @@ that callers can swap them in and keep the numpy code as the fallback:
   :meth:`brachiation_cosim.controllers.tuned.TunedController.compute`;
 * :func:`rk4_step_with_jacobians`:
   :func:`brachiation_cosim.controllers.swing_planner.rk4_step_with_jacobians`;
+* :func:`rk4_step_per_parameters`: one RK4 step of a state under many parameter sets,
+  :func:`brachiation_cosim.controllers.swing_planner.rk4_step_per_parameters` (the joint
+  estimator's parameter sensitivities);
 * :func:`rollout_with_feedback`: the closed-loop RK4 rollout of
   :func:`brachiation_cosim.controllers.swing_planner.plan_swing`;
 * :func:`condensed_qp`: the whole QP that
   :meth:`brachiation_cosim.controllers.lmpc_core.LinearTimeVaryingMPC.solve` hands to
   ProxSuite, :func:`brachiation_cosim.controllers.lmpc_core.condensed_qp` (``mpc.c``; by
   the backward recursion of the cost-to-go, see its notes);
-* :func:`gripper_output_map`: the tuned controller's linearised gripper outputs,
-  :func:`brachiation_cosim.controllers.tuned.gripper_output_map` (``mpc.c``);
+* :func:`gripper_output_map`: the linearised gripper outputs of both MPCs,
+  :func:`brachiation_cosim.controllers.swing_planner.gripper_output_map` (``mpc.c``);
 * :func:`lqr_recursion`: the single-input Riccati recursion of
   :func:`brachiation_cosim.controllers.swing_planner.lqr_recursion` (the planner's rollout
   feedback and the tuned controller's tracking LQR);
@@ -413,6 +416,8 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.bc_prediction_model.restype = None
     lib.bc_rk4_step_with_jacobians.argtypes = [d, i, d, d, f, d, d, d]
     lib.bc_rk4_step_with_jacobians.restype = None
+    lib.bc_rk4_step_per_parameters.argtypes = [i, d, d, f, f, d]
+    lib.bc_rk4_step_per_parameters.restype = None
     lib.bc_rollout_with_feedback.argtypes = [d, i, d, d, d, d, f, f, d, d]
     lib.bc_rollout_with_feedback.restype = None
     ints = ctypes.POINTER(ctypes.c_int)
@@ -688,6 +693,52 @@ def rk4_step_with_jacobians(
     return x_next, a, b
 
 
+def rk4_step_per_parameters(
+    x: ArrayLike, u: float, h: float, physical: ArrayLike
+) -> NDArray[np.float64]:
+    """One RK4 step of one state, torque held, under each of several parameter sets.
+
+    The same as :func:`brachiation_cosim.controllers.swing_planner.rk4_step_per_parameters`.
+
+    Parameters
+    ----------
+    x : array_like, shape (6,)
+        The state: theta1..3 (rad), omega1..3 (rad/s).
+    u : float
+        Torque at joint 2, N m (not saturated).
+    h : float
+        Step, s.
+    physical : array_like, shape (k, 8)
+        One parameter set per row, in the order of ``RobotParameters.physical``: m1, m2, m3
+        (kg), l (m), g (m/s^2), fv1, fv2, fv3 (N m s/rad).
+
+    Returns
+    -------
+    x_next : ndarray, shape (6, k)
+        The state after the step under each set.
+
+    Raises
+    ------
+    ValueError
+        If a shape is wrong.
+    RuntimeError
+        If the kernels are unavailable.
+    """
+    state = _array(x, "x")
+    _check(state, "x", (6,), "(6,)")
+    sets = _array(physical, "physical")
+    if sets.ndim != 2 or sets.shape[1] != 8:
+        raise ValueError(f"physical must have shape (k, 8), got {sets.shape}")
+    lib = _load()
+    count = sets.shape[0]
+    x_next = np.empty((6, count))
+    if count:
+        lib.bc_rk4_step_per_parameters(
+            count, _ptr(sets), _ptr(state), float(u), float(h), _ptr(x_next)
+        )
+    return x_next
+
+
 def rollout_with_feedback(
     start: ArrayLike,
     nominal: ArrayLike,
@@ -873,7 +924,7 @@ def gripper_output_map(
         offsets = (position(theta), J omega) - rows x_bar
 
     so that (position, velocity)(x) ~ rows x + offsets near x_bar: the kernel of
-    :func:`brachiation_cosim.controllers.tuned.gripper_output_map`.
+    :func:`brachiation_cosim.controllers.swing_planner.gripper_output_map`.
 
     Parameters
     ----------

@@ -447,7 +447,7 @@ BC_EXPORT void bc_condensed_solution(int n, int m, int p, int N, int Nu, const d
     *quadratic = total;
 }
 
-/* tuned.gripper_output_map: the free gripper's position and velocity, linearised at each
+/* swing_planner.gripper_output_map: the free gripper's position and velocity, linearised at each
  * point x_bar = (theta, omega):
  *   rows (4 x 6) = [J, 0; d(J omega)/d(theta), J],  offsets = (p, J omega) - rows x_bar,
  * J = d(gripper position)/d(theta), so that (p, v)(x) ~ rows x + offsets near x_bar.

@@ -282,6 +282,21 @@ static void rk4_step(const BrachiationParameters *p, const double x[NX], double 
         out[i] = x[i] + sixth * (((k1[i] + 2.0 * k2[i]) + 2.0 * k3[i]) + k4[i]);
 }
 
+/* swing_planner.rk4_step_per_parameters: one RK4 step of the state x under the torque u for
+ * each of `count` parameter sets (the joint estimator's parameter sensitivities by
+ * differences). physical: (count, 8), one set per row; x_next: (6, count). */
+BC_EXPORT void bc_rk4_step_per_parameters(int count, const double *physical, const double x[NX],
+                                          double u, double h, double *x_next) {
+    BrachiationParameters p;
+    double out[NX];
+    int col, i;
+    for (col = 0; col < count; col++) {
+        set_parameters(physical + (size_t)col * 8, &p);
+        rk4_step(&p, x, u, h, out);
+        for (i = 0; i < NX; i++) x_next[(size_t)i * count + col] = out[i];
+    }
+}
+
 /* The closure `rollout` of swing_planner.plan_swing: from `start`, per sample k,
  *   u_k = clip(torques_k + gains_k (x_k - nominal_k), -limit, limit),  x_{k+1} = RK4(x_k, u_k).
  * nominal: (6, n + 1) (columns 0..n-1 read); torques: (n,); gains: (n, 1, 6);
