@@ -11,6 +11,7 @@ import argparse
 import importlib.util
 from pathlib import Path
 
+from . import progress
 from .errors import ConfigError
 
 BENCHMARKS_DIR = Path(__file__).resolve().parent.parent / "benchmarks"
@@ -61,5 +62,6 @@ def command(args: argparse.Namespace) -> int:
         script, what = BENCHMARKS[name]
         print(f"== {name}: {what}")
         argv = [] if args.repeats is None else ["--repeats", str(args.repeats)]
-        status = max(status, int(_load(script).main(argv) or 0))
+        with progress.stage(f"benchmark {name}"):
+            status = max(status, int(_load(script).main(argv) or 0))
     return status

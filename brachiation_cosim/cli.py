@@ -51,6 +51,11 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         if only is None or only == name:
             module = importlib.import_module(module_name)
             module.configure_parser(sp)
+            sp.add_argument(
+                "--quiet", action="store_true",
+                help="no progress on stderr (otherwise a bar on a terminal, a line per stage "
+                "on a pipe)",
+            )
             sp.set_defaults(_module=module)
     return parser
 
@@ -63,10 +68,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not hasattr(args, "_module"):
         parser.error(f"unknown command {args.command!r}")
+    from . import progress
     from .threads import single_threaded
 
     try:
-        with single_threaded():
+        with single_threaded(), progress.reporting(quiet=args.quiet):
             status = int(args._module.command(args) or 0)
         sys.stdout.flush()  # here, so that a closed pipe is caught below, not at exit
         return status

@@ -20,7 +20,6 @@ from __future__ import annotations
 import ctypes
 import math
 import shutil
-import sys
 import time as _time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,7 +28,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import model
+from . import model, progress
 from .controllers.base import Controller, ControllerStats, Measurement
 from .errors import ConfigError, FMUError
 
@@ -446,7 +445,6 @@ def run_closed_loop(
     measurement_noise_rate_std: float = 0.0,
     seed: int = 0,
     stop_on_grasps: int | None = None,
-    progress: bool = False,
     actuation_delay: str = "none",
     stop_on_failed_grasp: tuple[float, float] | None = None,
 ) -> CosimResult:
@@ -480,8 +478,6 @@ def run_closed_loop(
         Seed of the noise generator.
     stop_on_grasps : int, optional
         End the run at the end of the step in which this many grasps have happened.
-    progress : bool
-        Show a progress bar on stderr (only if stderr is a terminal).
     actuation_delay : {"none", "one-sample", "measured"}
         When the torque computed from a measurement reaches the plant (:data:`ACTUATION_DELAYS`).
     stop_on_failed_grasp : (float, float), optional
@@ -524,7 +520,6 @@ def run_closed_loop(
             (measurement_noise_std, measurement_noise_rate_std),
             seed,
             stop_on_grasps,
-            progress,
             wall_start,
             actuation_delay,
             stop_on_failed_grasp,
@@ -551,7 +546,6 @@ def _run(
     noise_std: tuple[float, float],
     seed: int,
     stop_on_grasps: int | None,
-    progress: bool,
     wall_start: float,
     actuation_delay: str,
     stop_on_failed_grasp: tuple[float, float] | None,
@@ -579,15 +573,6 @@ def _run(
     i_loss = _REAL_OUTPUTS.index("impact_loss_J")
     i_pivot = _REAL_OUTPUTS.index("x_pivot")
 
-    bar = None
-    if progress and sys.stderr.isatty():
-        try:
-            from tqdm import tqdm
-
-            bar = tqdm(total=n, unit="sample", file=sys.stderr, leave=False)
-        except ImportError:  # pragma: no cover - tqdm is optional
-            bar = None
-
     reals, ints = plant.read()
     transfer_energy = 0.0
     torque_violations = 0
@@ -597,107 +582,108 @@ def _run(
     angle_noise, rate_noise = noise_std
     failed_grasp = False
     held = 0.0  # the torque on the motor before the first one is ready, and between them
-    for k in range(n):
-        t = k * T
-        reals_log[k] = reals
-        ints_log[k] = ints
-        target_x[k] = reals[i_pivot] + target_dx
-        state = reals[:6].copy()
-        if angle_noise > 0 or rate_noise > 0:
-            # Angles and rates drawn together, so a given seed gives the same angle noise
-            # whether or not the rates are noisy too.
-            draw = rng.normal(0.0, 1.0, 6)
-            state[:3] += angle_noise * draw[:3]
-            state[3:] += rate_noise * draw[3:]
-        measured[k] = state
-        meas = Measurement(
-            time=t,
-            state=state,
-            pivot_x=float(reals[i_pivot]),
-            grasp_count=ints[0],
-            support_arm=ints[1],
-        )
-        if k == 0:
-            controller.reset(meas)
-        tic = _time.perf_counter()
-        u = controller.compute(meas)
-        ctrl_time[k] = _time.perf_counter() - tic
-        u = float(u)
-        if not math.isfinite(u):
-            raise RuntimeError(f"controller returned a non-finite torque {u} at t = {t:.6g} s")
-        if abs(u) > tau_max + TORQUE_VIOLATION_TOLERANCE:
-            torque_violations += 1
-        u_command[k] = u
-        # The step as parts of constant torque: (start offset, duration, torque).
-        if actuation_delay == "one-sample":
-            parts = ((0.0, T, held),)
-            held = u
-        elif actuation_delay == "measured":
-            ready = min(float(ctrl_time[k]), T)
-            if ready >= T:
+    with progress.bar(n, "closed loop", "sample") as bar:
+        if grip:
+            bar.set(grasps=0)
+        for k in range(n):
+            t = k * T
+            reals_log[k] = reals
+            ints_log[k] = ints
+            target_x[k] = reals[i_pivot] + target_dx
+            state = reals[:6].copy()
+            if angle_noise > 0 or rate_noise > 0:
+                # Angles and rates drawn together, so a given seed gives the same angle noise
+                # whether or not the rates are noisy too.
+                draw = rng.normal(0.0, 1.0, 6)
+                state[:3] += angle_noise * draw[:3]
+                state[3:] += rate_noise * draw[3:]
+            measured[k] = state
+            meas = Measurement(
+                time=t,
+                state=state,
+                pivot_x=float(reals[i_pivot]),
+                grasp_count=ints[0],
+                support_arm=ints[1],
+            )
+            if k == 0:
+                controller.reset(meas)
+            tic = _time.perf_counter()
+            u = controller.compute(meas)
+            ctrl_time[k] = _time.perf_counter() - tic
+            u = float(u)
+            if not math.isfinite(u):
+                raise RuntimeError(f"controller returned a non-finite torque {u} at t = {t:.6g} s")
+            if abs(u) > tau_max + TORQUE_VIOLATION_TOLERANCE:
+                torque_violations += 1
+            u_command[k] = u
+            # The step as parts of constant torque: (start offset, duration, torque).
+            if actuation_delay == "one-sample":
                 parts = ((0.0, T, held),)
-            elif ready > 0.0:
-                parts = ((0.0, ready, held), (ready, T - ready, u))
+                held = u
+            elif actuation_delay == "measured":
+                ready = min(float(ctrl_time[k]), T)
+                if ready >= T:
+                    parts = ((0.0, T, held),)
+                elif ready > 0.0:
+                    parts = ((0.0, ready, held), (ready, T - ready, u))
+                else:
+                    parts = ((0.0, T, u),)
+                actuation_time[k] = ready
+                held = u
             else:
                 parts = ((0.0, T, u),)
-            actuation_time[k] = ready
-            held = u
-        else:
-            parts = ((0.0, T, u),)
-        u_log[k] = parts[-1][2]
-        part_reals, part_ints = reals, ints
-        for offset, h, u_part in parts:
-            saved = plant.save_state() if locate else None
-            plant.step(t + offset, h, u_part, may_restore=saved is not None)
-            new_reals, new_ints = plant.read()
-            # Motor energy over the part: trapezoid of |u omega2| between its ends; at a grasp
-            # the relabelled omega2 after the impact is not the motor's rate before it, so the
-            # part's energy uses the value at its start only.
-            w2_start = part_reals[4]
-            grasped = new_ints[0] > part_ints[0]
-            w2_end = w2_start if grasped else new_reals[4]
-            energy = 0.5 * h * (abs(u_part * w2_start) + abs(u_part * w2_end))
-            step_energy[k] += energy
-            transfer_energy += energy
-            if grasped:
-                grasps.append(
-                    _grasp_event(
-                        plant,
-                        saved,
-                        t + offset,
-                        h,
-                        u_part,
-                        part_ints[0],
-                        part_reals,
-                        new_reals,
-                        target_x[k],
-                        transfer_energy,
-                        plant_model,
+            u_log[k] = parts[-1][2]
+            part_reals, part_ints = reals, ints
+            for offset, h, u_part in parts:
+                saved = plant.save_state() if locate else None
+                plant.step(t + offset, h, u_part, may_restore=saved is not None)
+                new_reals, new_ints = plant.read()
+                # Motor energy over the part: trapezoid of |u omega2| between its ends; at a grasp
+                # the relabelled omega2 after the impact is not the motor's rate before it, so the
+                # part's energy uses the value at its start only.
+                w2_start = part_reals[4]
+                grasped = new_ints[0] > part_ints[0]
+                w2_end = w2_start if grasped else new_reals[4]
+                energy = 0.5 * h * (abs(u_part * w2_start) + abs(u_part * w2_end))
+                step_energy[k] += energy
+                transfer_energy += energy
+                if grasped:
+                    grasps.append(
+                        _grasp_event(
+                            plant,
+                            saved,
+                            t + offset,
+                            h,
+                            u_part,
+                            part_ints[0],
+                            part_reals,
+                            new_reals,
+                            target_x[k],
+                            transfer_energy,
+                            plant_model,
+                        )
                     )
-                )
-                transfer_energy = 0.0
-            if saved is not None:
-                plant.free_state(saved)
-            part_reals, part_ints = new_reals, new_ints
-        u_applied[k] = new_reals[i_u_applied]
-        grasped = new_ints[0] > ints[0]
-        reals, ints = new_reals, new_ints
-        if bar is not None:
+                    transfer_energy = 0.0
+                    bar.set(grasps=len(grasps))
+                if saved is not None:
+                    plant.free_state(saved)
+                part_reals, part_ints = new_reals, new_ints
+            u_applied[k] = new_reals[i_u_applied]
+            grasped = new_ints[0] > ints[0]
+            reals, ints = new_reals, new_ints
             bar.update()
-        if stop_on_grasps is not None and len(grasps) >= stop_on_grasps:
-            stopped = True
-            break
-        if grasped and stop_on_failed_grasp is not None:
-            event = grasps[-1]
-            # "not <=" so that a grasp whose speed could not be located (NaN) fails too.
-            if not (
-                event.target_distance_m <= stop_on_failed_grasp[0]
-                and event.gripper_speed_m_s <= stop_on_failed_grasp[1]
-            ):
-                failed_grasp = True
+            if stop_on_grasps is not None and len(grasps) >= stop_on_grasps:
+                stopped = True
                 break
-    if bar is not None:
-        bar.close()
+            if grasped and stop_on_failed_grasp is not None:
+                event = grasps[-1]
+                # "not <=" so that a grasp whose speed could not be located (NaN) fails too.
+                if not (
+                    event.target_distance_m <= stop_on_failed_grasp[0]
+                    and event.gripper_speed_m_s <= stop_on_failed_grasp[1]
+                ):
+                    failed_grasp = True
+                    break
     m = k + 1
     state_log = reals_log[:m, :6]
     joint_violations = int(

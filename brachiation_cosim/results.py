@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import model
+from . import model, progress
 from .cosim import DEADLINE_S, CosimResult
 
 __all__ = [
@@ -380,15 +380,17 @@ def write_animation(result: CosimResult, path: str | Path) -> Path:
     ax.text(bar_x + 0.5 * params.l, bar_y + 0.05 * params.l, f"{params.l:g} m", ha="center",
             va="bottom", fontsize=8)
     images = []
-    for k in frames_idx:
-        pts = _world_endpoints(result, int(k), params)
-        arms.set_data(pts[:3, 0], pts[:3, 1])
-        body.set_data(pts[3:, 0], pts[3:, 1])
-        trace.set_data(result.x_ee[: k + 1], result.y_ee[: k + 1])
-        label.set_text(f"t = {result.time[k]:.2f} s   grasps {int(result.grasp_count[k])}")
-        fig.canvas.draw()
-        rgba = np.asarray(fig.canvas.buffer_rgba())
-        images.append(Image.fromarray(rgba[..., :3]).quantize(colors=32))
+    with progress.bar(len(frames_idx), "animation", "frame") as drawn:
+        for k in frames_idx:
+            pts = _world_endpoints(result, int(k), params)
+            arms.set_data(pts[:3, 0], pts[:3, 1])
+            body.set_data(pts[3:, 0], pts[3:, 1])
+            trace.set_data(result.x_ee[: k + 1], result.y_ee[: k + 1])
+            label.set_text(f"t = {result.time[k]:.2f} s   grasps {int(result.grasp_count[k])}")
+            fig.canvas.draw()
+            rgba = np.asarray(fig.canvas.buffer_rgba())
+            images.append(Image.fromarray(rgba[..., :3]).quantize(colors=32))
+            drawn.update()
     images[0].save(
         path,
         save_all=True,
@@ -549,13 +551,15 @@ def write_outputs(
     out_dir.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=".staging-", dir=out_dir))
     try:
-        produced = [write_trajectory_csv(result, staging / "trajectory.csv")]
-        produced += write_figures(result, staging, title=title)
-        estimate = (metrics.get("planning") or {}).get("estimate")
-        if estimate and estimate.get("history"):
-            produced.append(write_estimate_figure(
-                estimate, metrics["plant_parameters"], staging / "estimate.png"
-            ))
+        with progress.bar(None, "figures", "file") as files:
+            produced = [write_trajectory_csv(result, staging / "trajectory.csv")]
+            produced += write_figures(result, staging, title=title)
+            estimate = (metrics.get("planning") or {}).get("estimate")
+            if estimate and estimate.get("history"):
+                produced.append(write_estimate_figure(
+                    estimate, metrics["plant_parameters"], staging / "estimate.png"
+                ))
+            files.update(len(produced))
         if animate:
             produced.append(write_animation(result, staging / "brachiation.gif"))
         produced.append(write_metrics({**metrics, "complete": True}, staging / "metrics.json"))

@@ -27,10 +27,6 @@ from .errors import ConfigError, OutputError
 
 __all__ = ["configure_parser", "command", "parse_plant_params", "execute", "planning_warnings"]
 
-#: Runs with at least this many samples show a progress bar (when stderr is a terminal).
-PROGRESS_MIN_SAMPLES = 1000
-
-
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``run`` to its sub-parser."""
     from .config import available_presets
@@ -163,7 +159,6 @@ def execute(
     *,
     animate: bool = False,
     fmu_path: str | Path | None = None,
-    progress: bool = False,
     command_line: list[str] | None = None,
 ):
     """Run a configuration; write the outputs if ``out_dir``. Returns (result, metrics).
@@ -177,8 +172,7 @@ def execute(
 
     with single_threaded(), _output_lock(out_dir):
         return _execute(
-            config, out_dir, animate=animate, fmu_path=fmu_path, progress=progress,
-            command_line=command_line,
+            config, out_dir, animate=animate, fmu_path=fmu_path, command_line=command_line,
         )
 
 
@@ -211,7 +205,6 @@ def _execute(
     *,
     animate: bool,
     fmu_path: str | Path | None,
-    progress: bool,
     command_line: list[str] | None,
 ):
     from .cosim import run_closed_loop
@@ -236,7 +229,6 @@ def _execute(
         ),
         seed=config.seed,
         stop_on_grasps=config.stop_on_grasps,
-        progress=progress,
     )
     from . import __version__
 
@@ -301,13 +293,11 @@ def command(args: argparse.Namespace) -> int:
 
     started = time.perf_counter()
     config = _config_from_args(args)
-    samples = config.stop_time / getattr(config.settings, "sample_time", 0.01)
     _, metrics = execute(
         config,
         args.out,
         animate=args.animate,
         fmu_path=args.fmu,
-        progress=samples >= PROGRESS_MIN_SAMPLES,
         command_line=["brachiation-cosim", "run", *sys.argv[2:]] if sys.argv[1:2] == ["run"]
         else None,
     )

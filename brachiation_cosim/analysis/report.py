@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import progress
 from ..errors import ConfigError
 from ..model import RobotParameters, linearize
 from . import linear
@@ -83,17 +84,20 @@ def _fmu_path(args: argparse.Namespace) -> tuple[Path | None, str]:
 
 
 def command(args: argparse.Namespace) -> int:
-    if args.trajectory:
-        trajectory = load_trajectory(args.trajectory)
-    else:
-        trajectory = preset_trajectory(args.preset or "paper")
+    with progress.stage("trajectory"):
+        if args.trajectory:
+            trajectory = load_trajectory(args.trajectory)
+        else:
+            trajectory = preset_trajectory(args.preset or "paper")
     out = Path(args.out)
     fmu_path, why_not = _fmu_path(args)
     params = trajectory.params or RobotParameters()
-    study = full_study(trajectory, params, fmu_path)
+    with progress.stage("linearisations and controllability along it"):
+        study = full_study(trajectory, params, fmu_path)
     if fmu_path is None:
         study["fmu_note"] = why_not
-    paths = write_report(study, out)
+    with progress.stage("report and figures"):
+        paths = write_report(study, out)
     summary = study_summary(study)
     print(f"analysis of {trajectory.source}")
     print(

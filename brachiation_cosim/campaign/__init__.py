@@ -74,7 +74,6 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--dry-run", action="store_true", help="check the spec and list the cases per group"
     )
-    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
 def command(args: argparse.Namespace) -> int:

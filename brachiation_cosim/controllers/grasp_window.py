@@ -14,15 +14,19 @@ than the whole speed budget. This controller reduces that sensitivity in four wa
    the gripper's acceleration along one direction only; its component across it is fixed by
    the pose (:func:`brachiation_cosim.model.free_gripper_acceleration`). The segment's
    reference accelerates the gripper by exactly that (:func:`approach_acceleration`):
-   - at 2 l (stretched arms) it is ~0: the torque holds the gripper's vertical acceleration
-     near zero and the capture height is crossed at ~0.05 m/s however early or late the
-     gripper runs (the torque moves that acceleration by ~1.9 m/s^2 per N m there);
-   - at bent poses (closer spacings, longer arms) it points down at 9-12 m/s^2: the gripper
-     coasts to the line like a thrown ball, and the reference asks for the coast that
-     crosses at the approach speed. A reference without it asks for a hover the robot
-     cannot do, and the gripper crosses at > 0.4 m/s (measured at 1.8 l and 1.6 l).
-   Near the stretched pose the arms can turn while the gripper is slow, so the rest value is
-   trusted by a weight that falls to ~0 there (see :func:`approach_acceleration`).
+
+    - at 2 l (stretched arms) it is ~0: the torque holds the gripper's vertical
+      acceleration near zero and the capture height is crossed at ~0.05 m/s however early
+      or late the gripper runs (the torque moves that acceleration by ~1.9 m/s^2 per N m
+      there);
+    - at bent poses (closer spacings, longer arms) it points down at 9-12 m/s^2: the
+      gripper coasts to the line like a thrown ball, and the reference asks for the coast
+      that crosses at the approach speed. A reference without it asks for a hover the
+      robot cannot do, and the gripper crosses at > 0.4 m/s (measured at 1.8 l and 1.6 l).
+
+    Near the stretched pose the arms can turn while the gripper is slow, so the rest value
+    is trusted by a weight that falls to ~0 there (see :func:`approach_acceleration`).
+
 3. **Feedback to the very end.** Every sample solves one Gauss-Newton step (the paper's
    successive linearisation, taken over the whole remaining swing) of the optimal-control
    problem *to the grasp*: the remaining torques are the QP's variables, the nonlinear
@@ -86,7 +90,7 @@ import numpy as np
 import proxsuite
 from numpy.typing import NDArray
 
-from .. import model
+from .. import model, progress
 from ..errors import ConfigError
 from ..model import RobotParameters
 from .base import ControllerStats, Measurement
@@ -623,16 +627,20 @@ class GraspWindowController:
         missed the line, measured at 1.8 l)."""
         plans = []
         params, start = self.params, self.start_state
-        for index in range(self.transfers):
-            problem = _SwingProblem(self.settings, params, self.target_dx, self._pivot(index))
-            torques, cost = problem.plan(
-                start, np.zeros(self.settings.swing_samples), self.settings.plan_iterations
-            )
-            states = problem.rollout(start, torques)
-            grasp = self._capture_sample(states, problem.capture_height)
-            plans.append({"torques": torques, "cost": cost, "grasp_sample": grasp,
-                          "start": start, "params": params})
-            start, params, _ = model.grasp_transition(states[:, grasp], params)
+        with progress.bar(self.transfers, "planning the swings", "swing") as swings:
+            for index in range(self.transfers):
+                problem = _SwingProblem(
+                    self.settings, params, self.target_dx, self._pivot(index)
+                )
+                torques, cost = problem.plan(
+                    start, np.zeros(self.settings.swing_samples), self.settings.plan_iterations
+                )
+                states = problem.rollout(start, torques)
+                grasp = self._capture_sample(states, problem.capture_height)
+                plans.append({"torques": torques, "cost": cost, "grasp_sample": grasp,
+                              "start": start, "params": params})
+                start, params, _ = model.grasp_transition(states[:, grasp], params)
+                swings.update()
         return plans
 
     def _pivot(self, transfer: int) -> float:

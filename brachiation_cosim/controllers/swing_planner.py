@@ -575,8 +575,9 @@ def plan_swing(
     torque per sample) is a dense QP solved by ProxQP:
 
     * cost ``effort_weight * T * |u|^2 + terminal_weight * |R x_n - values|^2`` (terminal
-      condition as a heavy penalty, so the QP is always feasible) ``+ terminal_rate_weight
-      * |omega_n|^2`` for a free terminal ``+ penalty_weight * |bound violations|^2``
+      condition as a heavy penalty, so the QP is always feasible)
+      ``+ terminal_rate_weight * |omega_n|^2`` for a free terminal
+      ``+ penalty_weight * |bound violations|^2``
       ``+ lm * |dv|^2`` (Levenberg-Marquardt), all linearised through the closed-loop
       sensitivities;
     * constraints ``|u_k| <= torque_limit`` on the linearised closed-loop torques, the

@@ -62,7 +62,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
-from .. import model, native
+from .. import model, native, progress
 from ..errors import ConfigError
 from ..model import RobotParameters
 from .base import ControllerStats, Measurement
@@ -576,6 +576,10 @@ class TunedController:
         )
         #: wall time of the (possibly cached) planning, s
         self.planning_time_s = time.perf_counter() - started
+        progress.note(
+            f"planning the swings: {len(self.swings)} swing{'s' * (len(self.swings) != 1)}, "
+            f"{self.planning_time_s:.2f} s"
+        )
         self.sample_time = self.settings.sample_time
         self.stats = ControllerStats()
         n = self.settings.horizon
