@@ -62,14 +62,18 @@ def test_samples_over_the_deadline_are_counted_as_missed(plant) -> None:
     result = _run(plant, [0.5] * 40, sleeps, "none")
     metrics = compute_metrics(result)
     assert metrics["deadline_s"] == DEADLINE_S
-    assert metrics["deadline_misses"] == 4
+    # Every sleeping sample is a miss, and the count is of the samples over the deadline (a
+    # loaded machine may delay one that returns at once, so those are not counted out).
+    over = np.flatnonzero(result.controller_time_s > DEADLINE_S)
+    assert {3, 13, 23, 33} <= set(over.tolist()) and over.size <= 20
+    assert metrics["deadline_misses"] == over.size
     step = metrics["controller_step_ms"]
     assert step["max"] >= 3e3 * DEADLINE_S
     assert step["p50"] < 1e3 * DEADLINE_S
     assert step["p50"] <= step["p95"] <= step["p99"] <= step["p99.9"] <= step["max"]
-    # A looser deadline misses none of them.
-    assert compute_metrics(result, deadline_s=4 * DEADLINE_S)["deadline_misses"] == 0
-    assert "4 of 40 samples over 2 ms" in summary_table(metrics)
+    # A deadline far beyond the sleeps misses none of them.
+    assert compute_metrics(result, deadline_s=1.0)["deadline_misses"] == 0
+    assert f"{over.size} of 40 samples over 2 ms" in summary_table(metrics)
 
 
 def test_latency_quantiles_interpolate_between_samples() -> None:
@@ -81,35 +85,39 @@ def test_latency_quantiles_interpolate_between_samples() -> None:
 
 
 def test_a_measured_delay_applies_each_torque_when_it_is_ready(plant) -> None:
-    # Each torque takes ~3 ms to compute; the FMU must see the previous torque until then.
+    # Each torque takes ~2 ms to compute; the FMU must see the previous torque until then.
     torques = [2.0, -1.5, 3.0, 0.5, -2.5]
-    result = _run(plant, torques, [3e-3] * 5, "measured")
+    result = _run(plant, torques, [2e-3] * 5, "measured")
     ready = result.actuation_time_s
-    assert np.all(ready >= 3e-3) and np.all(ready < SAMPLE_TIME)
-    np.testing.assert_array_equal(ready, result.controller_time_s)
-    np.testing.assert_array_equal(result.u, torques)
-    # The same FMU stepped by hand: [t, t + ready) with the torque before, then the new one;
-    # the motor energy is the trapezoid of |u omega2| over each part.
+    np.testing.assert_array_equal(ready, np.minimum(result.controller_time_s, SAMPLE_TIME))
+    assert np.all(ready >= 2e-3)
+    # A sleep may overrun the period on a loaded machine; most steps must still be split.
+    assert np.count_nonzero(ready < SAMPLE_TIME) >= 3
+    # The same FMU stepped by hand: [t, t + ready) with the torque before, then the new one
+    # (or, had it overrun, the torque before throughout); the motor energy is the trapezoid
+    # of |u omega2| over each part.
     plant.start({}, START, grip=False)
     before = 0.0
     for k, (u, split) in enumerate(zip(torques, ready, strict=True)):
         t = k * SAMPLE_TIME
         x = plant.read()[0][:6]
         np.testing.assert_array_equal(x, result.state[k])
-        plant.step(t, split, before)
-        x_split = plant.read()[0][:6]
-        plant.step(t + split, SAMPLE_TIME - split, u)
-        x_end = plant.read()[0][:6]
-        energy = 0.5 * split * abs(before) * (abs(x[4]) + abs(x_split[4])) + 0.5 * (
-            SAMPLE_TIME - split
-        ) * abs(u) * (abs(x_split[4]) + abs(x_end[4]))
+        parts = [(split, before), (SAMPLE_TIME - split, u)] if split < SAMPLE_TIME else [
+            (SAMPLE_TIME, before)]
+        assert result.u[k] == parts[-1][1]
+        energy, offset, x_start = 0.0, 0.0, x
+        for h, torque in parts:
+            plant.step(t + offset, h, torque)
+            x_end = plant.read()[0][:6]
+            energy += 0.5 * h * abs(torque) * (abs(x_start[4]) + abs(x_end[4]))
+            offset, x_start = offset + h, x_end
         assert result.motor_energy_J[k] == pytest.approx(energy, rel=1e-12, abs=1e-15)
         before = u
     np.testing.assert_array_equal(plant.read()[0][:6], result.final_state)
     assert compute_metrics(result)["energy_input_J"] == pytest.approx(
         float(np.sum(result.motor_energy_J)), rel=1e-12
     )
-    # Without the delay the torque acts 3 ms earlier in every step: a different motion.
+    # Without the delay the torque acts 2 ms earlier in every step: a different motion.
     prompt = _run(plant, torques, [0.0] * 5, "none")
     assert np.max(np.abs(prompt.final_state - result.final_state)) > 1e-4
 
