@@ -40,6 +40,8 @@ _REAL_OUTPUTS = STATE_NAMES + ("x_ee", "y_ee", "energy", "u_applied", "x_pivot",
 _REAL_DEFAULTS = {"x_pivot": 0.0, "impact_loss_J": 0.0}
 _INTEGER_OUTPUTS = ("grasp_count", "support_arm")
 _INTEGER_DEFAULTS = {"grasp_count": 0, "support_arm": 1}
+_GRASP_COUNT = _INTEGER_OUTPUTS.index("grasp_count")
+_SUPPORT_ARM = _INTEGER_OUTPUTS.index("support_arm")
 #: A torque beyond tau_max by more than this (N m) counts as a bound violation: a controller
 #: that respects its bound up to its solver's tolerance (~1e-9) is not a violator.
 TORQUE_VIOLATION_TOLERANCE = 1e-6
@@ -422,7 +424,7 @@ def _locate_grasp(
         plant.restore_state(saved)
         plant.step(t, mid, u, may_restore=True)
         reals, ints = plant.read()
-        if ints[0] > grasps_before:
+        if ints[_GRASP_COUNT] > grasps_before:
             hi = mid
         else:
             lo, reals_before = mid, reals
@@ -507,23 +509,21 @@ def run_closed_loop(
     start_state = model.PAPER_START_STATE if start_state is None else start_state
     own_plant = plant is None
     plant = FMUPlant(fmu_path) if own_plant else plant
+    options = _RunOptions(
+        samples=n_samples,
+        sample_time=T,
+        plant_parameters=dict(plant_parameters or {}),
+        start_state=np.asarray(start_state, dtype=float),
+        grip=grip,
+        target_dx=target_dx,
+        noise_std=(measurement_noise_std, measurement_noise_rate_std),
+        seed=seed,
+        stop_on_grasps=stop_on_grasps,
+        actuation_delay=actuation_delay,
+        stop_on_failed_grasp=stop_on_failed_grasp,
+    )
     try:
-        return _run(
-            controller,
-            plant,
-            n_samples,
-            T,
-            dict(plant_parameters or {}),
-            np.asarray(start_state, dtype=float),
-            grip,
-            target_dx,
-            (measurement_noise_std, measurement_noise_rate_std),
-            seed,
-            stop_on_grasps,
-            wall_start,
-            actuation_delay,
-            stop_on_failed_grasp,
-        )
+        return _run(controller, plant, options, wall_start)
     finally:
         if own_plant:
             plant.close()
@@ -534,179 +534,236 @@ def _plant_model(parameters: dict[str, float]) -> model.RobotParameters:
     return model.RobotParameters(**known)
 
 
-def _run(
-    controller: Controller,
+@dataclass(frozen=True)
+class _RunOptions:
+    """What :func:`run_closed_loop` was asked for, checked (see its parameters)."""
+
+    samples: int
+    sample_time: float
+    plant_parameters: dict[str, float]
+    start_state: NDArray
+    grip: bool
+    target_dx: float | None
+    noise_std: tuple[float, float]  # angles rad, rates rad/s
+    seed: int
+    stop_on_grasps: int | None
+    actuation_delay: str
+    stop_on_failed_grasp: tuple[float, float] | None
+
+
+class _Sensor:
+    """What the controller sees: the plant's state with seeded Gaussian noise."""
+
+    def __init__(self, angle_std: float, rate_std: float, seed: int) -> None:
+        self.angle_std, self.rate_std = angle_std, rate_std
+        self._rng = np.random.default_rng(seed)
+
+    def measure(self, state: NDArray) -> NDArray:
+        measured = state.copy()
+        if self.angle_std > 0 or self.rate_std > 0:
+            # Angles and rates drawn together, so a given seed gives the same angle noise
+            # whether or not the rates are noisy too.
+            draw = self._rng.normal(0.0, 1.0, 6)
+            measured[:3] += self.angle_std * draw[:3]
+            measured[3:] += self.rate_std * draw[3:]
+        return measured
+
+
+class _Actuator:
+    """When each computed torque reaches the motor (:data:`ACTUATION_DELAYS`)."""
+
+    def __init__(self, delay: str, sample_time: float) -> None:
+        self.delay, self.sample_time = delay, sample_time
+        self.held = 0.0  # the torque on the motor before the first one is ready, and between
+
+    def parts(self, u: float, computing_time: float) -> tuple[tuple[tuple[float, float, float],
+                                                                 ...], float]:
+        """The coming step as parts of constant torque, ``((offset s, duration s, torque N m),
+        ...)``, and when ``u`` reached the motor, s after the sample."""
+        T = self.sample_time
+        if self.delay == "one-sample":
+            parts, self.held = ((0.0, T, self.held),), u
+            return parts, 0.0
+        if self.delay == "measured":
+            ready = min(computing_time, T)
+            if ready >= T:
+                parts = ((0.0, T, self.held),)
+            elif ready > 0.0:
+                parts = ((0.0, ready, self.held), (ready, T - ready, u))
+            else:
+                parts = ((0.0, T, u),)
+            self.held = u
+            return parts, ready
+        return ((0.0, T, u),), 0.0
+
+
+class _Recorder:
+    """One row per sample, preallocated; the outputs by name."""
+
+    def __init__(self, samples: int) -> None:
+        n = samples
+        self.reals = np.empty((n, len(_REAL_OUTPUTS)))
+        self.ints = np.empty((n, len(_INTEGER_OUTPUTS)), dtype=int)
+        self.measured = np.empty((n, 6))
+        self.u = np.empty(n)
+        self.u_command = np.empty(n)
+        self.u_applied = np.empty(n)
+        self.controller_time = np.empty(n)
+        self.actuation_time = np.zeros(n)
+        self.motor_energy = np.zeros(n)
+        self.target_x = np.empty(n)
+
+    def column(self, name: str, m: int) -> NDArray:
+        return self.reals[:m, _REAL_OUTPUTS.index(name)].copy()
+
+
+class _Transfers:
+    """The grasps of a run and the motor energy spent since the last one."""
+
+    def __init__(self, plant_model: model.RobotParameters) -> None:
+        self.plant_model = plant_model
+        self.grasps: list[GraspEvent] = []
+        self.energy = 0.0
+
+
+def _advance(
     plant: FMUPlant,
-    n: int,
-    T: float,
-    plant_parameters: dict[str, float],
-    start_state: NDArray,
-    grip: bool,
-    target_dx: float | None,
-    noise_std: tuple[float, float],
-    seed: int,
-    stop_on_grasps: int | None,
-    wall_start: float,
-    actuation_delay: str,
-    stop_on_failed_grasp: tuple[float, float] | None,
+    t: float,
+    parts: tuple[tuple[float, float, float], ...],
+    reals: NDArray,
+    ints: tuple[int, ...],
+    target_x: float,
+    transfers: _Transfers,
+    locate: bool,
+) -> tuple[NDArray, tuple[int, ...], float]:
+    """Step the FMU over the parts of one communication step; record their grasps.
+
+    Returns the outputs at the step's end and the motor energy over it, J: the trapezoid of
+    |u omega2| over each part; at a grasp the relabelled omega2 after the impact is not the
+    motor's rate before it, so that part uses the value at its start only.
+    """
+    step_energy = 0.0
+    for offset, h, u in parts:
+        saved = plant.save_state() if locate else None
+        plant.step(t + offset, h, u, may_restore=saved is not None)
+        new_reals, new_ints = plant.read()
+        w2_start = reals[4]
+        grasped = new_ints[_GRASP_COUNT] > ints[_GRASP_COUNT]
+        w2_end = w2_start if grasped else new_reals[4]
+        energy = 0.5 * h * (abs(u * w2_start) + abs(u * w2_end))
+        step_energy += energy
+        transfers.energy += energy
+        if grasped:
+            transfers.grasps.append(
+                _grasp_event(plant, saved, t + offset, h, u, ints[_GRASP_COUNT], reals, new_reals,
+                             target_x, transfers.energy, transfers.plant_model)
+            )
+            transfers.energy = 0.0
+        if saved is not None:
+            plant.free_state(saved)
+        reals, ints = new_reals, new_ints
+    return reals, ints, step_energy
+
+
+def _run(
+    controller: Controller, plant: FMUPlant, options: _RunOptions, wall_start: float
 ) -> CosimResult:
-    parameters = plant.start(plant_parameters, start_state, grip)
+    n, T = options.samples, options.sample_time
+    parameters = plant.start(options.plant_parameters, options.start_state, options.grip)
     plant_model = _plant_model(parameters)
     tau_max = parameters.get("tau_max", plant_model.tau_max)
+    target_dx = options.target_dx
     if target_dx is None:
         target_dx = float(getattr(controller, "target_dx", 2.0 * plant_model.l))
-    rng = np.random.default_rng(seed)
-    locate = grip and plant.can_save_state
-
-    reals_log = np.empty((n, len(_REAL_OUTPUTS)))
-    ints_log = np.empty((n, len(_INTEGER_OUTPUTS)), dtype=int)
-    measured = np.empty((n, 6))
-    u_log = np.empty(n)
-    u_command = np.empty(n)
-    u_applied = np.empty(n)
-    ctrl_time = np.empty(n)
-    actuation_time = np.zeros(n)
-    step_energy = np.zeros(n)
-    target_x = np.empty(n)
-    grasps: list[GraspEvent] = []
+    sensor = _Sensor(*options.noise_std, options.seed)
+    actuator = _Actuator(options.actuation_delay, T)
+    record = _Recorder(n)
+    transfers = _Transfers(plant_model)
+    locate = options.grip and plant.can_save_state
     i_u_applied = _REAL_OUTPUTS.index("u_applied")
-    i_loss = _REAL_OUTPUTS.index("impact_loss_J")
     i_pivot = _REAL_OUTPUTS.index("x_pivot")
 
     reals, ints = plant.read()
-    transfer_energy = 0.0
     torque_violations = 0
-    t = 0.0
-    stopped = False
+    stopped = failed_grasp = False
     k = 0
-    angle_noise, rate_noise = noise_std
-    failed_grasp = False
-    held = 0.0  # the torque on the motor before the first one is ready, and between them
     with progress.bar(n, "closed loop", "sample") as bar:
-        if grip:
+        if options.grip:
             bar.set(grasps=0)
         for k in range(n):
             t = k * T
-            reals_log[k] = reals
-            ints_log[k] = ints
-            target_x[k] = reals[i_pivot] + target_dx
-            state = reals[:6].copy()
-            if angle_noise > 0 or rate_noise > 0:
-                # Angles and rates drawn together, so a given seed gives the same angle noise
-                # whether or not the rates are noisy too.
-                draw = rng.normal(0.0, 1.0, 6)
-                state[:3] += angle_noise * draw[:3]
-                state[3:] += rate_noise * draw[3:]
-            measured[k] = state
+            record.reals[k] = reals
+            record.ints[k] = ints
+            record.target_x[k] = reals[i_pivot] + target_dx
+            state = sensor.measure(reals[:6])
+            record.measured[k] = state
             meas = Measurement(
                 time=t,
                 state=state,
                 pivot_x=float(reals[i_pivot]),
-                grasp_count=ints[0],
-                support_arm=ints[1],
+                grasp_count=ints[_GRASP_COUNT],
+                support_arm=ints[_SUPPORT_ARM],
             )
             if k == 0:
                 controller.reset(meas)
             tic = _time.perf_counter()
             u = controller.compute(meas)
-            ctrl_time[k] = _time.perf_counter() - tic
+            record.controller_time[k] = _time.perf_counter() - tic
             u = float(u)
             if not math.isfinite(u):
-                raise RuntimeError(f"controller returned a non-finite torque {u} at t = {t:.6g} s")
+                raise RuntimeError(
+                    f"controller returned a non-finite torque {u} at t = {t:.6g} s"
+                )
             if abs(u) > tau_max + TORQUE_VIOLATION_TOLERANCE:
                 torque_violations += 1
-            u_command[k] = u
-            # The step as parts of constant torque: (start offset, duration, torque).
-            if actuation_delay == "one-sample":
-                parts = ((0.0, T, held),)
-                held = u
-            elif actuation_delay == "measured":
-                ready = min(float(ctrl_time[k]), T)
-                if ready >= T:
-                    parts = ((0.0, T, held),)
-                elif ready > 0.0:
-                    parts = ((0.0, ready, held), (ready, T - ready, u))
-                else:
-                    parts = ((0.0, T, u),)
-                actuation_time[k] = ready
-                held = u
-            else:
-                parts = ((0.0, T, u),)
-            u_log[k] = parts[-1][2]
-            part_reals, part_ints = reals, ints
-            for offset, h, u_part in parts:
-                saved = plant.save_state() if locate else None
-                plant.step(t + offset, h, u_part, may_restore=saved is not None)
-                new_reals, new_ints = plant.read()
-                # Motor energy over the part: trapezoid of |u omega2| between its ends; at a grasp
-                # the relabelled omega2 after the impact is not the motor's rate before it, so the
-                # part's energy uses the value at its start only.
-                w2_start = part_reals[4]
-                grasped = new_ints[0] > part_ints[0]
-                w2_end = w2_start if grasped else new_reals[4]
-                energy = 0.5 * h * (abs(u_part * w2_start) + abs(u_part * w2_end))
-                step_energy[k] += energy
-                transfer_energy += energy
-                if grasped:
-                    grasps.append(
-                        _grasp_event(
-                            plant,
-                            saved,
-                            t + offset,
-                            h,
-                            u_part,
-                            part_ints[0],
-                            part_reals,
-                            new_reals,
-                            target_x[k],
-                            transfer_energy,
-                            plant_model,
-                        )
-                    )
-                    transfer_energy = 0.0
-                    bar.set(grasps=len(grasps))
-                if saved is not None:
-                    plant.free_state(saved)
-                part_reals, part_ints = new_reals, new_ints
-            u_applied[k] = new_reals[i_u_applied]
-            grasped = new_ints[0] > ints[0]
+            record.u_command[k] = u
+            parts, record.actuation_time[k] = actuator.parts(u, record.controller_time[k])
+            record.u[k] = parts[-1][2]
+            grasps_before = len(transfers.grasps)
+            new_reals, new_ints, record.motor_energy[k] = _advance(
+                plant, t, parts, reals, ints, record.target_x[k], transfers, locate
+            )
+            record.u_applied[k] = new_reals[i_u_applied]
             reals, ints = new_reals, new_ints
+            grasped = len(transfers.grasps) > grasps_before
+            if grasped:
+                bar.set(grasps=len(transfers.grasps))
             bar.update()
-            if stop_on_grasps is not None and len(grasps) >= stop_on_grasps:
+            if options.stop_on_grasps is not None and (
+                len(transfers.grasps) >= options.stop_on_grasps
+            ):
                 stopped = True
                 break
-            if grasped and stop_on_failed_grasp is not None:
-                event = grasps[-1]
+            if grasped and options.stop_on_failed_grasp is not None:
+                event = transfers.grasps[-1]
+                distance, speed = options.stop_on_failed_grasp
                 # "not <=" so that a grasp whose speed could not be located (NaN) fails too.
-                if not (
-                    event.target_distance_m <= stop_on_failed_grasp[0]
-                    and event.gripper_speed_m_s <= stop_on_failed_grasp[1]
-                ):
+                if not (event.target_distance_m <= distance and event.gripper_speed_m_s <= speed):
                     failed_grasp = True
                     break
     m = k + 1
-    state_log = reals_log[:m, :6]
+    state_log = record.reals[:m, :6]
     joint_violations = int(
         np.count_nonzero(np.any(np.abs(state_log[:, :3]) > math.pi + JOINT_VIOLATION_TOLERANCE, 1))
     )
     return CosimResult(
         time=np.arange(m) * T,
         state=state_log.copy(),
-        measured_state=measured[:m],
-        u=u_log[:m],
-        u_applied=u_applied[:m],
-        u_command=u_command[:m],
-        x_ee=reals_log[:m, 6].copy(),
-        y_ee=reals_log[:m, 7].copy(),
-        energy=reals_log[:m, 8].copy(),
-        x_pivot=reals_log[:m, i_pivot].copy(),
-        grasp_count=ints_log[:m, 0].copy(),
-        support_arm=ints_log[:m, 1].copy(),
-        impact_loss_J=reals_log[:m, i_loss].copy(),
-        controller_time_s=ctrl_time[:m],
-        actuation_time_s=actuation_time[:m],
-        motor_energy_J=step_energy[:m],
-        target_x=target_x[:m],
+        measured_state=record.measured[:m],
+        u=record.u[:m],
+        u_applied=record.u_applied[:m],
+        u_command=record.u_command[:m],
+        x_ee=record.column("x_ee", m),
+        y_ee=record.column("y_ee", m),
+        energy=record.column("energy", m),
+        x_pivot=record.column("x_pivot", m),
+        grasp_count=record.ints[:m, _GRASP_COUNT].copy(),
+        support_arm=record.ints[:m, _SUPPORT_ARM].copy(),
+        impact_loss_J=record.column("impact_loss_J", m),
+        controller_time_s=record.controller_time[:m],
+        actuation_time_s=record.actuation_time[:m],
+        motor_energy_J=record.motor_energy[:m],
+        target_x=record.target_x[:m],
         final_time=m * T,
         final_state=reals[:6].copy(),
         sample_time=T,
@@ -714,12 +771,12 @@ def _run(
         tau_max=float(tau_max),
         plant_parameters=parameters,
         controller_stats=controller.stats,
-        grasps=grasps,
+        grasps=transfers.grasps,
         torque_violations=torque_violations,
         joint_violations=joint_violations,
         wall_time_s=_time.perf_counter() - wall_start,
         stopped_on_grasps=stopped,
-        actuation_delay=actuation_delay,
+        actuation_delay=options.actuation_delay,
         stopped_on_failed_grasp=failed_grasp,
     )
 
