@@ -30,11 +30,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import model, progress
 from .controllers.base import Controller, ControllerStats, Measurement
-from .errors import ConfigError, FMUError
+from .errors import ConfigError, ControllerError, FMUError
 
 __all__ = ["CosimResult", "FMUPlant", "GraspEvent", "run_closed_loop", "STATE_NAMES"]
 
-STATE_NAMES = ("theta1", "theta2", "theta3", "omega1", "omega2", "omega3")
+STATE_NAMES = model.STATE_NAMES  # re-exported: the columns of trajectory.csv
 #: Real outputs read every sample (those the FMU lacks are recorded as their default).
 _REAL_OUTPUTS = STATE_NAMES + ("x_ee", "y_ee", "energy", "u_applied", "x_pivot", "impact_loss_J")
 _REAL_DEFAULTS = {"x_pivot": 0.0, "impact_loss_J": 0.0}
@@ -711,7 +711,7 @@ def _run(
             record.controller_time[k] = _time.perf_counter() - tic
             u = float(u)
             if not math.isfinite(u):
-                raise RuntimeError(
+                raise ControllerError(
                     f"controller returned a non-finite torque {u} at t = {t:.6g} s"
                 )
             if abs(u) > tau_max + TORQUE_VIOLATION_TOLERANCE:

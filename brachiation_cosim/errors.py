@@ -16,5 +16,9 @@ class FMUError(BrachiationError, RuntimeError):
     """The FMU could not be built, loaded or stepped."""
 
 
+class ControllerError(BrachiationError, RuntimeError):
+    """A controller returned what the loop cannot apply (a non-finite torque)."""
+
+
 class OutputError(BrachiationError, OSError):
     """An output folder cannot be written (e.g. another run is writing into it)."""

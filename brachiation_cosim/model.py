@@ -43,6 +43,9 @@ PAPER_START_STATE = np.array([-math.pi, 0.0, 0.0, 0.0, 0.0, 0.0])
 HANGING_STATE = np.array([-math.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0])
 
 
+#: The state's components, in order: the joint angles theta1..3 (rad), then their rates
+#: omega1..3 (rad/s).
+STATE_NAMES = ("theta1", "theta2", "theta3", "omega1", "omega2", "omega3")
 #: The order of :attr:`RobotParameters.physical`: the argument of the generated functions
 #: (:data:`brachiation_cosim.equations.PARAMETER_NAMES`) and of the C kernels.
 PHYSICAL_NAMES = ("m1", "m2", "m3", "l", "g", "fv1", "fv2", "fv3")

@@ -34,7 +34,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from ..generated import robot_equations as eq
-from ..model import RobotParameters
+from ..model import STATE_NAMES, RobotParameters
 
 __all__ = [
     "ANGLE_SCALE",
@@ -75,7 +75,6 @@ RATE_SCALE = 10.0
 #: Relative threshold of the PBH test, see the module docstring.
 PBH_RELATIVE_TOLERANCE = math.sqrt(np.finfo(float).eps)
 
-STATE_NAMES = ("theta1", "theta2", "theta3", "omega1", "omega2", "omega3")
 
 
 # --- discretization ---------------------------------------------------------------------------

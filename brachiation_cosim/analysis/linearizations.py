@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import FMUError
-from ..model import RobotParameters, linearize, state_derivative
+from ..model import STATE_NAMES, RobotParameters, linearize, state_derivative
 from .trajectory import Trajectory
 
 __all__ = [
@@ -39,7 +39,6 @@ __all__ = [
     "compare_linearizations",
 ]
 
-STATE_NAMES = ("theta1", "theta2", "theta3", "omega1", "omega2", "omega3")
 PARAMETER_NAMES = ("m1", "m2", "m3", "l", "g", "fv1", "fv2", "fv3", "tau_max")
 FD_RELATIVE_STEP = np.finfo(float).eps ** (1 / 3)
 
