@@ -19,6 +19,7 @@ theme:
     - toc.follow
 
 nav:
+  - Architecture: architecture.md
   - Controllers:
       - The tuned controller: tuned_controller.md
       - The grasp_window controller: grasp_window_controller.md
