@@ -79,7 +79,10 @@ def simulate_free_swing(
     Returns
     -------
     ndarray
-        Structured array with fields ``time`` and :data:`OUTPUTS`.
+        Structured array with fields ``time`` and :data:`OUTPUTS`. In Model Exchange fmpy
+        records the outputs just before and just after every event, so each event's time
+        appears in two rows (the FMU's event indicators watch the gripper's height for the
+        capture logic, so a free swing has events too).
     """
     from fmpy import extract, read_model_description, simulate_fmu
     from fmpy.fmi1 import FMICallException
@@ -185,6 +188,9 @@ def command(args: argparse.Namespace) -> int:
         f"energy (J):         start {energy[0]:+.9f}, end {energy[-1]:+.9f}, "
         f"change {energy[-1] - energy[0]:+.3e}, max |E - E0| {deviation:.3e}"
     )
+    events = int(np.count_nonzero(np.diff(result["time"]) == 0.0))
+    if events:
+        print(f"events:             {events}, each in two rows of the same time (before, after)")
     if args.out is not None:
         header = ",".join(("time",) + OUTPUTS)
         columns = np.column_stack([result[name] for name in ("time",) + OUTPUTS])

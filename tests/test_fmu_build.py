@@ -7,6 +7,7 @@ import re
 import xml.etree.ElementTree as ET
 import zipfile
 
+import numpy as np
 import pytest
 
 from brachiation_cosim import cli
@@ -190,7 +191,15 @@ def test_simulate_command_rejects_bad_start_values(fmu_path, capsys, values, cul
     assert culprit in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
-def test_simulate_command_model_exchange(fmu_path, capsys):
+def test_simulate_command_model_exchange(fmu_path, capsys, tmp_path):
     argv = ["simulate", "--fmu", str(fmu_path), "--stop-time", "0.2", "--interface", "me"]
     assert cli.main(argv) == 0
     assert "ME" in capsys.readouterr().out
+    # Over 2 s the swing has events; the summary says why their times appear twice.
+    csv = tmp_path / "me.csv"
+    assert cli.main([*argv[:4], "2", "--interface", "me", "--out", str(csv)]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("events:"))
+    times = np.loadtxt(csv, delimiter=",", skiprows=1)[:, 0]
+    repeated = int(np.count_nonzero(np.diff(times) == 0.0))
+    assert repeated > 0 and line.split()[1].rstrip(",") == str(repeated)
+    assert "two rows of the same time" in line
