@@ -20,6 +20,7 @@ theme:
 
 nav:
   - Architecture: architecture.md
+  - What a run writes: outputs.md
   - Controllers:
       - The tuned controller: tuned_controller.md
       - The grasp_window controller: grasp_window_controller.md
