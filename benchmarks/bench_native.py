@@ -12,7 +12,16 @@ The hot spots, at the sizes the tuned controller and the swing planner use:
   structure (outputs: the states and four gripper rows; diagonal weights but a dense last
   state block; 3 bounded angles and one bounded output per stage): its whole QP per sample
   (the backward recursion) and the solution's prediction;
-* ``gripper_output_map`` N = 30 (the gripper rows of the output map near the grasp).
+* ``gripper_output_map`` N = 30 (the gripper rows of the output map near the grasp);
+* ``rollout_with_jacobians`` n = 90: the grasp-window controller's rollout and its RK4
+  Jacobians per sample (the numpy side: the planner's rollout and RK4 Jacobians, C kernels
+  both, so this is the gain of the single pass);
+* ``swing_step_qp`` n = 90 and n = 40, blocked: the grasp-window controller's QP per sample
+  from that rollout (sensitivities, the approach, guard and joint-bound rows) at the first
+  sample of its 1.8 l plan and 50 samples later (the shrinking horizon; the numpy side
+  computes the sensitivities with the C kernel ``closed_loop_sensitivities``, as the
+  controller did before);
+* ``joint_update``: one step of the joint estimator's filter (13 states), along a swing.
 
 The numpy side is the code the kernels replace (``swing_planner.rk4_step_with_jacobians``
 itself; copies of the inline blocks of ``TunedController.compute``, ``plan_swing`` and
@@ -37,8 +46,8 @@ from collections.abc import Callable
 import numpy as np
 
 from brachiation_cosim import model, native
+from brachiation_cosim.controllers import estimation, grasp_window, tuned
 from brachiation_cosim.controllers import swing_planner as sp
-from brachiation_cosim.controllers import tuned
 from brachiation_cosim.controllers.lmpc_core import condensed_qp, condensed_solution
 
 H = 0.01  # controller sample time = RK4 step, s
@@ -104,6 +113,8 @@ def _cases(params: model.RobotParameters) -> list[tuple[str, Callable, Callable]
         return constant, qp.x_free, qp.gamma, qp.hessian, qp.gradient, qp.constraints
 
     points = states(30)  # gripper_output_map: the prediction points of a sample
+    swing = {count: _swing_step_arguments(count) for count in (90, 40)}
+    joint = _joint_update_arguments()
     return [
         (
             "prediction_model N=30",
@@ -149,7 +160,69 @@ def _cases(params: model.RobotParameters) -> list[tuple[str, Callable, Callable]
             lambda: sp.gripper_output_map.numpy(points, params),
             lambda: native.gripper_output_map(points, params),
         ),
+        (
+            "rollout_with_jacobians n=90",
+            lambda: grasp_window.rollout_with_jacobians.numpy(x100[:, 0], u100[:90], H, params),
+            lambda: native.rollout_with_jacobians(x100[:, 0], u100[:90], H, params),
+        ),
+        *(
+            (
+                f"swing_step_qp n={count} blocked",
+                lambda count=count: grasp_window.swing_step_qp.numpy(*swing[count]),
+                lambda count=count: native.swing_step_qp(*swing[count]),
+            )
+            for count in swing
+        ),
+        (
+            "joint_update (13 states)",
+            lambda: estimation._joint_update.numpy(*joint),
+            lambda: native.joint_update(*joint),
+        ),
     ]
+
+
+def _swing_step_arguments(count: int) -> tuple:
+    """swing_step_qp's arguments at the first sample of the grasp-window controller's 1.8 l
+    plan, its horizon cut to the last ``count`` samples (their states from the plan), the
+    torques 0.3 N m (rms) off the plan: at the plan itself the gradient is a difference of
+    much larger terms, so the deviation relative to its largest magnitude says little."""
+    from brachiation_cosim.config import resolve_config
+
+    controller = resolve_config({"target_dx": 0.9}, preset="grasp_window").build_controller()
+    problem, settings = controller._problem, controller.settings
+    torques = controller._torques + np.random.default_rng(count).normal(
+        0.0, 0.3, controller._torques.size
+    )
+    states = problem.rollout(controller.start_state, torques)
+    states, torques = states[:, -count - 1:], torques[-count:]
+    first = max(count - settings.approach_samples, 1)
+    start = max(first - settings.guard_samples, 1)
+    starts, _ = problem._blocking(count)
+    _, a, b = sp.rk4_step_with_jacobians(states[:, :-1], torques, H, problem.params)
+    return (
+        states, a, b, torques, problem.params, problem._torque_weights(states, count),
+        settings.damping, first,
+        problem._references(count, np.arange(first, count + 1), states), problem.weights,
+        start, problem.guard_height, settings.weight_height, np.pi - settings.joint_margin,
+        starts, settings.trust_region, problem.params.tau_max,
+    )
+
+
+def _joint_update_arguments() -> tuple:
+    """joint_update's arguments after 30 samples of a noisy swing."""
+    params = model.RobotParameters()
+    rng = np.random.default_rng(1)
+    estimator = estimation.JointEstimator(params, H)
+    x = np.asarray(model.PAPER_START_STATE, dtype=float)
+    estimator.start(x)
+    for k in range(30):
+        x = sp.rk4_step(x, 3.0 * np.sin(0.1 * k), H, params)
+        estimator.update(x + rng.normal(0.0, 1e-3, 6), 3.0 * np.sin(0.1 * k))
+    return (
+        estimator.mean, estimator.covariance, x, 1.0, H, estimator.nominal,
+        estimator._process, estimator._measurement, estimator._lower, estimator._upper,
+        estimation._PHYSICAL_INDEX, estimation.DIFFERENCE_STEP,
+    )
 
 
 def _deviation(reference: tuple, result: tuple) -> float:

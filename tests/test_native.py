@@ -7,14 +7,19 @@ function that dispatches to it (:func:`brachiation_cosim.native.accelerated`):
 ``swing_planner.closed_loop_sensitivities``, and the kernels of ``mpc.c``
 (``lmpc_core.condensed_qp``, whose numpy code builds on ``lmpc_core.condense``,
 ``lmpc_core.condensed_solution`` and ``sp.gripper_output_map``; plus a check against the
-QP that ``LinearTimeVaryingMPC.solve`` builds).
+QP that ``LinearTimeVaryingMPC.solve`` builds), and the grasp-window controller's
+(``grasp_window.rollout_with_jacobians``, ``grasp_window.swing_step_qp``,
+``estimation._joint_update``), on random states and on the first sample of its offline plans
+at 2 l and 1.8 l; and a closed-loop grasp-window run with and without the kernels.
 
 Tolerance: ``rtol = 1e-12`` per element, with ``atol = 1e-12`` times the largest magnitude
 of the reference array (an element much smaller than the others carries the rounding of the
 large terms it is computed from). The C code follows numpy's evaluation order but its sums
 of products cannot follow BLAS's, so agreement is to rounding: the largest deviation
 measured, relative to the largest magnitude of its array, was 2.5e-15 (all four kernels;
-the rollout without feedback agreed bit for bit).
+the rollout without feedback agreed bit for bit). The swing step's gradient is the
+exception to that scale: near a converged plan it is the small difference of larger terms,
+so it is compared relative to a bound on those terms (see ``_assert_swing_qp_close``).
 
 States are random (seeded) over the joint range with rates up to 6 rad/s; the parameters
 are the defaults and a non-default set (unequal arm masses m1 != m3, other length and
@@ -477,6 +482,22 @@ P = RobotParameters()
 X3 = np.zeros((6, 3))
 U3 = np.zeros(3)
 G3 = np.zeros((3, 1, 6))
+#: a valid swing_step_qp call (n = 3, a segment of stages 2..3, blocks (0, 1)(2))
+SWING_QP = {
+    "states": np.zeros((6, 4)), "a_mat": np.zeros((3, 6, 6)), "b_mat": np.zeros((3, 6, 1)),
+    "torques": U3, "params": P, "torque_weights": np.ones(3), "damping": 0.1, "first": 2,
+    "references": np.zeros((2, 4)),
+    "weights": np.ones(4), "guard_start": 1, "guard_height": -0.01, "weight_height": 1e6,
+    "joint_bound": np.pi, "starts": [0, 2], "trust_region": 1.0, "tau_max": 30.0,
+}
+#: a valid joint_update call
+JOINT_UPDATE = {
+    "mean": np.r_[np.zeros(6), 1.0, 2.0, 1.0, 0.5, 0.01, 0.01, 0.01],
+    "covariance": np.eye(13), "measured": np.zeros(6), "torque": 0.0, "sample_time": 0.01,
+    "nominal": P, "process": np.zeros((13, 13)), "measurement": np.eye(6),
+    "lower": np.zeros(7), "upper": np.ones(7), "physical_index": [0, 1, 2, 3, 5, 6, 7],
+    "difference_step": 1e-6,
+}
 
 BAD_CALLS = {
     "x_bar: rows": ("x_bar", lambda: native.prediction_model(np.zeros((5, 3)), U3, P, 0.01)),
@@ -497,6 +518,35 @@ BAD_CALLS = {
         np.zeros(6), np.zeros((6, 4)), np.zeros((3, 1)), G3, 0.01, 1.0, P)),
     "gains": ("gains", lambda: native.rollout_with_feedback(
         np.zeros(6), np.zeros((6, 4)), U3, np.zeros((3, 6)), 0.01, 1.0, P)),
+    **{
+        f"swing_step_qp: {name}": (name, lambda name=name, value=value: native.swing_step_qp(
+            **{**SWING_QP, name: value}))
+        for name, value in {
+            "torques": np.zeros((3, 1)), "states": np.zeros((6, 3)),
+            "a_mat": np.zeros((3, 6, 1)), "b_mat": np.zeros((2, 6, 1)),
+            "torque_weights": np.ones(4), "first": 4, "guard_start": 3,
+            "references": np.zeros((3, 4)), "weights": np.ones(3), "starts": [0, 2, 1],
+        }.items()
+    },
+    "rollout_with_jacobians: start": ("start", lambda: native.rollout_with_jacobians(
+        np.zeros(5), U3, 0.01, P)),
+    "rollout_with_jacobians: torques": ("torques", lambda: native.rollout_with_jacobians(
+        np.zeros(6), np.zeros((3, 1)), 0.01, P)),
+    "swing_step_qp: starts not from 0": ("starts", lambda: native.swing_step_qp(
+        **{**SWING_QP, "starts": [1, 2]})),
+    "swing_step_qp: starts beyond n": ("starts", lambda: native.swing_step_qp(
+        **{**SWING_QP, "starts": [0, 3]})),
+    "swing_step_qp: starts 2-D": ("starts", lambda: native.swing_step_qp(
+        **{**SWING_QP, "starts": [[0, 1]]})),
+    **{
+        f"joint_update: {name}": (name, lambda name=name, value=value: native.joint_update(
+            **{**JOINT_UPDATE, name: value}))
+        for name, value in {
+            "mean": np.zeros(12), "covariance": np.zeros((13, 6)), "measured": np.zeros(13),
+            "process": np.zeros((6, 6)), "measurement": np.zeros((13, 13)),
+            "lower": np.zeros(6), "upper": np.zeros(8), "physical_index": [0, 1, 2, 3, 5, 6],
+        }.items()
+    },
 }
 
 
@@ -686,3 +736,243 @@ def test_closed_loop_sensitivities_are_the_rollouts_derivative():
     )
     np.testing.assert_allclose((up[0] - down[0]).T / (2 * step), sens[:, :, j], atol=1e-6)
     np.testing.assert_allclose((up[1] - down[1]) / (2 * step), du[:, j], atol=1e-6)
+
+
+# -- the grasp-window controller's step and estimator --------------------------------------
+
+def _swing_step_arguments(
+    states: np.ndarray, torques: np.ndarray, params: RobotParameters, blocked: bool,
+    problem=None, damping: float = 0.1, trust_region: float = 1.0,
+) -> tuple:
+    """The arguments of grasp_window.swing_step_qp as _SwingProblem.step makes them (the
+    grasp-window settings' segment, guard and blocking; references from the problem, or
+    random ones)."""
+    from brachiation_cosim.controllers.grasp_window import GraspWindowSettings, _SwingProblem
+
+    settings = GraspWindowSettings()
+    if problem is None:
+        problem = _SwingProblem(settings, params, 2.0 * params.l)
+    n = torques.size
+    first = max(n - settings.approach_samples, 1)
+    start = max(first - settings.guard_samples, 1)
+    stages = np.arange(first, n + 1)
+    starts = problem._blocking(n)[0] if blocked else None
+    _, a, b = sp.rk4_step_with_jacobians(states[:, :n], torques, settings.sample_time, params)
+    return (
+        states, a, b, torques, params, problem._torque_weights(states, n), damping, first,
+        problem._references(n, stages, states), problem.weights, start,
+        problem.guard_height, settings.weight_height, np.pi - settings.joint_margin, starts,
+        trust_region, params.tau_max,
+    )
+
+
+def _assert_swing_qp_close(arguments: tuple, cost: float = 0.0) -> float:
+    """Kernel against numpy; returns the largest deviation relative to each array's scale."""
+    from brachiation_cosim.controllers.grasp_window import swing_step_qp
+
+    actual = native.swing_step_qp(*arguments)
+    desired = swing_step_qp.numpy(*arguments)
+    hessian, gradient, lower, upper = desired
+    assert_close(actual[0], hessian)
+    # Near a converged plan the gradient is the small difference of the torque cost's
+    # terms 2 w u and the outputs' 2 r' W e, and its rounding is theirs: by Cauchy-Schwarz
+    # |r' W e| <= sqrt(r' W r) sqrt(e' W e) <= sqrt(max diag(hessian) cost).
+    torques, weights_u = arguments[3], arguments[5]
+    scale = max(
+        float(np.max(np.abs(gradient))), float(np.max(np.abs(2.0 * weights_u * torques))),
+        float(np.sqrt(np.max(np.diag(hessian)) * cost)),
+    )
+    np.testing.assert_allclose(actual[1], gradient, rtol=RTOL, atol=RTOL * scale)
+    np.testing.assert_array_equal(actual[2], lower)
+    np.testing.assert_array_equal(actual[3], upper)
+    return max(
+        float(np.max(np.abs(actual[0] - hessian))) / float(np.max(np.abs(hessian))),
+        float(np.max(np.abs(actual[1] - gradient))) / scale,
+    )
+
+
+@pytest.mark.parametrize("blocked", [False, True])
+@pytest.mark.parametrize("count", [1, 5, 13, 40, 90])
+def test_swing_step_qp_matches_numpy_on_random_states(
+    params: RobotParameters, count: int, blocked: bool
+):
+    """Random states over the joint range (so the guard and the joint bounds carry rows)."""
+    from brachiation_cosim.controllers.grasp_window import GraspWindowSettings, _SwingProblem
+
+    rng = np.random.default_rng(count)
+    states = np.concatenate([
+        rng.uniform(-3.6, 3.6, (3, count + 1)), rng.uniform(-6.0, 6.0, (3, count + 1))
+    ])
+    torques = rng.uniform(-30.0, 30.0, count)
+    problem = _SwingProblem(GraspWindowSettings(power_weight=1e-2), params, 2.0 * params.l)
+    arguments = _swing_step_arguments(states, torques, params, blocked, problem)
+    guard = np.arange(arguments[10], arguments[7])
+    if count >= 40:  # the guard's and the bounds' rows are there
+        heights = model.gripper_position(states[:3, guard], params)[1]
+        assert np.any(heights > problem.guard_height)
+        assert np.any(np.abs(states[:3, 1:]) > np.pi)
+    _assert_swing_qp_close(arguments)
+
+
+@pytest.mark.parametrize("count", [0, 1, 30, 90])
+def test_rollout_with_jacobians_is_the_rollout_and_its_jacobians(
+    params: RobotParameters, count: int
+):
+    """The states bit for bit those of the planner's rollout (no feedback); the Jacobians
+    those of the numpy RK4 step along them."""
+    from brachiation_cosim.controllers import grasp_window
+
+    rng = np.random.default_rng(count)
+    start = random_states(rng, 1)[:, 0]
+    torques = rng.uniform(-10.0, 10.0, count)
+    states, a, b = native.rollout_with_jacobians(start, torques, 0.01, params)
+    rollout, _ = sp.rollout_with_feedback.numpy(
+        start, np.zeros((6, count + 1)), torques, np.zeros((count, 1, 6)), 0.01, np.inf, params
+    )
+    np.testing.assert_array_equal(states, rollout)
+    for actual, desired in zip(
+        (states, a, b),
+        grasp_window.rollout_with_jacobians.numpy(start, torques, 0.01, params), strict=True
+    ):
+        assert_close(actual, desired)
+    if count:
+        _, a_np, b_np = sp.rk4_step_with_jacobians.numpy(rollout[:, :-1], torques, 0.01, params)
+        assert_close(a, a_np)
+        assert_close(b, b_np)
+
+
+@pytest.fixture(scope="module", params=[1.0, 0.9], ids=["2 l", "1.8 l"])
+def first_sample(request: pytest.FixtureRequest) -> tuple:
+    """The first sample of the grasp-window controller's offline plan at 2 l and 1.8 l: its
+    problem, start state and torques."""
+    from brachiation_cosim.config import resolve_config
+
+    config = resolve_config({"target_dx": request.param}, preset="grasp_window")
+    controller = config.build_controller()
+    return controller._problem, controller.start_state, controller._torques.copy()
+
+
+@pytest.mark.parametrize("blocked", [False, True])
+@pytest.mark.parametrize("perturbed", [False, True])
+def test_swing_step_qp_matches_numpy_on_the_offline_plan(
+    first_sample: tuple, blocked: bool, perturbed: bool
+):
+    from brachiation_cosim.controllers import grasp_window
+
+    problem, start, torques = first_sample
+    if perturbed:  # away from the optimum: a gradient of its own size
+        torques = torques + np.random.default_rng(5).normal(0.0, 0.3, torques.size)
+    states = problem.rollout(start, torques)
+    # the rollout and its Jacobians in one pass: the planner's rollout and Jacobians
+    fused = grasp_window.rollout_with_jacobians(start, torques, 0.01, problem.params)
+    np.testing.assert_array_equal(fused[0], states)
+    _, a, b = sp.rk4_step_with_jacobians(states[:, :-1], torques, 0.01, problem.params)
+    assert_close(fused[1], a)
+    assert_close(fused[2], b)
+    arguments = _swing_step_arguments(
+        states, torques, problem.params, blocked, problem,
+        *(() if blocked else (1.0, np.inf)),  # the offline plan's step: no trust region
+    )
+    _assert_swing_qp_close(arguments, problem.cost(start, torques))
+
+
+def test_swing_step_qp_gives_the_step_of_the_numpy_code(first_sample: tuple, monkeypatch):
+    """The controller's step (QP solved) with the kernel and with the numpy code."""
+    from brachiation_cosim.controllers import grasp_window
+
+    problem, start, torques = first_sample
+    fast = problem.step(start, torques, 0.1, 1.0, blocked=True)
+    for name in ("swing_step_qp", "rollout_with_jacobians"):
+        monkeypatch.setattr(grasp_window, name, getattr(grasp_window, name).numpy)
+    slow = problem.step(start, torques, 0.1, 1.0, blocked=True)
+    np.testing.assert_allclose(fast, slow, rtol=0.0, atol=1e-9)
+
+
+def _estimator_calls(params: RobotParameters, count: int) -> list[tuple]:
+    """The arguments of estimation._joint_update along a noisy swing of a perturbed plant."""
+    from brachiation_cosim.controllers import estimation
+
+    rng = np.random.default_rng(2)
+    estimator = estimation.JointEstimator(params, 0.01)
+    plant = params.with_values(m2=1.1 * params.m2, fv2=params.fv2 + 0.02)
+    x = np.asarray(model.PAPER_START_STATE, dtype=float)
+    estimator.start(x)
+    calls = []
+    for k in range(count):
+        u = 3.0 * np.sin(0.1 * k)
+        x = sp.rk4_step(x, u, 0.01, plant)
+        measured = x + rng.normal(0.0, [1e-3] * 3 + [1e-2] * 3)
+        calls.append((
+            estimator.mean.copy(), estimator.covariance.copy(), measured, u, 0.01,
+            estimator.nominal, estimator._process, estimator._measurement,
+            estimator._lower, estimator._upper, estimation._PHYSICAL_INDEX,
+            estimation.DIFFERENCE_STEP,
+        ))
+        estimator.update(measured, u)
+    return calls
+
+
+def test_joint_update_matches_numpy_along_a_swing(params: RobotParameters):
+    from brachiation_cosim.controllers.estimation import _joint_update
+
+    for arguments in _estimator_calls(params, 60):
+        for actual, desired in zip(
+            native.joint_update(*arguments), _joint_update.numpy(*arguments), strict=True
+        ):
+            assert_close(actual, desired)
+
+
+def test_joint_update_matches_numpy_on_random_filter_states():
+    """Random means (states over the joint range) and covariances, clipped parameters."""
+    from brachiation_cosim.controllers import estimation
+
+    rng = np.random.default_rng(8)
+    base = _estimator_calls(P, 1)[0]
+    for _ in range(20):
+        mean = np.r_[random_states(rng, 1)[:, 0], base[0][6:] * rng.uniform(0.3, 5.0, 7)]
+        mean[6 + 4:] += 0.01  # friction: the nominal is 0 (valid parameters need >= 0)
+        root = rng.normal(0.0, 0.05, (13, 13))
+        arguments = (mean, root @ root.T, rng.normal(0.0, 1.0, 6), rng.uniform(-20, 20),
+                     0.01, PARAMETERS["changed"], *base[6:])
+        for actual, desired in zip(
+            native.joint_update(*arguments), estimation._joint_update.numpy(*arguments),
+            strict=True,
+        ):
+            assert_close(actual, desired)
+
+
+def test_the_grasp_window_kernels_are_dispatched_from_their_numpy_code():
+    from brachiation_cosim.controllers.estimation import _joint_update
+    from brachiation_cosim.controllers.grasp_window import rollout_with_jacobians, swing_step_qp
+
+    for function in (swing_step_qp, rollout_with_jacobians, _joint_update):
+        assert callable(function.numpy) and function is not function.numpy
+
+
+_CLOSED_LOOP = (
+    "from brachiation_cosim.config import resolve_config\n"
+    "from brachiation_cosim.run import execute\n"
+    "_, metrics = execute(resolve_config({}, preset='grasp_window'))\n"
+    "print(repr(metrics['grasps'][0]['gripper_speed_m_s']))\n"
+)
+
+
+def test_grasp_window_closed_loop_is_the_same_without_the_kernels():
+    """A grasp-window run with the kernels and with BRACHIATION_COSIM_NATIVE=0 (numpy
+    throughout, in a subprocess) grasps at the same speed."""
+    environment = {**os.environ, native.DISABLE_VARIABLE: "0"}
+    environment["PYTHONPATH"] = os.pathsep.join(
+        [str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])]
+    )
+    slow = subprocess.Popen(
+        [sys.executable, "-c", _CLOSED_LOOP], env=environment, cwd=str(REPO),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    from brachiation_cosim.config import resolve_config
+    from brachiation_cosim.run import execute
+
+    _, metrics = execute(resolve_config({}, preset="grasp_window"))
+    out, err = slow.communicate(timeout=600)
+    assert slow.returncode == 0, err
+    speed = float(out.strip().splitlines()[-1])
+    assert abs(speed - metrics["grasps"][0]["gripper_speed_m_s"]) < 1e-9

@@ -24,7 +24,7 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
-from .. import model
+from .. import model, native
 from ..model import RobotParameters
 from .swing_planner import rollout_with_feedback
 
@@ -210,6 +210,60 @@ class ParameterEstimator:
 
 
 
+@native.accelerated(native.joint_update)
+def _joint_update(
+    mean: NDArray,
+    covariance: NDArray,
+    measured: NDArray,
+    torque: float,
+    sample_time: float,
+    nominal: RobotParameters,
+    process: NDArray,
+    measurement: NDArray,
+    lower: NDArray,
+    upper: NDArray,
+    physical_index: NDArray,
+    difference_step: float,
+) -> tuple[NDArray, NDArray]:
+    """One prediction and correction of :class:`JointEstimator`'s filter: the new mean (13,)
+    and covariance (13, 13).
+
+    ``mean`` is (x, p): the joint state (rad, rad/s) and the parameters
+    :data:`ESTIMATED_PARAMETERS` (their places in ``RobotParameters.physical``:
+    ``physical_index``), the others those of ``nominal``. The model predicts x
+    over ``sample_time`` s under ``torque`` (N m); its Jacobian in x is exact, in p forward
+    differences of relative step ``difference_step``; ``process`` (13, 13) is the noise added
+    per sample. The measured state (6,) with noise ``measurement`` (6, 6) corrects both, the
+    parameters clipped to ``[lower, upper]``. Runs as the C kernel
+    :func:`brachiation_cosim.native.joint_update` when available (the same to rounding).
+    """
+    from .swing_planner import rk4_step_per_parameters, rk4_step_with_jacobians
+
+    params = replace(
+        nominal, **dict(zip(ESTIMATED_PARAMETERS, mean[6:].tolist(), strict=True))
+    )
+    x = mean[:6, None]
+    u = np.array([float(torque)])
+    nxt, a, _ = rk4_step_with_jacobians(x, u, sample_time, params)
+    jac = np.eye(13)
+    jac[:6, :6] = a[0]
+    # The parameter columns by forward differences, all in one call: the first set is
+    # the estimate itself, so that both ends of each difference round alike.
+    steps = difference_step * np.maximum(np.abs(mean[6:]), 1e-2)
+    sets = np.tile(np.asarray(params.physical, dtype=float), (1 + steps.size, 1))
+    sets[1 + np.arange(steps.size), physical_index] += steps
+    ends = rk4_step_per_parameters(x[:, 0], float(u[0]), sample_time, sets)
+    jac[:6, 6:] = (ends[:, 1:] - ends[:, :1]) / steps
+    mean = np.r_[nxt[:, 0], mean[6:]]
+    cov = jac @ covariance @ jac.T + process
+    innovation = measured - mean[:6]
+    gain = np.linalg.solve(cov[:6, :6] + measurement, cov[:6, :]).T
+    mean = mean + gain @ innovation
+    mean[6:] = np.clip(mean[6:], lower, upper)
+    cov = cov - gain @ cov[:6, :]
+    return mean, 0.5 * (cov + cov.T)
+
+
 class JointEstimator:
     """Extended Kalman filter of the state and the parameters together, from a known start.
 
@@ -246,10 +300,6 @@ class JointEstimator:
         acceleration_std: float = 0.05,
         record_every: int = 10,
     ) -> None:
-        from .swing_planner import rk4_step_per_parameters, rk4_step_with_jacobians
-
-        self._step = rk4_step_with_jacobians
-        self._steps_per_parameters = rk4_step_per_parameters
         self.nominal = nominal
         self.sample_time = float(sample_time)
         values, self._scale, self._lower, self._upper = parameter_prior(nominal)
@@ -313,28 +363,11 @@ class JointEstimator:
         if not self._started:
             self.start(measured, known=False)
             return self.state
-        x = self.mean[:6, None]
-        u = np.array([float(applied_torque)])
-        params = self.parameters()
-        nxt, a, _ = self._step(x, u, self.sample_time, params)
-        jac = np.eye(13)
-        jac[:6, :6] = a[0]
-        # The parameter columns by forward differences, all in one call: the first set is
-        # the estimate itself, so that both ends of each difference round alike.
-        steps = DIFFERENCE_STEP * np.maximum(np.abs(self.mean[6:]), 1e-2)
-        sets = np.tile(np.asarray(params.physical, dtype=float), (1 + steps.size, 1))
-        sets[1 + np.arange(steps.size), _PHYSICAL_INDEX] += steps
-        ends = self._steps_per_parameters(x[:, 0], float(u[0]), self.sample_time, sets)
-        jac[:6, 6:] = (ends[:, 1:] - ends[:, :1]) / steps
-        mean = np.r_[nxt[:, 0], self.mean[6:]]
-        cov = jac @ self.covariance @ jac.T + self._process
-        innovation = measured - mean[:6]
-        gain = np.linalg.solve(cov[:6, :6] + self._measurement, cov[:6, :]).T
-        mean = mean + gain @ innovation
-        mean[6:] = np.clip(mean[6:], self._lower, self._upper)
-        cov = cov - gain @ cov[:6, :]
-        self.mean = mean
-        self.covariance = 0.5 * (cov + cov.T)
+        self.mean, self.covariance = _joint_update(
+            self.mean, self.covariance, measured, float(applied_torque), self.sample_time,
+            self.nominal, self._process, self._measurement, self._lower, self._upper,
+            _PHYSICAL_INDEX, DIFFERENCE_STEP,
+        )
         self.updates += 1
         if self.samples % self.record_every == 0:
             self.history.append({

@@ -84,13 +84,14 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
 import proxsuite
 from numpy.typing import NDArray
 
-from .. import model, progress
+from .. import model, native, progress
 from ..errors import ConfigError
 from ..model import RobotParameters
 from .base import ControllerStats, Measurement
@@ -359,6 +360,176 @@ def approach_acceleration(
     return free * (size / (size + centripetal**2))
 
 
+@lru_cache(maxsize=1024)
+def _block_starts(n: int, free_samples: int, block_samples: int) -> tuple[NDArray, NDArray]:
+    """:meth:`_SwingProblem._blocking` (cached over the problems: the horizon shrinks by one
+    every sample, so a problem sees each n once, and the swings after the first see the
+    same n again). The arrays are read-only."""
+    free = min(free_samples, n)
+    starts = np.array([*range(free), *range(free, n, block_samples)], dtype=np.intc)
+    moves = np.repeat(np.arange(starts.size), np.diff(np.append(starts, n)))
+    starts.flags.writeable = False
+    moves.flags.writeable = False
+    return starts, moves
+
+
+def blocking_matrix(starts: NDArray, n: int) -> NDArray:
+    """The (n, m) 0/1 matrix that maps m block moves to n torques: move c sets the torques
+    ``starts[c] .. starts[c + 1] - 1`` (the last one to the end)."""
+    starts = np.asarray(starts)
+    matrix = np.zeros((n, starts.size))
+    ends = np.r_[starts[1:], n]
+    for column, (first, last) in enumerate(zip(starts, ends, strict=True)):
+        matrix[first:last, column] = 1.0
+    return matrix
+
+
+@native.accelerated(native.rollout_with_jacobians)
+def rollout_with_jacobians(
+    start: NDArray, torques: NDArray, h: float, params: RobotParameters
+) -> tuple[NDArray, NDArray, NDArray]:
+    """The RK4 rollout from ``start`` (6,) under ``torques`` (n,), N m, each held over its
+    step of ``h`` s, and the Jacobians of its steps: states (6, n + 1), ``a`` (n, 6, 6) =
+    d x_{k+1}/d x_k and ``b`` (n, 6, 1) = d x_{k+1}/d u_k (rad, rad/s; N m). Runs as the C
+    kernel :func:`brachiation_cosim.native.rollout_with_jacobians` (one pass) when
+    available."""
+    n = torques.size
+    states, _ = rollout_with_feedback(
+        start, np.zeros((6, n + 1)), torques, np.zeros((n, 1, 6)), h, math.inf, params
+    )
+    _, a, b = rk4_step_with_jacobians(states[:, :n], torques, h, params)
+    return states, a, b
+
+
+@native.accelerated(native.swing_step_qp)
+def swing_step_qp(
+    states: NDArray,
+    a_mat: NDArray,
+    b_mat: NDArray,
+    torques: NDArray,
+    params: RobotParameters,
+    torque_weights: NDArray,
+    damping: float,
+    first: int,
+    references: NDArray,
+    weights: NDArray,
+    guard_start: int,
+    guard_height: float,
+    weight_height: float,
+    joint_bound: float,
+    starts: NDArray | None,
+    trust_region: float,
+    tau_max: float,
+) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """The box QP of one Gauss-Newton step of :class:`_SwingProblem` from its rollout.
+
+    ``minimise 0.5 v' hessian v + gradient' v  s.t.  lower <= v <= upper`` over the moves v
+    (the torques' changes: ``du = blocks v``, ``blocks`` the 0/1 matrix of the blocking
+    (:func:`blocking_matrix`); ``du = v`` without blocking), the cost
+    linearised along the rollout (sensitivities ``S_k = dx_k/du`` from its RK4 Jacobians):
+    ``sum_k w_k (u_k + du_k)^2 + damping |du|^2`` plus the approach segment's weighted
+    output errors (stages ``first..n``), the guard's heights above ``guard_height`` (stages
+    ``guard_start..first-1``) and the joints beyond ``joint_bound`` (stages 1..n), both
+    one-sided with ``weight_height``. The box keeps ``|u + du| <= tau_max`` and ``|du| <=
+    trust_region`` (a block's move: for every torque of the block). Runs as the C kernel
+    :func:`brachiation_cosim.native.swing_step_qp` when available (the same to rounding).
+
+    Parameters
+    ----------
+    states : ndarray, shape (6, n + 1)
+        The rollout from the current state under ``torques`` (rad, rad/s).
+    a_mat, b_mat : ndarray, shapes (n, 6, 6), (n, 6, 1)
+        The Jacobians of its steps (:func:`rollout_with_jacobians`).
+    torques : ndarray, shape (n,)
+        N m.
+    params : RobotParameters
+        The model.
+    torque_weights : ndarray, shape (n,)
+        Weights of u_k^2, 1/(N m)^2.
+    damping : float
+        1/(N m)^2.
+    first : int
+        The segment's first stage (1..n).
+    references : ndarray, shape (n + 1 - first, 4)
+        The gripper's (x, y, vx, vy) references there, m and m/s.
+    weights : ndarray, shape (4,)
+        Their weights, 1/m^2 and (s/m)^2.
+    guard_start : int
+        The guard's first stage (1..first).
+    guard_height : float
+        m, relative to the pivot.
+    weight_height : float
+        1/m^2 (the guard), 1/rad^2 (the joint bounds).
+    joint_bound : float
+        rad.
+    starts : ndarray of int, shape (m,), or None
+        The input blocking: the first torque of each block (``_SwingProblem._blocking``),
+        None for none.
+    trust_region, tau_max : float
+        N m.
+
+    Returns
+    -------
+    hessian : ndarray, shape (m, m)
+    gradient, lower, upper : ndarray, shape (m,)
+    """
+    n = torques.size
+    # dx_k/du for every stage (the C kernel of the planner, with no feedback).
+    sens, _ = closed_loop_sensitivities(a_mat, b_mat, np.zeros((n, 1, 6)))
+    weights_u = torque_weights
+    limit = tau_max
+    lower = np.maximum(-limit - torques, -trust_region)
+    upper = np.minimum(limit - torques, trust_region)
+    # Moves blocked or not, the QP is built in the space of its variables: each block of
+    # least-squares rows is mapped there before its product (cheaper than forming the
+    # n x n Hessian and reducing it).
+    blocks = None if starts is None else blocking_matrix(starts, n)
+    if blocks is not None:
+        # The blocks are disjoint, so a diagonal stays diagonal.
+        hessian = np.diag(blocks.T @ (2.0 * (weights_u + damping)))
+        gradient = blocks.T @ (2.0 * weights_u * torques)
+        # A block's move must keep every torque of the block within its bounds.
+        lower = np.maximum.reduceat(lower, starts)
+        upper = np.minimum.reduceat(upper, starts)
+    else:
+        hessian = np.diag(2.0 * (weights_u + damping))
+        gradient = 2.0 * weights_u * torques
+
+    def variables(rows: NDArray) -> NDArray:
+        return rows if blocks is None else rows @ blocks
+
+    # The segment: every output of every stage, stacked into one least-squares block.
+    stages = np.arange(first, n + 1)
+    z, jac = gripper_outputs(states[:, stages], params)
+    rows = variables(np.matmul(jac, sens[stages]).reshape(-1, n))
+    error = (z - references).ravel()
+    weights = np.tile(weights, stages.size)
+    hessian += 2.0 * rows.T @ (weights[:, None] * rows)
+    gradient += 2.0 * rows.T @ (weights * error)
+    # The guard before it: the heights above the guard height only (one-sided).
+    guard = np.arange(guard_start, first)
+    if guard.size:
+        l = params.l  # noqa: E741 - the paper's name
+        x = states[:, guard]
+        excess = l * (np.sin(x[0]) + np.sin(x[0] + x[2])) - guard_height
+        above = guard[excess > 0.0]
+        if above.size:
+            _, jg = gripper_outputs(states[:, above], params)
+            rows = variables(np.matmul(jg[:, 1:2, :], sens[above])[:, 0, :])
+            hessian += 2.0 * weight_height * rows.T @ rows
+            gradient += 2.0 * weight_height * rows.T @ excess[excess > 0.0]
+    # The joint bounds (eq. 23) on every stage, one-sided: the start pose lies on the
+    # holding arm's.
+    beyond = np.maximum(np.abs(states[:3, 1:]) - joint_bound, 0.0)
+    joints, stages_b = np.nonzero(beyond > 0.0)
+    if joints.size:
+        signs = np.sign(states[joints, stages_b + 1])
+        rows = variables(signs[:, None] * sens[stages_b + 1, joints, :])
+        hessian += 2.0 * weight_height * rows.T @ rows
+        gradient += 2.0 * weight_height * rows.T @ beyond[joints, stages_b]
+    return hessian, gradient, lower, upper
+
+
 class _SwingProblem:
     """The optimal-control problem of one swing, and its Gauss-Newton step (one QP)."""
 
@@ -382,22 +553,12 @@ class _SwingProblem:
         ])
         self.guard_height = self.capture_height - s.guard_margin
         self._qps: dict[int, Any] = {}
-        self._blockings: dict[int, tuple[NDArray, NDArray]] = {}
 
     def _blocking(self, n: int) -> tuple[NDArray, NDArray]:
-        """The (n, m) 0/1 matrix that maps m block moves to n torques (the first
+        """The first torque of each of the m block moves of n torques (the first
         ``free_samples`` one each, the rest in blocks of ``block_samples``, the last one
-        shorter), and the first torque of each block; cached per n."""
-        cached = self._blockings.get(n)
-        if cached is None:
-            free = min(self.settings.free_samples, n)
-            starts = np.r_[np.arange(free), np.arange(free, n, self.settings.block_samples)]
-            matrix = np.zeros((n, starts.size))
-            ends = np.r_[starts[1:], n]
-            for column, (first, last) in enumerate(zip(starts, ends, strict=True)):
-                matrix[first:last, column] = 1.0
-            cached = self._blockings[n] = (matrix, starts.astype(np.intp))
-        return cached
+        shorter), and the move of each torque: shapes (m,) and (n,), int."""
+        return _block_starts(n, self.settings.free_samples, self.settings.block_samples)
 
     def _joint_excess(self, theta: NDArray) -> NDArray:
         """How far each joint is beyond +-(pi - joint_margin), rad (0 inside), shape (3, k)."""
@@ -426,11 +587,13 @@ class _SwingProblem:
         free = approach_acceleration(
             crossing, self.params, math.sin(states[0, -1]) < 0.0, s.capture_speed
         )
-        tau = (stages - n) * s.sample_time + lead
+        # Column times row: np.outer's products, without its conversions (this runs every
+        # sample, on arrays of a dozen elements).
+        tau = ((stages - n) * s.sample_time + lead)[:, None]
         speed = np.array([0.0, s.approach_speed])
         refs = np.empty((stages.size, 4))
-        refs[:, :2] = crossing + np.outer(tau, speed) + 0.5 * np.outer(tau**2, free)
-        refs[:, 2:] = speed + np.outer(tau, free)
+        refs[:, :2] = crossing + tau * speed + 0.5 * (tau * tau * free)
+        refs[:, 2:] = speed + tau * free
         return refs
 
     def rollout(self, x0: NDArray, torques: NDArray) -> NDArray:
@@ -471,64 +634,17 @@ class _SwingProblem:
         """
         s = self.settings
         n = torques.size
-        states = self.rollout(x0, torques)
-        _, a, b = rk4_step_with_jacobians(states[:, :n], torques, s.sample_time, self.params)
+        states, a, b = rollout_with_jacobians(x0, torques, s.sample_time, self.params)
         first = max(n - s.approach_samples, 1)
         start = max(first - s.guard_samples, 1)  # the first stage that carries a cost
-        # dx_k/du for every stage (the C kernel of the planner, with no feedback).
-        sens, _ = closed_loop_sensitivities(a, b, np.zeros((n, 1, 6)))
-        weights_u = self._torque_weights(states, n)
-        limit = self.params.tau_max
-        lower = np.maximum(-limit - torques, -trust_region)
-        upper = np.minimum(limit - torques, trust_region)
-        # Moves blocked or not, the QP is built in the space of its variables: each block of
-        # least-squares rows is mapped there before its product (cheaper than forming the
-        # n x n Hessian and reducing it).
-        if blocked:
-            blocks, starts = self._blocking(n)
-            # The blocks are disjoint, so a diagonal stays diagonal.
-            hessian = np.diag(blocks.T @ (2.0 * (weights_u + damping)))
-            gradient = blocks.T @ (2.0 * weights_u * torques)
-            # A block's move must keep every torque of the block within its bounds.
-            lower = np.maximum.reduceat(lower, starts)
-            upper = np.minimum.reduceat(upper, starts)
-        else:
-            blocks = None
-            hessian = np.diag(2.0 * (weights_u + damping))
-            gradient = 2.0 * weights_u * torques
-
-        def variables(rows: NDArray) -> NDArray:
-            return rows if blocks is None else rows @ blocks
-
-        # The segment: every output of every stage, stacked into one least-squares block.
         stages = np.arange(first, n + 1)
-        z, jac = gripper_outputs(states[:, stages], self.params)
-        rows = variables(np.matmul(jac, sens[stages]).reshape(-1, n))
-        error = (z - self._references(n, stages, states)).ravel()
-        weights = np.tile(self.weights, stages.size)
-        hessian += 2.0 * rows.T @ (weights[:, None] * rows)
-        gradient += 2.0 * rows.T @ (weights * error)
-        # The guard before it: the heights above the guard height only (one-sided).
-        guard = np.arange(start, first)
-        if guard.size:
-            l = self.params.l  # noqa: E741 - the paper's name
-            x = states[:, guard]
-            excess = l * (np.sin(x[0]) + np.sin(x[0] + x[2])) - self.guard_height
-            above = guard[excess > 0.0]
-            if above.size:
-                _, jg = gripper_outputs(states[:, above], self.params)
-                rows = variables(np.matmul(jg[:, 1:2, :], sens[above])[:, 0, :])
-                hessian += 2.0 * s.weight_height * rows.T @ rows
-                gradient += 2.0 * s.weight_height * rows.T @ excess[excess > 0.0]
-        # The joint bounds (eq. 23) on every stage, one-sided: the start pose lies on the
-        # holding arm's.
-        beyond = self._joint_excess(states[:3, 1:])
-        joints, stages_b = np.nonzero(beyond > 0.0)
-        if joints.size:
-            signs = np.sign(states[joints, stages_b + 1])
-            rows = variables(signs[:, None] * sens[stages_b + 1, joints, :])
-            hessian += 2.0 * s.weight_height * rows.T @ rows
-            gradient += 2.0 * s.weight_height * rows.T @ beyond[joints, stages_b]
+        starts, moves = self._blocking(n) if blocked else (None, None)
+        hessian, gradient, lower, upper = swing_step_qp(
+            states, a, b, torques, self.params, self._torque_weights(states, n),
+            damping, first, self._references(n, stages, states), self.weights, start,
+            self.guard_height, s.weight_height, math.pi - s.joint_margin, starts,
+            trust_region, self.params.tau_max,
+        )
         m = gradient.size
         qp = self._qps.get(m)
         if qp is None:
@@ -542,8 +658,9 @@ class _SwingProblem:
             qp.update(H=hessian, g=gradient, l_box=lower, u_box=upper)
         qp.solve()
         change = np.asarray(qp.results.x, dtype=float)
-        if blocks is not None:
-            change = blocks @ change
+        if moves is not None:
+            change = change[moves]  # blocks @ change: each torque takes its block's move
+        limit = self.params.tau_max
         return np.clip(torques + change, -limit, limit)
 
     def plan(

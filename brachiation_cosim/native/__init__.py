@@ -25,14 +25,26 @@ that callers can swap them in and keep the numpy code as the fallback:
   :func:`brachiation_cosim.controllers.swing_planner.lqr_recursion` (the planner's rollout
   feedback and the tuned controller's tracking LQR);
 * :func:`closed_loop_sensitivities`: the planner's closed-loop sensitivities,
-  :func:`brachiation_cosim.controllers.swing_planner.closed_loop_sensitivities`.
+  :func:`brachiation_cosim.controllers.swing_planner.closed_loop_sensitivities`;
+* :func:`rollout_with_jacobians`: an RK4 rollout and the Jacobians of its steps in one
+  pass, :func:`brachiation_cosim.controllers.grasp_window.rollout_with_jacobians`;
+* :func:`swing_step_qp`: the whole QP of one Gauss-Newton step of the grasp-window
+  controller from such a rollout (sensitivities, the approach, guard and joint-bound rows,
+  input blocking), :func:`brachiation_cosim.controllers.grasp_window.swing_step_qp`
+  (``mpc.c``);
+* :func:`joint_update`: one prediction and correction of the joint estimator's extended
+  Kalman filter (13 states), ``brachiation_cosim.controllers.estimation._joint_update``.
 
 The results agree with numpy's to rounding: the C code follows numpy's evaluation order
 term by term, but its sums of products cannot follow BLAS's (largest deviation measured
 2.5e-15 of the largest magnitude; ``tests/test_native.py``). A rollout without feedback
-reproduces ``swing_planner._rollout`` bit for bit here. The exception is
-:func:`condensed_qp`, which condenses by another algorithm (see its notes; the same QP to
-rounding, 2e-15 of the largest magnitude measured).
+reproduces ``swing_planner._rollout`` bit for bit here, and so do the states of
+:func:`rollout_with_jacobians`. The exceptions are :func:`condensed_qp`, which condenses by
+another algorithm (see its notes; the same QP to rounding, 2e-15 of the largest magnitude
+measured), and :func:`swing_step_qp`, which sums the sensitivities of a block of torques
+along the recursion rather than after it (its Hessian within 7e-15 of the largest
+magnitude; its gradient, near a converged plan a small difference of larger terms, within
+1.2e-15 of a bound on those terms, measured along closed-loop runs at 2 l and 1.8 l).
 
 Building. The shared library is compiled on first use (``$CC`` or ``gcc``, the flags
 :data:`COMPILE_FLAGS`) into the cache of :mod:`brachiation_cosim.fmu`:
@@ -93,6 +105,9 @@ __all__ = [
     "gripper_output_map",
     "lqr_recursion",
     "closed_loop_sensitivities",
+    "rollout_with_jacobians",
+    "swing_step_qp",
+    "joint_update",
 ]
 
 #: gcc flags: those of the FMU (strict C99, warnings are errors, a position-independent shared
@@ -431,6 +446,13 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.bc_lqr_recursion.restype = None
     lib.bc_closed_loop_sensitivities.argtypes = [i, d, d, d, d, d]
     lib.bc_closed_loop_sensitivities.restype = None
+    lib.bc_rollout_with_jacobians.argtypes = [d, i, d, d, f, d, d, d]
+    lib.bc_rollout_with_jacobians.restype = None
+    lib.bc_swing_step_qp.argtypes = [d, i, d, d, d, d, d, f, i, d, d, i, f, f, f, i, ints, f,
+                                     f, d, d, d, d]
+    lib.bc_swing_step_qp.restype = ctypes.c_int
+    lib.bc_joint_update.argtypes = [d, ints, f, d, d, d, f, f, d, d, d, d, d, d]
+    lib.bc_joint_update.restype = ctypes.c_int
 
 
 def _load() -> ctypes.CDLL:
@@ -575,6 +597,25 @@ def _indices(values: ArrayLike, size: int, name: str) -> NDArray[np.intc]:
     if indices.size and (indices.min() < 0 or indices.max() >= size):
         raise ValueError(f"{name} must index the {size} components, got {indices.tolist()}")
     return np.array(indices, dtype=np.intc)  # a copy, C-contiguous
+
+
+def _parameter_index(values: ArrayLike) -> ctypes.Array:
+    """Seven indices into ``RobotParameters.physical`` as a C int[7] (checked; cached, as
+    :func:`_physical`: the checks would cost more than the joint estimator's kernel)."""
+    try:
+        return _parameter_index_array(tuple(np.asarray(values).tolist()))
+    except TypeError:  # not a flat sequence (a scalar, nested lists): unhashable or no tuple
+        raise ValueError(
+            f"physical_index must have shape (7,), got {np.shape(values)}"
+        ) from None
+
+
+@lru_cache(maxsize=16)
+def _parameter_index_array(values: tuple) -> ctypes.Array:
+    indices = _indices(np.array(values), 8, "physical_index")
+    if indices.shape != (7,):
+        raise ValueError(f"physical_index must have shape (7,), got {indices.shape}")
+    return (ctypes.c_int * 7)(*indices.tolist())
 
 
 def _optional_ptr(array: NDArray) -> ctypes.c_double | None:
@@ -1049,3 +1090,280 @@ def closed_loop_sensitivities(
     else:
         sens[:] = 0.0
     return sens, du
+
+
+def rollout_with_jacobians(
+    start: ArrayLike, torques: ArrayLike, h: float, params: RobotParameters
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """RK4 rollout under held torques and the Jacobians of its steps, in one pass.
+
+    The same as :func:`rollout_with_feedback` without feedback or bound followed by
+    :func:`rk4_step_with_jacobians` along it (the states bit for bit: the Jacobians' RK4
+    stages are the rollout's), the kernel of
+    :func:`brachiation_cosim.controllers.grasp_window.rollout_with_jacobians`.
+
+    Parameters
+    ----------
+    start : array_like, shape (6,)
+        Initial state: theta1..3 (rad), omega1..3 (rad/s).
+    torques : array_like, shape (n,)
+        Torques at joint 2, N m, each held over its step.
+    h : float
+        Step, s.
+    params : RobotParameters
+        Model parameters.
+
+    Returns
+    -------
+    states : ndarray, shape (6, n + 1)
+        x_0..x_n.
+    a : ndarray, shape (n, 6, 6)
+        d x_{k+1} / d x_k.
+    b : ndarray, shape (n, 6, 1)
+        d x_{k+1} / d u_k, rad/(N m) and rad/(N m s).
+
+    Raises
+    ------
+    ValueError
+        If a shape is wrong.
+    RuntimeError
+        If the kernels are unavailable.
+    """
+    x0 = _array(start, "start")
+    _check(x0, "start", (6,), "(6,)")
+    u = _array(torques, "torques")
+    if u.ndim != 1:
+        raise ValueError(f"torques must have shape (n,), got {u.shape}")
+    count = u.size
+    physical = _physical(params)
+    lib = _load()
+    states = np.empty((6, count + 1))
+    a = np.empty((count, 6, 6))
+    b = np.empty((count, 6, 1))
+    if count:
+        lib.bc_rollout_with_jacobians(
+            physical, count, _ptr(x0), _ptr(u), float(h), _ptr(states), _ptr(a), _ptr(b)
+        )
+    else:
+        states[:, 0] = x0
+    return states, a, b
+
+
+def swing_step_qp(
+    states: ArrayLike,
+    a_mat: ArrayLike,
+    b_mat: ArrayLike,
+    torques: ArrayLike,
+    params: RobotParameters,
+    torque_weights: ArrayLike,
+    damping: float,
+    first: int,
+    references: ArrayLike,
+    weights: ArrayLike,
+    guard_start: int,
+    guard_height: float,
+    weight_height: float,
+    joint_bound: float,
+    starts: ArrayLike | None,
+    trust_region: float,
+    tau_max: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """The box QP of one Gauss-Newton step of the grasp-window controller's swing problem.
+
+    The kernel of :func:`brachiation_cosim.controllers.grasp_window.swing_step_qp`, whose
+    docstring states the problem; the same arguments. The sensitivities along the rollout are
+    computed inside (as :func:`closed_loop_sensitivities` without feedback, but over the
+    moves of the blocking: see ``mpc.c``).
+
+    Parameters
+    ----------
+    states : array_like, shape (6, n + 1)
+        The rollout x_0..x_n: theta1..3 (rad), omega1..3 (rad/s).
+    a_mat, b_mat : array_like, shapes (n, 6, 6), (n, 6, 1)
+        The Jacobians of its steps (:func:`rollout_with_jacobians`).
+    torques : array_like, shape (n,)
+        The torques it was rolled out under, N m.
+    params : RobotParameters
+        Model parameters (the length l matters).
+    torque_weights : array_like, shape (n,)
+        Weights of u_k^2, 1/(N m)^2.
+    damping : float
+        Levenberg-Marquardt damping, 1/(N m)^2.
+    first : int
+        The approach segment's first stage, 1 <= first <= n (it runs to stage n).
+    references : array_like, shape (n + 1 - first, 4)
+        The gripper's (x, y, vx, vy) references on the segment, m and m/s.
+    weights : array_like, shape (4,)
+        Their weights, 1/m^2 and (s/m)^2.
+    guard_start : int
+        The guard's first stage, 1 <= guard_start <= first (it runs to stage first - 1).
+    guard_height : float
+        The height the guard keeps the gripper below, m (relative to the pivot).
+    weight_height : float
+        Weight of the guard's and the joint bounds' excesses, 1/m^2 and 1/rad^2.
+    joint_bound : float
+        The joints' bound, rad (|theta_i| beyond it is penalised).
+    starts : array_like of int, shape (m,), or None
+        The input blocking: the first torque of each block move (0, strictly increasing,
+        below n); None for none.
+    trust_region : float
+        Largest change of a torque, N m (``inf`` for none).
+    tau_max : float
+        Torque bound, N m.
+
+    Returns
+    -------
+    hessian : ndarray, shape (m, m)
+        1/(N m)^2 (m = n without blocking).
+    gradient : ndarray, shape (m,)
+        1/(N m).
+    lower, upper : ndarray, shape (m,)
+        The box of the moves, N m.
+
+    Raises
+    ------
+    ValueError
+        If a shape or a stage is wrong.
+    RuntimeError
+        If the kernels are unavailable or out of memory.
+    """
+    u = _array(torques, "torques")
+    if u.ndim != 1 or u.size < 1:
+        raise ValueError(f"torques must have shape (n,) with n >= 1, got {u.shape}")
+    n = u.size
+    x = _array(states, "states")
+    _check(x, "states", (6, n + 1), f"(6, n + 1) = (6, {n + 1}) to match torques")
+    a = _array(a_mat, "a_mat")
+    _check(a, "a_mat", (n, 6, 6), f"(n, 6, 6) = ({n}, 6, 6) to match torques")
+    b = _array(b_mat, "b_mat")
+    _check(b, "b_mat", (n, 6, 1), f"(n, 6, 1) = ({n}, 6, 1) to match torques")
+    w = _array(torque_weights, "torque_weights")
+    _check(w, "torque_weights", (n,), f"(n,) = ({n},) to match torques")
+    first, guard_start = int(first), int(guard_start)
+    if not 1 <= first <= n:
+        raise ValueError(f"first must lie in 1..n = 1..{n}, got {first}")
+    if not 1 <= guard_start <= first:
+        raise ValueError(f"guard_start must lie in 1..first = 1..{first}, got {guard_start}")
+    refs = _array(references, "references")
+    _check(refs, "references", (n + 1 - first, 4), f"(n + 1 - first, 4) = ({n + 1 - first}, 4)")
+    wz = _array(weights, "weights")
+    _check(wz, "weights", (4,), "(4,)")
+    if starts is None:
+        m, first_moves = n, None
+    else:
+        # Converted only: the kernel checks the values (cheaper than numpy's checks).
+        first_moves = np.ascontiguousarray(starts, dtype=np.intc)
+        if first_moves.ndim != 1 or not first_moves.size:
+            raise ValueError(f"starts must have shape (m,) with m >= 1, got {first_moves.shape}")
+        if not first_moves.flags.writeable:
+            first_moves = first_moves.copy()
+        m = first_moves.size
+    physical = _physical(params)
+    lib = _load()
+    hessian = np.empty((m, m))
+    gradient = np.empty(m)
+    lower = np.empty(m)
+    upper = np.empty(m)
+    status = lib.bc_swing_step_qp(
+        physical, n, _ptr(x), _ptr(a), _ptr(b), _ptr(u), _ptr(w), float(damping), first,
+        _ptr(refs), _ptr(wz), guard_start, float(guard_height), float(weight_height),
+        float(joint_bound), m, None if first_moves is None else _index_ptr(first_moves),
+        float(trust_region), float(tau_max), _ptr(hessian), _ptr(gradient), _ptr(lower),
+        _ptr(upper),
+    )
+    if status == -2:
+        raise ValueError(
+            f"starts must rise strictly from 0 below n = {n}, got {first_moves.tolist()}"
+        )
+    if status < 0:
+        raise RuntimeError("native swing_step_qp: could not allocate its scratch")
+    return hessian, gradient, lower, upper
+
+
+def joint_update(
+    mean: ArrayLike,
+    covariance: ArrayLike,
+    measured: ArrayLike,
+    torque: float,
+    sample_time: float,
+    nominal: RobotParameters,
+    process: ArrayLike,
+    measurement: ArrayLike,
+    lower: ArrayLike,
+    upper: ArrayLike,
+    physical_index: ArrayLike,
+    difference_step: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """One prediction and correction of the joint estimator's extended Kalman filter.
+
+    The kernel of ``brachiation_cosim.controllers.estimation._joint_update`` (the arithmetic
+    of :meth:`~brachiation_cosim.controllers.estimation.JointEstimator.update`), whose
+    docstring states it; the same arguments.
+
+    Parameters
+    ----------
+    mean : array_like, shape (13,)
+        The estimate: theta1..3 (rad), omega1..3 (rad/s), then the seven parameters.
+    covariance : array_like, shape (13, 13)
+        Its covariance.
+    measured : array_like, shape (6,)
+        The measured state.
+    torque : float
+        The torque applied over the sample, N m.
+    sample_time : float
+        s.
+    nominal : RobotParameters
+        The model whose parameters at ``physical_index`` the estimate (``mean[6:]``)
+        replaces.
+    process : array_like, shape (13, 13)
+        Process noise covariance per sample.
+    measurement : array_like, shape (6, 6)
+        Measurement noise covariance.
+    lower, upper : array_like, shape (7,)
+        Bounds of the parameter estimate.
+    physical_index : array_like of int, shape (7,)
+        Where each estimated parameter sits in ``params.physical``.
+    difference_step : float
+        Relative step of the forward differences in the parameters.
+
+    Returns
+    -------
+    mean : ndarray, shape (13,)
+    covariance : ndarray, shape (13, 13)
+
+    Raises
+    ------
+    ValueError
+        If a shape is wrong.
+    numpy.linalg.LinAlgError
+        If the innovation covariance is singular (as ``np.linalg.solve``).
+    RuntimeError
+        If the kernels are unavailable.
+    """
+    state = _array(mean, "mean")
+    _check(state, "mean", (13,), "(13,)")
+    cov = _array(covariance, "covariance")
+    _check(cov, "covariance", (13, 13), "(13, 13)")
+    y = _array(measured, "measured")
+    _check(y, "measured", (6,), "(6,)")
+    q = _array(process, "process")
+    _check(q, "process", (13, 13), "(13, 13)")
+    r = _array(measurement, "measurement")
+    _check(r, "measurement", (6, 6), "(6, 6)")
+    lo = _array(lower, "lower")
+    _check(lo, "lower", (7,), "(7,)")
+    hi = _array(upper, "upper")
+    _check(hi, "upper", (7,), "(7,)")
+    index = _parameter_index(physical_index)
+    physical = _physical(nominal)
+    lib = _load()
+    mean_out = np.empty(13)
+    cov_out = np.empty((13, 13))
+    status = lib.bc_joint_update(
+        physical, index, float(difference_step), _ptr(state), _ptr(cov), _ptr(y),
+        float(torque), float(sample_time), _ptr(q), _ptr(r), _ptr(lo), _ptr(hi),
+        _ptr(mean_out), _ptr(cov_out),
+    )
+    if status:
+        raise np.linalg.LinAlgError("Singular matrix")
+    return mean_out, cov_out

@@ -1,5 +1,6 @@
 /* Compiled kernels of the LTV-MPC's per-sample work: the condensed QP of
- * lmpc_core.LinearTimeVaryingMPC.solve and the tuned controller's gripper output map.
+ * lmpc_core.LinearTimeVaryingMPC.solve, the tuned controller's gripper output map and the
+ * grasp-window controller's Gauss-Newton QP (grasp_window.swing_step_qp).
  *
  * As in prediction.c, each exported function computes what a numpy function of the package
  * computes (named in its comment) on C-contiguous float64 arrays; the Python side
@@ -447,6 +448,34 @@ BC_EXPORT void bc_condensed_solution(int n, int m, int p, int N, int Nu, const d
     *quadratic = total;
 }
 
+/* One point of swing_planner.gripper_output_map (below): rows (4 x 6) and offsets (4) at the
+ * state x. */
+static void gripper_map_point(const BrachiationParameters *p, const double x[6], double out[24],
+                              double offset[4]) {
+    double shoulder[2], position[2], body_tip[2], jac[6], hess[18];
+    int i, j, a;
+    brachiation_kinematics(p, x, shoulder, position, body_tip, jac);
+    brachiation_gripper_position_hessian(p, x, hess);
+    for (i = 0; i < 2; i++) {
+        double velocity = 0.0, rows_x = 0.0, rates_x = 0.0;
+        for (j = 0; j < 3; j++) {
+            double sum = 0.0;
+            for (a = 0; a < 3; a++) sum += hess[i * 9 + a * 3 + j] * x[3 + a];
+            out[i * 6 + j] = jac[i * 3 + j];
+            out[i * 6 + 3 + j] = 0.0;
+            out[(2 + i) * 6 + j] = sum;
+            out[(2 + i) * 6 + 3 + j] = jac[i * 3 + j];
+            velocity += jac[i * 3 + j] * x[3 + j];
+        }
+        for (j = 0; j < 6; j++) {
+            rows_x += out[i * 6 + j] * x[j];
+            rates_x += out[(2 + i) * 6 + j] * x[j];
+        }
+        offset[i] = position[i] - rows_x;
+        offset[2 + i] = velocity - rates_x;
+    }
+}
+
 /* swing_planner.gripper_output_map: the free gripper's position and velocity, linearised at each
  * point x_bar = (theta, omega):
  *   rows (4 x 6) = [J, 0; d(J omega)/d(theta), J],  offsets = (p, J omega) - rows x_bar,
@@ -455,32 +484,224 @@ BC_EXPORT void bc_condensed_solution(int n, int m, int p, int N, int Nu, const d
 BC_EXPORT void bc_gripper_output_map(const double physical[8], int count, const double *points,
                                      double *rows, double *offsets) {
     BrachiationParameters p;
-    int k;
+    int k, i;
     set_parameters(physical, &p);
     for (k = 0; k < count; k++) {
-        double x[6], shoulder[2], position[2], body_tip[2], jac[6], hess[18];
-        double *out = rows + (size_t)k * 24, *offset = offsets + (size_t)k * 4;
-        int i, j, a;
+        double x[6];
         for (i = 0; i < 6; i++) x[i] = points[(size_t)i * count + k];
-        brachiation_kinematics(&p, x, shoulder, position, body_tip, jac);
-        brachiation_gripper_position_hessian(&p, x, hess);
-        for (i = 0; i < 2; i++) {
-            double velocity = 0.0, rows_x = 0.0, rates_x = 0.0;
-            for (j = 0; j < 3; j++) {
-                double sum = 0.0;
-                for (a = 0; a < 3; a++) sum += hess[i * 9 + a * 3 + j] * x[3 + a];
-                out[i * 6 + j] = jac[i * 3 + j];
-                out[i * 6 + 3 + j] = 0.0;
-                out[(2 + i) * 6 + j] = sum;
-                out[(2 + i) * 6 + 3 + j] = jac[i * 3 + j];
-                velocity += jac[i * 3 + j] * x[3 + j];
-            }
-            for (j = 0; j < 6; j++) {
-                rows_x += out[i * 6 + j] * x[j];
-                rates_x += out[(2 + i) * 6 + j] * x[j];
-            }
-            offset[i] = position[i] - rows_x;
-            offset[2 + i] = velocity - rates_x;
+        gripper_map_point(&p, x, rows + (size_t)k * 24, offsets + (size_t)k * 4);
+    }
+}
+
+/* numpy's maximum and minimum: a NaN in either argument is the result (fmax/fmin drop it). */
+static inline double nan_max(double a, double b) { return (a != a || a > b) ? a : b; }
+static inline double nan_min(double a, double b) { return (a != a || a < b) ? a : b; }
+
+/* The input blocking of the swing step: m moves, move c sets the torques starts[c] ..
+ * starts[c + 1] - 1 (the last one up to n - 1); starts NULL: no blocking (m = n). */
+typedef struct {
+    size_t n, m;
+    const int *starts;
+} Blocking;
+
+/* One least-squares row v (m) with its error e into a block's products:
+ *   P += (left v)' (right v),  g += (left v) (right e),
+ * the numpy code's (left rows') @ (right rows) and (left rows') @ (right errors). */
+static void add_row(double *restrict P, double *restrict g, const double *restrict v,
+                    double *restrict scratch, size_t m, double left, double right, double e) {
+    size_t a;
+    const double re = right * e;
+    for (a = 0; a < m; a++) scratch[a] = right * v[a];
+    for (a = 0; a < m; a++) {
+        const double la = left * v[a];
+        add_scaled(P + a * m, la, scratch, m);
+        g[a] += la * re;
+    }
+}
+
+/* hessian += P, gradient += g (a block's products, as numpy adds them), and clear them. */
+static void add_block(double *hessian, double *gradient, double *P, double *g, size_t m) {
+    size_t a;
+    for (a = 0; a < m * m; a++) {
+        hessian[a] += P[a];
+        P[a] = 0.0;
+    }
+    for (a = 0; a < m; a++) {
+        gradient[a] += g[a];
+        g[a] = 0.0;
+    }
+}
+
+/* The sensitivities of the rollout to the moves, M_k = dx_k/dv = S_k blocks (6 x m each,
+ * (count + 1, 6, m)), from M_0 = 0:  M_{k+1} = a_k M_k + b_k e_{c(k)}',  c(k) the move of
+ * torque k. Without blocking (c(k) = k) these are bc_closed_loop_sensitivities' S_k with
+ * zero gains, term by term; with it, the columns of a block are summed along the recursion
+ * instead of after it (the same to rounding, and m instead of n columns of work). Only the
+ * first live = c(k - 1) + 1 columns of M_k can be nonzero (causality); returns, in live,
+ * that count per stage (count + 1). */
+static void move_sensitivities(const Blocking *blk, const double *a, const double *b,
+                               double *M, size_t *live) {
+    const size_t n = blk->n, m = blk->m, stride = 6 * m;
+    size_t k, i, l, c = 0;
+    for (i = 0; i < stride; i++) M[i] = 0.0;
+    live[0] = 0;
+    for (k = 0; k < n; k++) {
+        const double *a_k = a + k * 36, *b_k = b + k * 6, *M_k = M + k * stride;
+        double *M_next = M + (k + 1) * stride;
+        size_t cols;
+        if (blk->starts == NULL) {
+            c = k;
+        } else {
+            while (c + 1 < m && (size_t)blk->starts[c + 1] <= k) c++;
+        }
+        cols = c + 1;
+        live[k + 1] = cols;
+        for (i = 0; i < 6; i++) {
+            double *row = M_next + i * m;
+            for (l = 0; l < m; l++) row[l] = 0.0;
+            for (l = 0; l < 6; l++) add_scaled(row, a_k[i * 6 + l], M_k + l * m, live[k]);
+            row[c] += b_k[i];
         }
     }
+}
+
+/* out (m) = sum_l coeffs[l] M[l] over the first `live` columns of the (6, m) sensitivity M
+ * (the later columns are zero); the rest of out zero. */
+static void sensitivity_row(const double coeffs[6], const double *M, size_t m, size_t live,
+                            double *out) {
+    size_t l, j;
+    for (j = 0; j < m; j++) out[j] = 0.0;
+    for (l = 0; l < 6; l++) add_scaled(out, coeffs[l], M + l * m, live);
+}
+
+/* grasp_window.swing_step_qp: the QP of one Gauss-Newton step of the grasp-window
+ * controller's swing problem, from the rollout states (6, n + 1), its RK4 Jacobians a
+ * (n, 6, 6) and b (n, 6, 1) (bc_rollout_with_jacobians) and the torques (n):
+ *   - the sensitivities to the moves (move_sensitivities);
+ *   - the torque cost: diag(2 (w + damping)) and 2 w u, w = torque_weights (n);
+ *   - the box: max(-tau_max - u, -trust), min(tau_max - u, trust);
+ *   - the approach segment, stages first..n: the gripper outputs z_k (4) and their rows
+ *     J_k M_k, weighted by weights (4) against references (n + 1 - first, 4);
+ *   - the guard, stages guard_start..first-1: the gripper's height above guard_height,
+ *     one-sided, weighted by weight_height;
+ *   - the joint bounds |theta_i| <= joint_bound at stages 1..n, one-sided, weight_height;
+ * everything over the m moves of the blocking (starts, m; NULL: m = n), the box by the
+ * tightest bound of each block. Writes hessian (m, m), gradient (m), lower, upper (m).
+ * Returns 0; -2 (nothing written) unless starts rise strictly from 0 below n; -1 if the
+ * scratch could not be allocated. */
+BC_EXPORT int bc_swing_step_qp(const double physical[8], int count, const double *states,
+                               const double *a, const double *b, const double *torques,
+                               const double *torque_weights,
+                               double damping, int first, const double *references,
+                               const double weights[4], int guard_start, double guard_height,
+                               double weight_height, double joint_bound, int moves,
+                               const int *starts, double trust_region, double tau_max,
+                               double *hessian, double *gradient, double *lower,
+                               double *upper) {
+    const size_t n = (size_t)count, m = (size_t)moves, stride = n + 1;
+    const size_t m6 = 6 * m;
+    const double wh2 = 2.0 * weight_height;
+    const Blocking blk = {n, m, starts};
+    BrachiationParameters p;
+    double *scratch, *M, *P, *g, *v, *tmp;
+    size_t *live;
+    size_t k, i, j, c;
+    if (starts != NULL) {
+        if (starts[0] != 0 || (size_t)starts[m - 1] >= n) return -2;
+        for (c = 1; c < m; c++)
+            if (starts[c] <= starts[c - 1]) return -2;
+    }
+    scratch = malloc(sizeof(double) * ((n + 1) * m6 + m * m + 3 * m));
+    live = malloc(sizeof(size_t) * (n + 1));
+    if (scratch == NULL || live == NULL) {
+        free(scratch);
+        free(live);
+        return -1;
+    }
+    M = scratch;
+    P = M + (n + 1) * m6;
+    g = P + m * m;
+    v = g + m;
+    tmp = v + m;
+    set_parameters(physical, &p);
+
+    move_sensitivities(&blk, a, b, M, live);
+
+    /* the torque cost and the box, per move */
+    for (i = 0; i < m * m; i++) {
+        hessian[i] = 0.0;
+        P[i] = 0.0;
+    }
+    for (c = 0; c < m; c++) {
+        const size_t begin = starts == NULL ? c : (size_t)starts[c];
+        const size_t end = starts == NULL ? c + 1 : (c + 1 < m ? (size_t)starts[c + 1] : n);
+        double diagonal = 0.0, linear = 0.0, lo = 0.0, hi = 0.0;
+        for (k = begin; k < end; k++) {
+            const double lo_k = nan_max(-tau_max - torques[k], -trust_region);
+            const double hi_k = nan_min(tau_max - torques[k], trust_region);
+            diagonal += 2.0 * (torque_weights[k] + damping);
+            linear += 2.0 * torque_weights[k] * torques[k];
+            lo = k == begin ? lo_k : nan_max(lo, lo_k);
+            hi = k == begin ? hi_k : nan_min(hi, hi_k);
+        }
+        hessian[c * m + c] = diagonal;
+        gradient[c] = linear;
+        lower[c] = lo;
+        upper[c] = hi;
+        g[c] = 0.0;
+    }
+
+    /* the approach segment: every output of every stage */
+    for (k = (size_t)first; k <= n; k++) {
+        double x[6], rows[24], offsets[4];
+        const double *ref = references + (k - (size_t)first) * 4;
+        for (i = 0; i < 6; i++) x[i] = states[i * stride + k];
+        gripper_map_point(&p, x, rows, offsets);
+        for (i = 0; i < 4; i++) {
+            double z = 0.0;
+            for (j = 0; j < 6; j++) z += rows[i * 6 + j] * x[j];
+            z = offsets[i] + z;
+            sensitivity_row(rows + i * 6, M + k * m6, m, live[k], v);
+            add_row(P, g, v, tmp, m, 2.0, weights[i], z - ref[i]);
+        }
+    }
+    add_block(hessian, gradient, P, g, m);
+
+    /* the guard: the heights above the guard height only */
+    if ((size_t)guard_start < (size_t)first) {
+        int any = 0;
+        for (k = (size_t)guard_start; k < (size_t)first; k++) {
+            const double t1 = states[k], t3 = states[2 * stride + k];
+            const double excess = p.l * (sin(t1) + sin(t1 + t3)) - guard_height;
+            double x[6], rows[24], offsets[4];
+            if (!(excess > 0.0)) continue;
+            for (i = 0; i < 6; i++) x[i] = states[i * stride + k];
+            gripper_map_point(&p, x, rows, offsets);
+            sensitivity_row(rows + 6, M + k * m6, m, live[k], v);
+            add_row(P, g, v, tmp, m, wh2, 1.0, excess);
+            any = 1;
+        }
+        if (any) add_block(hessian, gradient, P, g, m);
+    }
+
+    /* the joint bounds, one-sided, joint by joint (numpy's nonzero order) */
+    {
+        int any = 0;
+        for (i = 0; i < 3; i++) {
+            for (k = 0; k < n; k++) {
+                const double theta = states[i * stride + k + 1];
+                const double beyond = nan_max(fabs(theta) - joint_bound, 0.0);
+                const double sign = theta > 0.0 ? 1.0 : (theta < 0.0 ? -1.0 : 0.0);
+                const double *row = M + (k + 1) * m6 + i * m;
+                if (!(beyond > 0.0)) continue;
+                for (j = 0; j < m; j++) v[j] = sign * row[j];
+                add_row(P, g, v, tmp, m, wh2, 1.0, beyond);
+                any = 1;
+            }
+        }
+        if (any) add_block(hessian, gradient, P, g, m);
+    }
+    free(live);
+    free(scratch);
+    return 0;
 }

@@ -1,4 +1,5 @@
-/* Compiled kernels of the tuned controller's and the swing planner's hot loops.
+/* Compiled kernels of the tuned controller's, the swing planner's, the grasp-window
+ * controller's and the joint estimator's hot loops.
  *
  * Each exported function computes what a numpy function of the package computes (named in
  * its comment), on C-contiguous float64 arrays, for one batch per call: the numpy versions
@@ -27,6 +28,7 @@
  * f_x), so the results agree with numpy's to rounding; matrix products cannot agree bit for
  * bit (numpy's BLAS sums in its own order).
  */
+#include <math.h>
 #include <stddef.h>
 
 #include "kernels.h"
@@ -331,6 +333,31 @@ BC_EXPORT void bc_rollout_with_feedback(const double physical[8], int count,
     }
 }
 
+/* grasp_window.rollout_with_jacobians: the RK4 rollout from start under the torques (held
+ * over each step) and the Jacobians of its steps, in one pass: states (6, n + 1); a (n, 6, 6)
+ * = d x_{k+1} / d x_k; b (n, 6, 1) = d x_{k+1} / d u_k. The steps are those of
+ * bc_rk4_step_with_jacobians, whose states are bc_rollout_with_feedback's (no feedback, no
+ * bound) bit for bit: the same stage points and sums, so the rollout costs nothing extra. */
+BC_EXPORT void bc_rollout_with_jacobians(const double physical[8], int count,
+                                         const double start[NX], const double *torques,
+                                         double h, double *states, double *a, double *b) {
+    const size_t stride = (size_t)count + 1;
+    double x[NX], next[NX];
+    int k, i;
+    for (i = 0; i < NX; i++) {
+        x[i] = start[i];
+        states[i * stride] = x[i];
+    }
+    for (k = 0; k < count; k++) {
+        bc_rk4_step_with_jacobians(physical, 1, x, torques + k, h, next,
+                                   a + (size_t)k * NX * NX, b + (size_t)k * NX);
+        for (i = 0; i < NX; i++) {
+            x[i] = next[i];
+            states[i * stride + k + 1] = x[i];
+        }
+    }
+}
+
 /* y[0..len) += a x[0..len). Unrolled by four so that gcc -O2 (whose cost model vectorises no
  * loop that needs a remainder) turns the pairs into SSE2/NEON operations (basic-block SLP):
  * half the instructions of the plain loop. Each y[j] gets the same single update. */
@@ -420,4 +447,118 @@ BC_EXPORT void bc_closed_loop_sensitivities(int count, const double *a, const do
             axpy(row, b_k[i], du_k, k + 1);
         }
     }
+}
+
+/* numpy's maximum and minimum: a NaN in either argument is the result (fmax/fmin drop it). */
+static inline double nan_max(double a, double b) { return (a != a || a > b) ? a : b; }
+static inline double nan_min(double a, double b) { return (a != a || a < b) ? a : b; }
+
+#define NE 13 /* the joint estimator's augmented state: 6 joint states, 7 parameters */
+#define NP (NE - NX)
+
+/* estimation._joint_update: one step of the joint estimator's extended Kalman filter.
+ * Predict: x' = RK4(x, u, h) under the estimate (the nominal model's physical with the
+ * entries at index replaced by mean[6..12]), the parameters constant; the Jacobian in x exact, in p by forward differences of steps
+ * difference_step max(|p_j|, 1e-2) (the first set the estimate itself, so that both ends of
+ * a difference round alike); cov = (F P) F' + process. Correct with the measured state:
+ * gain = (solve(cov[:6, :6] + measurement, cov[:6, :]))', mean += gain (measured - x'),
+ * the parameters clipped to [lower, upper], cov -= gain cov[:6, :], symmetrised.
+ * mean (13), covariance (13, 13), process (13, 13), measurement (6, 6); writes mean_out
+ * (13) and cov_out (13, 13). The 6 x 6 solve is LU with partial pivoting, as LAPACK's
+ * (np.linalg.solve). Returns 0, or 1 if that matrix is singular (an exact zero pivot). */
+BC_EXPORT int bc_joint_update(const double physical[8], const int index[NP],
+                              double difference_step, const double *mean,
+                              const double *covariance, const double measured[NX], double u,
+                              double h, const double *process, const double *measurement,
+                              const double lower[NP], const double upper[NP], double *mean_out,
+                              double *cov_out) {
+    double x[NX], x_next[NX], a[NX * NX], b[NX], steps[NP], sets[(NP + 1) * 8];
+    double ends[NX * (NP + 1)], jac[NE * NE], left[NE * NE], cov[NE * NE];
+    double lu[NX * NX], gain_t[NX * NE], innovation[NX], estimate[8];
+    int i, j, l;
+    for (j = 0; j < 8; j++) estimate[j] = physical[j];
+    for (j = 0; j < NP; j++) estimate[index[j]] = mean[NX + j];
+    for (i = 0; i < NX; i++) x[i] = mean[i];
+    bc_rk4_step_with_jacobians(estimate, 1, x, &u, h, x_next, a, b);
+    for (j = 0; j < NP; j++) steps[j] = difference_step * nan_max(fabs(mean[NX + j]), 1e-2);
+    for (i = 0; i <= NP; i++)
+        for (j = 0; j < 8; j++) sets[i * 8 + j] = estimate[j];
+    for (j = 0; j < NP; j++) sets[(1 + j) * 8 + index[j]] += steps[j];
+    bc_rk4_step_per_parameters(NP + 1, sets, x, u, h, ends);
+    for (i = 0; i < NE; i++)
+        for (j = 0; j < NE; j++) jac[i * NE + j] = (i == j) ? 1.0 : 0.0;
+    for (i = 0; i < NX; i++) {
+        for (j = 0; j < NX; j++) jac[i * NE + j] = a[i * NX + j];
+        for (j = 0; j < NP; j++)
+            jac[i * NE + NX + j] = (ends[i * (NP + 1) + 1 + j] - ends[i * (NP + 1)]) / steps[j];
+    }
+    /* cov = (jac P) jac' + process, left to right as numpy */
+    for (i = 0; i < NE; i++)
+        for (j = 0; j < NE; j++) {
+            double s = 0.0;
+            for (l = 0; l < NE; l++) s += jac[i * NE + l] * covariance[l * NE + j];
+            left[i * NE + j] = s;
+        }
+    for (i = 0; i < NE; i++)
+        for (j = 0; j < NE; j++) {
+            double s = 0.0;
+            for (l = 0; l < NE; l++) s += left[i * NE + l] * jac[j * NE + l];
+            cov[i * NE + j] = s + process[i * NE + j];
+        }
+    for (i = 0; i < NX; i++) innovation[i] = measured[i] - x_next[i];
+    /* LU of cov[:6, :6] + measurement with partial pivoting (the largest magnitude, the
+     * first of equals, as LAPACK's idamax), then the 13 right-hand sides cov[:6, :] */
+    for (i = 0; i < NX; i++) {
+        for (j = 0; j < NX; j++) lu[i * NX + j] = cov[i * NE + j] + measurement[i * NX + j];
+        for (j = 0; j < NE; j++) gain_t[i * NE + j] = cov[i * NE + j];
+    }
+    for (l = 0; l < NX; l++) {
+        int pivot = l;
+        for (i = l + 1; i < NX; i++)
+            if (fabs(lu[i * NX + l]) > fabs(lu[pivot * NX + l])) pivot = i;
+        if (lu[pivot * NX + l] == 0.0) return 1;
+        if (pivot != l) {
+            for (j = 0; j < NX; j++) {
+                const double t = lu[l * NX + j];
+                lu[l * NX + j] = lu[pivot * NX + j];
+                lu[pivot * NX + j] = t;
+            }
+            for (j = 0; j < NE; j++) {
+                const double t = gain_t[l * NE + j];
+                gain_t[l * NE + j] = gain_t[pivot * NE + j];
+                gain_t[pivot * NE + j] = t;
+            }
+        }
+        for (i = l + 1; i < NX; i++) {
+            const double factor = lu[i * NX + l] / lu[l * NX + l];
+            for (j = l + 1; j < NX; j++) lu[i * NX + j] -= factor * lu[l * NX + j];
+            for (j = 0; j < NE; j++) gain_t[i * NE + j] -= factor * gain_t[l * NE + j];
+        }
+    }
+    for (l = NX - 1; l >= 0; l--) {
+        for (j = 0; j < NE; j++) {
+            double s = gain_t[l * NE + j];
+            for (i = l + 1; i < NX; i++) s -= lu[l * NX + i] * gain_t[i * NE + j];
+            gain_t[l * NE + j] = s / lu[l * NX + l];
+        }
+    }
+    /* mean = (x', p) + gain innovation, the parameters clipped */
+    for (i = 0; i < NE; i++) {
+        double s = 0.0;
+        for (j = 0; j < NX; j++) s += gain_t[j * NE + i] * innovation[j];
+        mean_out[i] = (i < NX ? x_next[i] : mean[i]) + s;
+    }
+    for (j = 0; j < NP; j++)
+        mean_out[NX + j] = nan_min(nan_max(mean_out[NX + j], lower[j]), upper[j]);
+    /* cov - gain cov[:6, :], symmetrised */
+    for (i = 0; i < NE; i++)
+        for (j = 0; j < NE; j++) {
+            double s = 0.0;
+            for (l = 0; l < NX; l++) s += gain_t[l * NE + i] * cov[l * NE + j];
+            left[i * NE + j] = cov[i * NE + j] - s;
+        }
+    for (i = 0; i < NE; i++)
+        for (j = 0; j < NE; j++)
+            cov_out[i * NE + j] = 0.5 * (left[i * NE + j] + left[j * NE + i]);
+    return 0;
 }
