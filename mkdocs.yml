@@ -30,6 +30,7 @@ nav:
       - Robustness: robustness.md
       - Campaigns: campaigns.md
       - Benchmarks: benchmarks.md
+      - The FMU under attack: fuzzing.md
   - API reference:
       - reference/index.md
       - Flat API: reference/api.md

@@ -149,6 +149,10 @@ def check_psd(name: str, matrix: Any, size: int) -> np.ndarray:
     return array
 
 
+#: The longest prediction horizon the paper's controller accepts, samples.
+MAX_HORIZON = 1000
+
+
 @dataclass(frozen=True)
 class PaperLMPCSettings:
     """Keys of the ``[paper_lmpc]`` table: the paper's LMPC (defaults = the paper, section 4).
@@ -182,8 +186,10 @@ class PaperLMPCSettings:
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad key."""
-        if self.horizon < 1:
-            raise ConfigError(f"horizon: must be >= 1, got {self.horizon}")
+        # The QP is dense in the horizon's stages: 1000 stages (10 s) is already a 1000 x 1000
+        # Hessian a sample; more is a typo, not a controller.
+        if not 1 <= self.horizon <= MAX_HORIZON:
+            raise ConfigError(f"horizon: must be in 1..{MAX_HORIZON}, got {self.horizon}")
         if not 0 <= self.control_horizon <= self.horizon:
             raise ConfigError(
                 f"control_horizon: must be in 0..horizon={self.horizon}, got {self.control_horizon}"
@@ -520,6 +526,9 @@ def _check_run(config: RunConfig) -> None:
         )
     if config.cycles < 0:
         raise ConfigError(f"cycles: must be >= 0, got {config.cycles}")
+    # numpy's generators take seeds in 0 .. 2**128 - 1; the campaigns draw them in 0 .. 2**31.
+    if not 0 <= config.seed < 2**63:
+        raise ConfigError(f"seed: must be an integer in 0 .. 2**63 - 1, got {config.seed}")
     for name in ("noise_std", "noise_rate_std"):
         value = getattr(config, name)
         if not (math.isfinite(value) and value >= 0):

@@ -20,6 +20,7 @@ import subprocess
 import sys
 import tempfile
 import zipfile
+from collections.abc import Sequence
 from pathlib import Path
 
 from .errors import FMUError
@@ -146,7 +147,11 @@ def _shared_library_suffix() -> str:
     return {"darwin": ".dylib", "win32": ".dll"}.get(sys.platform, ".so")
 
 
-def build_fmu(output_path: str | os.PathLike[str], compiler: str | None = None) -> Path:
+def build_fmu(
+    output_path: str | os.PathLike[str],
+    compiler: str | None = None,
+    extra_flags: Sequence[str] = (),
+) -> Path:
     """Compile the C sources and write the FMU archive.
 
     Parameters
@@ -156,6 +161,9 @@ def build_fmu(output_path: str | os.PathLike[str], compiler: str | None = None) 
         replaced atomically).
     compiler : str, optional
         C compiler command (default: ``$CC`` or ``gcc``).
+    extra_flags : sequence of str, optional
+        Compiler flags after :data:`COMPILE_FLAGS`, e.g. ``("-g", "-fsanitize=address")`` for
+        an instrumented build (the fuzzing campaigns in ``fuzz/``); empty for the real FMU.
 
     Returns
     -------
@@ -181,6 +189,7 @@ def build_fmu(output_path: str | os.PathLike[str], compiler: str | None = None) 
         cmd = [
             compiler,
             *COMPILE_FLAGS,
+            *extra_flags,
             f"-I{fmi_include_dir()}",
             f"-I{FMU_SOURCE_DIR}",
             f"-I{FMU_SOURCE_DIR / 'generated'}",

@@ -39,6 +39,8 @@ enum {
 
 #define MESSAGE_SIZE 512
 
+typedef struct SavedState SavedState;
+
 typedef struct {
     ModelData data;
     fmi2Type type;
@@ -50,15 +52,19 @@ typedef struct {
     /* fmi2SetupExperiment's stop time: fmi2DoStep must not compute past it */
     int stop_time_defined;
     double stop_time;
+    /* the FMU states this instance handed out and has not freed yet (see SavedState) */
+    SavedState *states;
 } Instance;
 
-/* An FMU state handed to the importer: a tag (so that a pointer that is not one of ours, or a
- * freed one, is refused instead of copied) and the model data. */
-#define SAVED_STATE_TAG 0x42525354u /* "BRST" */
-typedef struct {
-    uint32_t tag;
+/* An FMU state handed to the importer: the model data, linked into the list of the instance's
+ * live states. A pointer is only ever used after it was found in that list, so a pointer
+ * that is not one of the instance's states (another instance's, one already freed, stack or
+ * heap memory of the importer) is refused without being dereferenced: a stale pointer is no
+ * use after free. */
+struct SavedState {
+    SavedState *next;
     ModelData data;
-} SavedState;
+};
 
 /* Serialized FMU state: a magic tag (format version in its last byte), the payload size and an
  * FNV-1a checksum of the payload (both uint32, native byte order), then the ModelData bytes.
@@ -143,6 +149,17 @@ static int null_arrays(Instance *c, const char *function, size_t n, const void *
         return 1;
     }
     return 0;
+}
+
+/* No output is a silent NaN or inf: a finite state can still overflow the model (e.g. the
+ * kinetic energy of |omega| ~ 1e154 rad/s), and such a value is refused with a message
+ * naming it, as an undefined derivative is. */
+static int non_finite_output(Instance *c, const char *function, const char *name,
+                             double value) {
+    if (isfinite(value)) return 0;
+    LOG_ERROR(c, "%s: %s is not finite (%g) at t = %g s: the state or parameters overflow "
+              "the model", function, name ? name : "output", value, c->data.time);
+    return 1;
 }
 
 /* Log the saturation warning once per instance. */
@@ -259,6 +276,12 @@ void fmi2FreeInstance(fmi2Component component) {
     fmi2CallbackFreeMemory free_memory;
     if (c == NULL) return;
     free_memory = c->functions.freeMemory;
+    /* "frees all the allocated memory": FMU states the importer did not free go too */
+    while (c->states != NULL) {
+        SavedState *next = c->states->next;
+        free_memory(c->states);
+        c->states = next;
+    }
     free_memory(c->instance_name);
     free_memory(c);
 }
@@ -385,6 +408,8 @@ fmi2Status fmi2GetReal(fmi2Component component, const fmi2ValueReference vr[], s
             LOG_ERROR(c, "fmi2GetReal: %s", message);
             return fmi2Error;
         }
+        if (non_finite_output(c, "fmi2GetReal", model_real_name(vr[i]), value[i]))
+            return fmi2Error;
     }
     return fmi2OK;
 }
@@ -540,23 +565,28 @@ fmi2Status fmi2SetString(fmi2Component component, const fmi2ValueReference vr[],
 
 /* ---- FMU state --------------------------------------------------------------------------- */
 
-/* One of our FMU states, or NULL (with a logged error) for a pointer that is not. */
+/* One of the instance's FMU states, or NULL (with a logged error) for a pointer that is not. */
 static SavedState *saved_state(Instance *c, const char *function, fmi2FMUstate FMUstate) {
-    SavedState *saved = (SavedState *)FMUstate;
-    if (saved == NULL) {
+    SavedState *saved;
+    if (FMUstate == NULL) {
         LOG_ERROR(c, "%s: NULL FMUstate", function);
         return NULL;
     }
-    if (saved->tag != SAVED_STATE_TAG) {
-        LOG_ERROR(c, "%s: not an FMU state of BrachiationRobot (or one already freed)", function);
-        return NULL;
-    }
-    return saved;
+    for (saved = c->states; saved != NULL; saved = saved->next)
+        if ((fmi2FMUstate)saved == FMUstate) return saved;
+    LOG_ERROR(c, "%s: not an FMU state of BrachiationRobot instance '%s' (one already freed, "
+              "another instance's, or no state at all)", function, c->instance_name);
+    return NULL;
 }
 
 static SavedState *new_saved_state(Instance *c, const char *function) {
     SavedState *saved = (SavedState *)c->functions.allocateMemory(1, sizeof(SavedState));
-    if (saved == NULL) LOG_ERROR(c, "%s: out of memory", function);
+    if (saved == NULL) {
+        LOG_ERROR(c, "%s: out of memory", function);
+        return NULL;
+    }
+    saved->next = c->states;
+    c->states = saved;
     return saved;
 }
 
@@ -567,7 +597,6 @@ static fmi2Status store_state(Instance *c, const char *function, fmi2FMUstate *F
     SavedState *saved = *FMUstate != NULL ? saved_state(c, function, *FMUstate)
                                           : new_saved_state(c, function);
     if (saved == NULL) return fmi2Error;
-    saved->tag = SAVED_STATE_TAG;
     memcpy(&saved->data, data, sizeof(ModelData));
     *FMUstate = (fmi2FMUstate)saved;
     return fmi2OK;
@@ -602,7 +631,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component component, fmi2FMUstate FMUstate) {
 
 fmi2Status fmi2FreeFMUstate(fmi2Component component, fmi2FMUstate *FMUstate) {
     Instance *c = (Instance *)component;
-    SavedState *saved;
+    SavedState *saved, **link;
     if (not_allowed(c, "fmi2FreeFMUstate", ST_ANY)) return fmi2Error;
     if (FMUstate == NULL) {
         LOG_ERROR(c, "fmi2FreeFMUstate: NULL FMUstate pointer");
@@ -611,7 +640,9 @@ fmi2Status fmi2FreeFMUstate(fmi2Component component, fmi2FMUstate *FMUstate) {
     if (*FMUstate == NULL) return fmi2OK; /* nothing to free */
     saved = saved_state(c, "fmi2FreeFMUstate", *FMUstate);
     if (saved == NULL) return fmi2Error;
-    saved->tag = 0; /* a second free or a use after free is then refused, not executed */
+    for (link = &c->states; *link != saved; link = &(*link)->next) {
+    }
+    *link = saved->next;
     c->functions.freeMemory(saved);
     *FMUstate = NULL;
     return fmi2OK;
@@ -840,6 +871,10 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component component,
             }
         }
     }
+    for (i = 0; i < nUnknown; i++)
+        if (non_finite_output(c, "fmi2GetDirectionalDerivative",
+                              model_real_name(vUnknown_ref[i]), dvUnknown[i]))
+            return fmi2Error;
     return fmi2OK;
 }
 
@@ -984,6 +1019,9 @@ fmi2Status fmi2GetEventIndicators(fmi2Component component, fmi2Real eventIndicat
         return fmi2Error;
     }
     model_event_indicators(&c->data, c->data.x, eventIndicators);
+    if (non_finite_output(c, "fmi2GetEventIndicators", "event indicator z0", eventIndicators[0]) ||
+        non_finite_output(c, "fmi2GetEventIndicators", "event indicator z1", eventIndicators[1]))
+        return fmi2Error;
     return fmi2OK;
 }
 
@@ -1078,6 +1116,8 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component component, const fmi2Value
         } else if (r == VR_ENERGY) {
             for (k = 0; k < NX; k++) v += gradient[k] * dx[k];
         }
+        if (non_finite_output(c, "fmi2GetRealOutputDerivatives", model_real_name(r), v))
+            return fmi2Error;
         value[i] = v;
     }
     return fmi2OK;
