@@ -563,6 +563,18 @@ def _states_and_torques(
     return states, torques, count
 
 
+def _start_and_torques(
+    start: ArrayLike, torques: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+    """A rollout's start state (6,) and its torques (n,), checked; and n."""
+    x0 = _array(start, "start")
+    _check(x0, "start", (6,), "(6,)")
+    u = _array(torques, "torques")
+    if u.ndim != 1:
+        raise ValueError(f"torques must have shape (n,), got {u.shape}")
+    return x0, u, u.size
+
+
 #: The argument for a ``double *`` parameter: a ctypes double at the array's first element
 #: (``POINTER(c_double)`` argtypes pass it by reference). About 3x cheaper than
 #: ``array.ctypes.data_as(...)`` (measured ~0.6 us against ~2.5 us per array here, where a
@@ -831,12 +843,7 @@ def rollout_with_feedback(
     RuntimeError
         If the kernels are unavailable.
     """
-    x0 = _array(start, "start")
-    _check(x0, "start", (6,), "(6,)")
-    feedforward = _array(torques, "torques")
-    if feedforward.ndim != 1:
-        raise ValueError(f"torques must have shape (n,), got {feedforward.shape}")
-    count = feedforward.size
+    x0, feedforward, count = _start_and_torques(start, torques)
     around = _array(nominal, "nominal")
     _check(around, "nominal", (6, count + 1), f"(6, n + 1) = (6, {count + 1}) to match torques")
     k = _array(gains, "gains")
@@ -1129,12 +1136,7 @@ def rollout_with_jacobians(
     RuntimeError
         If the kernels are unavailable.
     """
-    x0 = _array(start, "start")
-    _check(x0, "start", (6,), "(6,)")
-    u = _array(torques, "torques")
-    if u.ndim != 1:
-        raise ValueError(f"torques must have shape (n,), got {u.shape}")
-    count = u.size
+    x0, u, count = _start_and_torques(start, torques)
     physical = _physical(params)
     lib = _load()
     states = np.empty((6, count + 1))
