@@ -243,6 +243,28 @@ def test_five_transfers_through_the_fmu(fmu_path, spacing, plant) -> None:
     assert all(plan.max_defect < accept for plan in controller.replans)
 
 
+def test_a_torque_one_sample_late_is_planned_for(fmu_path) -> None:
+    # Each sample plans from the state the pending torque leads to, one stage further
+    # along the swing. Without that the 2 l grasp crossed at 0.41 m/s (measured). The bent
+    # gaits grasp too (1.8 l at 0.094 m/s, measured), but with the thin margin of every
+    # bent tuned grasp, so only 2 l is a test.
+    spacing, cycles = TARGET_DX, 5
+    start = model.rungs_start_state(spacing, PARAMS)
+    controller = TunedController(
+        PARAMS, TunedSettings(), target_dx=spacing, start_state=start, cycles=cycles,
+        actuation_delay="one-sample",
+    )
+    result = cosim.run_closed_loop(
+        controller, fmu_path=fmu_path, stop_time=1.3 * cycles + 0.7, grip=True,
+        target_dx=spacing, stop_on_grasps=cycles, start_state=start,
+        actuation_delay="one-sample",
+    )
+    _assert_transfers_succeeded(result, cycles, spacing)
+    np.testing.assert_array_equal(result.u[1:], result.u_command[:-1])
+    # The margin: every grasp at most 0.085 m/s (measured 0.068-0.080 m/s).
+    assert max(g.gripper_speed_m_s for g in result.grasps) <= 0.085
+
+
 def test_planning_summary_reports_the_offline_swings(controller_factory) -> None:
     """metrics.json's ``planning`` entry: every offline swing with its residual."""
     summary = controller_factory().planning_summary()

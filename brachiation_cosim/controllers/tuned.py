@@ -77,6 +77,7 @@ from .swing_planner import (
     plan_bent_swing,
     plan_cycles,
     plan_swing,
+    rk4_step,
     rk4_step_with_jacobians,
     rollout_with_feedback,
     unwrap_to,
@@ -312,6 +313,7 @@ class TunedSettings:
             target_dx=run.target_distance,
             start_state=np.asarray(run.initial_state, dtype=float),
             cycles=max(1, run.cycles),
+            actuation_delay=getattr(run, "actuation_delay", "none"),
         )
 
 
@@ -551,8 +553,14 @@ class TunedController:
         target_dx: float | None = None,
         start_state: NDArray | None = None,
         cycles: int = 1,
+        actuation_delay: str = "none",
     ) -> None:
         self.params = RobotParameters() if params is None else params
+        # With the torque one sample late, each sample plans from the next one: the state
+        # the model predicts under the torque already on its way, one stage further along
+        # the swing (the first step's torque, never computed, is zero).
+        self._lead = 1 if actuation_delay == "one-sample" else 0
+        self._pending = 0.0
         self.settings = TunedSettings() if settings is None else settings
         self.settings.validate()
         self.target_dx = 2.0 * self.params.l if target_dx is None else float(target_dx)
@@ -631,7 +639,7 @@ class TunedController:
     def _reset_swing(self, reference: SwingReference, start_time: float) -> None:
         self._reference = reference
         self._swing_start = start_time
-        idx = np.arange(self.settings.horizon + 1)
+        idx = np.arange(self.settings.horizon + 1) + self._lead
         self._x_bar = reference.state_at(idx)  # linearisation points x_bar_0..x_bar_N
         self._u_bar = reference.torque_at(idx[:-1])
         self._mpc.reset_warm_start()
@@ -642,6 +650,7 @@ class TunedController:
         self.replans = []
         self._replanned = []
         self._grasps = measurement.grasp_count
+        self._pending = 0.0
         self._reset_swing(self._swing_for(measurement.grasp_count), measurement.time)
 
     def _replan(self, measurement: Measurement) -> SwingReference:
@@ -791,9 +800,11 @@ class TunedController:
         n = settings.horizon
         T = self.sample_time
         tau = self.params.tau_max
-        index = int(round((measurement.time - self._swing_start) / T))
+        index = int(round((measurement.time - self._swing_start) / T)) + self._lead
         # Continuous angles: the representation nearest the reference (see unwrap_to).
         x = unwrap_to(measurement.state, ref.states[:, min(index, ref.length)])
+        if self._lead:
+            x = rk4_step(x, self._pending, T, params)
         stages = index + self._stage_offsets
 
         # Successive linearisation along the shifted previous prediction (one batch call).
@@ -853,6 +864,7 @@ class TunedController:
             shifted = index + 1 + np.arange(n + 1)
             self._x_bar = ref.state_at(shifted)
             self._u_bar = ref.torque_at(shifted[:-1])
+        self._pending = u
         self.stats.solve_times_s.append(time.perf_counter() - tic)
         return u
 
