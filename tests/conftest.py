@@ -14,6 +14,12 @@ from pathlib import Path
 import pytest
 
 _REPO_ROOT = Path(__file__).resolve().parent.parent
+
+#: The FMU's parameters, as its modelDescription declares them (the conformance tests check
+#: that it does).
+FMU_PARAMETERS = (
+    "m1", "m2", "m3", "l", "g", "fv1", "fv2", "fv3", "tau_max", "tolerance", "capture_tolerance",
+)
 try:  # a checkout that is not pip-installed: import the package from the repository
     import brachiation_cosim  # noqa: F401
 except ImportError:

@@ -45,21 +45,9 @@ from brachiation_cosim.config import (  # noqa: E402
 )
 from brachiation_cosim.errors import BrachiationError, ConfigError  # noqa: E402
 from brachiation_cosim.model import RobotParameters  # noqa: E402
+from conftest import FMU_PARAMETERS  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
-FMU_PARAMETERS = [
-    "m1",
-    "m2",
-    "m3",
-    "l",
-    "g",
-    "fv1",
-    "fv2",
-    "fv3",
-    "tau_max",
-    "tolerance",
-    "capture_tolerance",
-]
 CHOICES = {
     "actuation_delay": ["none", "one-sample", "measured"],
     "start_state": ["rungs"],
@@ -137,7 +125,7 @@ def _documents() -> st.SearchStrategy:
             "plant": st.one_of(
                 st.lists(
                     st.tuples(
-                        st.sampled_from(FMU_PARAMETERS + ["u", "bogus"]),
+                        st.sampled_from([*FMU_PARAMETERS, "u", "bogus"]),
                         st.one_of(st.floats(0.001, 3.0), special, junk),
                     ),
                     max_size=3,

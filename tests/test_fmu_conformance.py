@@ -27,21 +27,11 @@ from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 
 from brachiation_cosim.fmu import FMU_SOURCE_DIR
+from brachiation_cosim.model import STATE_NAMES
+from conftest import FMU_PARAMETERS
 
-STATES = ("theta1", "theta2", "theta3", "omega1", "omega2", "omega3")
-PARAMETERS = (
-    "m1",
-    "m2",
-    "m3",
-    "l",
-    "g",
-    "fv1",
-    "fv2",
-    "fv3",
-    "tau_max",
-    "tolerance",
-    "capture_tolerance",
-)
+STATES = STATE_NAMES
+PARAMETERS = FMU_PARAMETERS
 FMI2_OK, FMI2_DISCARD, FMI2_ERROR = 0, 2, 3
 #: fmi2StatusKind
 DO_STEP_STATUS, PENDING_STATUS, LAST_SUCCESSFUL_TIME, TERMINATED = 0, 1, 2, 3
