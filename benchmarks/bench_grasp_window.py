@@ -7,8 +7,9 @@ sample (p50, p99, p99.9 and max over the samples of a run), the samples over the
 min / median / max over the repeats, so that the machine's noise shows. Cases: the nominal
 plant at 2 l; a plant off its model (m2 x1.1, friction x3) with measurement noise (1e-3 rad,
 1e-2 rad/s) at 2 l; m2 x1.1 with that noise at 1.8 l (a bent grasp from the two-rung start);
-five transfers at 1.8 l; and the nominal 2 l transfer with each torque applied when the
-controller has computed it (``actuation_delay = "measured"``).
+five transfers at 1.8 l; the nominal 2 l transfer with each torque applied when the
+controller has computed it (``actuation_delay = "measured"``); and a random plant whose first
+swing at 1.8 l misses, so that the samples that plan its second attempt are timed too.
 
 Usage::
 
@@ -28,20 +29,28 @@ from brachiation_cosim.controllers.grasp_window import GraspWindowController
 from brachiation_cosim.results import latency_quantiles_ms
 
 _OFF_MODEL = {"m2": 2.2, "fv1": 0.03, "fv2": 0.03, "fv3": 0.03}
+#: A random plant of the Monte Carlo whose first swing at 1.8 l misses and whose second
+#: attempt grasps (tests/test_grasp_window.py), with its noise seed.
+_MISS_THEN_GRASP = {"fv1": 0.0165, "fv2": 0.0165, "fv3": 0.0165, "l": 0.5045, "m1": 1.038,
+                    "m2": 1.985, "m3": 0.975}
 #: name -> (spacing as a multiple of l, plant parameters, angle noise, rate noise, transfers,
-#: actuation delay)
+#: actuation delay, noise seed, simulated time per transfer in s)
 CASES = {
-    "nominal, 2 l": (2.0, {}, 0.0, 0.0, 1, "none"),
-    "m2 x1.1, friction x3, noise, 2 l": (2.0, _OFF_MODEL, 1e-3, 1e-2, 1, "none"),
-    "m2 x1.1, noise, 1.8 l": (1.8, {"m2": 2.2}, 1e-3, 1e-2, 1, "none"),
-    "nominal, five transfers, 1.8 l": (1.8, {}, 0.0, 0.0, 5, "none"),
-    "nominal, 2 l, torque applied when computed": (2.0, {}, 0.0, 0.0, 1, "measured"),
+    "nominal, 2 l": (2.0, {}, 0.0, 0.0, 1, "none", 1, 1.2),
+    "m2 x1.1, friction x3, noise, 2 l": (2.0, _OFF_MODEL, 1e-3, 1e-2, 1, "none", 1, 1.2),
+    "m2 x1.1, noise, 1.8 l": (1.8, {"m2": 2.2}, 1e-3, 1e-2, 1, "none", 1, 3.0),
+    "nominal, five transfers, 1.8 l": (1.8, {}, 0.0, 0.0, 5, "none", 1, 1.2),
+    "nominal, 2 l, torque applied when computed": (2.0, {}, 0.0, 0.0, 1, "measured", 1, 1.2),
+    "a miss and a second attempt, noise, 1.8 l": (
+        1.8, _MISS_THEN_GRASP, 1e-3, 1e-2, 1, "none", 1573832104, 3.0
+    ),
 }
 
 
 def _run(
     plant: cosim.FMUPlant, spacing: float, parameters: dict, angle_noise: float,
-    rate_noise: float, transfers: int = 1, delay: str = "none",
+    rate_noise: float, transfers: int = 1, delay: str = "none", seed: int = 1,
+    transfer_time: float = 1.2,
 ):
     nominal = model.RobotParameters()
     target = spacing * nominal.l
@@ -53,10 +62,10 @@ def _run(
     )
     planning = time.perf_counter() - started
     result = cosim.run_closed_loop(
-        controller, plant=plant, stop_time=1.2 * transfers + 0.1, grip=True,
+        controller, plant=plant, stop_time=transfer_time * transfers + 0.1, grip=True,
         plant_parameters=parameters,
         start_state=start, target_dx=target,
-        measurement_noise_std=angle_noise, measurement_noise_rate_std=rate_noise, seed=1,
+        measurement_noise_std=angle_noise, measurement_noise_rate_std=rate_noise, seed=seed,
         stop_on_grasps=transfers, actuation_delay=delay,
     )
     latency = latency_quantiles_ms(result.controller_time_s)

@@ -3,6 +3,8 @@
 A run configuration is one TOML document (a preset is the same document as a Python dict)::
 
     preset = "paper"            # optional: start from this preset, then apply this file
+                                # (when none is named: "paper" here, "grasp_window" in the
+                                # `brachiation-cosim run` command)
     controller = "paper_lmpc"   # the controller kind; its keys live in the table of that name
     stop_time = 3.0             # s
     start_state = [-3.141592653589793, 0, 0, 0, 0, 0]   # theta1..3 (rad), omega1..3 (rad/s),
@@ -467,6 +469,11 @@ def _resolve(document: dict[str, Any], preset: str | None, source: str) -> RunCo
     # Tables of other controller kinds in the preset do not apply to this kind.
     base = {k: v for k, v in base.items() if k not in CONTROLLER_KINDS or k == kind}
     for key in document:
+        if key in CONTROLLER_KINDS and key != kind:
+            raise ConfigError(
+                f"{key}: a table of the controller kind {key!r}, but this run's controller is "
+                f"{kind!r} (preset {name}); name the preset or the controller it belongs to"
+            )
         if key not in _TOP_LEVEL and key != kind:
             known = ", ".join(sorted(_TOP_LEVEL | {kind}))
             raise ConfigError(f"{key}: unknown key (known: {known})")

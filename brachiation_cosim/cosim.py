@@ -383,6 +383,14 @@ class FMUPlant:
         )
         return reals, ints
 
+    def set_grip(self, grip: bool) -> None:
+        """Set the ``grip`` input (at a communication point; FMUs without it ignore this)."""
+        if not self.has_grip or self._grip_buf[0] == int(grip):
+            return
+        self._grip_buf[0] = int(grip)
+        fmu = self._fmu
+        fmu.fmi2SetBoolean(fmu.component, self._grip_vr, 1, self._grip_buf)
+
     def step(self, t: float, h: float, u: float, may_restore: bool = False) -> None:
         """Set the torque and advance the FMU from t by h, s.
 
@@ -716,6 +724,9 @@ def _run(
                 )
             if abs(u) > tau_max + TORQUE_VIOLATION_TOLERANCE:
                 torque_violations += 1
+            if options.grip:
+                # A controller may hold the gripper open for this step (Controller).
+                plant.set_grip(not getattr(controller, "gripper_open", False))
             record.u_command[k] = u
             parts, record.actuation_time[k] = actuator.parts(u, record.controller_time[k])
             record.u[k] = parts[-1][2]

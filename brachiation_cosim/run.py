@@ -41,7 +41,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--preset",
         default=None,
-        help="start from this preset (default: paper): "
+        help="start from this preset (default: grasp_window, the robust controller): "
         + ", ".join(sorted(available_presets())),
     )
     parser.add_argument("--config", type=Path, default=None, help="TOML file of run keys")
@@ -98,6 +98,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fmu", type=Path, default=None, help="plant FMU (default: built-in)")
 
 
+#: The preset of ``brachiation-cosim run`` when neither ``--preset`` nor the ``--config`` file
+#: names one: the package's robust brachiation controller (``--preset paper`` is the paper).
+DEFAULT_PRESET = "grasp_window"
+
 #: Time a transfer may take from its release to its grasp, s (the success window).
 TRANSFER_TIME_S = 3.0
 
@@ -115,13 +119,13 @@ def _config_from_args(args: argparse.Namespace) -> RunConfig:
         known = ", ".join(available_presets())
         raise ConfigError(f"--preset: unknown preset {args.preset!r} (known: {known})")
     if args.config is not None:
-        config = load_config(args.config, preset=args.preset)
+        config = load_config(args.config, preset=args.preset or DEFAULT_PRESET)
         if args.preset is not None and config.preset != args.preset:
             raise ConfigError(
                 f"--preset {args.preset} conflicts with preset = {config.preset!r} in {args.config}"
             )
     else:
-        config = resolve_config(preset=args.preset)
+        config = resolve_config(preset=args.preset or DEFAULT_PRESET)
     changes: dict = {}
     if args.stop_time is not None:
         changes["stop_time"] = float(args.stop_time)
@@ -199,21 +203,13 @@ def _output_lock(out_dir: str | Path | None) -> Iterator[None]:
             fcntl.flock(handle, fcntl.LOCK_UN)
 
 
-def _execute(
-    config: RunConfig,
-    out_dir: str | Path | None,
-    *,
-    animate: bool,
-    fmu_path: str | Path | None,
-    command_line: list[str] | None,
-):
+def _closed_loop(config: RunConfig, controller, plant):
+    """The run's closed loop on an open plant."""
     from .cosim import run_closed_loop
-    from .results import compute_metrics, write_outputs
 
-    controller = config.build_controller()
-    result = run_closed_loop(
+    return run_closed_loop(
         controller,
-        fmu_path=fmu_path,
+        plant=plant,
         stop_time=config.stop_time,
         plant_parameters=config.plant,
         start_state=config.initial_state,
@@ -230,6 +226,25 @@ def _execute(
         seed=config.seed,
         stop_on_grasps=config.stop_on_grasps,
     )
+
+
+def _execute(
+    config: RunConfig,
+    out_dir: str | Path | None,
+    *,
+    animate: bool,
+    fmu_path: str | Path | None,
+    command_line: list[str] | None,
+):
+    from .cosim import FMUPlant
+    from .results import compute_metrics, write_outputs
+
+    with FMUPlant(fmu_path) as plant:
+        # The FMU checks the plant before the controller plans: a value it refuses is the
+        # run's one error, not one after seconds of planning.
+        plant.start(config.plant, config.initial_state, config.grip_enabled)
+        controller = config.build_controller()
+        result = _closed_loop(config, controller, plant)
     from . import __version__
 
     extra = {

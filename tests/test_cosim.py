@@ -76,8 +76,9 @@ def test_linear_prediction_of_a_perturbed_input_matches_fmu(plant) -> None:
 
 
 def test_fmu_directional_derivatives_match_controller_jacobians(fmu_path, paper_run) -> None:
-    from conftest import new_instance
     from fmpy import extract, read_model_description
+
+    from conftest import new_instance
 
     description = read_model_description(str(fmu_path))
     if not description.modelExchange.providesDirectionalDerivative:

@@ -19,13 +19,13 @@ import math
 import numpy as np
 import pytest
 import sympy as sp
-from conftest import random_parameters
 from scipy.integrate import solve_ivp
 
 from brachiation_cosim import model
 from brachiation_cosim.codegen import blocks, check_generated, generated_files
 from brachiation_cosim.equations import derive, paper_terms
 from brachiation_cosim.generated import robot_equations as generated
+from conftest import random_parameters
 
 N_SAMPLES = 25
 

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from conftest import new_instance
 
 STATES = ("theta1", "theta2", "theta3", "omega1", "omega2", "omega3")

@@ -6,6 +6,8 @@ Every closed-loop test states its margin: the grasp criterion is 1 cm from the t
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -104,16 +106,64 @@ def test_perturbing_the_start_by_1e_9_rad_changes_no_outcome():
     assert max(speeds) - min(speeds) < 1e-4
 
 
-def test_a_missed_transfer_stops_with_a_reason_in_bounded_time():
-    # With the gripper kept open the transfer can only fail; the controller must give up
-    # after its grasp window and say so, without a storm of re-plans.
+def test_a_missed_transfer_tries_again_then_stops_with_a_reason_in_bounded_time():
+    # With the gripper kept open every attempt misses: at 1.8 l the controller swings back
+    # and tries again, each new swing planned over its lead, then gives up (after its third
+    # attempt, or earlier if no swing back keeps the joints within +-pi: an open gripper
+    # rises past the line, unlike a real miss), says so, and only damps the body joint.
+    result, metrics = _run(target_dx=0.9, cycles=0, grip=False, stop_time=6.0)
+    planning = metrics["planning"]
+    reason = planning["stopped_reason"]
+    assert reason is not None and "no grasp within 0.05 s" in reason
+    (attempts,) = planning["attempts"]
+    assert attempts >= 2 and f"{attempts} attempt" in reason
+    # Each new swing was planned over its lead, two line-search iterations a sample.
+    assert len(planning["replan_iterations"]) == attempts - 1
+    assert all(0 < n <= 60 for n in planning["replan_iterations"])
+    assert metrics["controller_step_ms"]["max"] < 100.0
+    # After the stop: the torque is -2 N m s/rad times omega2.
+    last_end = float(re.search(r"last planned for ([0-9.]+) s", reason).group(1))
+    late = result.time > last_end + 0.06
+    assert np.count_nonzero(late) > 50
+    np.testing.assert_allclose(result.u[late], -2.0 * result.measured_state[late, 4], atol=1e-12)
+    # Each new swing keeps the gripper below the line until its approach: it comes up to
+    # the capture height only near the target (x = 0.9 m), after the release from the rung
+    # behind (x = -0.9 m).
+    gripper = model.gripper_position(result.state[:, :3].T, model.RobotParameters())
+    near_line = (gripper[1] > -2e-3) & (result.time > 0.1) & (result.time <= last_end)
+    assert np.count_nonzero(near_line) > 3
+    assert np.all(np.abs(gripper[0][near_line] - 0.9) < 0.05)
+
+
+def test_at_2_l_a_miss_stops_with_a_reason():
+    # At 2 l the swing back would turn the holding arm beyond -pi (the swing starts on it):
+    # the controller does not try again, says why, and damps the body joint.
     result, metrics = _run(cycles=0, grip=False, stop_time=2.0)
     reason = metrics["planning"]["stopped_reason"]
-    assert reason is not None and "no grasp within 0.15 s" in reason
-    assert metrics["controller_step_ms"]["max"] < 100.0
-    # After the stop it only damps the body joint: the torque is -2 N m s/rad times omega2.
-    late = result.time > 1.2
+    assert reason is not None and "1 attempt" in reason and "+-pi" in reason
+    late = result.time > 1.0
     np.testing.assert_allclose(result.u[late], -2.0 * result.measured_state[late, 4], atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("spacing", "plant", "seed"),
+    [
+        (0.9, {"fv1": 0.0165, "fv2": 0.0165, "fv3": 0.0165, "l": 0.5045, "m1": 1.038,
+               "m2": 1.985, "m3": 0.975}, 1573832104),
+        (0.8, {"fv1": 0.0017, "fv2": 0.0017, "fv3": 0.0017, "l": 0.5088, "m1": 0.996,
+               "m2": 1.821, "m3": 0.968}, 1696885156),
+    ],
+    ids=["1.8 l", "1.6 l"],
+)
+def test_after_a_miss_the_next_attempt_grasps(spacing, plant, seed):
+    # Random plants of the Monte Carlo with the campaign's noise: the first coast to the
+    # line stops short of the capture height, the second attempt grasps with the margins
+    # above (measured: 0.022 and 0.034 m/s).
+    _, metrics = _run(target_dx=spacing, plant=plant, noise_std=1e-3, noise_rate_std=1e-2,
+                      seed=seed)
+    assert metrics["planning"]["attempts"] == [2]
+    grasp = _assert_grasp_with_margin(metrics)
+    assert grasp["time_s"] > 2.0
 
 
 @pytest.mark.parametrize("spacing", [0.9, 0.8], ids=["1.8 l", "1.6 l"])

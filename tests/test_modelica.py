@@ -22,7 +22,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import sympy as sp
-from conftest import random_parameters
 
 from brachiation_cosim import model
 from brachiation_cosim.codegen import check_generated
@@ -33,6 +32,7 @@ from brachiation_cosim.modelica_codegen import (
     generate_robot_model,
     generated_modelica_files,
 )
+from conftest import random_parameters
 
 pymoca_parser = pytest.importorskip("pymoca.parser", reason="pymoca is in the dev extra")
 from pymoca import ast as pymoca_ast  # noqa: E402
@@ -306,8 +306,9 @@ def test_interface_matches_fmu_model_description(fmu_file):
 
 
 def test_modelica_equations_match_fmu_derivatives(fmu_file, dae_solver, tmp_path):
-    from conftest import new_instance
     from fmpy import extract, read_model_description
+
+    from conftest import new_instance
 
     md = read_model_description(str(fmu_file))
     vr = {v.name: v.valueReference for v in md.modelVariables}

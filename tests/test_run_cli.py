@@ -113,10 +113,12 @@ def _assert_clean_error(done: subprocess.CompletedProcess, *fragments: str) -> N
 
 BAD_CONFIGS = [
     ("colour = 1\n", "colour"),
-    ("[paper_lmpc]\nhorizon = -1\n", "paper_lmpc.horizon"),
-    ("[paper_lmpc]\nQ = [[1, 0], [0, -5]]\n", "paper_lmpc.Q"),
+    ("preset = 'paper'\n[paper_lmpc]\nhorizon = -1\n", "paper_lmpc.horizon"),
+    ("preset = 'paper'\n[paper_lmpc]\nQ = [[1, 0], [0, -5]]\n", "paper_lmpc.Q"),
     ("stop_time = 'x'\n", "stop_time"),
-    ("[paper_lmpc]\nsample_time = -0.01\n", "paper_lmpc.sample_time"),
+    ("preset = 'paper'\n[paper_lmpc]\nsample_time = -0.01\n", "paper_lmpc.sample_time"),
+    # Without a preset the command runs grasp_window: another kind's table is named as such.
+    ("[paper_lmpc]\nhorizon = 2\n", "paper_lmpc: a table of the controller kind"),
 ]
 
 
@@ -144,7 +146,8 @@ def test_malformed_plant_parameter_and_unknown_preset_exit_2(tmp_path) -> None:
 def test_cycles_enable_grip_and_report_the_grasp(fmu_path, tmp_path) -> None:
     # The paper controller's swing crosses the line ~6 cm short of the target after ~0.89 s:
     # with --cycles 1 the gripper closes there; the transfer is recorded and fails the criterion.
-    done = _run_cli(["--cycles", "1", "--out", str(tmp_path)], fmu_path, tmp_path)
+    done = _run_cli(["--preset", "paper", "--cycles", "1", "--out", str(tmp_path)], fmu_path,
+                    tmp_path)
     assert done.returncode == 0, done.stderr
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert len(metrics["grasps"]) == 1
@@ -226,7 +229,9 @@ def test_a_value_the_fmu_refuses_is_its_one_line_error(fmu_path, tmp_path, assig
 def test_non_finite_numbers_an_unreachable_target_and_a_non_fmu_exit_2(fmu_path, tmp_path):
     _assert_clean_error(_run_cli(["--stop-time", "inf"], None, tmp_path), "stop_time", "finite")
     _assert_clean_error(_run_cli(["--noise", "nan"], None, tmp_path), "noise_std", "finite")
-    _assert_clean_error(_run_cli(["--target-dx", "5"], None, tmp_path), "target_dx", "reach")
+    _assert_clean_error(_run_cli(["--target-dx", "5"], None, tmp_path), "target_dx", "2 l")
+    paper_far = ["--preset", "paper", "--target-dx", "5"]
+    _assert_clean_error(_run_cli(paper_far, None, tmp_path), "target_dx", "reach")
     _assert_clean_error(_run_cli(["--deadline", "-1"], None, tmp_path), "deadline_s", "> 0")
     not_fmu = tmp_path / "plant.fmu"
     not_fmu.write_text("not a zip file")

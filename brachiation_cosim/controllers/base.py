@@ -54,6 +54,9 @@ class Controller(Protocol):
 
     sample_time: float
     stats: ControllerStats
+    #: Optional: True holds the free gripper open over the coming step (a run with grip on
+    #: closes it otherwise when it comes up to the line). Read after each :meth:`compute`.
+    gripper_open: bool
 
     def reset(self, measurement: Measurement) -> None: ...
 

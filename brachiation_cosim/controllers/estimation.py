@@ -306,12 +306,8 @@ class JointEstimator:
         angle = max(angle_std, ParameterEstimator.NOISE_FLOOR[0])
         rate = max(rate_std, ParameterEstimator.NOISE_FLOOR[1])
         self._measurement = np.diag(np.r_[np.full(3, angle**2), np.full(3, rate**2)])
-        t = self.sample_time
-        lever = np.r_[np.full(3, 0.5 * t * t), np.full(3, t)]
         self._process = np.zeros((13, 13))
-        self._process[:6, :6] = acceleration_std**2 * np.kron(np.eye(2), np.eye(3)) * np.outer(
-            lever, lever
-        )
+        self.set_process_noise(acceleration_std)
         self.record_every = int(record_every)
         self.mean = np.r_[np.zeros(6), values]
         self.covariance = np.zeros((13, 13))
@@ -320,6 +316,15 @@ class JointEstimator:
         self.updates = 0
         self.history: list[dict] = []
         self._started = False
+
+    def set_process_noise(self, acceleration_std: float) -> None:
+        """Set the process noise on the joint accelerations, rad/s^2 (from the next
+        sample)."""
+        t = self.sample_time
+        lever = np.r_[np.full(3, 0.5 * t * t), np.full(3, t)]
+        self._process[:6, :6] = acceleration_std**2 * np.kron(np.eye(2), np.eye(3)) * np.outer(
+            lever, lever
+        )
 
     def start(self, state: NDArray, known: bool = True) -> None:
         """Begin from ``state``: exactly known (``known``) or as one measurement."""

@@ -4,7 +4,8 @@ Why it is built this way. A controller that tracks a time-indexed swing and plan
 the apex of the gripper's path, exactly at the line, needs that apex to ~0.01 mm: near the
 line the gripper decelerates at ~10 m/s^2, so its speed at the capture height is set by how
 far below the apex that height lies, and a few per cent of model error move the apex by more
-than the whole speed budget. This controller reduces that sensitivity in four ways:
+than the whole speed budget. This controller reduces that sensitivity in four ways, and
+recovers from a miss:
 
 1. **The grasp is a window, not an instant.** Each swing ends with an *approach segment* of
    ``approach_samples`` samples on which the gripper is to cross the capture height straight
@@ -46,6 +47,19 @@ than the whole speed budget. This controller reduces that sensitivity in four wa
    :class:`~brachiation_cosim.controllers.estimation.ParameterEstimator` (``estimator =
    "window"``) and 1/100 with no estimate.
 
+5. **After a miss it tries again.** If the gripper has not closed ``grasp_window`` (0.05 s)
+   after the planned end, it has passed below the line. The controller plans a new swing
+   that falls back, swings back and returns to the approach (:class:`_Replan`): its first
+   guess is the planned swing run backwards from where it stands, then forwards again (the
+   rigid-body dynamics are reversible in time), and the plan is made over the next
+   ``replan_lead`` (0.3 s) in the loop's own thread, two line-search iterations a sample,
+   while the loop applies the guess's first torques. The new swing keeps the gripper
+   ``retry_clearance`` below the line until its approach, the hand stays open while it
+   swings (:attr:`GraspWindowController.gripper_open`), and the estimator, which has seen a
+   whole swing, averages over longer (``retry_process_std``). Up to ``attempts`` (3) in all;
+   a swing back that would turn a joint beyond +-pi (always at 2 l, where the swing starts
+   on -pi) is not tried: the controller stops with the reason.
+
 The horizontal error on the segment is weighted at ``weight_horizontal`` (1e5 per m^2: 1 cm
 costs as much as 3 mm of height): at 2 l the gripper's horizontal position barely depends on
 the joints, and a heavier weight pulls the arms into a fight with the swing; at bent poses
@@ -58,10 +72,9 @@ ProxSuite's dense solver, updated and warm-started from the shifted solution.
 The swing (``swing_duration`` 0.9 s, the duration of least cost at 2 l, 1.8 l and 1.6 l among
 0.7-1.2 s, measured) is planned offline by the same step iterated with a line search from
 zero torque. After the grasp the controller's work is done: it damps the body joint
-(``stop_damping``) and says so in ``stopped_reason``. If the gripper has not closed
-``grasp_window`` after the planned grasp, the transfer has failed: the controller stops
-trying, damps the body joint and reports ``stopped_reason`` in its planning summary
-(``metrics.json``).
+(``stop_damping``) and says so in ``stopped_reason``. If the last attempt misses too, the
+transfer has failed: the controller stops trying, damps the body joint and reports
+``stopped_reason`` in its planning summary (``metrics.json``), with the attempts made.
 
 Several transfers (``cycles = K``). Each later swing is planned offline, from zero torque,
 from the state the model predicts after the grasp before it (:func:`model.grasp_transition`:
@@ -75,8 +88,9 @@ beyond -pi and the second transfer fails (keeping the shoulder below made the fi
 cross at 0.09-0.12 m/s, measured). At bent poses the coast to the line puts the apex within
 v^2 / (2 a) of the capture height (0.41 mm at 1.8 l), and the measurement noise of the
 campaigns lets no estimator know the gripper's height that well:
-:mod:`brachiation_cosim.analysis.capture_limits` bounds the success of a swing at ~77 %
-there, whatever the controller.
+:mod:`brachiation_cosim.analysis.capture_limits` bounds the success of one swing at ~77 %
+there, whatever the controller. A miss (apex below the capture height) is tried again; a
+crossing that is too fast is an impact, and ends the transfer.
 """
 
 from __future__ import annotations
@@ -113,6 +127,13 @@ QP_EPS_ABS = 1e-8
 #: needs more is a poor Gauss-Newton model, and its unfinished step is still inside the trust
 #: region (offline, the line search rejects it).
 QP_MAX_ITER = 200
+#: ProxSuite's limits on the outer and inner iterations of each QP of a new attempt's swing
+#: (:class:`_Replan`): planned in the loop, a sample at a time, its QPs must stay short. Far
+#: from its plan (e.g. a gripper that passed the line open) a step's QP otherwise ran to
+#: 200 x 40 inner iterations and 0.1-0.9 s (measured); the unfinished step stays inside its
+#: bounds, and the line search rejects it if it does not lower the cost.
+RETRY_QP_MAX_ITER = 30
+RETRY_QP_MAX_ITER_IN = 30
 #: Line search of the offline plans: the damping is divided by this after an accepted step
 #: and multiplied by its square after a rejected one (Levenberg-Marquardt).
 DAMPING_FACTOR = 3.0
@@ -197,6 +218,27 @@ class GraspWindowSettings:
         transfer is given up (see the module docstring).
     plan_iterations : int
         Line-searched Gauss-Newton iterations of each offline plan.
+    attempts : int
+        Approaches per transfer (>= 1). After a miss (no grasp ``grasp_window`` after the
+        planned time) the controller swings back and tries again, up to this many times in
+        all; the new swing is planned during ``replan_lead`` (:class:`_Replan`).
+    retry_clearance : float
+        A new attempt's swing keeps the gripper this much further below the guard height
+        until ``guard_samples`` before its segment, m: it swings back towards the rung it
+        left, and must not close on it.
+    replan_lead : float
+        A new attempt's swing starts this long after the miss is declared, s: the loop
+        applies the first torques of the plan's guess meanwhile and runs
+        ``replan_iterations_per_sample`` iterations of its plan a sample, from the state the
+        model predicts at the swing's start.
+    replan_iterations_per_sample : int
+        Line-search iterations of a new attempt's plan per sample of ``replan_lead``.
+    retry_process_std : float
+        Process noise of the joint estimator from a new attempt on, rad/s^2 (> 0): the
+        estimator has seen a whole swing by then, the parameters are known to a fraction of
+        their prior, and a smaller process noise lets it average the measurements over
+        longer (the gripper's height error near the grasp halves with 0.003, in place of
+        ``process_acceleration_std``).
     stop_damping : float
         Body-joint damping after a failed transfer, N m s/rad.
     """
@@ -229,8 +271,13 @@ class GraspWindowSettings:
     estimator_rate_std: float = 1e-2
     estimator: str = "joint"
     process_acceleration_std: float = 0.05
-    grasp_window: float = 0.15
+    grasp_window: float = 0.05
     plan_iterations: int = 100
+    attempts: int = 3
+    retry_clearance: float = 0.05
+    retry_process_std: float = 0.003
+    replan_lead: float = 0.3
+    replan_iterations_per_sample: int = 2
     stop_damping: float = 2.0
 
     def validate(self) -> None:
@@ -238,7 +285,7 @@ class GraspWindowSettings:
         positive = (
             "sample_time", "swing_duration", "approach_speed", "capture_tolerance",
             "weight_height", "weight_horizontal", "torque_weight", "trust_region",
-            "grasp_window", "capture_speed",
+            "grasp_window", "capture_speed", "replan_lead", "retry_process_std",
         )
         for name in positive:
             if not getattr(self, name) > 0:
@@ -246,7 +293,7 @@ class GraspWindowSettings:
         for name in (
             "approach_overshoot", "target_offset", "weight_vertical_speed",
             "weight_horizontal_speed", "guard_margin", "power_weight", "joint_margin",
-            "damping", "stop_damping", "process_acceleration_std",
+            "damping", "stop_damping", "process_acceleration_std", "retry_clearance",
         ):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
@@ -261,7 +308,7 @@ class GraspWindowSettings:
                 raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
         for name in (
             "approach_samples", "estimator_window", "min_horizon", "plan_iterations",
-            "block_samples",
+            "block_samples", "attempts", "replan_iterations_per_sample",
         ):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name}: must be >= 1, got {getattr(self, name)}")
@@ -291,7 +338,8 @@ class GraspWindowSettings:
 PRESETS = {
     "grasp_window": {
         "controller": "grasp_window",
-        "stop_time": 3.0,
+        # three attempts: the swing (0.9 s), its grasp window and two swings back and forth
+        "stop_time": 5.0,
         "start_state": "rungs",
         "grip": True,
         "cycles": 1,
@@ -539,8 +587,12 @@ class _SwingProblem:
         params: RobotParameters,
         target_x: float,
         pivot_height: float = 0.0,
+        guard_from_start: bool = False,
     ):
         self.settings = settings
+        # A swing that starts below the line (a new attempt) is kept below it throughout; the
+        # first swing starts with the released gripper on the line.
+        self.guard_from_start = guard_from_start
         self.params = params
         s = settings
         # Heights are relative to the pivot. It lies on the line at the start; after a grasp
@@ -559,6 +611,25 @@ class _SwingProblem:
         ``free_samples`` one each, the rest in blocks of ``block_samples``, the last one
         shorter), and the move of each torque: shapes (m,) and (n,), int."""
         return _block_starts(n, self.settings.free_samples, self.settings.block_samples)
+
+    def _clearance_stages(self, first: int) -> NDArray:
+        """The stages of a new attempt's swing that keep ``retry_clearance``: from 1 to
+        ``guard_samples`` before the segment (none for a first swing)."""
+        if not self.guard_from_start or self.settings.retry_clearance <= 0.0:
+            return np.arange(0)
+        return np.arange(1, max(first - self.settings.guard_samples, 1))
+
+    def _clearance_excess(self, states: NDArray, stages: NDArray) -> NDArray:
+        """How far the gripper rises above the clearance height at ``stages``, m (0 below)."""
+        heights = model.gripper_position(states[:3, stages], self.params)[1]
+        depth = self.guard_height - self.settings.retry_clearance
+        return np.maximum(heights - depth, 0.0)
+
+    def _guard_start(self, first: int) -> int:
+        """The guard's first stage, before the segment's ``first``."""
+        if self.guard_from_start:
+            return 1
+        return max(first - self.settings.guard_samples, 1)
 
     def _joint_excess(self, theta: NDArray) -> NDArray:
         """How far each joint is beyond +-(pi - joint_margin), rad (0 inside), shape (3, k)."""
@@ -612,10 +683,12 @@ class _SwingProblem:
         stages = np.arange(first, n + 1)
         z, _ = gripper_outputs(states[:, stages], self.params)
         total += float(np.sum(self.weights * (z - self._references(n, stages, states)) ** 2))
-        guard = max(first - self.settings.guard_samples, 1)
+        guard = self._guard_start(first)
         heights = model.gripper_position(states[:3, guard:first], self.params)[1]
         excess = np.maximum(heights - self.guard_height, 0.0)
         total += self.settings.weight_height * float(excess @ excess)
+        clear = self._clearance_excess(states, self._clearance_stages(first))
+        total += self.settings.weight_height * float(clear @ clear)
         beyond = self._joint_excess(states[:3, 1:])
         return total + self.settings.weight_height * float(np.sum(beyond**2))
 
@@ -636,7 +709,7 @@ class _SwingProblem:
         n = torques.size
         states, a, b = rollout_with_jacobians(x0, torques, s.sample_time, self.params)
         first = max(n - s.approach_samples, 1)
-        start = max(first - s.guard_samples, 1)  # the first stage that carries a cost
+        start = self._guard_start(first)  # the first stage that carries a cost
         stages = np.arange(first, n + 1)
         starts, moves = self._blocking(n) if blocked else (None, None)
         hessian, gradient, lower, upper = swing_step_qp(
@@ -645,12 +718,15 @@ class _SwingProblem:
             self.guard_height, s.weight_height, math.pi - s.joint_margin, starts,
             trust_region, self.params.tau_max,
         )
+        self._add_clearance(hessian, gradient, states, a, b, first, starts)
         m = gradient.size
         qp = self._qps.get(m)
         if qp is None:
             qp = proxsuite.proxqp.dense.QP(m, 0, 0, True)
             qp.settings.eps_abs = QP_EPS_ABS
-            qp.settings.max_iter = QP_MAX_ITER
+            qp.settings.max_iter = RETRY_QP_MAX_ITER if self.guard_from_start else QP_MAX_ITER
+            if self.guard_from_start:
+                qp.settings.max_iter_in = RETRY_QP_MAX_ITER_IN
             qp.settings.verbose = False
             qp.init(hessian, gradient, None, None, None, None, None, lower, upper)
             self._qps[m] = qp
@@ -663,22 +739,104 @@ class _SwingProblem:
         limit = self.params.tau_max
         return np.clip(torques + change, -limit, limit)
 
+    def _add_clearance(
+        self, hessian: NDArray, gradient: NDArray, states: NDArray, a: NDArray, b: NDArray,
+        first: int, starts: NDArray | None,
+    ) -> None:
+        """Add the clearance's one-sided rows (a new attempt's swing only) to the QP, in
+        place: the same Gauss-Newton form as the guard of :func:`swing_step_qp`."""
+        stages = self._clearance_stages(first)
+        if not stages.size:
+            return
+        excess = self._clearance_excess(states, stages)
+        above = stages[excess > 0.0]
+        if not above.size:
+            return
+        n = a.shape[0]
+        sens, _ = closed_loop_sensitivities(a, b, np.zeros((n, 1, 6)))
+        _, jac = gripper_outputs(states[:, above], self.params)
+        rows = np.matmul(jac[:, 1:2, :], sens[above])[:, 0, :]
+        if starts is not None:
+            rows = rows @ blocking_matrix(starts, n)
+        weight = self.settings.weight_height
+        hessian += 2.0 * weight * rows.T @ rows
+        gradient += 2.0 * weight * rows.T @ excess[excess > 0.0]
+
     def plan(
         self, x0: NDArray, torques: NDArray, iterations: int, damping: float = 1.0
     ) -> tuple[NDArray, float]:
         """Line-searched Gauss-Newton iterations (Levenberg-Marquardt on the damping)."""
-        best = self.cost(x0, torques)
+        search = _LineSearch(self, x0, torques, damping)
         for _ in range(iterations):
-            candidate = self.step(x0, torques, damping, math.inf)
-            value = self.cost(x0, candidate)
-            if value < best:
-                torques, best = candidate, value
-                damping = max(damping / DAMPING_FACTOR, DAMPING_MIN)
-            else:
-                damping *= DAMPING_FACTOR**2
-                if damping > DAMPING_MAX:
-                    break
-        return torques, best
+            if not search.iterate():
+                break
+        return search.torques, search.best
+
+
+class _LineSearch:
+    """Levenberg-Marquardt on the damping of :meth:`_SwingProblem.step`, one iteration at a
+    time: a step is kept if it lowers the cost (the damping then falls), else the damping
+    rises; it ends when the damping exceeds ``DAMPING_MAX``."""
+
+    def __init__(
+        self, problem: _SwingProblem, x0: NDArray, torques: NDArray, damping: float = 1.0,
+        blocked: bool = False,
+    ) -> None:
+        self.problem, self.x0, self.blocked = problem, x0, blocked
+        self.torques = np.array(torques, dtype=float)
+        self.best = problem.cost(x0, self.torques)
+        self.damping = damping
+
+    def iterate(self) -> bool:
+        """One iteration; False once the search has ended."""
+        if self.damping > DAMPING_MAX:
+            return False
+        candidate = self.problem.step(
+            self.x0, self.torques, self.damping, math.inf, blocked=self.blocked
+        )
+        value = self.problem.cost(self.x0, candidate)
+        if value < self.best:
+            self.torques, self.best = candidate, value
+            self.damping = max(self.damping / DAMPING_FACTOR, DAMPING_MIN)
+        else:
+            self.damping *= DAMPING_FACTOR**2
+        return self.damping <= DAMPING_MAX
+
+
+class _Replan:
+    """A new attempt's swing, planned over the samples before it starts.
+
+    Each sample of the lead runs one iteration of the line search
+    (:class:`_LineSearch`) from the guess, from the state the model predicts at the swing's
+    start under the guess's first torques, which the loop applies meanwhile: the plan is
+    ready when the swing starts, and no sample carries more than one iteration (an SQP
+    spread over the lead, in the loop's own thread).
+    """
+
+    def __init__(
+        self, problem: _SwingProblem, start: NDArray, guess: NDArray, lead_torques: NDArray,
+        start_time: float,
+    ) -> None:
+        self.problem = problem
+        self.start_time = start_time
+        self.lead_torques = list(lead_torques)
+        self.iterations = 0
+        # The online step's input blocking: a third of the variables, and a QP that stays
+        # well conditioned when the swing is far from the guess.
+        self._search = _LineSearch(problem, start, guess, blocked=True)
+
+    def sample(self, iterations: int) -> float:
+        """Up to ``iterations`` iterations of the plan; the torque to apply now, N m."""
+        for _ in range(iterations):
+            if not self._search.iterate():
+                break
+            self.iterations += 1
+        return float(self.lead_torques.pop(0))
+
+    @property
+    def torques(self) -> NDArray:
+        """The plan so far, N m per sample from the swing's start."""
+        return self._search.torques
 
 
 class GraspWindowController:
@@ -808,7 +966,12 @@ class GraspWindowController:
             )
         self._last_applied = 0.0
         self._grasps = measurement.grasp_count
-        self._release_time = measurement.time
+        self._planned_end = measurement.time + s.swing_duration
+        self._attempt = 1
+        self._replan: _Replan | None = None
+        self.attempts_made: list[int] = []
+        self.gripper_open = False
+        self.replan_iterations: list[int] = []
         self._problem = _SwingProblem(s, self.params, self.target_dx)
         # The torque of the first step under a one-sample delay was never computed (the
         # master applies zero): the plan the controller keeps starts with the next step.
@@ -862,13 +1025,24 @@ class GraspWindowController:
             and self._estimator.observe(x, applied)
         ):
             self._problem.params = self._estimator.parameters()
+        # The hand stays open while it swings and closes guard_samples before the approach
+        # segment, so it cannot close on the line anywhere but near the target (on a swing
+        # back towards the rung it left, for one).
+        closing = (self.settings.guard_samples + self.settings.approach_samples) * self.sample_time
+        self.gripper_open = self.stopped_reason is None and (
+            self._replan is not None
+            or measurement.time + self.sample_time < self._planned_end - closing - 1e-9
+        )
         self.stats.solve_times_s.append(time.perf_counter() - tic)
         return u
 
     def _next_swing(self, measurement: Measurement, x: NDArray) -> None:
         """After a grasp: the arms' roles swap; follow the next offline swing from here."""
         plan = self._plans[min(self._grasps, len(self._plans) - 1)]
-        self._release_time = measurement.time
+        self.attempts_made.append(self._attempt)
+        self._planned_end = measurement.time + self.settings.swing_duration
+        self._attempt = 1
+        self._replan = None  # a grasp while a new attempt was being planned
         self._torques = plan["torques"][1 if self.delayed else 0:].copy()
         current = self._problem.params
         swapped = current.with_values(m1=current.m3, m3=current.m1, fv1=current.fv3,
@@ -878,17 +1052,31 @@ class GraspWindowController:
         )
         if isinstance(self._estimator, JointEstimator):
             self._estimator.swap_arms(x)
+            self._estimator.set_process_noise(self.settings.process_acceleration_std)
         elif self._estimator is not None:
             self._estimator.swap_arms()
         self._first = isinstance(self._estimator, JointEstimator)
 
     def _mpc_sample(self, measurement: Measurement, x: NDArray) -> float:
         s = self.settings
-        late = measurement.time - self._release_time - s.swing_duration
+        if self._replan is not None:
+            # The guess's torques until the new attempt's swing starts (the state it is
+            # planned from is predicted under them), one iteration of its plan a sample.
+            if measurement.time < self._replan.start_time - 0.5 * self.sample_time:
+                return self._replan.sample(s.replan_iterations_per_sample)
+            self._adopt_replan()
+        late = measurement.time - self._planned_end
         if late > s.grasp_window:
+            if self._attempt < s.attempts:
+                if self._start_replan(measurement, x):
+                    return self._replan.sample(s.replan_iterations_per_sample)
+                why = "; no swing back keeps the joints within +-pi"
+            else:
+                why = ""
             self.stopped_reason = (
                 f"transfer {self._grasps + 1}: no grasp within {s.grasp_window:g} s of the "
-                f"planned time (released at {self._release_time:.3f} s); stopped"
+                f"planned time in {self._attempt} attempt(s) (the last planned for "
+                f"{self._planned_end:.3f} s){why}; stopped"
             )
             return self._damp(x)
         if self.delayed:
@@ -909,6 +1097,60 @@ class GraspWindowController:
         self._torques = rest
         return u
 
+    def _start_replan(self, measurement: Measurement, x: NDArray) -> bool:
+        """A miss: start planning the next attempt's swing (:class:`_Replan`); False if
+        there is none to try within the joint bounds.
+
+        The gripper has fallen back from the line near the target. The first guess runs the
+        planned swing backwards, from where it stands the time since the planned end, and
+        then forwards again: the rigid-body dynamics are reversible in time
+        (the same torques, reversed, drive the motion backwards; only the friction breaks
+        the symmetry), so the guess swings back towards the start pose and returns, and
+        the planner only corrects it. From zero torque it found no swing back (measured at
+        1.8 l). For ``replan_lead`` the loop applies the guess's first torques; the plan
+        starts from the state the model (the current estimate) predicts after them.
+        """
+        s = self.settings
+        if isinstance(self._estimator, JointEstimator):
+            self._estimator.set_process_noise(s.retry_process_std)
+        lead = max(int(round(s.replan_lead / self.sample_time)), 1)
+        plan = self._plans[min(self._grasps, len(self._plans) - 1)]
+        swing = plan["torques"]
+        # The reversed swing from where it stands the time since the planned end.
+        elapsed = int(round((measurement.time - self._planned_end) / self.sample_time))
+        elapsed = min(max(elapsed, 0), swing.size - 1)
+        guess = np.concatenate([swing[::-1][elapsed:], swing])
+        acting = guess.copy()
+        if self.delayed:
+            acting = np.r_[self._pending, acting[:-1]]  # each acts one step late
+        states = self._problem.rollout(x, acting)
+        if np.any(self._problem._joint_excess(states[:3]) > 0.0):
+            # The guess already turns a joint beyond +-pi (the body spinning on after a
+            # miss, e.g. with arms longer than the model's at 2 l): no swing back from here.
+            return False
+        start = states[:, lead]
+        problem = _SwingProblem(
+            s, self._problem.params, self.target_dx, self._pivot(self._grasps),
+            guard_from_start=True,
+        )
+        self._replan = _Replan(
+            problem, start, guess[lead:], guess[:lead],
+            start_time=measurement.time + lead * self.sample_time,
+        )
+        return True
+
+    def _adopt_replan(self) -> None:
+        """The new attempt's swing starts now: track its plan."""
+        replan = self._replan
+        torques = replan.torques
+        self.replan_iterations.append(replan.iterations)
+        replan.problem.params = self._problem.params  # the estimate has moved on meanwhile
+        self._problem = replan.problem
+        self._torques = torques[1 if self.delayed else 0:].copy()
+        self._planned_end = replan.start_time + torques.size * self.sample_time
+        self._attempt += 1
+        self._replan = None
+
     def _damp(self, x: NDArray) -> float:
         """The torque once the controller has stopped: damping of the body joint, N m."""
         limit = self.params.tau_max
@@ -922,6 +1164,8 @@ class GraspWindowController:
                 "cost": self._plan["cost"], "grasp_sample": self._plan["grasp_sample"]
             },
             "stopped_reason": self.stopped_reason,
+            "attempts": [*self.attempts_made, self._attempt],
+            "replan_iterations": self.replan_iterations,
             "estimate": None if self._estimator is None else {
                 "parameters": dict(zip(
                     ESTIMATED_PARAMETERS,
