@@ -136,7 +136,7 @@ class CosimResult:
     grasp_count: NDArray
     support_arm: NDArray
     impact_loss_J: NDArray
-    controller_time_s: NDArray
+    controller_time_s: NDArray  # compute() and after_answer() of each sample, s
     actuation_time_s: NDArray  # when u[k] reached the motor, s after time[k]
     motor_energy_J: NDArray  # |u omega2| over each step, J
     target_x: NDArray  # world x of the current transfer's target
@@ -729,6 +729,13 @@ def _run(
                 plant.set_grip(not getattr(controller, "gripper_open", False))
             record.u_command[k] = u
             parts, record.actuation_time[k] = actuator.parts(u, record.controller_time[k])
+            deferred = getattr(controller, "after_answer", None)
+            if deferred is not None:
+                # Work the controller does once its torque is out: it counts towards the
+                # sample's computing time (the deadline), not the torque's delay.
+                tic = _time.perf_counter()
+                deferred()
+                record.controller_time[k] += _time.perf_counter() - tic
             record.u[k] = parts[-1][2]
             grasps_before = len(transfers.grasps)
             new_reals, new_ints, record.motor_energy[k] = _advance(

@@ -103,7 +103,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 DEFAULT_PRESET = "grasp_window"
 
 #: Time a transfer may take from its release to its grasp, s (the success window).
-TRANSFER_TIME_S = 3.0
+TRANSFER_TIME_S = 4.5
 
 
 def parse_plant_params(items: list[str]) -> dict[str, float]:

@@ -411,7 +411,9 @@ cycles = [1, 5]
 """
     cases = generate_cases(parse_spec(tomllib.loads(text)))
     assert [c.document["plant"]["m2"] for c in cases] == [pytest.approx(2.25)] * 2
-    assert [c.document["stop_time"] for c in cases] == [3.0, 15.0]
+    # K transfers get K * TRANSFER_TIME_S (4.5 s) unless stop_time is given, as on the
+    # command line.
+    assert [c.document["stop_time"] for c in cases] == [4.5, 22.5]
     document = tomllib.loads(text)
     document["base"]["stop_time"] = 4.0
     assert {c.document["stop_time"] for c in generate_cases(parse_spec(document))} == {4.0}

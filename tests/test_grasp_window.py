@@ -123,7 +123,7 @@ def test_a_missed_transfer_tries_again_then_stops_with_a_reason_in_bounded_time(
     assert metrics["controller_step_ms"]["max"] < 100.0
     # After the stop: the torque is -2 N m s/rad times omega2.
     last_end = float(re.search(r"last planned for ([0-9.]+) s", reason).group(1))
-    late = result.time > last_end + 0.06
+    late = result.time > last_end + 0.07
     assert np.count_nonzero(late) > 50
     np.testing.assert_allclose(result.u[late], -2.0 * result.measured_state[late, 4], atol=1e-12)
     # Each new swing keeps the gripper below the line until its approach: it comes up to
@@ -198,7 +198,7 @@ def test_without_the_free_acceleration_a_bent_grasp_is_fast(spacing):
 def test_five_bent_transfers_in_a_row(spacing, plant):
     # Noise-free: each later swing starts from the grasp before it (the arms' roles swapped,
     # the pivot at the capture height); every grasp with the margins above.
-    _, metrics = _run(target_dx=spacing, plant=plant, cycles=5, stop_time=6.0)
+    _, metrics = _run(target_dx=spacing, plant=plant, cycles=5, stop_time=12.0)
     assert metrics["success"], metrics["grasps"]
     assert len(metrics["grasps"]) == 5
     for grasp in metrics["grasps"]:

@@ -61,3 +61,7 @@ class Controller(Protocol):
     def reset(self, measurement: Measurement) -> None: ...
 
     def compute(self, measurement: Measurement) -> float: ...
+
+    # Optional: ``after_answer()``, work deferred until the torque is out (the master calls
+    # it right after applying the torque, in the same sample; its time counts towards the
+    # sample's computing time, not towards the torque's delay).

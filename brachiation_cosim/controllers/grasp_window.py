@@ -239,6 +239,13 @@ class GraspWindowSettings:
         their prior, and a smaller process noise lets it average the measurements over
         longer (the gripper's height error near the grasp halves with 0.003, in place of
         ``process_acceleration_std``).
+    identification_depth : float
+        If > 0, the first attempt of the first transfer is an identification swing: the
+        same swing, aimed this far below the capture height (m), so that it cannot end in an
+        impact. The estimator learns the plant from it, and the second attempt grasps. Only
+        where a second attempt is possible (:meth:`GraspWindowController._can_swing_back`).
+        Off by default: it raises the single transfers at bent spacings, but costs a swing's
+        time and energy (``campaigns/grasp_window.toml`` measures both).
     stop_damping : float
         Body-joint damping after a failed transfer, N m s/rad.
     """
@@ -276,6 +283,7 @@ class GraspWindowSettings:
     attempts: int = 3
     retry_clearance: float = 0.05
     retry_process_std: float = 0.003
+    identification_depth: float = 0.0
     replan_lead: float = 0.3
     replan_iterations_per_sample: int = 2
     stop_damping: float = 2.0
@@ -294,6 +302,7 @@ class GraspWindowSettings:
             "approach_overshoot", "target_offset", "weight_vertical_speed",
             "weight_horizontal_speed", "guard_margin", "power_weight", "joint_margin",
             "damping", "stop_damping", "process_acceleration_std", "retry_clearance",
+            "identification_depth",
         ):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
@@ -339,7 +348,7 @@ PRESETS = {
     "grasp_window": {
         "controller": "grasp_window",
         # three attempts: the swing (0.9 s), its grasp window and two swings back and forth
-        "stop_time": 5.0,
+        "stop_time": 5.5,
         "start_state": "rungs",
         "grip": True,
         "cycles": 1,
@@ -825,13 +834,16 @@ class _Replan:
         # well conditioned when the swing is far from the guess.
         self._search = _LineSearch(problem, start, guess, blocked=True)
 
-    def sample(self, iterations: int) -> float:
-        """Up to ``iterations`` iterations of the plan; the torque to apply now, N m."""
+    def torque(self) -> float:
+        """The guess's torque to apply now, N m."""
+        return float(self.lead_torques.pop(0))
+
+    def iterate(self, iterations: int) -> None:
+        """Up to ``iterations`` iterations of the plan."""
         for _ in range(iterations):
             if not self._search.iterate():
                 break
             self.iterations += 1
-        return float(self.lead_torques.pop(0))
 
     @property
     def torques(self) -> NDArray:
@@ -912,11 +924,40 @@ class GraspWindowController:
                 )
                 states = problem.rollout(start, torques)
                 grasp = self._capture_sample(states, problem.capture_height)
+                first, depth = torques, 0.0
+                can_retry = self._can_swing_back(problem, states[:, -1], torques, torques)
+                # Only the first transfer identifies: the later ones start with the plant
+                # learnt.
+                if index == 0 and can_retry and self.settings.identification_depth > 0.0:
+                    # The first attempt identifies: the same swing, aimed below the line.
+                    depth = self.settings.identification_depth
+                    first, _ = _SwingProblem(
+                        self.settings, params, self.target_dx, self._pivot(index) + depth
+                    ).plan(start, np.zeros(self.settings.swing_samples),
+                           self.settings.plan_iterations)
                 plans.append({"torques": torques, "cost": cost, "grasp_sample": grasp,
-                              "start": start, "params": params})
+                              "start": start, "params": params, "first": first,
+                              "first_depth": depth, "can_retry": can_retry})
                 start, params, _ = model.grasp_transition(states[:, grasp], params)
                 swings.update()
         return plans
+
+    def _swing_back_guess(self, flown: NDArray, swing: NDArray, elapsed: int) -> NDArray:
+        """The first guess of a new attempt's swing: the swing just flown, run backwards from
+        ``elapsed`` samples after its end, then ``swing`` (the swing to the grasp)."""
+        elapsed = min(max(elapsed, 0), flown.size - 1)
+        return np.concatenate([flown[::-1][elapsed:], swing])
+
+    def _can_swing_back(
+        self, problem: _SwingProblem, end: NDArray, flown: NDArray, swing: NDArray
+    ) -> bool:
+        """Whether the guess of a second attempt keeps the joints within +-pi, from the state
+        ``end`` at the end of ``flown``: a swing back, not a spin (the model's rollout; at
+        2 l the reversed swing sets the body spinning, measured)."""
+        elapsed = int(round(self.settings.grasp_window / self.sample_time))
+        guess = self._swing_back_guess(flown, swing, elapsed)
+        states = problem.rollout(end, guess)
+        return not np.any(problem._joint_excess(states[:3]) > 0.0)
 
     def _pivot(self, transfer: int) -> float:
         """Height of the pivot above the line in ``transfer`` (0-based), m: on the line for
@@ -971,11 +1012,12 @@ class GraspWindowController:
         self._replan: _Replan | None = None
         self.attempts_made: list[int] = []
         self.gripper_open = False
+        self._iterations_due = 0
         self.replan_iterations: list[int] = []
-        self._problem = _SwingProblem(s, self.params, self.target_dx)
+        self._problem = _SwingProblem(s, self.params, self.target_dx, self._plan["first_depth"])
         # The torque of the first step under a one-sample delay was never computed (the
         # master applies zero): the plan the controller keeps starts with the next step.
-        self._torques = self._plan["torques"][1 if self.delayed else 0:].copy()
+        self._torques = self._plan["first"][1 if self.delayed else 0:].copy()
         self._pending = 0.0
         self._latency_s = 0.0  # the previous sample's computing time (measured delay)
         self.stopped_reason: str | None = None
@@ -1043,12 +1085,13 @@ class GraspWindowController:
         self._planned_end = measurement.time + self.settings.swing_duration
         self._attempt = 1
         self._replan = None  # a grasp while a new attempt was being planned
-        self._torques = plan["torques"][1 if self.delayed else 0:].copy()
+        self._torques = plan["first"][1 if self.delayed else 0:].copy()
         current = self._problem.params
         swapped = current.with_values(m1=current.m3, m3=current.m1, fv1=current.fv3,
                                       fv3=current.fv1)
         self._problem = _SwingProblem(
-            self.settings, swapped, self.target_dx, self._pivot(self._grasps)
+            self.settings, swapped, self.target_dx,
+            self._pivot(self._grasps) + plan["first_depth"],
         )
         if isinstance(self._estimator, JointEstimator):
             self._estimator.swap_arms(x)
@@ -1063,13 +1106,15 @@ class GraspWindowController:
             # The guess's torques until the new attempt's swing starts (the state it is
             # planned from is predicted under them), one iteration of its plan a sample.
             if measurement.time < self._replan.start_time - 0.5 * self.sample_time:
-                return self._replan.sample(s.replan_iterations_per_sample)
+                self._iterations_due = s.replan_iterations_per_sample
+                return self._replan.torque()
             self._adopt_replan()
         late = measurement.time - self._planned_end
         if late > s.grasp_window:
             if self._attempt < s.attempts:
                 if self._start_replan(measurement, x):
-                    return self._replan.sample(s.replan_iterations_per_sample)
+                    self._iterations_due = s.replan_iterations_per_sample
+                    return self._replan.torque()
                 why = "; no swing back keeps the joints within +-pi"
             else:
                 why = ""
@@ -1115,18 +1160,17 @@ class GraspWindowController:
             self._estimator.set_process_noise(s.retry_process_std)
         lead = max(int(round(s.replan_lead / self.sample_time)), 1)
         plan = self._plans[min(self._grasps, len(self._plans) - 1)]
-        swing = plan["torques"]
-        # The reversed swing from where it stands the time since the planned end.
+        flown = plan["first"] if self._attempt == 1 else plan["torques"]
         elapsed = int(round((measurement.time - self._planned_end) / self.sample_time))
-        elapsed = min(max(elapsed, 0), swing.size - 1)
-        guess = np.concatenate([swing[::-1][elapsed:], swing])
+        guess = self._swing_back_guess(flown, plan["torques"], elapsed)
         acting = guess.copy()
         if self.delayed:
             acting = np.r_[self._pending, acting[:-1]]  # each acts one step late
         states = self._problem.rollout(x, acting)
-        if np.any(self._problem._joint_excess(states[:3]) > 0.0):
-            # The guess already turns a joint beyond +-pi (the body spinning on after a
-            # miss, e.g. with arms longer than the model's at 2 l): no swing back from here.
+        if not plan["can_retry"] or np.any(self._problem._joint_excess(states[:3]) > 0.0):
+            # No swing back at this spacing (the model's, at 2 l, sets the body spinning),
+            # or the guess from here turns a joint beyond +-pi (the robot spinning on after
+            # a miss): a plan from such a guess spun the robot (measured).
             return False
         start = states[:, lead]
         problem = _SwingProblem(
@@ -1138,6 +1182,13 @@ class GraspWindowController:
             start_time=measurement.time + lead * self.sample_time,
         )
         return True
+
+    def after_answer(self) -> None:
+        """The plan's iterations of this sample, once its torque is out (the loop's master
+        calls this after applying the torque)."""
+        if self._iterations_due and self._replan is not None:
+            self._replan.iterate(self._iterations_due)
+        self._iterations_due = 0
 
     def _adopt_replan(self) -> None:
         """The new attempt's swing starts now: track its plan."""
