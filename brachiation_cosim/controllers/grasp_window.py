@@ -812,6 +812,14 @@ class _LineSearch:
         return self.damping <= DAMPING_MAX
 
 
+def _swings_back(problem: _SwingProblem, states: NDArray, back: int) -> bool:
+    """Whether the first ``back`` samples of a rollout of a swing-back guess (its reversed
+    part) keep every joint within +-pi: a swing back, not a spin. The forward part after it
+    is only a guess that the plan corrects; played from a state it does not fit it may turn
+    the arms over near its end (measured at 1.6 l), which the plan removes."""
+    return not np.any(problem._joint_excess(states[:3, : back + 1]) > 0.0)
+
+
 class _Replan:
     """A new attempt's swing, planned over the samples before it starts.
 
@@ -956,8 +964,7 @@ class GraspWindowController:
         2 l the reversed swing sets the body spinning, measured)."""
         elapsed = int(round(self.settings.grasp_window / self.sample_time))
         guess = self._swing_back_guess(flown, swing, elapsed)
-        states = problem.rollout(end, guess)
-        return not np.any(problem._joint_excess(states[:3]) > 0.0)
+        return _swings_back(problem, problem.rollout(end, guess), flown.size - elapsed)
 
     def _pivot(self, transfer: int) -> float:
         """Height of the pivot above the line in ``transfer`` (0-based), m: on the line for
@@ -1167,7 +1174,8 @@ class GraspWindowController:
         if self.delayed:
             acting = np.r_[self._pending, acting[:-1]]  # each acts one step late
         states = self._problem.rollout(x, acting)
-        if not plan["can_retry"] or np.any(self._problem._joint_excess(states[:3]) > 0.0):
+        back = flown.size - min(max(elapsed, 0), flown.size - 1)
+        if not plan["can_retry"] or not _swings_back(self._problem, states, back):
             # No swing back at this spacing (the model's, at 2 l, sets the body spinning),
             # or the guess from here turns a joint beyond +-pi (the robot spinning on after
             # a miss): a plan from such a guess spun the robot (measured).
