@@ -16,6 +16,13 @@ class FMUError(BrachiationError, RuntimeError):
     """The FMU could not be built, loaded or stepped."""
 
 
+class NativeError(BrachiationError, RuntimeError):
+    """The compiled kernels (:mod:`brachiation_cosim.native`) could not be built or loaded.
+
+    The numpy code runs instead; a kernel called directly raises this with the cause.
+    """
+
+
 class ControllerError(BrachiationError, RuntimeError):
     """A controller returned what the loop cannot apply (a non-finite torque)."""
 

@@ -597,7 +597,7 @@ _PROBE = (
     "try:\n"
     "    native.prediction_model([[0.0]] * 6, [0.0], model.RobotParameters(), 0.01)\n"
     "except RuntimeError as exc:\n"
-    "    print('RuntimeError:', str(exc).splitlines()[0])\n"
+    "    print(type(exc).__name__ + ':', str(exc).splitlines()[0])\n"
 )
 
 
@@ -617,7 +617,7 @@ def _probe(cache: Path, **env: str) -> subprocess.Popen[str]:
     [("/nonexistent/cc", "not found on PATH"), ("false", "compiling the native kernels failed")],
 )
 def test_without_a_working_compiler_the_kernels_are_unavailable(tmp_path, compiler, cause):
-    """Import never fails; available() is False and a kernel raises RuntimeError with the
+    """Import never fails; available() is False and a kernel raises NativeError with the
     cause (the caller falls back to numpy)."""
     process = _probe(tmp_path, CC=compiler)
     out, err = process.communicate(timeout=120)
@@ -626,7 +626,8 @@ def test_without_a_working_compiler_the_kernels_are_unavailable(tmp_path, compil
     assert lines[0] == "False"
     assert cause in lines[1]
     assert lines[2] == "None"
-    assert lines[3].startswith("RuntimeError: native kernels unavailable:")
+    # The package's own error, a RuntimeError.
+    assert lines[3].startswith("NativeError: native kernels unavailable:")
     assert cause in lines[3]
 
 

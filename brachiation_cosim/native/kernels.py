@@ -418,7 +418,7 @@ def prediction_model(
     ------
     ValueError
         If a shape is wrong.
-    RuntimeError
+    NativeError
         If the kernels are unavailable (see :func:`available`).
     """
     x, u, count = _states_and_torques(x_bar, u_bar, "x_bar", "u_bar", "N")
@@ -467,7 +467,7 @@ def rk4_step_with_jacobians(
     ------
     ValueError
         If a shape is wrong.
-    RuntimeError
+    NativeError
         If the kernels are unavailable.
     """
     states, torques, count = _states_and_torques(x, u, "x", "u", "n")
@@ -512,7 +512,7 @@ def rk4_step_per_parameters(
     ------
     ValueError
         If a shape is wrong.
-    RuntimeError
+    NativeError
         If the kernels are unavailable.
     """
     state = _array(x, "x")
@@ -578,7 +578,7 @@ def rollout_with_feedback(
     ------
     ValueError
         If a shape is wrong.
-    RuntimeError
+    NativeError
         If the kernels are unavailable.
     """
     x0, feedforward, count = _start_and_torques(start, torques)
@@ -639,7 +639,7 @@ def condensed_qp(
     ------
     ValueError
         If a shape is wrong.
-    RuntimeError
+    NativeError
         If the kernels are unavailable or out of memory.
 
     Notes
@@ -651,7 +651,7 @@ def condensed_qp(
     qp.load(x0, A, B, c, C, d, r, Q, R, u_ref, y_min, y_max)
     relaxed = _load().bc_condensed_qp(*qp._qp_arguments)
     if relaxed < 0:
-        raise RuntimeError("native condensed_qp: could not allocate its scratch")
+        raise MemoryError("native condensed_qp: could not allocate its scratch")
     return float(qp._constant[0]), int(relaxed)
 
 
@@ -683,7 +683,7 @@ def condensed_solution(
     ------
     ValueError
         If v's shape is wrong.
-    RuntimeError
+    NativeError
         If the kernels are unavailable.
     """
     variables = _array(v, "v")
@@ -730,7 +730,7 @@ def gripper_output_map(
     ------
     ValueError
         If a shape is wrong.
-    RuntimeError
+    NativeError
         If the kernels are unavailable.
     """
     x = _array(points, "points")
@@ -871,7 +871,7 @@ def rollout_with_jacobians(
     ------
     ValueError
         If a shape is wrong.
-    RuntimeError
+    NativeError
         If the kernels are unavailable.
     """
     x0, u, count = _start_and_torques(start, torques)
@@ -964,7 +964,7 @@ def swing_step_qp(
     ------
     ValueError
         If a shape or a stage is wrong.
-    RuntimeError
+    NativeError
         If the kernels are unavailable or out of memory.
     """
     u = _array(torques, "torques")
@@ -1016,7 +1016,7 @@ def swing_step_qp(
             f"starts must rise strictly from 0 below n = {n}, got {first_moves.tolist()}"
         )
     if status < 0:
-        raise RuntimeError("native swing_step_qp: could not allocate its scratch")
+        raise MemoryError("native swing_step_qp: could not allocate its scratch")
     return hessian, gradient, lower, upper
 
 
@@ -1077,7 +1077,7 @@ def joint_update(
         If a shape is wrong.
     numpy.linalg.LinAlgError
         If the innovation covariance is singular (as ``np.linalg.solve``).
-    RuntimeError
+    NativeError
         If the kernels are unavailable.
     """
     state = _array(mean, "mean")

@@ -7,8 +7,8 @@ Building. The shared library is compiled on first use (``$CC`` or ``gcc``, the f
 platform, so that a change of any of them rebuilds. It is compiled into a temporary file in
 that directory and renamed into place, so concurrent processes (parallel test runs) never
 load a half-written library. Without a compiler, or if the build fails, :func:`available`
-is False and every kernel raises :class:`RuntimeError` naming the cause; importing this
-module never fails.
+is False and every kernel raises :class:`~brachiation_cosim.errors.NativeError` (a
+RuntimeError) naming the cause; importing this module never fails.
 
 Use. The numpy functions are decorated with :func:`accelerated`: a call runs the kernel
 when it is available and the numpy code otherwise (or when the environment variable
@@ -32,6 +32,7 @@ from functools import wraps
 from pathlib import Path
 from typing import TypeVar
 
+from ..errors import NativeError
 from ..fmu import COMPILE_FLAGS as FMU_COMPILE_FLAGS
 
 __all__ = [
@@ -82,7 +83,7 @@ def _sources() -> dict[str, Path]:
     }
     missing = [str(path) for path in files.values() if not path.is_file()]
     if missing:
-        raise RuntimeError(f"native kernel sources missing: {', '.join(missing)}")
+        raise NativeError(f"native kernel sources missing: {', '.join(missing)}")
     return files
 
 
@@ -91,7 +92,7 @@ def _suffix() -> str:
 
 
 def _build(compiler: str) -> Path:
-    """The cached library, compiled first if it is not there; raises RuntimeError."""
+    """The cached library, compiled first if it is not there; raises NativeError."""
     from ..fmu import _cache_dir
 
     files = _sources()
@@ -108,7 +109,7 @@ def _build(compiler: str) -> Path:
     if target.is_file():
         return target
     if shutil.which(compiler) is None:
-        raise RuntimeError(
+        raise NativeError(
             f"C compiler {compiler!r} not found on PATH (set CC or install gcc), so the "
             "native kernels cannot be built"
         )
@@ -117,7 +118,7 @@ def _build(compiler: str) -> Path:
         fd, partial_name = tempfile.mkstemp(dir=cache, prefix=f".{target.name}.", suffix=".tmp")
         os.close(fd)
     except OSError as exc:
-        raise RuntimeError(f"cannot write the native kernels to {cache}: {exc}") from exc
+        raise NativeError(f"cannot write the native kernels to {cache}: {exc}") from exc
     partial = Path(partial_name)
     cmd = [
         compiler,
@@ -136,10 +137,10 @@ def _build(compiler: str) -> Path:
                 cmd, capture_output=True, text=True, check=False, timeout=300
             )
         except (OSError, subprocess.SubprocessError) as exc:
-            raise RuntimeError(f"could not run {compiler!r}: {exc}") from exc
+            raise NativeError(f"could not run {compiler!r}: {exc}") from exc
         if result.returncode != 0:
             details = result.stderr.strip()
-            raise RuntimeError(
+            raise NativeError(
                 f"compiling the native kernels failed (exit {result.returncode}): "
                 f"{' '.join(cmd)}" + (f"\n{details}" if details else "")
             )
@@ -186,7 +187,7 @@ def _declare(lib: ctypes.CDLL) -> None:
 
 
 def _load() -> ctypes.CDLL:
-    """The loaded library (built on first use); RuntimeError with the cause otherwise."""
+    """The loaded library (built on first use); NativeError with the cause otherwise."""
     global _library, _library_file, _failure
     if _library is not None:
         return _library
@@ -198,14 +199,14 @@ def _load() -> ctypes.CDLL:
                     lib = ctypes.CDLL(str(path))
                     _declare(lib)
                 except (OSError, AttributeError) as exc:
-                    raise RuntimeError(f"loading the native kernels {path} failed: {exc}") from exc
+                    raise NativeError(f"loading the native kernels {path} failed: {exc}") from exc
                 _library, _library_file = lib, path
-            except RuntimeError as exc:
+            except NativeError as exc:
                 _failure = str(exc)
             except Exception as exc:  # any other cause: reported the same way, never raised
                 _failure = f"building the native kernels failed: {type(exc).__name__}: {exc}"
     if _library is None:
-        raise RuntimeError(f"native kernels unavailable: {_failure}")
+        raise NativeError(f"native kernels unavailable: {_failure}")
     return _library
 
 
@@ -217,7 +218,7 @@ def available() -> bool:
     """
     try:
         _load()
-    except RuntimeError:
+    except NativeError:
         return False
     return True
 
