@@ -50,18 +50,19 @@ class Controller(Protocol):
     The master calls :meth:`reset` once with the first measurement, then :meth:`compute` once
     per sample period ``sample_time``; the returned torque (N m) is held until the next sample.
     A controller must never return NaN or a value outside its torque limit.
+
+    Two members are optional, and the master looks for them after each :meth:`compute`:
+
+    * ``gripper_open`` (bool): True holds the free gripper open over the coming step (a run
+      with grip on closes it otherwise when it comes up to the line);
+    * ``after_answer()``: work deferred until the torque is out. The master calls it right
+      after applying the torque, in the same sample; its time counts towards the sample's
+      computing time (the deadline), not towards the torque's delay.
     """
 
     sample_time: float
     stats: ControllerStats
-    #: Optional: True holds the free gripper open over the coming step (a run with grip on
-    #: closes it otherwise when it comes up to the line). Read after each :meth:`compute`.
-    gripper_open: bool
 
     def reset(self, measurement: Measurement) -> None: ...
 
     def compute(self, measurement: Measurement) -> float: ...
-
-    # Optional: ``after_answer()``, work deferred until the torque is out (the master calls
-    # it right after applying the torque, in the same sample; its time counts towards the
-    # sample's computing time, not towards the torque's delay).

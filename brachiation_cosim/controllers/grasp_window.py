@@ -52,8 +52,9 @@ recovers from a miss:
    that falls back, swings back and returns to the approach (:class:`_Replan`): its first
    guess is the planned swing run backwards from where it stands, then forwards again (the
    rigid-body dynamics are reversible in time), and the plan is made over the next
-   ``replan_lead`` (0.3 s) in the loop's own thread, two line-search iterations a sample,
-   while the loop applies the guess's first torques. The new swing keeps the gripper
+   ``replan_lead`` (0.3 s) in the loop's own thread, two line-search iterations a sample
+   once its torque is out (:meth:`GraspWindowController.after_answer`), while the loop
+   applies the guess's first torques. The new swing keeps the gripper
    ``retry_clearance`` below the line until its approach, the hand stays open while it
    swings (:attr:`GraspWindowController.gripper_open`), and the estimator, which has seen a
    whole swing, averages over longer (``retry_process_std``). Up to ``attempts`` (3) in all;
@@ -823,11 +824,11 @@ def _swings_back(problem: _SwingProblem, states: NDArray, back: int) -> bool:
 class _Replan:
     """A new attempt's swing, planned over the samples before it starts.
 
-    Each sample of the lead runs one iteration of the line search
-    (:class:`_LineSearch`) from the guess, from the state the model predicts at the swing's
-    start under the guess's first torques, which the loop applies meanwhile: the plan is
-    ready when the swing starts, and no sample carries more than one iteration (an SQP
-    spread over the lead, in the loop's own thread).
+    Each sample of the lead applies the guess's next torque (:meth:`torque`) and, once that
+    torque is out, runs ``replan_iterations_per_sample`` iterations of the line search
+    (:meth:`iterate`, :class:`_LineSearch`) from the guess, from the state the model predicts
+    at the swing's start under those torques: the plan is ready when the swing starts (an
+    SQP spread over the lead, in the loop's own thread).
     """
 
     def __init__(
@@ -950,11 +951,14 @@ class GraspWindowController:
                 swings.update()
         return plans
 
-    def _swing_back_guess(self, flown: NDArray, swing: NDArray, elapsed: int) -> NDArray:
+    def _swing_back_guess(
+        self, flown: NDArray, swing: NDArray, elapsed: int
+    ) -> tuple[NDArray, int]:
         """The first guess of a new attempt's swing: the swing just flown, run backwards from
-        ``elapsed`` samples after its end, then ``swing`` (the swing to the grasp)."""
+        ``elapsed`` samples after its end, then ``swing`` (the swing to the grasp); and the
+        number of samples of its reversed part."""
         elapsed = min(max(elapsed, 0), flown.size - 1)
-        return np.concatenate([flown[::-1][elapsed:], swing])
+        return np.concatenate([flown[::-1][elapsed:], swing]), flown.size - elapsed
 
     def _can_swing_back(
         self, problem: _SwingProblem, end: NDArray, flown: NDArray, swing: NDArray
@@ -963,8 +967,8 @@ class GraspWindowController:
         ``end`` at the end of ``flown``: a swing back, not a spin (the model's rollout; at
         2 l the reversed swing sets the body spinning, measured)."""
         elapsed = int(round(self.settings.grasp_window / self.sample_time))
-        guess = self._swing_back_guess(flown, swing, elapsed)
-        return _swings_back(problem, problem.rollout(end, guess), flown.size - elapsed)
+        guess, back = self._swing_back_guess(flown, swing, elapsed)
+        return _swings_back(problem, problem.rollout(end, guess), back)
 
     def _pivot(self, transfer: int) -> float:
         """Height of the pivot above the line in ``transfer`` (0-based), m: on the line for
@@ -1163,23 +1167,22 @@ class GraspWindowController:
         starts from the state the model (the current estimate) predicts after them.
         """
         s = self.settings
-        if isinstance(self._estimator, JointEstimator):
-            self._estimator.set_process_noise(s.retry_process_std)
         lead = max(int(round(s.replan_lead / self.sample_time)), 1)
         plan = self._plans[min(self._grasps, len(self._plans) - 1)]
         flown = plan["first"] if self._attempt == 1 else plan["torques"]
         elapsed = int(round((measurement.time - self._planned_end) / self.sample_time))
-        guess = self._swing_back_guess(flown, plan["torques"], elapsed)
+        guess, back = self._swing_back_guess(flown, plan["torques"], elapsed)
         acting = guess.copy()
         if self.delayed:
             acting = np.r_[self._pending, acting[:-1]]  # each acts one step late
         states = self._problem.rollout(x, acting)
-        back = flown.size - min(max(elapsed, 0), flown.size - 1)
         if not plan["can_retry"] or not _swings_back(self._problem, states, back):
             # No swing back at this spacing (the model's, at 2 l, sets the body spinning),
             # or the guess from here turns a joint beyond +-pi (the robot spinning on after
-            # a miss): a plan from such a guess spun the robot (measured).
+            # a miss): a plan from such a guess spins the robot (measured).
             return False
+        if isinstance(self._estimator, JointEstimator):
+            self._estimator.set_process_noise(s.retry_process_std)
         start = states[:, lead]
         problem = _SwingProblem(
             s, self._problem.params, self.target_dx, self._pivot(self._grasps),
