@@ -140,7 +140,9 @@ def asan_campaign(asan: Path, total: int, chunk: int, steps: int) -> dict:
 
 
 #: A stack frame in the FMU: its sources (the -g build) or its library (without line info).
-_FMU_FRAME = r"\((?:fmi2_glue|model|integrator|robot_equations)\.c:\d+\)|in \S*{library}"
+_FMU_FRAME = (
+    r"\((?:fmi2_glue|model|integrator|robot_equations|model_variables)\.c:\d+\)|in \S*{library}"
+)
 
 
 def fmu_records(valgrind_output: str, library_name: str) -> list[str]:

@@ -1,5 +1,9 @@
 """Generate the model code (C for the FMU, Python for the controllers) from :mod:`.equations`.
 
+Also writes the files of the other generators, so one command regenerates everything: the
+Modelica package (:mod:`.modelica_codegen`) and the FMU's interface — modelDescription.xml and
+the C variable table — from :mod:`.fmu_variables` (:mod:`.fmu_codegen`).
+
 The generated files are committed, so a build needs no SymPy run, and the test suite calls
 :func:`check_generated` to fail whenever a committed copy differs from what the single source
 gives today. Regenerate with ``python -m brachiation_cosim.codegen``.
@@ -275,8 +279,11 @@ def generate_python() -> str:
 
 def generated_files() -> dict[Path, str]:
     """Map each generated file to the text the single source gives now."""
+    from .fmu_codegen import generated_fmu_files
+
     header, source = generate_c()
     files = {C_HEADER: header, C_SOURCE: source, PY_MODULE: generate_python()}
+    files.update(generated_fmu_files())  # the FMU's interface, from fmu_variables.py
     try:  # the Modelica generator lives beside this one
         from .modelica_codegen import generated_modelica_files
     except ImportError:
@@ -298,7 +305,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m brachiation_cosim.codegen",
         description="Generate the model code (C for the FMU, Python for the controllers, the "
-        "Modelica package) from brachiation_cosim/equations.py.",
+        "Modelica package) from brachiation_cosim/equations.py, and the FMU's interface "
+        "(modelDescription.xml, fmu/generated/model_variables.{c,h}) from "
+        "brachiation_cosim/fmu_variables.py.",
     )
     parser.add_argument("--check", action="store_true", help="only report drifted files")
     args = parser.parse_args(argv)

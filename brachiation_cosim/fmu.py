@@ -29,6 +29,7 @@ __all__ = [
     "MODEL_IDENTIFIER",
     "FMU_SOURCE_DIR",
     "COMPILE_FLAGS",
+    "FMU_C_SOURCES",
     "source_files",
     "fmi_include_dir",
     "build_fmu",
@@ -101,12 +102,14 @@ COMPILE_FLAGS = (
     "-shared",
 )
 
-#: Hand-written sources (in fmu/) and generated ones (in fmu/generated/); the order of the
-#: C files is the SourceFiles order of modelDescription.xml.
+#: Hand-written sources (in fmu/) and generated ones (in fmu/generated/).
 _C_SOURCES = ("fmi2_glue.c", "model.c", "integrator.c")
 _HEADERS = ("config.h", "model.h", "integrator.h")
-_GENERATED_C = ("robot_equations.c",)
-_GENERATED_H = ("robot_equations.h",)
+_GENERATED_C = ("robot_equations.c", "model_variables.c")
+_GENERATED_H = ("robot_equations.h", "model_variables.h")
+
+#: The C files of the FMU in compilation order (modelDescription.xml's SourceFiles).
+FMU_C_SOURCES = _C_SOURCES + _GENERATED_C
 
 
 def source_files(source_dir: Path | None = None) -> dict[str, Path]:
@@ -193,7 +196,7 @@ def build_fmu(
             f"-I{fmi_include_dir()}",
             f"-I{FMU_SOURCE_DIR}",
             f"-I{FMU_SOURCE_DIR / 'generated'}",
-            *(str(files[name]) for name in _C_SOURCES + _GENERATED_C),
+            *(str(files[name]) for name in FMU_C_SOURCES),
             "-o",
             str(binary),
             "-lm",

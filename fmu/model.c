@@ -1,4 +1,5 @@
-/* The robot's equations for the FMU; see model.h. */
+/* The BrachiationRobot model: the hooks of the FMI glue and the robot's equations; see
+ * model.h. */
 #include <math.h>
 #include <stdio.h>
 #include <string.h>
@@ -8,33 +9,141 @@
 
 static const double PI = 3.14159265358979323846;
 
-static const char *const REAL_NAMES[VR_REAL_COUNT] = {
-    "m1",       "m2",         "m3",         "l",          "g",          "fv1",
-    "fv2",      "fv3",        "tau_max",    "tolerance",  "capture_tolerance",
-    "u",        "theta1",     "theta2",     "theta3",     "omega1",     "omega2",
-    "omega3",   "der(theta1)", "der(theta2)", "der(theta3)", "der(omega1)", "der(omega2)",
-    "der(omega3)", "x_ee",    "y_ee",       "energy",     "u_applied",  "x_pivot",
-    "y_pivot",  "impact_loss_J"};
+/* The continuous states' value references, in the state vector's order. */
+static const unsigned int STATE_VRS[NX] = {VR_THETA1, VR_THETA2, VR_THETA3,
+                                           VR_OMEGA1, VR_OMEGA2, VR_OMEGA3};
 
 void model_set_defaults(ModelData *d) {
     memset(d, 0, sizeof(*d));
-    d->m1 = DEFAULT_M1;
-    d->m2 = DEFAULT_M2;
-    d->m3 = DEFAULT_M3;
-    d->l = DEFAULT_L;
-    d->g = DEFAULT_G;
-    d->fv1 = DEFAULT_FV;
-    d->fv2 = DEFAULT_FV;
-    d->fv3 = DEFAULT_FV;
-    d->tau_max = DEFAULT_TAU_MAX;
-    d->tolerance = DEFAULT_TOLERANCE;
-    d->capture_tolerance = DEFAULT_CAPTURE_TOLERANCE;
-    d->x[0] = -PI; /* the paper's start pose: stretched along the line, at rest */
+    d->m1 = START_M1;
+    d->m2 = START_M2;
+    d->m3 = START_M3;
+    d->l = START_L;
+    d->g = START_G;
+    d->fv1 = START_FV1;
+    d->fv2 = START_FV2;
+    d->fv3 = START_FV3;
+    d->tau_max = START_TAU_MAX;
+    d->tolerance = START_TOLERANCE;
+    d->capture_tolerance = START_CAPTURE_TOLERANCE;
+    d->u = START_U;
+    /* the paper's start pose: stretched along the line, at rest */
+    d->x[0] = START_THETA1;
+    d->x[1] = START_THETA2;
+    d->x[2] = START_THETA3;
+    d->x[3] = START_OMEGA1;
+    d->x[4] = START_OMEGA2;
+    d->x[5] = START_OMEGA3;
+    d->grip = START_GRIP;
     d->support_arm = 1;
 }
 
 const char *model_real_name(unsigned int vr) {
-    return vr < VR_REAL_COUNT ? REAL_NAMES[vr] : NULL;
+    const ModelVariable *v = model_variable(vr);
+    return v != NULL && v->type == MODEL_REAL ? v->name : NULL;
+}
+
+/* Storage of a settable Real (parameter, input, state), or NULL. */
+static double *real_slot(ModelData *d, unsigned int vr) {
+    int i;
+    switch (vr) {
+    case VR_M1: return &d->m1;
+    case VR_M2: return &d->m2;
+    case VR_M3: return &d->m3;
+    case VR_L: return &d->l;
+    case VR_G: return &d->g;
+    case VR_FV1: return &d->fv1;
+    case VR_FV2: return &d->fv2;
+    case VR_FV3: return &d->fv3;
+    case VR_TAU_MAX: return &d->tau_max;
+    case VR_TOLERANCE: return &d->tolerance;
+    case VR_CAPTURE_TOLERANCE: return &d->capture_tolerance;
+    case VR_U: return &d->u;
+    default:
+        for (i = 0; i < NX; i++)
+            if (vr == STATE_VRS[i]) return &d->x[i];
+        return NULL;
+    }
+}
+
+int model_get_real(const ModelData *d, unsigned int vr, double *value, char *message,
+                   size_t size) {
+    double dx[NX], position[2];
+    double *slot = real_slot((ModelData *)d, vr); /* only read here */
+    if (slot != NULL) {
+        *value = *slot;
+        return 0;
+    }
+    switch (vr) {
+    case VR_DER_THETA1: case VR_DER_THETA2: case VR_DER_THETA3:
+    case VR_DER_OMEGA1: case VR_DER_OMEGA2: case VR_DER_OMEGA3:
+        if (model_derivatives(d, d->x, dx)) {
+            snprintf(message, size, "%s undefined: non-finite state or invalid parameters",
+                     model_real_name(vr));
+            return 1;
+        }
+        *value = dx[vr - VR_DER_THETA1];
+        return 0;
+    case VR_X_EE: case VR_Y_EE:
+        model_gripper_world(d, d->x, position, NULL);
+        *value = position[vr - VR_X_EE];
+        return 0;
+    case VR_ENERGY: *value = model_energy_world(d, d->x, NULL); return 0;
+    case VR_U_APPLIED: *value = model_applied_torque(d); return 0;
+    case VR_X_PIVOT: *value = d->x_pivot; return 0;
+    case VR_Y_PIVOT: *value = d->y_pivot; return 0;
+    case VR_IMPACT_LOSS: *value = d->impact_loss; return 0;
+    default:
+        snprintf(message, size, "unknown Real value reference %u", vr);
+        return 1;
+    }
+}
+
+int model_set_real(ModelData *d, unsigned int vr, double value, char *message, size_t size) {
+    double *slot = real_slot(d, vr);
+    if (slot == NULL) {
+        snprintf(message, size, "Real value reference %u cannot be set", vr);
+        return 1;
+    }
+    *slot = value;
+    return 0;
+}
+
+int model_get_integer(const ModelData *d, unsigned int vr, int *value, char *message,
+                      size_t size) {
+    switch (vr) {
+    case VR_GRASP_COUNT: *value = d->grasp_count; return 0;
+    case VR_SUPPORT_ARM: *value = d->support_arm; return 0;
+    default:
+        snprintf(message, size, "unknown Integer value reference %u", vr);
+        return 1;
+    }
+}
+
+int model_set_integer(ModelData *d, unsigned int vr, int value, char *message, size_t size) {
+    (void)d;
+    (void)value;
+    snprintf(message, size, "Integer value reference %u cannot be set", vr);
+    return 1; /* grasp_count and support_arm are outputs */
+}
+
+int model_get_boolean(const ModelData *d, unsigned int vr, int *value, char *message,
+                      size_t size) {
+    if (vr != VR_GRIP) {
+        snprintf(message, size, "unknown Boolean value reference %u", vr);
+        return 1;
+    }
+    *value = d->grip;
+    return 0;
+}
+
+int model_set_boolean(ModelData *d, unsigned int vr, int value, char *message, size_t size) {
+    if (vr != VR_GRIP) {
+        snprintf(message, size, "unknown Boolean value reference %u", vr);
+        return 1;
+    }
+    d->grip = value ? 1 : 0;
+    return 0;
 }
 
 int model_check_real(unsigned int vr, double value, char *message, size_t size) {
@@ -79,35 +188,39 @@ int model_check_real(unsigned int vr, double value, char *message, size_t size) 
     return 0;
 }
 
-int model_check_parameters(const ModelData *d, char *message, size_t size) {
-    const double values[] = {d->m1,  d->m2,  d->m3,      d->l,         d->g,
-                             d->fv1, d->fv2, d->fv3,     d->tau_max,   d->tolerance,
-                             d->capture_tolerance};
-    unsigned int vr;
+/* Check every Real of the variable table with the given causality (or, for `exact`, every
+ * Real output with initial="exact": the states) on its own. */
+static int check_reals(const ModelData *d, ModelCausality causality, int exact, char *message,
+                       size_t size) {
     int i;
-    for (vr = 0; vr <= VR_CAPTURE_TOLERANCE; vr++)
-        if (model_check_real(vr, values[vr], message, size)) return 1;
+    for (i = 0; i < MODEL_VARIABLE_COUNT; i++) {
+        const ModelVariable *v = &model_variables[i];
+        double value;
+        if (v->type != MODEL_REAL || v->causality != causality) continue;
+        if (exact && v->initial != INITIAL_EXACT) continue;
+        if (model_get_real(d, v->vr, &value, message, size) ||
+            model_check_real(v->vr, value, message, size))
+            return 1;
+    }
+    return 0;
+}
+
+int model_check_parameters(const ModelData *d, char *message, size_t size) {
+    if (check_reals(d, CAUSALITY_PARAMETER, 0, message, size)) return 1;
     /* The capture band must be small against the arm, or "on the line" means little. */
     if (!(d->capture_tolerance < d->l)) {
         snprintf(message, size, "capture_tolerance (%g m) must be smaller than l (%g m)",
                  d->capture_tolerance, d->l);
         return 1;
     }
-    for (i = 0; i < NX; i++)
-        if (model_check_real(VR_THETA1 + i, d->x[i], message, size)) return 1;
-    return 0;
+    return check_reals(d, CAUSALITY_OUTPUT, 1, message, size);
 }
 
 int model_check_data(const ModelData *d, char *message, size_t size) {
-    const double values[] = {d->m1,  d->m2,  d->m3,      d->l,         d->g,
-                             d->fv1, d->fv2, d->fv3,     d->tau_max,   d->tolerance,
-                             d->capture_tolerance, d->u};
-    unsigned int vr;
-    int i;
-    for (vr = 0; vr <= VR_U; vr++)
-        if (model_check_real(vr, values[vr], message, size)) return 1;
-    for (i = 0; i < NX; i++)
-        if (model_check_real(VR_THETA1 + i, d->x[i], message, size)) return 1;
+    if (check_reals(d, CAUSALITY_PARAMETER, 0, message, size) ||
+        check_reals(d, CAUSALITY_INPUT, 0, message, size) ||
+        check_reals(d, CAUSALITY_OUTPUT, 1, message, size))
+        return 1;
     if (!(isfinite(d->time) && isfinite(d->x_pivot) && isfinite(d->y_pivot) &&
           isfinite(d->impact_loss) && isfinite(d->h_next) && d->h_next >= 0.0)) {
         snprintf(message, size, "non-finite time, pivot, impact loss or step size");
@@ -121,6 +234,174 @@ int model_check_data(const ModelData *d, char *message, size_t size) {
         return 1;
     }
     return 0;
+}
+
+int model_exit_initialization(ModelData *d, char *message, size_t size) {
+    if (model_check_parameters(d, message, size)) return 1;
+    /* a gripper that starts below the capture band is armed at once */
+    model_update_arming(d, 0.0);
+    d->h_next = 0.0;
+    return 0;
+}
+
+int model_input_warning(ModelData *d, char *message, size_t size) {
+    if (d->saturation_warned || !(fabs(d->u) > d->tau_max)) return 0;
+    snprintf(message, size, "u = %g N.m exceeds tau_max = %g N.m and is saturated (u_applied); "
+             "logged once per instance", d->u, d->tau_max);
+    d->saturation_warned = 1;
+    return 1;
+}
+
+void model_restore(ModelData *d, const ModelData *saved) {
+    /* "logged once per instance": the warning flag belongs to the instance, not the state */
+    const int warned = d->saturation_warned;
+    memcpy(d, saved, sizeof(ModelData));
+    d->saturation_warned = warned;
+}
+
+void model_get_continuous_states(const ModelData *d, double x[NX]) {
+    memcpy(x, d->x, sizeof(d->x));
+}
+
+int model_set_continuous_states(ModelData *d, const double x[NX], char *message, size_t size) {
+    int i;
+    for (i = 0; i < NX; i++) {
+        if (!isfinite(x[i])) {
+            snprintf(message, size, "%s must be finite, got %g", model_real_name(STATE_VRS[i]),
+                     x[i]);
+            return 1;
+        }
+    }
+    memcpy(d->x, x, sizeof(d->x));
+    return 0;
+}
+
+void model_get_nominals(const ModelData *d, double nominals[NX]) {
+    int i;
+    (void)d;
+    for (i = 0; i < NX; i++) nominals[i] = 1.0; /* angles ~1 rad, rates ~1 rad/s */
+}
+
+int model_get_derivatives(const ModelData *d, double dx[NX]) {
+    return model_derivatives(d, d->x, dx);
+}
+
+void model_get_event_indicators(const ModelData *d, double z[NZ]) {
+    model_event_indicators(d, d->x, z);
+}
+
+int model_event_update(ModelData *d, int *states_changed, char *event, size_t event_size,
+                       char *message, size_t size) {
+    double z[NZ];
+    *states_changed = 0;
+    event[0] = '\0';
+    /* the same logic as in model_advance (CS), with the importer's event location: the
+     * indicators are zero there only to the solver's accuracy, hence ME_EVENT_EPSILON */
+    model_update_arming(d, ME_EVENT_EPSILON);
+    model_event_indicators(d, d->x, z);
+    if (d->armed && z[0] >= -ME_EVENT_EPSILON) {
+        if (d->grip) {
+            double loss;
+            if (model_grasp(d, &loss)) {
+                snprintf(message, size, "grasp impact system singular at t = %g s", d->time);
+                return 1;
+            }
+            *states_changed = 1;
+            snprintf(event, event_size,
+                     "grasp %d at t = %.12g s: pivot at x = %g m, impact loss %g J",
+                     d->grasp_count, d->time, d->x_pivot, loss);
+        } else {
+            d->armed = 0;
+        }
+    }
+    return 0;
+}
+
+int model_step_event(const ModelData *d) {
+    double z[NZ];
+    /* a step event if the solver stepped over a change of the capture logic unnoticed */
+    model_event_indicators(d, d->x, z);
+    return (!d->armed && z[1] < 0.0) || (d->armed && z[0] >= 0.0);
+}
+
+int model_do_step(ModelData *d, double t_end, char *event, size_t event_size, char *message,
+                  size_t size) {
+    int grasps = 0;
+    event[0] = '\0';
+    if (model_advance(d, t_end, &grasps, message, size)) return 1;
+    if (grasps > 0)
+        snprintf(event, event_size, "grasp %d in the step ending at t = %.12g s: pivot at "
+                 "x = %g m, total impact loss %g J", d->grasp_count, d->time, d->x_pivot,
+                 d->impact_loss);
+    return 0;
+}
+
+int model_known_column(unsigned int vr) {
+    int i;
+    if (vr == VR_U) return 6;
+    for (i = 0; i < NX; i++)
+        if (vr == STATE_VRS[i]) return i;
+    return -1;
+}
+
+int model_linearize(const ModelData *d, ModelLinearization *lin, char *message, size_t size) {
+    /* rows: the unknowns VR_THETA1 .. VR_IMPACT_LOSS; columns: (theta, omega, u) */
+    double (*jac)[MODEL_KNOWN_COUNT] = lin->rows;
+    double f_x[NX * NX], f_u[NX], gripper[2], gripper_jac[6], energy_grad[NX];
+    int r, k;
+    if (model_jacobian(d, d->x, f_x, f_u)) {
+        snprintf(message, size, "Jacobian undefined (non-finite state)");
+        return 1;
+    }
+    model_gripper_world(d, d->x, gripper, gripper_jac);
+    (void)model_energy_world(d, d->x, energy_grad);
+    memset(lin, 0, sizeof(*lin));
+    for (r = 0; r < NX; r++) {
+        jac[r][r] = 1.0; /* the states themselves */
+        for (k = 0; k < NX; k++) jac[VR_DER_THETA1 - VR_THETA1 + r][k] = f_x[r * NX + k];
+        jac[VR_DER_THETA1 - VR_THETA1 + r][6] = f_u[r];
+    }
+    for (k = 0; k < 3; k++) {
+        jac[VR_X_EE - VR_THETA1][k] = gripper_jac[k];
+        jac[VR_Y_EE - VR_THETA1][k] = gripper_jac[3 + k];
+    }
+    for (k = 0; k < NX; k++) jac[VR_ENERGY - VR_THETA1][k] = energy_grad[k];
+    jac[VR_U_APPLIED - VR_THETA1][6] = fabs(d->u) < d->tau_max ? 1.0 : 0.0;
+    /* x_pivot, y_pivot, impact_loss_J are discrete: zero rows */
+    return 0;
+}
+
+const double *model_directional_row(const ModelLinearization *lin, unsigned int vr) {
+    if (vr < MODEL_UNKNOWN_FIRST || vr >= MODEL_UNKNOWN_FIRST + MODEL_UNKNOWN_COUNT) return NULL;
+    return lin->rows[vr - MODEL_UNKNOWN_FIRST];
+}
+
+int model_output_rates(const ModelData *d, ModelRates *rates, char *message, size_t size) {
+    double position[2];
+    if (model_derivatives(d, d->x, rates->dx)) {
+        snprintf(message, size, "undefined (non-finite state)");
+        return 1;
+    }
+    model_gripper_world(d, d->x, position, rates->jacobian);
+    (void)model_energy_world(d, d->x, rates->gradient);
+    return 0;
+}
+
+double model_output_derivative(const ModelData *d, const ModelRates *rates, unsigned int vr) {
+    /* the states' from the model, the gripper's J(theta) omega, the energy's the power
+     * grad E . f (= u omega2 - friction losses), zero for u_applied (the input is held) and
+     * for the discrete outputs */
+    double v = 0.0;
+    int i, k;
+    for (i = 0; i < NX; i++)
+        if (vr == STATE_VRS[i]) return rates->dx[i];
+    if (vr == VR_X_EE || vr == VR_Y_EE) {
+        const double *row = rates->jacobian + 3 * (vr - VR_X_EE);
+        for (k = 0; k < 3; k++) v += row[k] * d->x[3 + k];
+    } else if (vr == VR_ENERGY) {
+        for (k = 0; k < NX; k++) v += rates->gradient[k] * rates->dx[k];
+    }
+    return v;
 }
 
 void model_physical_parameters(const ModelData *d, BrachiationParameters *p) {

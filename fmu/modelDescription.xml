@@ -25,6 +25,7 @@
       <File name="model.c"/>
       <File name="integrator.c"/>
       <File name="robot_equations.c"/>
+      <File name="model_variables.c"/>
     </SourceFiles>
   </ModelExchange>
 
@@ -45,6 +46,7 @@
       <File name="model.c"/>
       <File name="integrator.c"/>
       <File name="robot_equations.c"/>
+      <File name="model_variables.c"/>
     </SourceFiles>
   </CoSimulation>
 
@@ -194,12 +196,13 @@
   </ModelVariables>
 
   <ModelStructure>
-    <!-- Indices (1-based, ModelVariables order): 1..9 m1 m2 m3 l g fv1 fv2 fv3 tau_max,
-         10 tolerance, 11 capture_tolerance, 12 u, 13..15 theta1..3, 16..18 omega1..3,
-         19..24 der(theta1..omega3), 25 x_ee, 26 y_ee, 27 energy, 28 u_applied, 29 x_pivot,
-         30 y_pivot, 31 impact_loss_J, 32 grasp_count, 33 support_arm, 34 grip.
-         tests/test_fmu_structure.py checks every dependency against the Jacobian the FMU
-         computes (fmi2GetDirectionalDerivative). -->
+    <!-- Indices (1-based, ModelVariables order): 1 m1, 2 m2, 3 m3, 4 l, 5 g, 6 fv1, 7 fv2,
+         8 fv3, 9 tau_max, 10 tolerance, 11 capture_tolerance, 12 u, 13 theta1, 14 theta2,
+         15 theta3, 16 omega1, 17 omega2, 18 omega3, 19 der(theta1), 20 der(theta2),
+         21 der(theta3), 22 der(omega1), 23 der(omega2), 24 der(omega3), 25 x_ee, 26 y_ee,
+         27 energy, 28 u_applied, 29 x_pivot, 30 y_pivot, 31 impact_loss_J, 32 grasp_count,
+         33 support_arm, 34 grip. tests/test_fmu_conformance.py checks every dependency against
+         the Jacobian the FMU computes (fmi2GetDirectionalDerivative). -->
     <Outputs>
       <Unknown index="13" dependencies="13" dependenciesKind="constant"/>
       <Unknown index="14" dependencies="14" dependenciesKind="constant"/>

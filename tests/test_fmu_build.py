@@ -77,36 +77,45 @@ def test_interface_matches_the_issue_table():
             assert v["unit"], f"{name} has no unit"
 
 
+GENERATED_DIR = SOURCE_DIR / "generated"
+
+
 def _header_value_references() -> dict[str, int]:
-    text = (SOURCE_DIR / "config.h").read_text()
-    return {m[1]: int(m[2]) for m in re.finditer(r"#define VR_(\w+) (\d+)", text)}
+    text = (GENERATED_DIR / "model_variables.h").read_text()
+    enum = re.search(r"typedef enum \{(.*?)\} ValueReference;", text, re.S).group(1)
+    return {m[1]: int(m[2]) for m in re.finditer(r"\bVR_(\w+)\s*=\s*(\d+)", enum)}
 
 
 def test_c_value_references_and_names_match_the_model_description():
     variables = _variables()
     header = _header_value_references()
-    header.pop("REAL_COUNT")
     special = {"IMPACT_LOSS": "impact_loss_J"}
-    for macro, vr in header.items():
-        name = special.get(macro) or re.sub(r"^DER_(\w+)$", r"der(\1)", macro).lower()
-        assert variables[name]["vr"] == vr, macro
+    for enumerator, vr in header.items():
+        name = special.get(enumerator) or re.sub(r"^DER_(\w+)$", r"der(\1)", enumerator).lower()
+        assert variables[name]["vr"] == vr, enumerator
     assert len(header) == len(variables)
-    # the names the C code uses in its messages, in value-reference order
-    names_c = re.search(r"REAL_NAMES\[VR_REAL_COUNT\] = \{(.*?)\};",
-                        (SOURCE_DIR / "model.c").read_text(), re.S)
-    c_names = re.findall(r'"([^"]+)"', names_c.group(1))
+    # the names the C code uses in its messages (the variable table), in value-reference order
+    table = re.search(r"model_variables\[MODEL_VARIABLE_COUNT\] = \{(.*?)\};",
+                      (GENERATED_DIR / "model_variables.c").read_text(), re.S)
+    rows = re.findall(r'\{VR_\w+, "([^"]+)", (MODEL_\w+),', table.group(1))
+    c_names = [name for name, kind in rows if kind == "MODEL_REAL"]
     reals = sorted((v["vr"], n) for n, v in variables.items() if v["type"] == "Real")
     assert c_names == [n for _, n in reals]
+    # the glue switches on no value reference: it looks variables up in the table
+    glue = (SOURCE_DIR / "fmi2_glue.c").read_text()
+    assert "VR_" not in glue
 
 
 def test_c_defaults_match_the_model_description():
-    text = (SOURCE_DIR / "config.h").read_text()
-    defaults = {m[1]: float(m[2]) for m in re.finditer(r"#define DEFAULT_(\w+) ([\d.e+-]+)", text)}
+    text = (GENERATED_DIR / "model_variables.h").read_text()
+    defaults = {m[1]: float(m[2]) for m in re.finditer(r"#define START_(\w+) ([\d.e+-]+)", text)}
     variables = _variables()
+    assert defaults
     for macro, value in defaults.items():
-        names = ["fv1", "fv2", "fv3"] if macro == "FV" else [macro.lower()]
-        for name in names:
-            assert float(variables[name]["start"]) == value, macro
+        name = macro.lower()
+        start = variables[name]["start"]
+        expected = {"false": 0.0, "true": 1.0}.get(start)
+        assert (float(start) if expected is None else expected) == value, macro
     guid = re.search(r'MODEL_GUID "(\{[^}]+\})"', text).group(1)
     root = ET.parse(SOURCE_DIR / "modelDescription.xml").getroot()
     assert root.get("guid") == guid
