@@ -24,6 +24,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from .errors import FMUError
+from .fmu_variables import MODEL_IDENTIFIER
 
 __all__ = [
     "MODEL_IDENTIFIER",
@@ -38,8 +39,6 @@ __all__ = [
     "configure_parser",
     "command",
 ]
-
-MODEL_IDENTIFIER = "BrachiationRobot"
 
 
 def recording_callbacks(errors: list[str]):  # noqa: ANN201 - fmpy's ctypes struct

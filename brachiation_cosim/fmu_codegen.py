@@ -99,18 +99,7 @@ factor="57.29577951308232"/></Unit>
   </UnitDefinitions>
 
   <TypeDefinitions>
-    <SimpleType name="Angle"><Real quantity="Angle" unit="rad" displayUnit="deg"/></SimpleType>
-    <SimpleType name="AngularVelocity"><Real quantity="AngularVelocity" unit="rad/s" \
-displayUnit="deg/s"/></SimpleType>
-    <SimpleType name="AngularAcceleration"><Real quantity="AngularAcceleration" unit="rad/s2" \
-displayUnit="deg/s2"/></SimpleType>
-    <SimpleType name="Mass"><Real quantity="Mass" unit="kg" min="0"/></SimpleType>
-    <SimpleType name="Length"><Real quantity="Length" unit="m"/></SimpleType>
-    <SimpleType name="Acceleration"><Real quantity="Acceleration" unit="m/s2"/></SimpleType>
-    <SimpleType name="RotationalDampingConstant"><Real quantity="RotationalDampingConstant" \
-unit="N.m.s/rad" min="0"/></SimpleType>
-    <SimpleType name="Torque"><Real quantity="Torque" unit="N.m"/></SimpleType>
-    <SimpleType name="Energy"><Real quantity="Energy" unit="J"/></SimpleType>
+{type_definitions}
   </TypeDefinitions>
 
   <LogCategories>
@@ -123,6 +112,16 @@ integration failures)"/>
 
   <DefaultExperiment startTime="0" stopTime="3" tolerance="1e-08" stepSize="0.01"/>
 """
+
+
+def _type_definitions() -> str:
+    lines = []
+    for t in fv.DECLARED_TYPES.values():
+        attrs = [("quantity", t.name), ("unit", t.unit), ("displayUnit", t.display_unit),
+                 ("min", t.min_value)]  # fmt: skip
+        real = " ".join(f"{k}={quoteattr(x)}" for k, x in attrs if x is not None)
+        lines.append(f'    <SimpleType name="{t.name}"><Real {real}/></SimpleType>')
+    return "\n".join(lines)
 
 
 def _index_range(first: int, last: int) -> str:
@@ -180,6 +179,7 @@ def generate_model_description() -> str:
             guid=fv.MODEL_GUID,
             event_indicators=fv.NUMBER_OF_EVENT_INDICATORS,
             source_files=sources,
+            type_definitions=_type_definitions(),
         )
         + "\n  <ModelVariables>"
     ]
@@ -326,7 +326,7 @@ def generate_c_variables() -> tuple[str, str]:
     ]
     source = [
         f"/* {BANNER} */",
-        '#include <stddef.h>',
+        "#include <stddef.h>",
         "",
         '#include "model_variables.h"',
         "",

@@ -20,6 +20,8 @@ __all__ = [
     "MODEL_IDENTIFIER",
     "MODEL_GUID",
     "NUMBER_OF_EVENT_INDICATORS",
+    "SimpleType",
+    "DECLARED_TYPES",
     "Variable",
     "Group",
     "GROUPS",
@@ -30,6 +32,7 @@ __all__ = [
     "DERIVATIVE_DEPENDENCIES",
     "INITIAL_UNKNOWN_DEPENDENCIES",
     "variable",
+    "unit_of",
 ]
 
 #: The FMI model identifier: the binary's name and the prefix of the C sources' external names.
@@ -38,6 +41,45 @@ MODEL_IDENTIFIER = "BrachiationRobot"
 MODEL_GUID = "{8c4e810f-3df3-4a00-8276-176fa3c9f003}"
 #: Event indicators: capture height and arming (``fmu/model.h``).
 NUMBER_OF_EVENT_INDICATORS = 2
+
+
+@dataclass(frozen=True)
+class SimpleType:
+    """A SimpleType of modelDescription.xml's TypeDefinitions (a Real with a quantity).
+
+    Parameters
+    ----------
+    name : str
+        The type's name (a variable's ``declared_type``), also its quantity.
+    unit : str
+        Its unit.
+    display_unit : str or None
+        The unit a tool shows (deg for rad).
+    min_value : str or None
+        The type's ``min`` attribute.
+    """
+
+    name: str
+    unit: str
+    display_unit: str | None = None
+    min_value: str | None = None
+
+
+#: The declared types, in modelDescription.xml's order: name -> type.
+DECLARED_TYPES: dict[str, SimpleType] = {
+    t.name: t
+    for t in (
+        SimpleType("Angle", "rad", display_unit="deg"),
+        SimpleType("AngularVelocity", "rad/s", display_unit="deg/s"),
+        SimpleType("AngularAcceleration", "rad/s2", display_unit="deg/s2"),
+        SimpleType("Mass", "kg", min_value="0"),
+        SimpleType("Length", "m"),
+        SimpleType("Acceleration", "m/s2"),
+        SimpleType("RotationalDampingConstant", "N.m.s/rad", min_value="0"),
+        SimpleType("Torque", "N.m"),
+        SimpleType("Energy", "J"),
+    )
+}
 
 
 @dataclass(frozen=True)
@@ -61,7 +103,7 @@ class Variable:
     initial : str or None
         FMI 2.0 initial: ``"exact"``, ``"calculated"`` or ``None`` (not written).
     declared_type : str or None
-        A SimpleType of :data:`TYPE_DEFINITIONS` (gives quantity and unit).
+        A SimpleType of :data:`DECLARED_TYPES` (gives quantity and unit).
     unit : str or None
         Unit of a Real without a declared type.
     start : str or None
@@ -516,3 +558,21 @@ def variable(name: str) -> Variable:
         if v.name == name:
             return v
     raise KeyError(name)
+
+
+def unit_of(v: Variable) -> str | None:
+    """The unit of a Real: its own, else its declared type's (``None`` for other types).
+
+    Parameters
+    ----------
+    v : Variable
+        An entry of :data:`VARIABLES`.
+
+    Returns
+    -------
+    str or None
+        The unit string, e.g. ``"N.m"``.
+    """
+    if v.unit is not None:
+        return v.unit
+    return DECLARED_TYPES[v.declared_type].unit if v.declared_type else None

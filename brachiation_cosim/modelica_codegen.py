@@ -5,8 +5,9 @@ needed), ``Brachiation.Robot``, with the FMU's interface: the same parameter, in
 output names, units, descriptions and start values (the names are a contract with the FMU).
 A Modelica tool user can simulate it or export an FMU from it (``modelica/README.md``).
 
-Only the equation section is computed: the interface, the documentation and the annotations
-are templates in this file, the expressions (D, the bias torques H + G + F_v omega, the
+Only the equation section is computed: the interface comes from the FMU's variable table
+(:mod:`.fmu_variables`), the documentation and the annotations are templates in this file, the
+expressions (D, the bias torques H + G + F_v omega, the
 gripper position, the energies) are printed from the SymPy derivation with
 :class:`ModelicaPrinter`. :func:`brachiation_cosim.codegen.generated_files` includes these
 files, so ``python -m brachiation_cosim.codegen`` writes them and
@@ -21,6 +22,7 @@ from pathlib import Path
 import sympy as sp
 from sympy.printing.str import StrPrinter
 
+from . import fmu_variables
 from .equations import PARAMETER_NAMES, RobotExpressions, derive
 
 __all__ = [
@@ -83,88 +85,49 @@ class InterfaceVariable:
     min_value: str | None = None
 
 
-def _parameter(name: str, unit: str, default: str, description: str) -> InterfaceVariable:
-    # min=0 marks the valid range for tools; the asserts of the model are stricter.
-    return InterfaceVariable(name, "parameter", unit, description, default, False, "0")
+#: The FMU's variables the Modelica model declares, in declaration order: the physical
+#: parameters and the torque limit, the input, the states and the continuous outputs (the
+#: FMU's integrator and capture parameters, derivatives and discrete outputs belong to its
+#: C implementation).
+_MODELICA_VARIABLES = (
+    *PARAMETER_NAMES,
+    "tau_max",
+    "u",
+    "theta1",
+    "theta2",
+    "theta3",
+    "omega1",
+    "omega2",
+    "omega3",
+    "x_ee",
+    "y_ee",
+    "energy",
+    "u_applied",
+)
+
+#: Modelica text of a start value where it differs from modelDescription.xml's.
+_MODELICA_STARTS = {"theta1": "-pi"}
 
 
-def _state(name: str, unit: str, start: str, description: str) -> InterfaceVariable:
-    return InterfaceVariable(name, "output", unit, description, start, True)
+def _interface_variable(name: str) -> InterfaceVariable:
+    v = fmu_variables.variable(name)
+    state = v.causality == "output" and v.initial == "exact"
+    # min=0 marks the parameters' valid range for tools; the asserts of the model are stricter.
+    return InterfaceVariable(
+        v.name,
+        v.causality,
+        fmu_variables.unit_of(v),
+        v.description,
+        _MODELICA_STARTS.get(name, v.start),
+        state,
+        "0" if v.causality == "parameter" else None,
+    )
 
 
-#: The public interface (the FMU's variable table), in declaration order. The descriptions are the
-#: FMU's (fmu/modelDescription.xml); tests/test_modelica.py fails when the two differ.
-INTERFACE: tuple[InterfaceVariable, ...] = (
-    _parameter(
-        "m1",
-        "kg",
-        "1.0",
-        "Mass of arm 1, the arm holding the line at t = 0 (paper: not given; project default)",
-    ),
-    _parameter("m2", "kg", "2.0", "Mass of the body (link 2) with its payload"),
-    _parameter("m3", "kg", "1.0", "Mass of arm 3, the free arm at t = 0"),
-    _parameter("l", "m", "0.5", "Length of every link (uniform rods)"),
-    _parameter("g", "m/s2", "9.81", "Gravitational acceleration (acting along -y)"),
-    _parameter(
-        "fv1",
-        "N.m.s/rad",
-        "0.01",
-        "Viscous friction coefficient of joint 1 (the holding gripper's pivot joint)",
-    ),
-    _parameter(
-        "fv2",
-        "N.m.s/rad",
-        "0.01",
-        "Viscous friction coefficient of joint 2 (the actuated body joint)",
-    ),
-    _parameter(
-        "fv3", "N.m.s/rad", "0.01", "Viscous friction coefficient of joint 3 (the free arm's joint)"
-    ),
-    _parameter(
-        "tau_max",
-        "N.m",
-        "30.0",
-        "Torque limit of the motor at joint 2; u is saturated to +-tau_max",
-    ),
-    InterfaceVariable(
-        "u",
-        "input",
-        "N.m",
-        "Torque commanded at joint 2 (the body joint), saturated to +-tau_max",
-        "0.0",
-    ),
-    _state(
-        "theta1",
-        "rad",
-        "-pi",
-        "Absolute angle of the holding arm (joint 1, passive) from the +x axis,"
-        " in the current support frame",
-    ),
-    _state(
-        "theta2", "rad", "0.0", "Angle of the body relative to the holding arm (joint 2, actuated)"
-    ),
-    _state(
-        "theta3",
-        "rad",
-        "0.0",
-        "Angle of the free arm relative to the holding arm (joint 3, passive)",
-    ),
-    _state("omega1", "rad/s", "0.0", "Angular velocity of joint 1 (d theta1/dt)"),
-    _state("omega2", "rad/s", "0.0", "Angular velocity of joint 2 (d theta2/dt)"),
-    _state("omega3", "rad/s", "0.0", "Angular velocity of joint 3 (d theta3/dt)"),
-    InterfaceVariable("x_ee", "output", "m", "World x of the free gripper (end of link 3)"),
-    InterfaceVariable(
-        "y_ee", "output", "m", "World y of the free gripper (the support line is y = 0)"
-    ),
-    InterfaceVariable(
-        "energy",
-        "output",
-        "J",
-        "Kinetic plus potential energy, potential zero on the support line y = 0",
-    ),
-    InterfaceVariable(
-        "u_applied", "output", "N.m", "Torque applied at joint 2: u saturated to +-tau_max"
-    ),
+#: The public interface: the FMU's variable table (:mod:`.fmu_variables`) for the names of
+#: ``_MODELICA_VARIABLES``, so names, units, descriptions and starts are the FMU's.
+INTERFACE: tuple[InterfaceVariable, ...] = tuple(
+    _interface_variable(name) for name in _MODELICA_VARIABLES
 )
 
 #: Modelica's built-in elementary functions that the printer may emit (Modelica 3.x).
