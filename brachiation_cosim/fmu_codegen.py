@@ -230,27 +230,47 @@ def _c_string(text: str) -> str:
 _C_TYPES = {"Real": "MODEL_REAL", "Integer": "MODEL_INTEGER", "Boolean": "MODEL_BOOLEAN"}
 
 
-def generate_c_variables() -> tuple[str, str]:
-    """Return the text of ``model_variables.h`` and ``model_variables.c``."""
-    width = max(len(v.enumerator) for v in fv.VARIABLES)
+def generate_c_variables(
+    variables: tuple[fv.Variable, ...] = fv.VARIABLES,
+    identifier: str = fv.MODEL_IDENTIFIER,
+    guid: str = fv.MODEL_GUID,
+    event_indicators: int = fv.NUMBER_OF_EVENT_INDICATORS,
+) -> tuple[str, str]:
+    """Return the text of ``model_variables.h`` and ``model_variables.c``.
+
+    Parameters
+    ----------
+    variables : tuple of Variable, optional
+        The variable table (default: the robot's, :data:`.fmu_variables.VARIABLES`).
+    identifier, guid : str, optional
+        Model identifier and GUID (default: the robot's).
+    event_indicators : int, optional
+        numberOfEventIndicators (default: the robot's).
+
+    Returns
+    -------
+    tuple of str
+        The header's and the source's text.
+    """
+    width = max(len(v.enumerator) for v in variables)
     enumerators = [
         f"    {v.enumerator.ljust(width)} = {v.vr},{' ' if v.vr < 10 else ''} /* {v.name}: "
         f"{v.type} {v.causality} */"
-        for v in fv.VARIABLES
+        for v in variables
     ]
     enumerators[-1] = enumerators[-1].replace(",", " ", 1)
     starts = [
         f"#define START_{v.enumerator[3:]} {_c_literal(v, v.start)}"
-        for v in fv.VARIABLES
+        for v in variables
         if v.start is not None
     ]
     ranges = [
         f"#define {bound}_{v.enumerator[3:]} {_c_literal(v, text)}"
-        for v in fv.VARIABLES
+        for v in variables
         for bound, text in (("MIN", v.min_value), ("MAX", v.max_value))
         if text is not None
     ]
-    count = len(fv.VARIABLES)
+    count = len(variables)
     header = [
         f"/* {BANNER} */",
         "/* The FMU's variables: identifier, GUID, value references, start values and ranges,",
@@ -259,9 +279,9 @@ def generate_c_variables() -> tuple[str, str]:
         "#ifndef BRACHIATION_MODEL_VARIABLES_H",
         "#define BRACHIATION_MODEL_VARIABLES_H",
         "",
-        f"#define MODEL_IDENTIFIER {fv.MODEL_IDENTIFIER}",
-        f'#define MODEL_GUID "{fv.MODEL_GUID}"',
-        f"#define MODEL_NUMBER_OF_EVENT_INDICATORS {fv.NUMBER_OF_EVENT_INDICATORS}",
+        f"#define MODEL_IDENTIFIER {identifier}",
+        f'#define MODEL_GUID "{guid}"',
+        f"#define MODEL_NUMBER_OF_EVENT_INDICATORS {event_indicators}",
         "",
         "/* Value references (modelDescription.xml's valueReference, unique across all types). */",
         "typedef enum {",
@@ -302,8 +322,8 @@ def generate_c_variables() -> tuple[str, str]:
         "",
         f"#define MODEL_VARIABLE_COUNT {count}",
         "",
-        f"#define model_variables {fv.MODEL_IDENTIFIER}_model_variables",
-        f"#define model_variable {fv.MODEL_IDENTIFIER}_model_variable",
+        f"#define model_variables {identifier}_model_variables",
+        f"#define model_variable {identifier}_model_variable",
         "",
         "/* Every variable, in modelDescription.xml's order. */",
         "extern const ModelVariable model_variables[MODEL_VARIABLE_COUNT];",
@@ -318,11 +338,11 @@ def generate_c_variables() -> tuple[str, str]:
         f"    {{{v.enumerator}, {_c_string(v.name)}, {_C_TYPES[v.type]}, "
         f"CAUSALITY_{v.causality.upper()}, VARIABILITY_{v.variability.upper()}, "
         f"INITIAL_{(v.initial or 'none').upper()}, {1 if v.derivative_of else 0}}},"
-        for v in fv.VARIABLES
+        for v in variables
     ]
     cases = [
         f"    case {v.enumerator}: return &model_variables[{i}];"
-        for i, v in enumerate(fv.VARIABLES)
+        for i, v in enumerate(variables)
     ]
     source = [
         f"/* {BANNER} */",
