@@ -35,6 +35,9 @@ BANNER = (
     "Do not edit."
 )
 
+#: The banner as a C comment, within 100 columns.
+_C_BANNER = "/* " + BANNER.replace(". Do not edit.", ".\n * Do not edit.") + " */"
+
 _HEADER = """\
 <?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription
@@ -272,7 +275,7 @@ def generate_c_variables(
     ]
     count = len(variables)
     header = [
-        f"/* {BANNER} */",
+        _C_BANNER,
         "/* The FMU's variables: identifier, GUID, value references, start values and ranges,",
         " * and the variable table (model_variables.c) in which the FMI glue looks up a",
         " * variable's name, type, causality, variability and initial by its value reference. */",
@@ -336,7 +339,7 @@ def generate_c_variables(
     ]
     rows = [
         f"    {{{v.enumerator}, {_c_string(v.name)}, {_C_TYPES[v.type]}, "
-        f"CAUSALITY_{v.causality.upper()}, VARIABILITY_{v.variability.upper()}, "
+        f"CAUSALITY_{v.causality.upper()},\n     VARIABILITY_{v.variability.upper()}, "
         f"INITIAL_{(v.initial or 'none').upper()}, {1 if v.derivative_of else 0}}},"
         for v in variables
     ]
@@ -345,7 +348,7 @@ def generate_c_variables(
         for i, v in enumerate(variables)
     ]
     source = [
-        f"/* {BANNER} */",
+        _C_BANNER,
         "#include <stddef.h>",
         "",
         '#include "model_variables.h"',

@@ -8,8 +8,11 @@ the C files ``fmu/generated/model_variables.{c,h}`` (the value-reference enum, t
 values and ranges, the variable table the FMI glue looks names, types and causalities up in);
 the committed copies are checked against a fresh generation by the test suite.
 
-The Python side reads its names from here too: :data:`VALUE_REFERENCES` and
-:data:`REAL_OUTPUT_NAMES`.
+The Python side reads it too: the Modelica generator takes its interface from here
+(:mod:`brachiation_cosim.modelica_codegen`), :mod:`brachiation_cosim.fmu` the model
+identifier, and :data:`VALUE_REFERENCES` and :data:`REAL_OUTPUT_NAMES` give this build's names
+and value references without reading an FMU. The co-simulation master reads the value
+references from the FMU it loads (which may be another build), by the names of this table.
 """
 
 from __future__ import annotations
