@@ -34,6 +34,7 @@ __all__ = [
     "mechanical_energy",
     "grasp_transition",
     "arm_pose",
+    "free_acceleration_components",
     "free_gripper_acceleration",
 ]
 
@@ -403,10 +404,23 @@ def free_gripper_acceleration(
     free : ndarray, shape (2,)
         The acceleration's component across ``direction``, m/s^2 (support frame).
     """
-    phi1, phi3 = theta1, theta1 + theta3
-    n1 = np.array([-math.sin(phi1), math.cos(phi1)])
-    n3 = np.array([-math.sin(phi3), math.cos(phi3)])
-    direction = n1 - 1.5 * math.cos(phi1 - phi3) * n3
-    direction /= np.linalg.norm(direction)
-    drift = -1.5 * params.g * math.cos(phi3) * n3
-    return direction, drift - (drift @ direction) * direction
+    dx, dy, fx, fy = free_acceleration_components(theta1, theta1 + theta3, params.g)
+    return np.array([dx, dy]), np.array([fx, fy])
+
+
+def free_acceleration_components(
+    phi1: float, phi3: float, g: float
+) -> tuple[float, float, float, float]:
+    """:func:`free_gripper_acceleration` in scalars (absolute angles phi1, phi3, rad; g,
+    m/s^2): the unit direction (dx, dy) and the free acceleration (fx, fy), m/s^2. The
+    controller evaluates it every sample, where numpy's small-array overhead would dominate."""
+    n1x, n1y = -math.sin(phi1), math.cos(phi1)
+    n3x, n3y = -math.sin(phi3), math.cos(phi3)
+    coupling = 1.5 * math.cos(phi1 - phi3)
+    dx, dy = n1x - coupling * n3x, n1y - coupling * n3y
+    size = math.hypot(dx, dy)
+    dx, dy = dx / size, dy / size
+    pull = -1.5 * g * math.cos(phi3)
+    gx, gy = pull * n3x, pull * n3y
+    along = gx * dx + gy * dy
+    return dx, dy, gx - along * dx, gy - along * dy

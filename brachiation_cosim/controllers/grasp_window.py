@@ -399,7 +399,9 @@ def approach_acceleration(
     short of 2 l with ``capture_speed`` 0.2 m/s, ~1 at 1.8 l and below).
     """
     theta1, theta3 = model.arm_pose(gripper_xy, params, shoulder_below, nearest=True)
-    _, free = model.free_gripper_acceleration(theta1, theta3, params)
+    _, _, free_x, free_y = model.free_acceleration_components(
+        theta1, theta1 + theta3, params.g
+    )
     # The arms' Jacobian d(gripper)/d(theta1, theta3) = l [n1 + n3, n3], n(phi) = (-sin, cos),
     # and its smallest singular value in closed form (numpy's SVD of a 2x2 costs more than
     # the rest of this function): |det| over the largest, s_max^2 = (S + sqrt(S^2 - 4 det^2))
@@ -414,8 +416,9 @@ def approach_acceleration(
     if smallest <= 0.0:
         return np.zeros(2)
     centripetal = params.l * (capture_speed / smallest) ** 2
-    size = float(free @ free)
-    return free * (size / (size + centripetal**2))
+    size = free_x * free_x + free_y * free_y
+    weight = size / (size + centripetal**2)
+    return np.array([free_x * weight, free_y * weight])
 
 
 @lru_cache(maxsize=1024)
