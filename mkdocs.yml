@@ -45,6 +45,8 @@ nav:
           - paper_lmpc: reference/controllers/paper_lmpc.md
           - tuned: reference/controllers/tuned.md
           - swing_planner: reference/controllers/swing_planner.md
+          - gait: reference/controllers/gait.md
+          - discrete_model: reference/controllers/discrete_model.md
           - grasp_window: reference/controllers/grasp_window.md
           - estimation: reference/controllers/estimation.md
           - lmpc_core: reference/controllers/lmpc_core.md

@@ -23,7 +23,7 @@ The hot spots, at the sizes the tuned controller and the swing planner use:
   controller did before);
 * ``joint_update``: one step of the joint estimator's filter (13 states), along a swing.
 
-The numpy side is the code the kernels replace (``swing_planner.rk4_step_with_jacobians``
+The numpy side is the code the kernels replace (``discrete_model.rk4_step_with_jacobians``
 itself; copies of the inline blocks of ``TunedController.compute``, ``plan_swing`` and
 ``LinearTimeVaryingMPC.solve``, the same as in ``tests/test_native.py``). Each time is the
 median over ``--repeats`` timeit repeats of the per-call time (each repeat runs the call
@@ -46,6 +46,7 @@ from collections.abc import Callable
 import numpy as np
 
 from brachiation_cosim import model, native
+from brachiation_cosim.controllers import discrete_model as dm
 from brachiation_cosim.controllers import estimation, grasp_window, tuned
 from brachiation_cosim.controllers import swing_planner as sp
 from brachiation_cosim.controllers.lmpc_core import condensed_qp, condensed_solution
@@ -68,11 +69,11 @@ def _cases(params: model.RobotParameters) -> list[tuple[str, Callable, Callable]
     # A planner rollout: LQR gains along a nominal swing, perturbed start and torques.
     start = np.asarray(model.PAPER_START_STATE, dtype=float)
     torques = 3.0 * np.sin(np.linspace(0.0, 3.0, 100))
-    nominal, _ = sp.rollout_with_feedback.numpy(
+    nominal, _ = dm.rollout_with_feedback.numpy(
         start, np.zeros((6, 101)), torques, np.zeros((100, 1, 6)), H, np.inf, params
     )
-    _, a_mat, b_mat = sp.rk4_step_with_jacobians(nominal[:, :-1], torques, H, params)
-    gains = sp.lqr_recursion.numpy(
+    _, a_mat, b_mat = dm.rk4_step_with_jacobians(nominal[:, :-1], torques, H, params)
+    gains = dm.lqr_recursion.numpy(
         a_mat, b_mat, sp._ROLLOUT_Q, sp._ROLLOUT_R, 100.0 * sp._ROLLOUT_Q
     )[0]
     perturbed = start + rng.normal(0.0, 0.05, 6)
@@ -123,12 +124,12 @@ def _cases(params: model.RobotParameters) -> list[tuple[str, Callable, Callable]
         ),
         (
             "rk4_step_with_jacobians n=100",
-            lambda: sp.rk4_step_with_jacobians.numpy(x100, u100, H, params),
+            lambda: dm.rk4_step_with_jacobians.numpy(x100, u100, H, params),
             lambda: native.rk4_step_with_jacobians(x100, u100, H, params),
         ),
         (
             "rollout_with_feedback n=100",
-            lambda: sp.rollout_with_feedback.numpy(
+            lambda: dm.rollout_with_feedback.numpy(
                 perturbed, nominal, trial, gains, H, limit, params
             ),
             lambda: native.rollout_with_feedback(
@@ -137,12 +138,12 @@ def _cases(params: model.RobotParameters) -> list[tuple[str, Callable, Callable]
         ),
         (
             "lqr_recursion n=100",
-            lambda: sp.lqr_recursion.numpy(a_mat, b_mat, sp._ROLLOUT_Q, sp._ROLLOUT_R, p_end),
+            lambda: dm.lqr_recursion.numpy(a_mat, b_mat, sp._ROLLOUT_Q, sp._ROLLOUT_R, p_end),
             lambda: native.lqr_recursion(a_mat, b_mat, sp._ROLLOUT_Q, sp._ROLLOUT_R, p_end),
         ),
         (
             "closed_loop_sensitivities n=100",
-            lambda: sp.closed_loop_sensitivities.numpy(a_mat, b_mat, gains),
+            lambda: dm.closed_loop_sensitivities.numpy(a_mat, b_mat, gains),
             lambda: native.closed_loop_sensitivities(a_mat, b_mat, gains),
         ),
         (
@@ -157,7 +158,7 @@ def _cases(params: model.RobotParameters) -> list[tuple[str, Callable, Callable]
         ),
         (
             "gripper_output_map N=30",
-            lambda: sp.gripper_output_map.numpy(points, params),
+            lambda: dm.gripper_output_map.numpy(points, params),
             lambda: native.gripper_output_map(points, params),
         ),
         (
@@ -198,7 +199,7 @@ def _swing_step_arguments(count: int) -> tuple:
     first = max(count - settings.approach_samples, 1)
     start = max(first - settings.guard_samples, 1)
     starts, _ = problem._blocking(count)
-    _, a, b = sp.rk4_step_with_jacobians(states[:, :-1], torques, H, problem.params)
+    _, a, b = dm.rk4_step_with_jacobians(states[:, :-1], torques, H, problem.params)
     return (
         states, a, b, torques, problem.params, problem._torque_weights(states, count),
         settings.damping, first,
@@ -216,7 +217,7 @@ def _joint_update_arguments() -> tuple:
     x = np.asarray(model.PAPER_START_STATE, dtype=float)
     estimator.start(x)
     for k in range(30):
-        x = sp.rk4_step(x, 3.0 * np.sin(0.1 * k), H, params)
+        x = dm.rk4_step(x, 3.0 * np.sin(0.1 * k), H, params)
         estimator.update(x + rng.normal(0.0, 1e-3, 6), 3.0 * np.sin(0.1 * k))
     return (
         estimator.mean, estimator.covariance, x, 1.0, H, estimator.nominal,

@@ -10,7 +10,7 @@ from scipy.integrate import solve_ivp
 
 from brachiation_cosim import model
 from brachiation_cosim.analysis import energy_reference as er
-from brachiation_cosim.controllers.swing_planner import rk4_step
+from brachiation_cosim.controllers.discrete_model import rk4_step
 from brachiation_cosim.model import RobotParameters
 
 NOMINAL = RobotParameters()

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from brachiation_cosim import model
+from brachiation_cosim.controllers.discrete_model import rk4_step
 from brachiation_cosim.controllers.estimation import (
     ESTIMATED_PARAMETERS,
     JointEstimator,
     ParameterEstimator,
 )
-from brachiation_cosim.controllers.swing_planner import rk4_step
 
 
 def _swing(plant: model.RobotParameters, samples: int, seed: int = 0):

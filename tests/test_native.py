@@ -2,9 +2,9 @@
 
 References: the numpy code each kernel replaces, kept as the ``numpy`` attribute of the
 function that dispatches to it (:func:`brachiation_cosim.native.accelerated`):
-``tuned.prediction_model``, ``swing_planner.rk4_step_with_jacobians``,
-``swing_planner.rollout_with_feedback``, ``swing_planner.lqr_recursion``,
-``swing_planner.closed_loop_sensitivities``, and the kernels of ``mpc.c``
+``tuned.prediction_model``, ``discrete_model.rk4_step_with_jacobians``,
+``discrete_model.rollout_with_feedback``, ``discrete_model.lqr_recursion``,
+``discrete_model.closed_loop_sensitivities``, and the kernels of ``mpc.c``
 (``lmpc_core.condensed_qp``, whose numpy code builds on ``lmpc_core.condense``,
 ``lmpc_core.condensed_solution`` and ``sp.gripper_output_map``; plus a check against the
 QP that ``LinearTimeVaryingMPC.solve`` builds), and the grasp-window controller's

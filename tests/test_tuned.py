@@ -12,12 +12,9 @@ from scipy.integrate import solve_ivp
 from brachiation_cosim import config, cosim, model
 from brachiation_cosim.controllers import tuned
 from brachiation_cosim.controllers.base import Measurement
+from brachiation_cosim.controllers.discrete_model import rk4_step, rk4_step_with_jacobians
 from brachiation_cosim.controllers.lmpc_core import LTVMPCSolution
-from brachiation_cosim.controllers.swing_planner import (
-    SwingPlan,
-    rk4_step,
-    rk4_step_with_jacobians,
-)
+from brachiation_cosim.controllers.swing_planner import SwingPlan
 from brachiation_cosim.controllers.tuned import (
     BENT_REPLAN_ACCEPT_DEFECT,
     REPLAN_ACCEPT_DEFECT,
@@ -217,7 +214,7 @@ def test_five_transfers_through_the_fmu(fmu_path, spacing, plant) -> None:
     in the start state until the gait is periodic. Bent grasp poses (from the two-rung
     start): every swing is planned afresh by terminal continuation from the sampled
     post-grasp state of the one before (at 1.98 l swings are walked over from closer
-    spacings, ``swing_planner._bent_swing_from_closer_spacing``, and the gait is found only
+    spacings, ``gait._bent_swing_from_closer_spacing``, and the gait is found only
     with the end margin raised, ``tuned.BENT_MARGIN_FALLBACK``) and tracked with the RK4
     prediction model. Budget: ~5-12 s each (offline planning 4-10 s). The five-cycle rows of
     docs/robustness.md with a model error are not tests: those runs are chaotic (changes of

@@ -145,7 +145,7 @@ def _prior_std(params: RobotParameters) -> tuple[tuple[str, ...], NDArray]:
 
 
 def _rollout(start: NDArray, torques: NDArray, params: RobotParameters, h: float) -> NDArray:
-    from ..controllers.swing_planner import rollout_with_feedback
+    from ..controllers.discrete_model import rollout_with_feedback
 
     n = torques.size
     states, _ = rollout_with_feedback(

@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 
 from .. import model, native
 from ..model import RobotParameters
-from .swing_planner import rollout_with_feedback
+from .discrete_model import rollout_with_feedback
 
 __all__ = [
     "ESTIMATED_PARAMETERS", "PRIOR_STD_FRACTION", "JointEstimator", "ParameterEstimator",
@@ -237,7 +237,7 @@ def _joint_update(
     parameters clipped to ``[lower, upper]``. Runs as the C kernel
     :func:`brachiation_cosim.native.joint_update` when available (the same to rounding).
     """
-    from .swing_planner import rk4_step_per_parameters, rk4_step_with_jacobians
+    from .discrete_model import rk4_step_per_parameters, rk4_step_with_jacobians
 
     params = replace(
         nominal, **dict(zip(ESTIMATED_PARAMETERS, mean[6:].tolist(), strict=True))

@@ -110,14 +110,14 @@ from .. import model, native, progress
 from ..errors import ConfigError
 from ..model import RobotParameters
 from .base import ControllerStats, Measurement
-from .estimation import ESTIMATED_PARAMETERS, JointEstimator, ParameterEstimator
-from .swing_planner import (
+from .discrete_model import (
     closed_loop_sensitivities,
     gripper_output_map,
     rk4_step,
     rk4_step_with_jacobians,
     rollout_with_feedback,
 )
+from .estimation import ESTIMATED_PARAMETERS, JointEstimator, ParameterEstimator
 
 __all__ = ["PRESETS", "GraspWindowController", "GraspWindowSettings", "gripper_outputs"]
 

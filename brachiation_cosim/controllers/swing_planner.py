@@ -1,19 +1,17 @@
-"""Offline swing planning by sequential linearisation (convex subproblems solved by ProxQP).
+"""The ``tuned`` controller's swing plans: sequential linearisation with ProxQP subproblems.
 
 The paper's successive-linearisation idea, applied to the whole swing instead of a 20 ms
 window. A swing (release to grasp, ``duration_s``) is a torque sequence, one value per
 controller sample T, held between samples; the model is the controller's own nonlinear model
-integrated by classical RK4 with step T (so the plan is exactly what a zero-order-hold plant
-does, up to RK4's error). :func:`plan_swing` finds it by *pre-stabilised single shooting*, the
-idea of iterative LQR with a QP in place of the unconstrained backward pass: each iterate is a
-rollout under ``u_k = U_k + dv_k + K_k (x_k - xbar_k)`` (``K`` a time-varying LQR gain along
-the previous iterate), the rollout's exact RK4 Jacobians (chain rule through the stages,
-batched with :func:`brachiation_cosim.model.linearize`) give the closed-loop sensitivities,
-and the Gauss-Newton QP in ``dv`` is solved by ProxQP's dense backend inside a trust region.
-The feedback keeps rollouts of this chaotic system (two passive joints) near the linear
-prediction, which plain single shooting and a multiple-shooting SQP from a kinematic guess
-did not achieve here (both tried: the first stalled, the second's QPs were infeasible from the
-start and took seconds each).
+integrated by classical RK4 with step T (:mod:`.discrete_model`, so the plan is exactly what
+a zero-order-hold plant does, up to RK4's error). :func:`plan_swing` finds it by
+*pre-stabilised single shooting*, the idea of iterative LQR with a QP in place of the
+unconstrained backward pass: each iterate is a rollout under
+``u_k = U_k + dv_k + K_k (x_k - xbar_k)`` (``K`` a time-varying LQR gain along the previous
+iterate), the rollout's exact RK4 Jacobians give the closed-loop sensitivities, and the
+Gauss-Newton QP in ``dv`` is solved by ProxQP's dense backend inside a trust region. The
+feedback keeps rollouts of this chaotic system (two passive joints) near the linear
+prediction (the alternatives tried and why they fail: docs/tuned_controller.md, Design).
 
 Terminal condition. At ``target_dx = 2 l`` the grasp pose is the stretched arm
 ``(theta1, theta3) = (0, 0)``, a singularity of the gripper position (its x-derivative
@@ -23,8 +21,8 @@ vanishes), so a linearised position condition would be degenerate. It is posed i
 vertical speed there is ``+terminal_speed`` (a slow upward approach, so that the FMU's
 capture, ``y_ee`` crossing ``-capture_tolerance`` upwards, fires), and over the last
 ``approach_samples`` samples the gripper velocity is pulled towards ``(0, terminal_speed)``:
-the capture fires a few samples before the planned end, where the plain plan still moved at
-0.15-0.25 m/s. The absolute body angle at the grasp is ``terminal_body_angle``: after the
+the capture fires a few samples before the planned end, so the approach must be slow for a
+while. The absolute body angle at the grasp is ``terminal_body_angle``: after the
 relabelling the body angle becomes ``theta2 - theta3 - pi``, so a body ending along the arm
 (theta2 ~ 0, what the free terminal gives) would start the next swing folded at the joint
 limit (theta2 ~ +-pi). The terminal condition is a heavy quadratic penalty with an
@@ -32,10 +30,14 @@ augmented-Lagrangian shift (exact at convergence, and the QP is always feasible)
 
 Globalisation. Seed: a rollout with a PD moving the body smoothly to its terminal angle (a
 physically sensible swing; the free swing is chaotic). The body angle is reached by
-continuation (:func:`plan_first_swing`), and the terminal rates are settled by continuation
-in their weight (:func:`_settle`): started directly, the planner fails more often (measured).
-The method converges to *a* local optimum; from other seeds or for other settings it may not
-converge at all, which :attr:`SwingPlan.converged` reports.
+continuation (:func:`plan_first_swing`), a bent grasp pose by continuation in the whole
+terminal condition (:func:`plan_terminal_continuation`), a new start state by continuation
+in the start (:func:`continue_start`), and the terminal rates are settled by continuation in
+their weight (:func:`_settle`): each step is warm-started from the last converged plan
+(:func:`continue_plan`), because the planner started directly fails more often. The method
+converges to *a* local optimum; from other seeds or for other settings it may not converge at
+all, which :attr:`SwingPlan.converged` reports. The swings of several transfers:
+:mod:`.gait`.
 """
 
 from __future__ import annotations
@@ -49,26 +51,34 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from proxsuite import proxqp
 
-from .. import model, native
+from .. import model
 from ..generated import robot_equations as eq
 from ..model import RobotParameters
+
+# gripper_output_map, rk4_step_per_parameters and unwrap_to are not used here: the tests
+# read them through this module's old path (tests/test_native.py, tests/test_swing_planner.py).
+from .discrete_model import (
+    closed_loop_sensitivities,
+    gripper_output_map,  # noqa: F401
+    lqr_recursion,
+    rk4_step,
+    rk4_step_per_parameters,  # noqa: F401
+    rk4_step_with_jacobians,
+    rollout_with_feedback,
+    unwrap_to,  # noqa: F401
+)
 
 __all__ = [
     "SwingProblem",
     "SwingPlan",
-    "rk4_step",
-    "rk4_step_with_jacobians",
-    "lqr_recursion",
-    "closed_loop_sensitivities",
-    "rollout_with_feedback",
     "grasp_pose",
     "plan_swing",
+    "is_bent",
     "plan_first_swing",
+    "plan_terminal_continuation",
     "plan_bent_swing",
-    "plan_cycles",
-    "sampled_post_grasp_state",
     "continue_start",
-    "unwrap_to",
+    "continue_plan",
     "simulate_open_loop",
 ]
 
@@ -200,110 +210,6 @@ class SwingPlan:
         return self.states[:, -1]
 
 
-def rk4_step(x: ArrayLike, u: ArrayLike, h: float, params: RobotParameters) -> NDArray:
-    """One classical Runge-Kutta 4 step of the nonlinear model, torque held, (6,) or (6, n)."""
-    x = np.asarray(x, dtype=float)
-    k1 = model.state_derivative(x, u, params)
-    k2 = model.state_derivative(x + 0.5 * h * k1, u, params)
-    k3 = model.state_derivative(x + 0.5 * h * k2, u, params)
-    k4 = model.state_derivative(x + h * k3, u, params)
-    return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-
-
-@native.accelerated(native.gripper_output_map)
-def gripper_output_map(points: NDArray, params: RobotParameters) -> tuple[NDArray, NDArray]:
-    """The gripper's outputs (position, velocity) linearised at states (both MPCs).
-
-    At each point (points (6, N): rad, rad/s), with the gripper Jacobian J: ``rows`` (N, 4, 6)
-    ``= [[J, 0], [d(J omega)/d(theta), J]]`` and ``offsets`` (N, 4) ``= (position, J omega) -
-    rows x``, so that (x, y, vx, vy) ~ rows x + offsets near the point (m, m/s). Runs as the C
-    kernel :func:`brachiation_cosim.native.gripper_output_map` when available.
-    """
-    n = points.shape[1]
-    jac = np.moveaxis(model.gripper_jacobian(points[:3], params), -1, 0)  # (N, 2, 3)
-    hess = eq.gripper_position_hessian(params.physical, points[:3]).reshape(2, 3, 3, n)
-    rows = np.zeros((n, 4, 6))
-    rows[:, :2, :3] = jac
-    rows[:, 2:, :3] = np.moveaxis(np.einsum("ikjl,kl->ijl", hess, points[3:]), -1, 0)
-    rows[:, 2:, 3:] = jac
-    position = model.gripper_position(points[:3], params).T
-    velocity = np.einsum("kij,jk->ki", jac, points[3:])
-    offsets = np.empty((n, 4))
-    offsets[:, :2] = position - np.einsum("kij,jk->ki", rows[:, :2], points)
-    offsets[:, 2:] = velocity - np.einsum("kij,jk->ki", rows[:, 2:], points)
-    return rows, offsets
-
-
-@native.accelerated(native.rk4_step_per_parameters)
-def rk4_step_per_parameters(x: ArrayLike, u: float, h: float, physical: ArrayLike) -> NDArray:
-    """One RK4 step of the state ``x`` (6,) under the torque ``u`` (N m, held) for each row
-    of ``physical`` ((k, 8), the order of ``RobotParameters.physical``), shape (6, k).
-
-    The joint estimator's sensitivities to the parameters, by differences, in one call.
-    """
-    sets = np.atleast_2d(np.asarray(physical, dtype=float))
-    steps = [
-        rk4_step(
-            x, u, h, RobotParameters(**dict(zip(model.PHYSICAL_NAMES, row.tolist(), strict=True)))
-        )
-        for row in sets
-    ]
-    return np.column_stack(steps) if steps else np.empty((6, 0))
-
-
-@native.accelerated(native.rk4_step_with_jacobians)
-def rk4_step_with_jacobians(
-    x: NDArray, u: NDArray, h: float, params: RobotParameters
-) -> tuple[NDArray, NDArray, NDArray]:
-    """RK4 step of a batch and its exact Jacobians.
-
-    Runs as the C kernel :func:`brachiation_cosim.native.rk4_step_with_jacobians` when
-    available (the same to rounding).
-
-    Parameters
-    ----------
-    x : ndarray, shape (6, n)
-        States.
-    u : ndarray, shape (n,)
-        Torques, N m.
-    h : float
-        Step, s.
-    params : RobotParameters
-        Model parameters.
-
-    Returns
-    -------
-    x_next : ndarray, shape (6, n)
-    a : ndarray, shape (n, 6, 6)
-        d x_next / d x.
-    b : ndarray, shape (n, 6, 1)
-        d x_next / d u.
-    """
-    n = x.shape[1]
-    eye = np.broadcast_to(np.eye(6), (n, 6, 6))
-    stages = []
-    dstage_dx = []
-    dstage_du = []
-    point = x
-    for coeff in (0.0, 0.5, 0.5, 1.0):
-        if coeff:
-            point = x + coeff * h * stages[-1]
-            dpoint_dx = eye + coeff * h * dstage_dx[-1]
-            dpoint_du = coeff * h * dstage_du[-1]
-        else:
-            dpoint_dx = eye
-            dpoint_du = np.zeros((n, 6, 1))
-        f, f_x, f_u = model.linearize(point, u, params)
-        stages.append(f.T)
-        dstage_dx.append(f_x @ dpoint_dx)
-        dstage_du.append(f_x @ dpoint_du + f_u)
-    weights = (1.0, 2.0, 2.0, 1.0)
-    x_next = x + (h / 6.0) * sum(w * s for w, s in zip(weights, stages, strict=True))
-    a = eye + (h / 6.0) * sum(w * s for w, s in zip(weights, dstage_dx, strict=True))
-    b = (h / 6.0) * sum(w * s for w, s in zip(weights, dstage_du, strict=True))
-    return x_next, a, b
-
-
 def grasp_pose(
     target_dx: float, params: RobotParameters, height: float = 0.0
 ) -> tuple[float, float]:
@@ -328,38 +234,6 @@ def grasp_pose(
     alpha = math.acos(min(reach / (2.0 * params.l), 1.0))
     tilt = math.asin(height / reach)
     return tilt - alpha, 2.0 * alpha
-
-
-@native.accelerated(native.rollout_with_feedback)
-def rollout_with_feedback(
-    start: NDArray,
-    nominal: NDArray,
-    torques: NDArray,
-    gains: NDArray,
-    h: float,
-    limit: float,
-    params: RobotParameters,
-) -> tuple[NDArray, NDArray]:
-    """RK4 rollout under ``u_k = clip(torques_k + gains_k (x_k - nominal_k), +-limit)``.
-
-    The planner's rollout (see :func:`plan_swing`): from ``start`` (6,), one RK4 step of
-    the model per sample with ``u_k`` held; ``nominal`` (6, n + 1) is the trajectory the
-    feedback ``gains`` (n, 1, 6; N m/rad, N m s/rad) acts around, ``torques`` (n,) the
-    feedforward, N m. Returns the states (6, n + 1) and the applied torques (n,). Runs as
-    the C kernel :func:`brachiation_cosim.native.rollout_with_feedback` when available.
-    """
-    n = torques.size
-    states = np.empty((6, n + 1))
-    applied = np.empty(n)
-    states[:, 0] = start
-    x = start
-    for k in range(n):
-        u = torques[k] + float(gains[k, 0] @ (x - nominal[:, k]))
-        u = min(max(u, -limit), limit)
-        applied[k] = u
-        x = rk4_step(x, u, h, params)
-        states[:, k + 1] = x
-    return states, applied
 
 
 def _terminal_rows(problem: SwingProblem, params: RobotParameters) -> tuple[NDArray, NDArray]:
@@ -448,53 +322,6 @@ def _body_hold_rollout(
         x = rk4_step(x, u, h, params)
         states[:, k + 1] = x
     return states, torques
-
-
-@native.accelerated(native.lqr_recursion)
-def lqr_recursion(
-    a_mat: NDArray, b_mat: NDArray, q: NDArray, r: float, p_end: NDArray
-) -> tuple[NDArray, NDArray]:
-    """Time-varying single-input LQR by the backward Riccati recursion.
-
-    For ``x_{k+1} = a_k x_k + b_k u_k`` (a_mat (n, 6, 6), b_mat (n, 6, 1)), stage cost
-    ``x' q x + r u^2`` and terminal cost ``x' p_end x``: returns the gains ``u_k = K_k x_k``
-    (n, 1, 6) and the cost-to-go matrices P_0..P_n (n + 1, 6, 6). Runs as the C kernel
-    :func:`brachiation_cosim.native.lqr_recursion` when available.
-    """
-    n = a_mat.shape[0]
-    gains = np.empty((n, 1, 6))
-    costs = np.empty((n + 1, 6, 6))
-    costs[n] = p_end
-    for k in range(n - 1, -1, -1):
-        a, b, p = a_mat[k], b_mat[k], costs[k + 1]
-        pb = p @ b
-        gain = -np.linalg.solve(r + b.T @ pb, pb.T @ a)
-        gains[k] = gain
-        a_cl = a + b @ gain
-        cost = q + gain.T * r @ gain + a_cl.T @ p @ a_cl
-        costs[k] = 0.5 * (cost + cost.T)
-    return gains, costs
-
-
-@native.accelerated(native.closed_loop_sensitivities)
-def closed_loop_sensitivities(
-    a_mat: NDArray, b_mat: NDArray, gains: NDArray
-) -> tuple[NDArray, NDArray]:
-    """Sensitivities to dv of a rollout under ``u_k = U_k + dv_k + K_k (x_k - xbar_k)``.
-
-    With the RK4 Jacobians a_mat (n, 6, 6), b_mat (n, 6, 1) along the rollout and the gains
-    (n, 1, 6): ``dx_k = S_k dv`` and ``du_k = du[k] @ dv`` to first order, ``S_0 = 0``.
-    Returns ``sens`` (n + 1, 6, n) and ``du`` (n, n). Runs as the C kernel
-    :func:`brachiation_cosim.native.closed_loop_sensitivities` when available.
-    """
-    n = a_mat.shape[0]
-    sens = np.zeros((n + 1, 6, n))
-    du = np.zeros((n, n))
-    for k in range(n):
-        du[k] = gains[k, 0] @ sens[k]
-        du[k, k] += 1.0
-        sens[k + 1] = a_mat[k] @ sens[k] + b_mat[k] * du[k][None, :]
-    return sens, du
 
 
 #: Weights of the stabilising feedback used inside the planner's rollouts (state scaled in
@@ -911,7 +738,7 @@ def plan_terminal_continuation(
     iterations = plan.iterations
     reached = 0.0
     if plan.converged:
-        plan, reached, walked = _walk(
+        plan, reached, walked = continue_plan(
             plan,
             lambda lam: replace(walking, terminal_offset=tuple((1.0 - lam) * offset)),
             params,
@@ -1021,9 +848,6 @@ def _settle(
 START_CONTINUATION_FIRST_STEP = 0.1
 START_CONTINUATION_MAX_STEP = 0.25
 START_CONTINUATION_MIN_STEP = 0.005
-#: Two successive post-grasp states closer than this (rad, rad/s, largest component) are
-#: taken as the fixed point of the gait: every later swing repeats the last plan.
-PERIODIC_TOLERANCE = 1e-2
 
 
 def continue_start(
@@ -1051,7 +875,7 @@ def continue_start(
     old = np.asarray(plan.states[:, 0], dtype=float)
     new = np.asarray(new_start, dtype=float)
     first_step = 1.0 if np.max(np.abs(new - old)) < 0.3 else START_CONTINUATION_FIRST_STEP
-    plan, reached, _ = _walk(
+    plan, reached, _ = continue_plan(
         plan,
         lambda lam: replace(
             problem, start_state=tuple(float(v) for v in (1.0 - lam) * old + lam * new)
@@ -1064,7 +888,7 @@ def continue_start(
     return plan, reached
 
 
-def _walk(
+def continue_plan(
     plan: SwingPlan,
     problem_at: Callable[[float], SwingProblem],
     params: RobotParameters,
@@ -1098,222 +922,6 @@ def _walk(
         else:
             step *= 0.5
     return plan, reached, iterations
-
-
-#: Bisection of the capture instant inside a sample (:func:`sampled_post_grasp_state`): 40
-#: halvings of the 10 ms sample locate it to 1e-14 s, far below what the state depends on.
-CAPTURE_BISECTIONS = 40
-
-
-def sampled_post_grasp_state(
-    plan: SwingPlan, params: RobotParameters, capture_height: float
-) -> tuple[NDArray, RobotParameters] | None:
-    """The state the controller measures at the first sample after the planned capture.
-
-    The plant closes the gripper when it rises through ``capture_height`` (m, in the plan's
-    support frame), inside a sample period; the controller sees the post-grasp state at the
-    next sample, after the rest of that period has run in the new support frame under the
-    torque it held. Located here on the plan: the sample ``k`` at whose end the gripper is
-    first above the capture height, the instant inside it by bisection on the RK4 sub-step
-    (``CAPTURE_BISECTIONS``), the impact (:func:`brachiation_cosim.model.grasp_transition`),
-    then RK4 over the rest of the period with ``torques[k]`` held.
-
-    Returns the state at sample ``k + 1`` in the new frame and the relabelled parameters;
-    None if the planned gripper never rises through the capture height.
-    """
-    heights = model.gripper_position(plan.states[:3], params)[1] - capture_height
-    rising = np.flatnonzero((heights[:-1] < 0.0) & (heights[1:] >= 0.0))
-    if rising.size == 0:
-        return None
-    k = int(rising[0])
-    x_k, u_k, h = plan.states[:, k], float(plan.torques[k]), plan.sample_time
-    low, high = 0.0, h
-    for _ in range(CAPTURE_BISECTIONS):
-        mid = 0.5 * (low + high)
-        y = model.gripper_position(rk4_step(x_k, u_k, mid, params)[:3], params)[1]
-        low, high = (mid, high) if y < capture_height else (low, mid)
-    post, labelled, _loss = model.grasp_transition(rk4_step(x_k, u_k, high, params), params)
-    return rk4_step(post, u_k, h - high, labelled), labelled
-
-
-#: Bent gait: a swing that :func:`plan_bent_swing` does not find is walked over from the same
-#: swing of the gait between rungs closer by this step (a fraction of l), itself planned with
-#: this fallback up to ``SPACING_FALLBACK_DEPTH`` steps deep (so up to 0.2 l closer; see
-#: :func:`_bent_swing_from_closer_spacing`).
-SPACING_FALLBACK_STEP = 0.05
-SPACING_FALLBACK_DEPTH = 4
-
-
-def _bent_swing_from_closer_spacing(
-    first: SwingProblem,
-    index: int,
-    problem: SwingProblem,
-    labelled: RobotParameters,
-    params: RobotParameters,
-    later_end_height: float,
-    capture_tolerance: float,
-    cycles: int,
-    depth: int,
-    closer_gait: list[list[SwingPlan]],
-) -> SwingPlan | None:
-    """Swing ``index`` of a bent gait (``problem``), by continuation from a closer spacing.
-
-    The gait of ``cycles`` swings between rungs ``SPACING_FALLBACK_STEP * l`` closer is
-    planned from its two-rung start (:func:`brachiation_cosim.model.rungs_start_state`), with
-    this fallback ``depth - 1`` steps deep (once: kept in ``closer_gait`` for the later
-    swings); if its swing ``index`` is found, it is walked (:func:`_walk`) to ``problem`` in
-    the spacing and the start state together, keeping the source plan's approach and rate
-    weights. Why: the second swing's terminal walk from the body-PD seed stalls at some
-    spacings (at 1.95 l: 14 % of the way from the absolute seed, 54 % from the relative one,
-    with and without stall updates; other swing durations failed too; with the 0.2 mm end
-    margin at 1.9 l too), while one step closer that swing is found and the walk from it
-    took 31-47 SQP iterations (measured). Returns None if the closer gait or the walk fails.
-    ``first`` is the gait's first problem, ``labelled`` the model in swing ``index``'s
-    labelling.
-    """
-    started = time.perf_counter()
-    closer_dx = problem.target_dx - SPACING_FALLBACK_STEP * params.l
-    if closer_dx <= 0.0:
-        return None
-    if not closer_gait:
-        closer_start = tuple(float(v) for v in model.rungs_start_state(closer_dx, params))
-        closer_gait.append(plan_cycles(
-            replace(first, target_dx=closer_dx, start_state=closer_start), params, cycles,
-            later_end_height, capture_tolerance, spacing_fallback=depth - 1,
-        ))
-    gait = closer_gait[0]
-    if len(gait) <= index or not gait[index].converged:
-        return None
-    source = gait[index]
-    start_from = np.asarray(source.problem.start_state, dtype=float)
-    start_to = unwrap_to(problem.start_state, start_from)
-
-    def at(lam: float) -> SwingProblem:
-        return replace(
-            source.problem,
-            start_state=tuple(float(v) for v in (1.0 - lam) * start_from + lam * start_to),
-            target_dx=(1.0 - lam) * closer_dx + lam * problem.target_dx,
-        )
-
-    plan, reached, iterations = _walk(
-        source, at, labelled, TERMINAL_CONTINUATION_FIRST_STEP, TERMINAL_CONTINUATION_MAX_STEP,
-        TERMINAL_CONTINUATION_MIN_STEP, carry_shift=problem.carry_shift,
-    )
-    if reached < 1.0:
-        return None
-    plan.iterations = iterations
-    plan.solve_time_s = time.perf_counter() - started
-    return plan
-
-
-def plan_cycles(
-    problem: SwingProblem,
-    params: RobotParameters,
-    cycles: int,
-    later_end_height: float = 0.0,
-    capture_tolerance: float = 1e-3,
-    spacing_fallback: int = SPACING_FALLBACK_DEPTH,
-) -> list[SwingPlan]:
-    """The swings of ``cycles`` consecutive transfers, each from the previous one's grasp.
-
-    Swing 1 starts at ``problem.start_state`` (:func:`plan_first_swing`). Swing i + 1 starts
-    from :func:`brachiation_cosim.model.grasp_transition` of swing i's final state (in the
-    relabelled frame, m1 and m3 swapped) and ends in the same grasp pose (joint angles, body
-    angle and upward gripper speed; the rates are free). It is found by continuation in the
-    start state (:func:`continue_start`) from swing i (the bent gait's swings, target_dx <
-    2 l: each afresh by :func:`plan_bent_swing`). The post-grasp states converge to a
-    fixed point (measured with the defaults: swing 4 starts within 3e-3 of swing 3's start, swing 5
-    within 1e-3 of swing 4's), a periodic gait: once two successive starts agree within
-    ``PERIODIC_TOLERANCE`` the list stops early, and swing k > len uses the last plan.
-    A bent swing that is not found is walked over from a closer spacing
-    (:func:`_bent_swing_from_closer_spacing`, ``spacing_fallback`` steps deep; 0: not). If a
-    swing is not found, the list ends with a plan that is not converged (``converged``
-    False).
-
-    The plant captures the gripper when it rises through ``-capture_tolerance`` in the world,
-    and the new pivot holds there, so the first swing's capture height is below its line and
-    every later one's is the support line itself; the swings after the first therefore end
-    ``later_end_height`` (m) above their line (see :attr:`SwingProblem.terminal_height`;
-    planned to end on the line, the later grasps came late or not at all, measured).
-
-    Where the grasp is predicted: in the stretched gait (target_dx = 2 l) at the planned end
-    (see the comment below); in the bent gait at the sampled capture
-    (:func:`sampled_post_grasp_state`, capture heights ``-capture_tolerance`` in the first
-    swing's frame and 0 in the later ones'). The bent gait ends with the body swinging at
-    ~5 rad/s and the gripper decelerating sharply, so a grasp 4 ms before the planned end
-    started the closed loop's next swing 0.2-0.5 rad/s away from the predicted start,
-    beyond what a quick re-plan absorbs (measured at 0.8 m).
-    """
-
-    first = problem
-    bent = is_bent(problem.target_dx, params)
-    plans = [plan_first_swing(problem, params)]
-    labelled = params
-    closer_gait: list[list[SwingPlan]] = []  # planned once, when first needed
-    if bent and spacing_fallback > 0 and not plans[0].converged:
-        walked = _bent_swing_from_closer_spacing(
-            first, 0, first, params, params, later_end_height, capture_tolerance, cycles,
-            spacing_fallback, closer_gait,
-        )
-        plans[0] = plans[0] if walked is None else walked
-    problem = replace(problem, terminal_height=later_end_height)
-    for _ in range(1, cycles):
-        # The stretched gait's grasp is predicted at the planned end. Predicted where the
-        # planned gripper crosses the capture height instead (2-3 samples earlier),
-        # the post-grasp state had the arms 0.1 rad before the stretched pose and 2-3 rad/s
-        # slower, a start from which the continuation failed (measured), while the closed
-        # loop grasps within a sample or two of the planned end.
-        sampled = None
-        if bent:
-            capture_height = -capture_tolerance if len(plans) == 1 else 0.0
-            sampled = sampled_post_grasp_state(plans[-1], labelled, capture_height)
-        if sampled is None:
-            post, labelled, _loss = model.grasp_transition(plans[-1].final_state, labelled)
-        else:
-            post, labelled = sampled
-        post = unwrap_to(post, plans[-1].states[:, 0])
-        previous_start = plans[-1].states[:, 0]
-        following = replace(problem, start_state=tuple(float(v) for v in post))
-        if bent:
-            # The bent gait: its post-grasp body swings, far from the rest it started in,
-            # and the walk in the start state stalled at once for every swing (measured at
-            # 0.8 m); planned afresh by terminal continuation every swing is found.
-            plan = plan_bent_swing(following, labelled)
-            if spacing_fallback > 0 and not plan.converged:
-                walked = _bent_swing_from_closer_spacing(
-                    first, len(plans), following, labelled, params, later_end_height,
-                    capture_tolerance, cycles, spacing_fallback, closer_gait,
-                )
-                plan = plan if walked is None else walked
-            plans.append(plan)
-            if not plan.converged:
-                break
-            continue
-        plan, reached = continue_start(problem, labelled, plans[-1], post)
-        if reached < 1.0:
-            plan = plan_swing(following, labelled, plan.states, plan.torques)
-            plans.append(plan)
-            if not plan.converged:
-                break
-            continue
-        plans.append(plan)
-        if np.max(np.abs(post - previous_start)) < PERIODIC_TOLERANCE and len(plans) > 2:
-            break
-    return plans
-
-
-def unwrap_to(state: ArrayLike, reference: ArrayLike) -> NDArray:
-    """The state with its angles shifted by multiples of 2 pi to lie nearest the reference's.
-
-    The relabelling at a grasp wraps the angles (see
-    :func:`brachiation_cosim.model.grasp_transition`); the controller and the planner work
-    with continuous angles, so they take the representation nearest to the planned one (the
-    physical configuration is the same).
-    """
-    state = np.array(state, dtype=float)
-    reference = np.asarray(reference, dtype=float)
-    state[:3] = reference[:3] + (state[:3] - reference[:3] + np.pi) % (2 * np.pi) - np.pi
-    return state
 
 
 def simulate_open_loop(

@@ -66,21 +66,23 @@ from .. import model, native, progress
 from ..errors import ConfigError
 from ..model import RobotParameters
 from .base import ControllerStats, Measurement
+from .discrete_model import (
+    gripper_output_map,
+    lqr_recursion,
+    rk4_step,
+    rk4_step_with_jacobians,
+    rollout_with_feedback,
+    unwrap_to,
+)
+from .gait import plan_cycles
 from .lmpc_core import LinearTimeVaryingMPC
 from .swing_planner import (
     SwingPlan,
     SwingProblem,
     continue_start,
-    gripper_output_map,
     is_bent,
-    lqr_recursion,
     plan_bent_swing,
-    plan_cycles,
     plan_swing,
-    rk4_step,
-    rk4_step_with_jacobians,
-    rollout_with_feedback,
-    unwrap_to,
 )
 
 __all__ = ["PRESETS", "TunedController", "TunedSettings", "SwingReference"]

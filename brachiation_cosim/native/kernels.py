@@ -11,23 +11,24 @@ that callers can swap them in and keep the numpy code as the fallback:
 * :func:`prediction_model`: the second-order discretised LTV prediction model of
   :meth:`brachiation_cosim.controllers.tuned.TunedController.compute`;
 * :func:`rk4_step_with_jacobians`:
-  :func:`brachiation_cosim.controllers.swing_planner.rk4_step_with_jacobians`;
+  :func:`brachiation_cosim.controllers.discrete_model.rk4_step_with_jacobians`;
 * :func:`rk4_step_per_parameters`: one RK4 step of a state under many parameter sets,
-  :func:`brachiation_cosim.controllers.swing_planner.rk4_step_per_parameters` (the joint
+  :func:`brachiation_cosim.controllers.discrete_model.rk4_step_per_parameters` (the joint
   estimator's parameter sensitivities);
 * :func:`rollout_with_feedback`: the closed-loop RK4 rollout of
-  :func:`brachiation_cosim.controllers.swing_planner.plan_swing`;
+  :func:`brachiation_cosim.controllers.discrete_model.rollout_with_feedback` (the rollouts
+  of :func:`brachiation_cosim.controllers.swing_planner.plan_swing`);
 * :func:`condensed_qp`: the whole QP that
   :meth:`brachiation_cosim.controllers.lmpc_core.LinearTimeVaryingMPC.solve` hands to
   ProxSuite, :func:`brachiation_cosim.controllers.lmpc_core.condensed_qp` (``mpc.c``; by
   the backward recursion of the cost-to-go, see its notes);
 * :func:`gripper_output_map`: the linearised gripper outputs of both MPCs,
-  :func:`brachiation_cosim.controllers.swing_planner.gripper_output_map` (``mpc.c``);
+  :func:`brachiation_cosim.controllers.discrete_model.gripper_output_map` (``mpc.c``);
 * :func:`lqr_recursion`: the single-input Riccati recursion of
-  :func:`brachiation_cosim.controllers.swing_planner.lqr_recursion` (the planner's rollout
+  :func:`brachiation_cosim.controllers.discrete_model.lqr_recursion` (the planner's rollout
   feedback and the tuned controller's tracking LQR);
 * :func:`closed_loop_sensitivities`: the planner's closed-loop sensitivities,
-  :func:`brachiation_cosim.controllers.swing_planner.closed_loop_sensitivities`;
+  :func:`brachiation_cosim.controllers.discrete_model.closed_loop_sensitivities`;
 * :func:`rollout_with_jacobians`: an RK4 rollout and the Jacobians of its steps in one
   pass, :func:`brachiation_cosim.controllers.grasp_window.rollout_with_jacobians`;
 * :func:`swing_step_qp`: the whole QP of one Gauss-Newton step of the grasp-window
@@ -40,7 +41,7 @@ that callers can swap them in and keep the numpy code as the fallback:
 The results agree with numpy's to rounding: the C code follows numpy's evaluation order
 term by term, but its sums of products cannot follow BLAS's (largest deviation measured
 2.5e-15 of the largest magnitude; ``tests/test_native.py``). A rollout without feedback
-reproduces ``swing_planner._rollout`` bit for bit here, and so do the states of
+(zero gains, no bound) reproduces numpy's bit for bit here, and so do the states of
 :func:`rollout_with_jacobians`. The exceptions are :func:`condensed_qp`, which condenses by
 another algorithm (see its notes; the same QP to rounding, 2e-15 of the largest magnitude
 measured), and :func:`swing_step_qp`, which sums the sensitivities of a block of torques
@@ -439,7 +440,7 @@ def rk4_step_with_jacobians(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """One classical RK4 step of a batch of states, torque held, and its exact Jacobians.
 
-    The same as :func:`brachiation_cosim.controllers.swing_planner.rk4_step_with_jacobians`
+    The same as :func:`brachiation_cosim.controllers.discrete_model.rk4_step_with_jacobians`
     (the Jacobians by the chain rule through the four stages, with the analytic ones of
     ``model.linearize``).
 
@@ -489,7 +490,7 @@ def rk4_step_per_parameters(
 ) -> NDArray[np.float64]:
     """One RK4 step of one state, torque held, under each of several parameter sets.
 
-    The same as :func:`brachiation_cosim.controllers.swing_planner.rk4_step_per_parameters`.
+    The same as :func:`brachiation_cosim.controllers.discrete_model.rk4_step_per_parameters`.
 
     Parameters
     ----------
@@ -546,8 +547,9 @@ def rollout_with_feedback(
         u_k     = clip(torques_k + gains_k (x_k - nominal_k), -limit, limit)
         x_{k+1} = rk4_step(x_k, u_k, h)     (u_k held over the step)
 
-    the closure ``rollout`` of :func:`brachiation_cosim.controllers.swing_planner.plan_swing`.
-    With zero gains and ``limit = inf`` it is ``swing_planner._rollout`` (which does not clip).
+    :func:`brachiation_cosim.controllers.discrete_model.rollout_with_feedback`, the rollouts
+    of :func:`brachiation_cosim.controllers.swing_planner.plan_swing`. With zero gains and
+    ``limit = inf`` it is an open-loop rollout (nothing is clipped).
     A NaN torque is kept, as Python's ``min(max(u, -limit), limit)`` keeps it.
 
     Parameters
@@ -710,7 +712,7 @@ def gripper_output_map(
         offsets = (position(theta), J omega) - rows x_bar
 
     so that (position, velocity)(x) ~ rows x + offsets near x_bar: the kernel of
-    :func:`brachiation_cosim.controllers.swing_planner.gripper_output_map`.
+    :func:`brachiation_cosim.controllers.discrete_model.gripper_output_map`.
 
     Parameters
     ----------

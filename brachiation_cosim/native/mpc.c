@@ -448,7 +448,7 @@ BC_EXPORT void bc_condensed_solution(int n, int m, int p, int N, int Nu, const d
     *quadratic = total;
 }
 
-/* One point of swing_planner.gripper_output_map (below): rows (4 x 6) and offsets (4) at the
+/* One point of discrete_model.gripper_output_map (below): rows (4 x 6) and offsets (4) at the
  * state x. */
 static void gripper_map_point(const BrachiationParameters *p, const double x[6], double out[24],
                               double offset[4]) {
@@ -476,7 +476,7 @@ static void gripper_map_point(const BrachiationParameters *p, const double x[6],
     }
 }
 
-/* swing_planner.gripper_output_map: the free gripper's position and velocity, linearised at each
+/* discrete_model.gripper_output_map: the free gripper's position and velocity, linearised at each
  * point x_bar = (theta, omega):
  *   rows (4 x 6) = [J, 0; d(J omega)/d(theta), J],  offsets = (p, J omega) - rows x_bar,
  * J = d(gripper position)/d(theta), so that (p, v)(x) ~ rows x + offsets near x_bar.

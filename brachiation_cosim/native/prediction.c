@@ -204,7 +204,7 @@ BC_EXPORT void bc_prediction_model(const double physical[8], int count, const do
     }
 }
 
-/* swing_planner.rk4_step_with_jacobians: one classical RK4 step of every column and its exact
+/* discrete_model.rk4_step_with_jacobians: one classical RK4 step of every column and its exact
  * Jacobians (chain rule through the four stages). x: (6, n); u: (n,); x_next: (6, n);
  * a: (n, 6, 6) = d x_next / d x; b: (n, 6, 1) = d x_next / d u. */
 BC_EXPORT void bc_rk4_step_with_jacobians(const double physical[8], int count, const double *x,
@@ -267,7 +267,7 @@ BC_EXPORT void bc_rk4_step_with_jacobians(const double physical[8], int count, c
     }
 }
 
-/* swing_planner.rk4_step for one state, torque held. */
+/* discrete_model.rk4_step for one state, torque held. */
 static void rk4_step(const BrachiationParameters *p, const double x[NX], double u, double h,
                      double out[NX]) {
     double k1[NX], k2[NX], k3[NX], k4[NX], y[NX];
@@ -284,7 +284,7 @@ static void rk4_step(const BrachiationParameters *p, const double x[NX], double 
         out[i] = x[i] + sixth * (((k1[i] + 2.0 * k2[i]) + 2.0 * k3[i]) + k4[i]);
 }
 
-/* swing_planner.rk4_step_per_parameters: one RK4 step of the state x under the torque u for
+/* discrete_model.rk4_step_per_parameters: one RK4 step of the state x under the torque u for
  * each of `count` parameter sets (the joint estimator's parameter sensitivities by
  * differences). physical: (count, 8), one set per row; x_next: (6, count). */
 BC_EXPORT void bc_rk4_step_per_parameters(int count, const double *physical, const double x[NX],
@@ -299,10 +299,10 @@ BC_EXPORT void bc_rk4_step_per_parameters(int count, const double *physical, con
     }
 }
 
-/* The closure `rollout` of swing_planner.plan_swing: from `start`, per sample k,
+/* discrete_model.rollout_with_feedback (plan_swing's rollouts): from `start`, per sample k,
  *   u_k = clip(torques_k + gains_k (x_k - nominal_k), -limit, limit),  x_{k+1} = RK4(x_k, u_k).
  * nominal: (6, n + 1) (columns 0..n-1 read); torques: (n,); gains: (n, 1, 6);
- * states: (6, n + 1); applied: (n,). limit = +inf and zero gains give swing_planner._rollout. */
+ * states: (6, n + 1); applied: (n,). limit = +inf and zero gains: open loop. */
 BC_EXPORT void bc_rollout_with_feedback(const double physical[8], int count,
                                         const double start[NX], const double *nominal,
                                         const double *torques, const double *gains, double h,
@@ -372,7 +372,7 @@ static inline void axpy(double *restrict y, double a, const double *restrict x, 
     for (; j < len; j++) y[j] += a * x[j];
 }
 
-/* swing_planner.lqr_recursion: the backward Riccati recursion of a single-input
+/* discrete_model.lqr_recursion: the backward Riccati recursion of a single-input
  * time-varying LQR, from P_count = p_end, per sample k = count-1..0:
  *   s = r + b' P b,  K_k = -(P b)' a / s,  a_cl = a + b K_k,
  *   P_k = sym(q + K_k' r K_k + a_cl' P a_cl),  sym(M) = (M + M') / 2.
