@@ -250,12 +250,7 @@ def controller_settings_class(kind: str, where: str = "controller") -> type:
             f"{where}: unknown controller kind {kind!r} (known: {', '.join(CONTROLLER_KINDS)})"
         )
     module_name, class_name = CONTROLLER_KINDS[kind].split(":")
-    try:
-        module = importlib.import_module(module_name)
-    except ModuleNotFoundError as exc:
-        if exc.name != module_name:
-            raise
-        raise ConfigError(f"{where}: controller kind {kind!r} is not available yet") from None
+    module = importlib.import_module(module_name)  # every registered kind's module exists
     try:
         return getattr(module, class_name)
     except AttributeError:
@@ -265,18 +260,13 @@ def controller_settings_class(kind: str, where: str = "controller") -> type:
 
 
 def available_presets() -> dict[str, dict[str, Any]]:
-    """All presets: those of this module and those of the controller modules that exist."""
+    """All presets: those of this module and those of the registered controller modules."""
     presets = dict(PRESETS)
     for spec in CONTROLLER_KINDS.values():
         module_name = spec.split(":")[0]
         if module_name == __name__:
             continue
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name != module_name:
-                raise
-            continue
+        module = importlib.import_module(module_name)
         for name, document in getattr(module, "PRESETS", {}).items():
             presets.setdefault(name, document)
     return presets

@@ -105,12 +105,11 @@ def _bent_swing_from_closer_spacing(
     this fallback ``depth - 1`` steps deep (once: kept in ``closer_gait`` for the later
     swings); if its swing ``index`` is found, it is walked
     (:func:`.swing_planner.continue_plan`) to ``problem`` in the spacing and the start state
-    together, keeping the source plan's approach and rate
-    weights. Why: the second swing's terminal walk from the body-PD seed stalls at some
-    spacings (at 1.95 l: 14 % of the way from the absolute seed, 54 % from the relative one,
-    with and without stall updates; other swing durations failed too; with the 0.2 mm end
-    margin at 1.9 l too), while one step closer that swing is found and the walk from it
-    took 31-47 SQP iterations (measured). Returns None if the closer gait or the walk fails.
+    together, keeping the source plan's approach and rate weights. Why: the second swing's
+    terminal walk from the body-PD seed stalls at some spacings, while one step closer that
+    swing is found and a short walk from it reaches the wanted one (docs/tuned_controller.md,
+    "Swings that are not found are walked over from a closer spacing"). Returns None if the
+    closer gait or the walk fails.
     ``first`` is the gait's first problem, ``labelled`` the model in swing ``index``'s
     labelling.
     """
@@ -164,10 +163,12 @@ def plan_cycles(
     relabelled frame, m1 and m3 swapped) and ends in the same grasp pose (joint angles, body
     angle and upward gripper speed; the rates are free). It is found by continuation in the
     start state (:func:`continue_start`) from swing i (the bent gait's swings, target_dx <
-    2 l: each afresh by :func:`plan_bent_swing`). The post-grasp states converge to a
-    fixed point (measured with the defaults: swing 4 starts within 3e-3 of swing 3's start, swing 5
-    within 1e-3 of swing 4's), a periodic gait: once two successive starts agree within
-    ``PERIODIC_TOLERANCE`` the list stops early, and swing k > len uses the last plan.
+    2 l: each afresh by :func:`plan_bent_swing`). The stretched gait's post-grasp states
+    converge to a fixed point, a periodic gait: once two successive starts agree within
+    ``PERIODIC_TOLERANCE`` the list stops early, and swing k > len uses the last plan (with
+    the defaults swings 4 and 5 start alike, so five swings are planned;
+    docs/tuned_controller.md, Cycles). The bent gait has period two and is planned to
+    ``cycles`` swings.
     A bent swing that is not found is walked over from a closer spacing
     (:func:`_bent_swing_from_closer_spacing`, ``spacing_fallback`` steps deep; 0: not). If a
     swing is not found, the list ends with a plan that is not converged (``converged``
@@ -177,15 +178,16 @@ def plan_cycles(
     and the new pivot holds there, so the first swing's capture height is below its line and
     every later one's is the support line itself; the swings after the first therefore end
     ``later_end_height`` (m) above their line (see :attr:`SwingProblem.terminal_height`;
-    planned to end on the line, the later grasps came late or not at all, measured).
+    planned to end on the line, the later grasps come late or not at all:
+    docs/tuned_controller.md, "Capture height after the first grasp").
 
     Where the grasp is predicted: in the stretched gait (target_dx = 2 l) at the planned end
     (see the comment below); in the bent gait at the sampled capture
     (:func:`sampled_post_grasp_state`, capture heights ``-capture_tolerance`` in the first
-    swing's frame and 0 in the later ones'). The bent gait ends with the body swinging at
-    ~5 rad/s and the gripper decelerating sharply, so a grasp 4 ms before the planned end
-    started the closed loop's next swing 0.2-0.5 rad/s away from the predicted start,
-    beyond what a quick re-plan absorbs (measured at 0.8 m).
+    swing's frame and 0 in the later ones'). The bent gait ends with the body swinging fast
+    and the gripper decelerating sharply, so the few milliseconds between the capture and
+    the planned end move the closed loop's next start beyond what a quick re-plan absorbs
+    (docs/tuned_controller.md, "The next swing starts where the sampled loop will see it").
     """
 
     first = problem
@@ -201,11 +203,10 @@ def plan_cycles(
         plans[0] = plans[0] if walked is None else walked
     problem = replace(problem, terminal_height=later_end_height)
     for _ in range(1, cycles):
-        # The stretched gait's grasp is predicted at the planned end. Predicted where the
-        # planned gripper crosses the capture height instead (2-3 samples earlier),
-        # the post-grasp state had the arms 0.1 rad before the stretched pose and 2-3 rad/s
-        # slower, a start from which the continuation failed (measured), while the closed
-        # loop grasps within a sample or two of the planned end.
+        # The stretched gait's grasp is predicted at the planned end: the closed loop
+        # grasps within a sample or two of it, and from the post-grasp state at the planned
+        # gripper's earlier crossing of the capture height the start continuation fails
+        # (docs/tuned_controller.md, Cycles).
         sampled = None
         if bent:
             capture_height = -capture_tolerance if len(plans) == 1 else 0.0
@@ -218,9 +219,9 @@ def plan_cycles(
         previous_start = plans[-1].states[:, 0]
         following = replace(problem, start_state=tuple(float(v) for v in post))
         if bent:
-            # The bent gait: its post-grasp body swings, far from the rest it started in,
-            # and the walk in the start state stalled at once for every swing (measured at
-            # 0.8 m); planned afresh by terminal continuation every swing is found.
+            # The bent gait: its post-grasp body swings, far from the rest it started in, so
+            # a walk in the start state stalls; planned afresh by terminal continuation, the
+            # swings are found (docs/tuned_controller.md, Design notes).
             plan = plan_bent_swing(following, labelled)
             if spacing_fallback > 0 and not plan.converged:
                 walked = _bent_swing_from_closer_spacing(

@@ -68,9 +68,9 @@ Design choices (numerics)
   next value is fixed by the current velocity, since Euler's theta(k+1) = theta(k) + T
   omega(k) does not depend on u(k)) would make the QP infeasible. Such a row is lifted for
   this solve (both of its bounds set to +-inf) and counted in ``relaxed_state_bounds``; the
-  other rows stay. Moving the bound to the nearest reachable value instead was tried and
-  rejected: two such rows often need opposite corners of the input box, which made the QP
-  infeasible again. Each remaining row is feasible on its own; joint infeasibility of
+  other rows stay. The bound is not moved to the nearest reachable value instead: two such
+  rows often need opposite corners of the input box, which makes the QP infeasible again
+  (docs/paper_reproduction.md). Each remaining row is feasible on its own; joint infeasibility of
   several rows remains possible and shows as a failed solve. Output-bound rows (per stage,
   given at each solve) are treated the same way and counted with them.
 * The solution is accepted only if ProxSuite reports ``PROXQP_SOLVED`` and every entry is

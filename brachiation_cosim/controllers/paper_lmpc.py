@@ -54,8 +54,9 @@ class PaperLMPC:
     * **Eq. 23 (-pi <= theta_i <= pi)** is imposed on the predicted angles of stages 1..N. The
       measured angles are used unwrapped (the plant integrates continuous angles; the FMU
       wraps only when it relabels at a grasp). When the prediction lies beyond a bound whatever
-      the torque (e.g. theta1 measured a hair below -pi at the start), that bound is relaxed to
-      the nearest reachable value instead of making the QP infeasible (see lmpc_core).
+      the torque (e.g. theta1 measured a hair below -pi at the start), that bound's row is
+      lifted for this solve (both its bounds set to +-inf, counted in
+      ``relaxed_state_bounds``) instead of making the QP infeasible (see lmpc_core).
     * **Torque bound** (eq. 22): ``|u| <= tau_max`` of the controller's parameters, on every u
       of the horizon.
     * **Failure fallback.** If ProxSuite does not report success, or the solution is not

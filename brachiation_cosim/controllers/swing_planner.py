@@ -11,7 +11,7 @@ unconstrained backward pass: each iterate is a rollout under
 iterate), the rollout's exact RK4 Jacobians give the closed-loop sensitivities, and the
 Gauss-Newton QP in ``dv`` is solved by ProxQP's dense backend inside a trust region. The
 feedback keeps rollouts of this chaotic system (two passive joints) near the linear
-prediction (the alternatives tried and why they fail: docs/tuned_controller.md, Design).
+prediction (docs/tuned_controller.md, Design, compares the alternatives).
 
 Terminal condition. At ``target_dx = 2 l`` the grasp pose is the stretched arm
 ``(theta1, theta3) = (0, 0)``, a singularity of the gripper position (its x-derivative
@@ -356,15 +356,13 @@ def _trust_region_step(
     minimise ``0.5 dv' hessian dv + gradient' dv`` s.t. ``lower <= rows dv <= upper`` and
     ``|dv| <= box``, where ``reach`` bounds ``|rows dv|`` over the box. Rows that no step
     inside the box can bring to a bound (``lower <= -reach`` and ``upper >= reach``) are
-    left out of the QP: that changes neither its feasible set nor its solution, and keeps
-    some 50-200 of the 5n - 1 rows (the joint bounds far from pi, the gripper far below the
-    line), which made the solves 3x faster (measured over the re-plans of a five-transfer
-    run). ``dv = 0`` is feasible by construction (the rows are relaxed to their current
-    violation), so ProxQP's infeasibility test is switched off: at its default threshold
-    (1e-4) it declared some of these QPs infeasible (3 of the 29 of those re-plans) and
-    returned a step far from their optimum (objective -3.2 against -619), which the ratio
-    test then rejected or took as a poor step. Solved to their optimum, the bent gaits are
-    found in 4-10 s instead of 13-105 s, and without the fallbacks up to 1.95 l (measured).
+    left out of the QP: that changes neither its feasible set nor its solution, and most
+    rows (the joint bounds far from pi, the gripper far below the line) drop out, so the
+    QP is smaller and faster. ``dv = 0`` is feasible by construction (the rows are relaxed
+    to their current violation), so ProxQP's infeasibility test is switched off: at its
+    default threshold it declares some of these QPs infeasible and returns a step far from
+    their optimum, which the ratio test then rejects or takes as a poor step. The numbers:
+    docs/tuned_controller.md, Design notes.
     """
     live = (lower > -reach) | (upper < reach)
     qp = proxqp.dense.QP(hessian.shape[0], 0, int(np.count_nonzero(live)), True)
@@ -372,8 +370,9 @@ def _trust_region_step(
     qp.settings.eps_primal_inf = 1e-14
     # An unfinished QP still gives a trial step; the ratio test of plan_swing judges it.
     qp.settings.max_iter = 300
-    # ProxQP bounds only its outer iterations by max_iter; the inner loop (default 1500 per
-    # outer step) once ran for 40 s on one nearly infeasible subproblem (measured).
+    # ProxQP bounds only its outer iterations by max_iter; unbounded, the inner loop
+    # (default 1500 per outer step) can run for tens of seconds on a nearly infeasible
+    # subproblem (docs/tuned_controller.md, Design notes).
     qp.settings.max_iter_in = 100
     qp.settings.verbose = False
     qp.init(hessian, gradient, None, None, rows[live], lower[live], upper[live], -box, box)
@@ -434,15 +433,16 @@ def plan_swing(
     initial_shift : ndarray, optional
         The terminal-target shift to start from (``SwingPlan.terminal_shift`` of the plan
         warm-started from, one value per terminal row; default zero). Started from zero, a
-        re-plan of a converged swing of the bent gait from that swing's own start stalled at
-        a residual of 1.1e-2 (measured at 0.8 m): just above ``SHIFT_UPDATE_LEVEL``.
+        re-plan of a converged bent swing from its own start can stall just above
+        ``SHIFT_UPDATE_LEVEL``, where the shift is never updated (docs/tuned_controller.md,
+        Design notes).
     update_shift_at_stalls : bool
         Also update the shift when the iterates stall above ``SHIFT_UPDATE_LEVEL`` (the
         method of multipliers proper: a stall is a minimum of the current penalty, and only
         a new shift reduces its residual further). Used only by the second try of
         :func:`plan_bent_swing`, for a bent swing the first try did not find; the stretched
-        gait is planned without it (with it, its second swing's start continuation failed,
-        measured).
+        gait is planned without it (docs/tuned_controller.md, "The multiplier travels with
+        the continuation").
 
     Returns
     -------
@@ -560,7 +560,7 @@ def plan_swing(
         thetas = states[:3, 1:]
         s_theta = sens[1:, :3]  # (n, 3, n)
         jac_y = model.gripper_jacobian(states[:3, 1:-1], params)[1]  # (3, n - 1)
-        # (measured from the planned end height: the gripper stays below it until the end)
+        # Heights above the planned end height: the gripper stays below it until the end.
         height = model.gripper_position(states[:3, 1:-1], params)[1] - ceiling
         s_height = np.einsum("ik,kij->kj", jac_y, sens[1:-1, :3])
         # Bound violations: penalised (Gauss-Newton) and their rows relaxed (below).
@@ -647,8 +647,8 @@ def plan_swing(
 
 #: Step of the continuation in the terminal body angle for the first swing, rad: the SQP
 #: converges reliably from the body-PD seed only for a body angle near the one the free
-#: terminal gives (about 0 at the start pose), and then in steps of this size (measured:
-#: 5-6 iterations per step at 0.1 rad; steps of 0.3 rad fail beyond 0.6 rad).
+#: terminal gives (about 0 at the start pose), and then in steps of this size (larger steps
+#: fail; docs/tuned_controller.md, Design notes).
 CONTINUATION_STEP_RAD = 0.1
 
 
@@ -669,7 +669,7 @@ def plan_first_swing(problem: SwingProblem, params: RobotParameters) -> SwingPla
     started = time.perf_counter()
     if is_bent(problem.target_dx, params) and problem.terminal_state is None:
         # The route of the stretched start (2 l) does not find the swings between closer
-        # rungs (residuals of 0.2-0.9 rad, measured); the terminal continuation does.
+        # rungs; the terminal continuation does (docs/tuned_controller.md).
         return plan_bent_swing(problem, params)
     plan = plan_swing(replace(problem, terminal_body_angle=None), params)
     if problem.terminal_body_angle is None or problem.terminal_state is not None:
@@ -690,9 +690,8 @@ def plan_first_swing(problem: SwingProblem, params: RobotParameters) -> SwingPla
 
 
 #: Terminal continuation (:func:`plan_terminal_continuation`): first step and bounds of the
-#: fraction of the way from the seed's own terminal values to the problem's. Measured from
-#: the folded two-rung start (target_dx 0.8-0.95 m, defaults): 6-10 steps, 5-15 SQP
-#: iterations each; a step that fails is halved.
+#: fraction of the way from the seed's own terminal values to the problem's; a step that
+#: fails is halved (the steps it takes: docs/tuned_controller.md, Design notes).
 TERMINAL_CONTINUATION_FIRST_STEP = 0.1
 TERMINAL_CONTINUATION_MAX_STEP = 0.3
 TERMINAL_CONTINUATION_MIN_STEP = 0.002
@@ -720,9 +719,9 @@ def plan_terminal_continuation(
 
     This is how the swings between two rungs closer than 2 l are found (from
     :func:`brachiation_cosim.model.rungs_start_state`): planned directly, or by the
-    body-angle continuation of :func:`plan_first_swing`, they stalled at terminal residuals of
-    0.2-0.9 rad (measured at 0.8 m and 0.9 m). Returns the last plan; ``converged`` says
-    whether it solves ``problem``.
+    body-angle continuation of :func:`plan_first_swing`, they stall far from the grasp
+    (docs/tuned_controller.md). Returns the last plan; ``converged`` says whether it solves
+    ``problem``.
     """
 
     started = time.perf_counter()
@@ -752,8 +751,9 @@ def plan_terminal_continuation(
     if reached < 1.0:
         plan.converged = False
     else:
-        # The approach weight by continuation too (switched on at once it failed, measured
-        # at 0.9 m); a plan keeps the largest weight that converged.
+        # The approach weight by continuation too (switched on at once, the planner can fail:
+        # docs/tuned_controller.md, Design notes); a plan keeps the largest weight that
+        # converged.
         approached = walking
         for fraction in APPROACH_CONTINUATION:
             trial_problem = replace(problem, approach_weight=fraction * problem.approach_weight)
@@ -778,14 +778,12 @@ def plan_bent_swing(problem: SwingProblem, params: RobotParameters) -> SwingPlan
     """A swing of the bent gait: :func:`plan_terminal_continuation` from the absolute body-PD
     seed; with ``problem.carry_shift``, if that fails, again with shift updates at stalls.
 
-    Why the shift is carried: started from a zero shift at every continuation step, the
-    slow-approach continuation stopped at 1 % of the approach weight (the step to 3 % stalled
-    at 1.8e-2, above ``SHIFT_UPDATE_LEVEL``), and at 1.9 l the tracking MPC then left the plan
-    near the grasp (the first grasp missed); carried, the single transfers succeed at all
-    seven spacings measured from 1.6 l to 1.98 l. Why stall updates only as a second try:
-    each way fails for swings the other finds (measured): without them the second swing at
-    0.8 m stalled at 1.1e-2; with them the first swing at 0.9 m moved to another solution,
-    which the tracking MPC missed.
+    Why the shift is carried: started from a zero shift, every continuation step rebuilds it
+    through the penalty's residual, which lies above ``SHIFT_UPDATE_LEVEL`` right after a
+    step, so the slow-approach continuation stops at a small fraction of its weight and the
+    tracking MPC leaves the plan near the grasp. Why stall updates only as a second try: each
+    way fails for swings the other finds. The numbers: docs/tuned_controller.md, "The
+    multiplier travels with the continuation".
     """
     plan = plan_terminal_continuation(problem, params, absolute_guess=True)
     if plan.converged or not problem.carry_shift:
@@ -801,10 +799,9 @@ def plan_bent_swing(problem: SwingProblem, params: RobotParameters) -> SwingPlan
 #: Continuation of the terminal-rate weight after a swing is found (weights, s^2/rad^2):
 #: the grasp is planned nearly at rest, which keeps the impact loss small and makes the
 #: post-grasp state (the next swing's start) a slow one. Started directly with a large
-#: weight, the planner fails more often (measured); warm-started step by step it does not.
-#: (The stretched 2 l swing does not converge at 100 and keeps 10: its arms pass the grasp
-#: pose scissoring at ~4 rad/s. Reaching 100 there, by updating the shift at stalls, made
-#: the first grasp close at 0.148 m/s instead of 0.078, measured.)
+#: weight the planner fails more often, so the weight grows step by step, each step
+#: warm-started. The stretched 2 l swing, whose arms pass the grasp pose scissoring, does
+#: not converge at 100 and keeps 10 (docs/tuned_controller.md, Design notes).
 SETTLE_WEIGHTS = (10.0, 100.0)
 
 
@@ -841,10 +838,10 @@ def _settle(
 
 
 #: Start-state continuation (:func:`continue_start`): first step and its bounds (fractions of
-#: the way from the old start to the new one). Measured on the second swing (default
-#: settings): from the first swing's start to its post-grasp state the planner fails for steps
-#: beyond ~0.15 in places and converges in 0.1-0.2 steps, so the step grows by 1.5 after a
-#: converged plan, halves after a failed one, and the walk gives up below the smallest step.
+#: the way from the old start to the new one). The planner converges from a warm start only
+#: for small moves of the start (docs/tuned_controller.md, Cycles), so the step grows by 1.5
+#: after a converged plan, halves after a failed one, and the walk gives up below the
+#: smallest step.
 START_CONTINUATION_FIRST_STEP = 0.1
 START_CONTINUATION_MAX_STEP = 0.25
 START_CONTINUATION_MIN_STEP = 0.005
@@ -858,9 +855,9 @@ def continue_start(
 ) -> tuple[SwingPlan, float]:
     """Move a converged plan's start state to ``new_start`` by continuation.
 
-    The planner converges from a warm start only when the start moves a little (the swing
-    from the post-grasp state, planned directly, did not converge: residual 0.36-1.7 rad,
-    measured). The start is walked along ``s(lam) = (1 - lam) s_old + lam s_new`` with an
+    The planner converges from a warm start only when the start moves a little (planned
+    directly from the post-grasp state, the swing does not converge; docs/tuned_controller.md,
+    Cycles). The start is walked along ``s(lam) = (1 - lam) s_old + lam s_new`` with an
     adaptive step (``START_CONTINUATION_*``), each plan warm-started from the last converged
     one, with the problem's terminal condition (free rates).
 

@@ -6,9 +6,9 @@ This controller keeps the paper's successive-linearisation idea at two time scal
 
 1. **Offline** (at construction), :mod:`.swing_planner` finds the swings by sequential
    linearisation (ProxQP subproblems): the first from the start pose and, for runs of
-   several transfers, each next one from the predicted post-grasp state by continuation in
-   the start state, until the gait is periodic
-   (:func:`.swing_planner.plan_cycles`, ``MAX_OFFLINE_SWINGS``). The
+   several transfers, each next one from the predicted post-grasp state (:mod:`.gait`:
+   by continuation in the start state until the gait is periodic, or each bent swing
+   afresh; :func:`.gait.plan_cycles`, ``MAX_OFFLINE_SWINGS``). The
    grasp pose is fixed in joint space (regular even at the stretched pose of
    target_dx = 2 l), with the body at ``terminal_body_angle`` so that after relabelling the
    body is away from the joint limits, and with a slow upward gripper approach
@@ -36,15 +36,12 @@ the time-varying LQR law ``u = u_ref + K (x - x_ref)`` of the same reference, cl
 tau_max (counted in ``stats.qp_failures``/``stats.fallbacks``). Measured angles are taken in
 the 2 pi-representation nearest the reference (the FMU wraps them at a grasp).
 
-Status (see docs/tuned_controller.md): with the defaults and the nominal plant, one, five and
-ten consecutive transfers meet the issue's criteria (the later swings are found by
-continuation in the start state, :func:`.swing_planner.continue_start`, and re-planned at
-each grasp). Spacings below 2 l (the bent gait, from ``start_state = "rungs"``): single
-and five transfers meet the criteria at every spacing measured from 1.6 l to 1.98 l (every
-swing planned afresh by terminal continuation from the sampled post-grasp state of the one
-before, :func:`.swing_planner.sampled_post_grasp_state`, and tracked with the RK4 prediction
-model, ``prediction``; at 1.98 l with the end margin raised, ``BENT_MARGIN_FALLBACK``);
-robustness to model error is limited.
+Spacings below 2 l (the bent gait, from ``start_state = "rungs"``): every swing is planned
+afresh by terminal continuation from the sampled post-grasp state of the one before
+(:func:`.gait.sampled_post_grasp_state`) and tracked with the RK4 prediction model
+(``prediction``); a gait not found in full is planned again with the end margin raised
+(``BENT_MARGIN_FALLBACK``). What the controller achieves, and the measurements behind its
+choices: docs/tuned_controller.md.
 
 The per-sample prediction model, output map and QP assembly, and the planner's rollouts, RK4
 Jacobians, Riccati recursions and sensitivities, run as compiled C kernels when a compiler is
@@ -89,20 +86,21 @@ __all__ = ["PRESETS", "TunedController", "TunedSettings", "SwingReference"]
 
 #: Swings planned offline at construction, at most: the first, then each from the predicted
 #: post-grasp state of the previous one by continuation in the start state, until the
-#: post-grasp states reach their fixed point (a periodic gait; with the defaults swing 4
-#: starts 0.32 from swing 3 and swing 5 1.2e-3 from swing 4, so five are planned, measured);
-#: later transfers repeat the last plan (the bent gait, planned to the end of the list: the
-#: last two alternately, see TunedController._swing_index).
+#: post-grasp states reach their fixed point (a periodic gait; with the defaults swings 4
+#: and 5 start alike, so five are planned: docs/tuned_controller.md, Cycles); later
+#: transfers repeat the last plan (the bent gait, planned to the end of the list: the last
+#: two alternately, see TunedController._swing_index).
 MAX_OFFLINE_SWINGS = 6
 #: ProxQP inner-iteration limit per outer iteration (see TunedController.__init__).
 MAX_INNER_ITERATIONS = 50
 #: A re-planned swing is used when its terminal residual (rad, rad/s) is below this: the
 #: tracking MPC absorbs residuals of this size (the gripper error it implies is ~l times it).
 REPLAN_ACCEPT_DEFECT = 5e-3
-#: The same for the bent gait, whose grasp timing is sensitive: a re-plan accepted at 9.6e-4
-#: ended 0.5 mm off in height, the next capture came one sample early and the swing after it
-#: started 0.5 rad/s off (measured at 0.8 m). Bent re-plans must meet the planner's
-#: tolerance; one that gets within ``BENT_REFINE_DEFECT`` is first iterated on (full budget).
+#: The same for the bent gait, whose grasp timing is sensitive: a re-plan accepted a little
+#: above the planner's tolerance ends off in height and moves the next capture by a sample
+#: (docs/tuned_controller.md, "Re-plans start from the seed's own problem"). Bent re-plans
+#: must meet the planner's tolerance; one that gets within ``BENT_REFINE_DEFECT`` is first
+#: iterated on (full budget).
 BENT_REPLAN_ACCEPT_DEFECT = SwingProblem.tolerance
 BENT_REFINE_DEFECT = 5e-2
 #: Re-planned swings kept as warm starts for later grasps.
@@ -110,8 +108,8 @@ REPLAN_MEMORY = 3
 #: Index of the gripper's height among the MPC's outputs (6 states, then gripper x, y, vx, vy).
 GRIPPER_HEIGHT_OUTPUT = 7
 #: Bent gait: a gait not found in full with ``bent_end_margin`` is planned again with the
-#: margin raised by this much, m (see ``_gait``). With the 0.2 mm margin the second swing at
-#: 1.98 l is not found, even walked over from closer spacings; with 0.3 mm it is (measured).
+#: margin raised by this much, m (see ``_gait``): some gaits are found only with the larger
+#: margin (docs/tuned_controller.md, "A 0.2 mm end margin").
 BENT_MARGIN_FALLBACK = 1e-4
 #: Values of ``TunedSettings.prediction``.
 PREDICTION_MODELS = ("auto", "rk4", "taylor2")
@@ -147,11 +145,10 @@ class TunedSettings:
     prediction : str
         The MPC's prediction model: ``"rk4"`` (:func:`rk4_prediction_model`, the planner's RK4
         step linearised exactly), ``"taylor2"`` (:func:`prediction_model`, second order in T)
-        or ``"auto"``: rk4 for the bent gait, taylor2 for the stretched one. With taylor2 the
-        bent grasps closed up to 0.12 m/s (the apex 0.1-0.2 mm off the plan, see
-        :func:`rk4_prediction_model`); the stretched gait's grasp settings were found with
-        taylor2, and with rk4 its first grasp came 3 samples early, before the arms reach the
-        stretched pose, and the second swing was lost (measured).
+        or ``"auto"``: rk4 for the bent gait, whose grasp speed depends on the gripper's apex
+        following the plan closely (see :func:`rk4_prediction_model`), taylor2 for the
+        stretched one, whose grasp settings are tuned with it (docs/tuned_controller.md,
+        "The MPC predicts with the planner's RK4 step").
     max_iter : int
         ProxSuite iteration limit.
     replan_iterations : int
@@ -173,18 +170,17 @@ class TunedSettings:
         reaches the line at the planned end, m (0: neither). The arms reach the stretched pose
         only at the planned end; a capture before it leaves the new holding arm above the
         line (theta1 < -pi after the relabelling). With the tight ``later_q_gripper_position``
-        the capture otherwise comes as planned, about a sample early (measured). Stretched
-        gait (target_dx = 2 l) only.
+        and no guard the capture comes as planned, before that pose (docs/tuned_controller.md,
+        "The grasp window of the later swings"). Stretched gait (target_dx = 2 l) only.
     later_end_height : float
         End height of the second and later swings above their support line, m. The FMU
         closes the gripper when it rises through ``-capture_tolerance`` (1 mm) in the world
         frame and the new pivot holds there, so from the second swing on the capture height
-        is the support line itself; a swing planned to end on it was captured late or not at
-        all (measured). The MPC lowers its gripper-height reference by this much, so that it
-        reaches the line at the planned end (see ``later_capture_guard``). Without that
-        guard, 1 mm (the first swing's margin) gave captures 2-3 samples early, in a state
-        the 4th swing could not recover from, and 0.4 mm five successful grasps with the
-        nominal plant (measured, docs/tuned_controller.md). Stretched gait only.
+        is the support line itself, and a swing planned to end on it is captured late or not
+        at all. The MPC lowers its gripper-height reference by this much, so that it reaches
+        the line at the planned end (see ``later_capture_guard``). The margins compared:
+        docs/tuned_controller.md, "Capture height after the first grasp". Stretched gait
+        only.
     capture_tolerance : float
         The plant's capture tolerance as the controller assumes it, m (the FMU parameter
         ``capture_tolerance``): the first swing's capture height lies this far below its line.
@@ -193,27 +189,21 @@ class TunedSettings:
         Bent gait (target_dx < 2 l, a regular grasp pose): every swing ends this far above its
         capture height, m, and the gripper position is weighted with
         ``later_q_gripper_position`` in every swing (no guard, no lowered reference). At a
-        regular pose the arms must stop at the grasp, so the gripper decelerates hard (about
-        12 m/s^2 in the last samples, measured at 1.6 l) and its speed at the capture is set
-        by how far before its end it is captured: at 1.6 l, 1 mm gave 0.14 m/s, 0.4 mm
-        0.074 m/s and 0.2 mm 0.034 m/s, while a margin too small risks an apex below the
-        capture height (a miss: 0.15 mm missed the first grasp at 1.8 l, measured). With the
-        RK4 prediction model (``prediction``) the apex follows the plan to ~0.01 mm and the
-        speeds follow the margin: five transfers closed at up to 0.106 m/s with 0.3 mm, at
-        up to 0.096 m/s with 0.2 mm (1.6-1.9 l); with 0.15 mm and 0.25 mm swings were lost
-        (measured, README).
+        regular pose the arms must stop at the grasp, so the gripper decelerates hard and its
+        speed at the capture is set by how far before its end it is captured: a larger margin
+        closes faster, a margin too small risks an apex below the capture height (a miss).
+        The margins compared: docs/tuned_controller.md, "A 0.2 mm end margin".
     bent_body_angle : float
         Bent gait: the absolute body angle planned at every grasp, rad (in place of
         ``terminal_body_angle``). Straight down (the default) matches the two-rung start
         (``start_state = "rungs"``, the body hanging), so that each swing starts nearly where
-        the one before did; with -0.6 the first swing is found too, but the post-grasp body
-        then swings at 3.7 rad/s and the next swing was not (measured at 0.8 m).
+        the one before did (with -0.6 the post-grasp body swings fast and the next swing is
+        not found: docs/tuned_controller.md, "Spacings below 2 l").
     bent_carry_shift : bool
         Bent gait: the planner's continuations carry the augmented-Lagrangian shift from step
         to step (:attr:`.swing_planner.SwingProblem.carry_shift`, see
-        :func:`.swing_planner.plan_bent_swing`). True: single transfers succeed at the seven
-        spacings measured from 1.6 l to 1.98 l, five at 1.6 l and 1.7 l; false: five
-        also at 1.8 l, but 1.9 l fails (measured with an earlier planner).
+        :func:`.swing_planner.plan_bent_swing`; docs/tuned_controller.md, "The multiplier
+        travels with the continuation").
     """
 
     sample_time: float = 0.01
@@ -433,15 +423,15 @@ def rk4_prediction_model(
 ) -> tuple[NDArray, NDArray, NDArray]:
     """The MPC's prediction model along a trajectory: the RK4 step linearised exactly.
 
-    The planner's own discretisation (:func:`.swing_planner.rk4_step_with_jacobians`, one
+    The planner's own discretisation (:func:`.discrete_model.rk4_step_with_jacobians`, one
     classical RK4 step of T per sample, torque held): ``a = d x_next / d x``, ``b = d x_next
     / d u`` at each point (x_bar (6, N): rad, rad/s; u_bar (N,): N m) and ``c`` such that ``a
     x_bar + b u_bar + c = RK4(x_bar, u_bar)``: shapes (N, 6, 6), (N, 6, 1), (N, 6). T is the
     sample time, s. Why (``TunedSettings.prediction``): with the second-order Taylor model
-    (:func:`prediction_model`) the bent gait's swings ended with the gripper 0.1-0.2 mm off
-    the planned height (a steady offset over the last samples, opposite in odd and even
-    swings: the one-step error of a fast swing, which the MPC cannot undo once it is in the
-    grasp window); with this model 0.007 mm (measured at 1.95 l).
+    (:func:`prediction_model`) the bent gait's swings end with the gripper off the planned
+    height by a steady offset over the last samples (the one-step error of a fast swing,
+    which the MPC cannot undo once it is in the grasp window), and this model removes it
+    (docs/tuned_controller.md, "The MPC predicts with the planner's RK4 step").
     """
     x_next, a, b = rk4_step_with_jacobians(x_bar, u_bar, T, params)
     c = x_next.T - (a @ x_bar.T[..., None])[..., 0] - b[..., 0] * u_bar[:, None]
@@ -537,8 +527,8 @@ class TunedController:
     settings : TunedSettings
         Configuration (defaults: the ``tuned`` preset).
     target_dx : float
-        Spacing of the grasps along the line, m (single and five transfers measured at
-        1.6-1.98 l and 2 l; see the README).
+        Spacing of the grasps along the line, m, in (0, 2 l] (the spacings where it succeeds:
+        docs/tuned_controller.md).
     start_state : array, shape (6,)
         The nominal state at the release (the first swing is planned from it; default: the
         two-rung pose of the spacing, :func:`brachiation_cosim.model.rungs_start_state`).
@@ -597,8 +587,8 @@ class TunedController:
 
         # The gripper-height rows of ``later_capture_guard`` (N more rows, inactive outside
         # the grasp windows of later swings). Kept in one QP rather than a second solver for
-        # the guarded windows: that one, initialised in the window, reported 1 infeasible
-        # sample per swing (measured), this one none.
+        # the guarded windows: that one, initialised in the window, reports infeasible
+        # samples (docs/tuned_controller.md, Design notes).
         guard_rows = (
             (GRIPPER_HEIGHT_OUTPUT,) if self.settings.later_capture_guard and not self.bent
             else ()
@@ -609,8 +599,8 @@ class TunedController:
             max_iter=self.settings.max_iter, bounded_outputs=guard_rows,
         )
         # ProxQP's max_iter bounds its outer iterations only; on a nearly infeasible QP the
-        # inner loop (default 1500 per outer step) ran for seconds (measured: 160,000
-        # iterations, 6 s). Bound it so a bad sample costs at most a few ms and falls back.
+        # inner loop (default 1500 per outer step) can run for seconds (docs/tuned_controller.md,
+        # Design). Bound it so a bad sample costs at most a few ms and falls back.
         self._mpc.settings.max_iter_in = MAX_INNER_ITERATIONS
         self._q = np.diag([self.settings.q_angle] * 3 + [self.settings.q_rate] * 3)
         self._r = np.full((n, 1, 1), self.settings.r_torque)  # per stage: no broadcast per call
@@ -662,11 +652,11 @@ class TunedController:
         differs from the start of the precomputed swing. The planner is warm-started from the
         plan whose start lies nearest the measured one (the precomputed swing, or a swing
         re-planned at an earlier grasp in the same labelling: the closed loop settles into a
-        periodic gait whose post-grasp states repeat, measured), its torques replayed with its
-        LQR feedback from the measured state, with a small iteration budget
-        (``replan_iterations``; the offline tolerance, 1e-4: stopped at 1e-3, the later
-        swings drifted and the 4th grasp failed, measured). This sample's
-        computation includes the planning time (see the benchmark).
+        periodic gait whose post-grasp states repeat), its torques replayed with its LQR
+        feedback from the measured state, with a small iteration budget
+        (``replan_iterations``) and the offline tolerance (a looser one lets the later swings
+        drift: docs/tuned_controller.md, Design notes). This sample's computation includes the
+        planning time (see the benchmark).
         """
         index = self._swing_index(self._grasps)
         stored = self.swings[index]
@@ -690,7 +680,7 @@ class TunedController:
         # The seed's own problem, from the measured start: the bent gait's swings are found
         # with a reduced approach weight and a settled terminal-rate weight
         # (plan_terminal_continuation), and warm-started from such a plan the default problem
-        # failed (residual 0.2, measured at 0.8 m).
+        # does not converge (docs/tuned_controller.md, Design notes).
         problem = replace(
             seed.plan.problem, start_state=tuple(float(v) for v in start),
             max_iterations=self.settings.replan_iterations,
@@ -709,13 +699,12 @@ class TunedController:
             self.replans.append(plan)
         if plan.max_defect < accept:
             return self._remember(index, _reference(plan, stored.params, self.settings))
-        # The quick re-plan did not converge (the swing is chaotic: measured residuals of
-        # 1-20 rad from starts a few hundredths of a rad/s off, and tracking the stored swing
-        # from there then missed by metres). Slower, but converged in the runs measured: the
-        # bent gait's swing planned afresh from the measured start, as its offline swings
-        # are (a walk of the start stalled there, measured at 0.8 m: 0.05 rad/s off); the
-        # stretched gait's seed walked over to the measured start (continuation, full
-        # iteration budget).
+        # The quick re-plan did not converge (the swing is chaotic, and tracking the stored
+        # swing from a start off it misses). Slower, and converged where a quick re-plan does
+        # not (docs/tuned_controller.md, Design notes): the bent gait's swing planned afresh
+        # from the measured start, as its offline swings are (a walk of the start stalls
+        # there); the stretched gait's seed walked over to the measured start (continuation,
+        # full iteration budget).
         if self.bent:
             # (ending as high as the stored swing: see BENT_MARGIN_FALLBACK)
             fresh_problem = replace(
@@ -769,8 +758,8 @@ class TunedController:
 
         Beyond the planned list the stretched gait repeats its last swing (it is periodic);
         the bent gait alternates between its last two (its swings alternate between ending
-        with the body swinging fast, ~5 rad/s, and slowly, ~0.6 rad/s: a period of two,
-        measured at 0.8 m).
+        with the body swinging fast and slowly, a period of two: docs/tuned_controller.md,
+        "A gait of period two").
         """
         last = len(self.swings) - 1
         if grasps <= last:
