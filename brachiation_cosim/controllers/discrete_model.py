@@ -8,9 +8,10 @@ with, the joint estimator (:mod:`.estimation`) propagates, and the capture-limit
 rolls out. Along a rollout: the time-varying LQR gains (:func:`lqr_recursion`), the
 sensitivities of a rollout under those gains to its feedforward
 (:func:`closed_loop_sensitivities`), and the gripper's outputs linearised at its states
-(:func:`gripper_output_map`). The functions decorated with
-:func:`brachiation_cosim.native.accelerated` run as C kernels when they are available (the
-same results to rounding; the numpy code is their reference).
+(:func:`gripper_output_map`); and :func:`unwrap_to`, the representation of the angles that
+the controllers and the planner track in across the FMU's wrapping at a grasp. The functions
+decorated with :func:`brachiation_cosim.native.accelerated` run as C kernels when they are
+available (the same results to rounding; the numpy code is their reference).
 """
 
 from __future__ import annotations
@@ -126,8 +127,8 @@ def rollout_with_feedback(
 ) -> tuple[NDArray, NDArray]:
     """RK4 rollout under ``u_k = clip(torques_k + gains_k (x_k - nominal_k), +-limit)``.
 
-    The planner's rollout (see :func:`plan_swing`): from ``start`` (6,), one RK4 step of
-    the model per sample with ``u_k`` held; ``nominal`` (6, n + 1) is the trajectory the
+    The planner's rollout (see :func:`.swing_planner.plan_swing`): from ``start`` (6,), one
+    RK4 step of the model per sample with ``u_k`` held; ``nominal`` (6, n + 1) is the trajectory the
     feedback ``gains`` (n, 1, 6; N m/rad, N m s/rad) acts around, ``torques`` (n,) the
     feedforward, N m. Returns the states (6, n + 1) and the applied torques (n,). Runs as
     the C kernel :func:`brachiation_cosim.native.rollout_with_feedback` when available.

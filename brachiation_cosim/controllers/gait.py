@@ -78,10 +78,10 @@ def sampled_post_grasp_state(
     return rk4_step(post, u_k, h - high, labelled), labelled
 
 
-#: Bent gait: a swing that :func:`plan_bent_swing` does not find is walked over from the same
-#: swing of the gait between rungs closer by this step (a fraction of l), itself planned with
-#: this fallback up to ``SPACING_FALLBACK_DEPTH`` steps deep (so up to 0.2 l closer; see
-#: :func:`_bent_swing_from_closer_spacing`).
+#: Bent gait: a swing that :func:`.swing_planner.plan_bent_swing` does not find is walked
+#: over from the same swing of the gait between rungs closer by this step (a fraction of l),
+#: itself planned with this fallback up to ``SPACING_FALLBACK_DEPTH`` steps deep (so up to
+#: 0.2 l closer; see :func:`_bent_swing_from_closer_spacing`).
 SPACING_FALLBACK_STEP = 0.05
 SPACING_FALLBACK_DEPTH = 4
 
@@ -158,18 +158,18 @@ def plan_cycles(
 ) -> list[SwingPlan]:
     """The swings of ``cycles`` consecutive transfers, each from the previous one's grasp.
 
-    Swing 1 starts at ``problem.start_state`` (:func:`plan_first_swing`). Swing i + 1 starts
-    from :func:`brachiation_cosim.model.grasp_transition` of swing i's final state (in the
-    relabelled frame, m1 and m3 swapped) and ends in the same grasp pose (joint angles, body
-    angle and upward gripper speed; the rates are free). It is found by continuation in the
-    start state (:func:`continue_start`) from swing i (the bent gait's swings, target_dx <
-    2 l: each afresh by :func:`plan_bent_swing`). The stretched gait's post-grasp states
-    converge to a fixed point, a periodic gait: once two successive starts agree within
+    Swing 1 starts at ``problem.start_state`` (:func:`.swing_planner.plan_first_swing`).
+    Swing i + 1 starts from :func:`brachiation_cosim.model.grasp_transition` of swing i's
+    final state (in the relabelled frame, m1 and m3 swapped) and ends in the same grasp pose
+    (joint angles, body angle and upward gripper speed; the rates are free). It is found by
+    continuation in the start state (:func:`.swing_planner.continue_start`) from swing i
+    (the bent gait's swings, target_dx < 2 l: each afresh by
+    :func:`.swing_planner.plan_bent_swing`). The stretched gait's post-grasp states converge
+    to a fixed point, a periodic gait: once two successive starts agree within
     ``PERIODIC_TOLERANCE`` the list stops early, and swing k > len uses the last plan (with
     the defaults swings 4 and 5 start alike, so five swings are planned;
     docs/tuned_controller.md, Cycles). The bent gait has period two and is planned to
-    ``cycles`` swings.
-    A bent swing that is not found is walked over from a closer spacing
+    ``cycles`` swings. A bent swing that is not found is walked over from a closer spacing
     (:func:`_bent_swing_from_closer_spacing`, ``spacing_fallback`` steps deep; 0: not). If a
     swing is not found, the list ends with a plan that is not converged (``converged``
     False).
@@ -177,9 +177,10 @@ def plan_cycles(
     The plant captures the gripper when it rises through ``-capture_tolerance`` in the world,
     and the new pivot holds there, so the first swing's capture height is below its line and
     every later one's is the support line itself; the swings after the first therefore end
-    ``later_end_height`` (m) above their line (see :attr:`SwingProblem.terminal_height`;
-    planned to end on the line, the later grasps come late or not at all:
-    docs/tuned_controller.md, "Capture height after the first grasp").
+    ``later_end_height`` (m) above their line (see
+    :attr:`.swing_planner.SwingProblem.terminal_height`; planned to end on the line, the later
+    grasps come late or not at all: docs/tuned_controller.md, "Capture height after the first
+    grasp").
 
     Where the grasp is predicted: in the stretched gait (target_dx = 2 l) at the planned end
     (see the comment below); in the bent gait at the sampled capture
