@@ -193,7 +193,11 @@ class GraspWindowSettings:
     damping : float
         Levenberg-Marquardt damping of the online step, 1/(N m)^2.
     trust_region : float
-        Largest change of any planned torque in one sample, N m.
+        Largest change of any planned torque in one sample, N m. With the damping, it keeps
+        the online plan near the offline swing while the estimate of the plant settles: an
+        early, noisy estimate otherwise re-plans the swing into another one (at 2 l with
+        longer arms, one that overshoots the target and grasps on the other side of the line,
+        too fast or off target; see docs/grasp_window_controller.md).
     min_horizon : int
         Samples the horizon keeps after the planned grasp time.
     free_samples, block_samples : int
@@ -268,8 +272,8 @@ class GraspWindowSettings:
     torque_weight: float = 1e-3
     power_weight: float = 0.0
     joint_margin: float = 0.0
-    damping: float = 0.1
-    trust_region: float = 1.0
+    damping: float = 1.0
+    trust_region: float = 0.3
     min_horizon: int = 2
     free_samples: int = 10
     block_samples: int = 4
