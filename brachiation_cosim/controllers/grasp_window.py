@@ -41,11 +41,9 @@ recovers from a miss:
 4. **It learns the plant.** :class:`~brachiation_cosim.controllers.estimation.JointEstimator`
    filters the state and the masses, the link length and the joint frictions together,
    from the known start (at rest on the rungs) and every measurement; each sample plans from
-   the filtered state with the current estimate. In the 1.8 l Monte Carlo of
-   ``campaigns/estimators.toml`` (campaign noise, random plants) 49/100 grasp with it,
-   14/100 with the windowed
-   :class:`~brachiation_cosim.controllers.estimation.ParameterEstimator` (``estimator =
-   "window"``) and 1/100 with no estimate.
+   the filtered state with the current estimate. ``campaigns/estimators.toml`` compares it
+   with the windowed :class:`~brachiation_cosim.controllers.estimation.ParameterEstimator`
+   (``estimator = "window"``) and with no estimate (docs/grasp_window_controller.md).
 
 5. **After a miss it tries again.** If the gripper has not closed ``grasp_window`` (0.05 s)
    after the planned end, it has passed below the line. The controller plans a new swing
