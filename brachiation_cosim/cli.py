@@ -27,6 +27,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     ),
     "campaign": ("brachiation_cosim.campaign", "Monte Carlo and grid sweeps of runs on Dask"),
     "bench": ("brachiation_cosim.bench", "benchmarks (medians over repeated runs)"),
+    "compare": (
+        "brachiation_cosim.compare",
+        "linear against nonlinear MPC (IPOPT, real-time iteration) on the same tasks",
+    ),
 }
 
 

@@ -229,6 +229,8 @@ CONTROLLER_KINDS: dict[str, str] = {
     "paper_lmpc": "brachiation_cosim.config:PaperLMPCSettings",
     "tuned": "brachiation_cosim.controllers.tuned:TunedSettings",
     "grasp_window": "brachiation_cosim.controllers.grasp_window:GraspWindowSettings",
+    "nmpc": "brachiation_cosim.controllers.nmpc:NMPCSettings",
+    "nmpc_rti": "brachiation_cosim.controllers.nmpc:NMPCRTISettings",
 }
 
 #: Presets defined here; controller modules add theirs through a module-level PRESETS dict.

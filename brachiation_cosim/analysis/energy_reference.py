@@ -115,6 +115,7 @@ __all__ = [
     "ENERGY_REGULARISATION",
     "EnergyReference",
     "casadi_dynamics",
+    "casadi_gripper",
     "casadi_rk4_step",
     "minimum_energy_transfer",
     "minimum_energy_over_durations",
@@ -293,6 +294,15 @@ def casadi_dynamics():
     ``p`` is :attr:`RobotParameters.physical` (m1, m2, m3, l, g, fv1, fv2, fv3).
     """
     return _casadi_model()[0]
+
+
+def casadi_gripper():
+    """``casadi.Function`` g(x[6], p[8]) -> [x, y, vx, vy] of the free gripper, m and m/s.
+
+    In the support frame (the pivot at the origin, y up); ``p`` as for
+    :func:`casadi_dynamics`.
+    """
+    return _casadi_model()[1]
 
 
 @lru_cache(maxsize=8)
