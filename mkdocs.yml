@@ -26,6 +26,7 @@ nav:
       - The grasp_window controller: grasp_window_controller.md
       - Reproducing the paper: paper_reproduction.md
       - What a slow grasp allows: capture_limits.md
+      - Linear against nonlinear MPC: nmpc_comparison.md
   - Evaluation:
       - Robustness: robustness.md
       - Campaigns: campaigns.md
@@ -40,6 +41,7 @@ nav:
       - config: reference/config.md
       - fmu: reference/fmu.md
       - errors: reference/errors.md
+      - compare: reference/compare.md
       - controllers:
           - base: reference/controllers/base.md
           - paper_lmpc: reference/controllers/paper_lmpc.md
@@ -48,6 +50,7 @@ nav:
           - grasp_window: reference/controllers/grasp_window.md
           - estimation: reference/controllers/estimation.md
           - lmpc_core: reference/controllers/lmpc_core.md
+          - nmpc: reference/controllers/nmpc.md
       - analysis:
           - reference/analysis/index.md
           - linear: reference/analysis/linear.md

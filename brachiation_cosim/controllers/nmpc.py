@@ -45,7 +45,8 @@ there whatever the torque, makes the problem infeasible. Reachability is judged 
 linearisation of the shooting at the sample's initial guess (the condensed sensitivities of
 the stage angles to the inputs, over the box |u| <= tau_max): the rule of the LMPC applied
 to the nonlinear prediction. The RTI's QP applies it itself; the IPOPT variant computes the
-same linearisation (its cost counts in the time per sample).
+same linearisation only when a node of its initial guess lies beyond a joint bound (otherwise
+the guess shows every row reachable), and its cost counts in the time per sample.
 
 Failures
 --------
@@ -213,13 +214,26 @@ class NonlinearMPC:
         p = ca.SX.sym("p", 8)
         x_next = step(x, u, p)
         position = gripper(x, p)[:2]
-        # The shooting's linearisation at N nodes in one call (x (6, N), u (1, N), p (8, 1)).
-        self._linearise_nodes = ca.Function(
+        # The shooting's linearisation at the N + 1 nodes of a guess, in one call:
+        # (X (6, N + 1), U (1, N), p) -> A (6, 6 N), B (6, N), c (6, N), C (2, 6 N), d (2, N),
+        # the blocks of stage j side by side (see _linearisation).
+        defects = ca.Function(
             "defects", [x, u, p], [x_next, ca.jacobian(x_next, x), ca.jacobian(x_next, u)]
         ).map(N)
-        self._output_nodes = ca.Function(
-            "output", [x, p], [position, ca.jacobian(position, x)]
-        ).map(N)
+        outputs = ca.Function("output", [x, p], [position, ca.jacobian(position, x)]).map(N)
+        X = ca.SX.sym("X", 6, N + 1)
+        U = ca.SX.sym("U", 1, N)
+        f, fx, fu = defects(X[:, :N], U, p)
+        pos, jac = outputs(X[:, 1:], p)
+        c_cols, d_cols = [], []
+        for j in range(N):
+            c_cols.append(
+                f[:, j] - ca.mtimes(fx[:, 6 * j : 6 * j + 6], X[:, j]) - fu[:, j] * U[0, j]
+            )
+            d_cols.append(pos[:, j] - ca.mtimes(jac[:, 6 * j : 6 * j + 6], X[:, j + 1]))
+        self._linearise = ca.Function(
+            "linearise", [X, U, p], [fx, fu, ca.horzcat(*c_cols), jac, ca.horzcat(*d_cols)]
+        )
         self._rollout = step.mapaccum(N)
         self._step = step
 
@@ -370,7 +384,7 @@ class NonlinearMPC:
         return solution
 
     def _rollout_from(self, x0: NDArray, u: NDArray, phys: NDArray) -> NDArray:
-        nodes = np.array(self._rollout(x0, u.reshape(1, -1), phys)).T  # (N, 6)
+        nodes = self._rollout(x0, u.reshape(1, -1), phys).full().T  # (N, 6)
         return np.vstack([x0, nodes])
 
     def _linearisation(
@@ -382,16 +396,11 @@ class NonlinearMPC:
         (j = 1..N, index j - 1), absolute coordinates.
         """
         N = self.horizon
-        xb, ub = self._x_guess, self._u_guess
-        f, fx, fu = self._linearise_nodes(xb[:-1].T, ub.reshape(1, N), phys)
-        f = np.array(f).T  # (N, 6)
-        A = np.array(fx).reshape(6, N, 6).transpose(1, 0, 2)
-        B = np.array(fu).T.reshape(N, 6, 1)
-        c = f - np.einsum("kij,kj->ki", A, xb[:-1]) - B[:, :, 0] * ub[:, None]
-        pos, jac = self._output_nodes(xb[1:].T, phys)
-        pos = np.array(pos).T  # (N, 2)
-        C = np.array(jac).reshape(2, N, 6).transpose(1, 0, 2)
-        d = pos - np.einsum("kij,kj->ki", C, xb[1:])
+        fx, fu, c, jac, d = self._linearise(self._x_guess.T, self._u_guess.reshape(1, N), phys)
+        A = fx.full().reshape(6, N, 6).transpose(1, 0, 2)
+        B = fu.full().T.reshape(N, 6, 1)
+        C = jac.full().reshape(2, N, 6).transpose(1, 0, 2)
+        c, d = c.full().T, d.full().T
         return A, B, c, C, d
 
     def _unreachable(self, x0: NDArray, A: NDArray, B: NDArray, c: NDArray) -> NDArray:
@@ -411,8 +420,12 @@ class NonlinearMPC:
 
     def _solve_ipopt(self, x0: NDArray, phys: NDArray) -> NMPCSolution:
         N = self.horizon
-        A, B, c, _, _ = self._linearisation(phys)
-        lifted = self._unreachable(x0, A, B, c)
+        theta = self._x_guess[1:, :3]
+        if np.any(theta < self.theta_min) or np.any(theta > self.theta_max):
+            A, B, c, _, _ = self._linearisation(phys)
+            lifted = self._unreachable(x0, A, B, c)
+        else:  # the guess itself satisfies every joint bound: none is unreachable
+            lifted = np.zeros((N, 3), dtype=bool)
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
         theta_lo = np.where(lifted, -np.inf, self.theta_min)
         theta_hi = np.where(lifted, np.inf, self.theta_max)
@@ -466,7 +479,7 @@ class NonlinearMPC:
             return
         N = self.horizon
         u_next = np.append(self._u_guess[1:], self._u_guess[-1])
-        last = np.array(self._step(self._x_guess[-1], self._u_guess[-1], self._phys)).reshape(-1)
+        last = self._step(self._x_guess[-1], self._u_guess[-1], self._phys).full().reshape(-1)
         if not np.all(np.isfinite(last)):
             last = self._x_guess[-1]
         self._x_guess = np.vstack([self._x_guess[1:], last])
