@@ -387,7 +387,12 @@ def run_comparison(
                     }
                     point["nlp_iterations"] = _counts(runs[0]["nlp_iterations"])
                     point["qp_iterations"] = _counts(runs[0]["qp_iterations"])
-                    point["solver_failures"] = int(runs[0]["metrics"]["qp_failures"])
+                    first = runs[0]["metrics"]
+                    point["solver_failures"] = int(first["qp_failures"])
+                    point["min_target_distance_m"] = first["min_target_distance_m"]
+                    point["gripper_speed_at_min_m_s"] = first["gripper_speed_at_min_m_s"]
+                    point["max_abs_u_Nm"] = first["max_abs_u_Nm"]
+                    point["joint_violations"] = int(first["joint_violations"])
                     point["build_time_s"] = measured[kind]["build_time_s"]
                     sweep["controllers"][kind][str(int(n))] = point
             report["sweep"] = sweep
@@ -550,6 +555,29 @@ def _sweep_rows(report: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     return header, rows
 
 
+def _sweep_outcome_rows(report: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+    """Per horizon and controller: the closest approach of the sweep run (m, at m/s), the
+    solver failures and the joint violations."""
+    sweep = report["sweep"]
+    kinds = list(sweep["controllers"])
+    header = ["N"] + [
+        f"{CONTROLLERS.get(k, k)}: closest m (speed m/s), failures, joint violations"
+        for k in kinds
+    ]
+    rows = []
+    for n in sweep["horizons"]:
+        row = [str(n)]
+        for k in kinds:
+            point = sweep["controllers"][k][str(n)]
+            closest = _fmt(point["min_target_distance_m"])
+            speed = _fmt(point["gripper_speed_at_min_m_s"])
+            row.append(
+                f"{closest} ({speed}), {point['solver_failures']}, {point['joint_violations']}"
+            )
+        rows.append(row)
+    return header, rows
+
+
 def _markdown_table(header: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(row) + " |" for row in rows]
@@ -625,13 +653,19 @@ def write_outputs(
         header, rows = _sweep_rows(report)
         text = (f"Time per sample against the horizon N, on the paper's task shortened to "
                 f"{sweep['simulated_time_s']:g} s ({report['repeats']} alternating rounds).")
+        outcome_header, outcome_rows = _sweep_outcome_rows(report)
+        outcome_text = (f"What the same runs achieve in their {sweep['simulated_time_s']:g} s "
+                        "(the free swing first comes up to the line at about 0.9 s).")
         md += ["## Time per sample against the horizon", "", text, "",
                _markdown_table(header, rows), "",
-               "![time per sample against N](time_per_sample_vs_horizon.png)", ""]
+               "![time per sample against N](time_per_sample_vs_horizon.png)", "",
+               outcome_text, "", _markdown_table(outcome_header, outcome_rows), ""]
         encoded = base64.b64encode(figures["time_per_sample_vs_horizon.png"]).decode("ascii")
         page += ["<h2>Time per sample against the horizon</h2>", f"<p>{html.escape(text)}</p>",
                  _html_table(header, rows),
-                 f'<img alt="time per sample against N" src="data:image/png;base64,{encoded}">']
+                 f'<img alt="time per sample against N" src="data:image/png;base64,{encoded}">',
+                 f"<p>{html.escape(outcome_text)}</p>",
+                 _html_table(outcome_header, outcome_rows)]
     (out / "compare.md").write_text("\n".join(md), encoding="utf-8")
     style = ("body{font-family:sans-serif;max-width:1200px;margin:auto}"
              "table{border-collapse:collapse;font-size:12px}"
