@@ -77,6 +77,10 @@ class CompareTask:
         N of every compared controller, samples.
     controller_tables : dict
         Extra keys of each kind's table (beside ``horizon``), by kind.
+    energy_reference : bool
+        Also solve the plant's minimum-energy transfer for the same grasp criterion
+        (:func:`brachiation_cosim.analysis.energy_reference.reference_metrics`) and report it
+        beside the controllers' energies (a task with a grasp).
     """
 
     name: str
@@ -84,6 +88,7 @@ class CompareTask:
     run_keys: dict[str, Any]
     horizon: int
     controller_tables: dict[str, dict[str, Any]] = field(default_factory=dict)
+    energy_reference: bool = False
 
 
 #: The tasks by name.
@@ -107,6 +112,7 @@ TASKS: dict[str, CompareTask] = {
             "cycles": 1,
         },
         horizon=30,
+        energy_reference=True,
     ),
 }
 
@@ -366,6 +372,8 @@ def run_comparison(
                 "controllers": entries,
                 "time_ratios_to_lmpc": _ratios(entries),
             }
+            if task.energy_reference:
+                report["tasks"][name].update(_energy_reference(measured, first))
             trajectories[name] = {kind: measured[kind]["runs"][0]["result"] for kind in controllers}
         if horizons:
             sweep: dict[str, Any] = {
@@ -407,6 +415,21 @@ def run_comparison(
     }
     report["wall_time_s"] = time.perf_counter() - started
     return report, trajectories
+
+
+def _energy_reference(measured: dict[str, Any], config: RunConfig) -> dict[str, Any]:
+    """``energy_reference_J`` (J) and how it was obtained, for the plant of the runs."""
+    from .analysis.energy_reference import reference_metrics
+    from .cosim import _plant_model
+
+    result = next(iter(measured.values()))["runs"][0]["result"]
+    plant = _plant_model(result.plant_parameters)
+    return reference_metrics(
+        plant,
+        config.target_distance,
+        success_distance_m=config.success_distance_m,
+        success_speed_m_s=config.success_speed_m_s,
+    )
 
 
 def _load_average() -> list[float] | None:
@@ -638,6 +661,13 @@ def write_outputs(
             f"<p>{html.escape(task['description'])}.</p>",
             _html_table(header, rows),
         ]
+        if "energy_reference_J" in task:
+            line = (
+                f"Minimum-energy transfer of the plant for the same grasp criterion (offline, "
+                f"IPOPT; the energy reference): {_fmt(task['energy_reference_J'])} J."
+            )
+            md += [line, ""]
+            page.append(f"<p>{html.escape(line)}</p>")
         if ratios:
             md += [f"Median time per sample relative to the LMPC: {ratios}.", ""]
             page.append(
