@@ -117,9 +117,9 @@ def test_a_missed_transfer_tries_again_then_stops_with_a_reason_in_bounded_time(
     assert reason is not None and "no grasp within 0.05 s" in reason
     (attempts,) = planning["attempts"]
     assert attempts >= 2 and f"{attempts} attempt" in reason
-    # Each new swing was planned over its lead, two line-search iterations a sample.
+    # Each new swing was planned over its lead, one line-search iteration a sample.
     assert len(planning["replan_iterations"]) == attempts - 1
-    assert all(0 < n <= 60 for n in planning["replan_iterations"])
+    assert all(0 < n <= 30 for n in planning["replan_iterations"])
     assert metrics["controller_step_ms"]["max"] < 100.0
     # After the stop: the torque is -2 N m s/rad times omega2.
     last_end = float(re.search(r"last planned for ([0-9.]+) s", reason).group(1))

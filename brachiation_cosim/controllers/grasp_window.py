@@ -50,7 +50,7 @@ recovers from a miss:
    that falls back, swings back and returns to the approach (:class:`_Replan`): its first
    guess is the planned swing run backwards from where it stands, then forwards again (the
    rigid-body dynamics are reversible in time), and the plan is made over the next
-   ``replan_lead`` (0.3 s) in the loop's own thread, two line-search iterations a sample
+   ``replan_lead`` (0.3 s) in the loop's own thread, one line-search iteration a sample
    once its torque is out (:meth:`GraspWindowController.after_answer`), while the loop
    applies the guess's first torques. The new swing keeps the gripper
    ``retry_clearance`` below the line until its approach, the hand stays open while it
@@ -235,7 +235,9 @@ class GraspWindowSettings:
         ``replan_iterations_per_sample`` iterations of its plan a sample, from the state the
         model predicts at the swing's start.
     replan_iterations_per_sample : int
-        Line-search iterations of a new attempt's plan per sample of ``replan_lead``.
+        Line-search iterations of a new attempt's plan per sample of ``replan_lead`` (from
+        its second sample: the first computes the guesses). One iteration of a ~1.6 s swing
+        takes ~1 ms, so one a sample keeps every sample inside the 2 ms deadline.
     retry_process_std : float
         Process noise of the joint estimator from a new attempt on, rad/s^2 (> 0): the
         estimator has seen a whole swing by then, the parameters are known to a fraction of
@@ -288,7 +290,7 @@ class GraspWindowSettings:
     retry_process_std: float = 0.003
     identification_depth: float = 0.0
     replan_lead: float = 0.3
-    replan_iterations_per_sample: int = 2
+    replan_iterations_per_sample: int = 1
     stop_damping: float = 2.0
 
     def validate(self) -> None:
@@ -1129,7 +1131,9 @@ class GraspWindowController:
         if late > s.grasp_window:
             if self._attempt < s.attempts:
                 if self._start_replan(measurement, x):
-                    self._iterations_due = s.replan_iterations_per_sample
+                    # Its guesses' rollouts fill this sample: the iterations start with the
+                    # next one.
+                    self._iterations_due = 0
                     return self._replan.torque()
                 why = "; no swing back keeps the joints within +-pi"
             else:
