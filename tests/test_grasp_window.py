@@ -179,6 +179,29 @@ def test_bent_grasps_at_closer_spacings_coast_to_the_line_slowly(spacing, plant)
     _assert_grasp_with_margin(metrics)
 
 
+#: Plants of the Monte Carlo's "2 l, length x1-1.05" group (campaigns/grasp_window.toml,
+#: samples 94 and 2) with their noise seeds: arms 3.5 % and 0.9 % longer than the model's,
+#: so the grasp at 2 l is a slightly bent one.
+_LONGER_ARMS = {
+    "l x1.035": ({"fv1": 0.01265, "fv2": 0.01265, "fv3": 0.01265, "l": 0.51741, "m1": 0.9959,
+                  "m2": 2.1528, "m3": 1.0006}, 1243681553),
+    "l x1.009": ({"fv1": 0.00721, "fv2": 0.00721, "fv3": 0.00721, "l": 0.50456, "m1": 0.9146,
+                  "m2": 1.8522, "m3": 1.0938}, 1098444169),
+}
+
+
+@pytest.mark.parametrize("case", list(_LONGER_ARMS))
+def test_longer_arms_at_2l_grasp_near_the_target_under_noise(case):
+    # With arms longer than the model's, an early and noisy estimate could re-plan the swing
+    # past the stretched pose to a grasp on the other side of the line, too fast or 1-3 cm
+    # off target; the trust region and the damping of the online step keep the plan near
+    # the offline swing (grasps at ~0.05 m/s, 2-6 mm from the target: the margins above).
+    plant, seed = _LONGER_ARMS[case]
+    _, metrics = _run(target_dx=1.0, plant=plant, noise_std=1e-3, noise_rate_std=1e-2,
+                      seed=seed)
+    _assert_grasp_with_margin(metrics)
+
+
 @pytest.mark.parametrize("spacing", [0.9, 0.8])
 def test_without_the_free_acceleration_a_bent_grasp_is_fast(spacing):
     # The approach reference without the acceleration no torque can change (trust -> 0 by a
