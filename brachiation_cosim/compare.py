@@ -178,8 +178,8 @@ def _alternating_runs(
     configs: dict[str, RunConfig], repeats: int, plant: Any, label: str
 ) -> dict[str, dict[str, Any]]:
     """Each controller built once, then ``repeats`` rounds of runs, the order rotated."""
-    from .cosim import run_closed_loop
     from .results import compute_metrics
+    from .run import closed_loop
 
     kinds = list(configs)
     controllers: dict[str, _Counting] = {}
@@ -194,17 +194,7 @@ def _alternating_runs(
         for kind in kinds[shift:] + kinds[:shift]:
             config, controller = configs[kind], controllers[kind]
             with progress.reporting(quiet=True):
-                result = run_closed_loop(
-                    controller,
-                    plant=plant,
-                    stop_time=config.stop_time,
-                    plant_parameters=config.plant,
-                    start_state=config.initial_state,
-                    grip=config.grip_enabled,
-                    target_dx=config.target_distance,
-                    seed=config.seed,
-                    stop_on_grasps=config.stop_on_grasps,
-                )
+                result = closed_loop(config, controller, plant)
             metrics = compute_metrics(
                 result,
                 success_distance_m=config.success_distance_m,

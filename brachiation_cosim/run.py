@@ -13,6 +13,7 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 from .config import (
     RunConfig,
@@ -25,7 +26,10 @@ from .config import (
 from .cosim import ACTUATION_DELAYS
 from .errors import ConfigError, OutputError
 
-__all__ = ["configure_parser", "command", "parse_plant_params", "execute", "planning_warnings"]
+__all__ = [
+    "closed_loop", "command", "configure_parser", "execute", "parse_plant_params",
+    "planning_warnings",
+]
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``run`` to its sub-parser."""
@@ -203,8 +207,13 @@ def _output_lock(out_dir: str | Path | None) -> Iterator[None]:
             fcntl.flock(handle, fcntl.LOCK_UN)
 
 
-def _closed_loop(config: RunConfig, controller, plant):
-    """The run's closed loop on an open plant."""
+def closed_loop(config: RunConfig, controller: Any, plant: Any) -> Any:
+    """The closed loop of ``config`` with ``controller`` on an open ``plant``.
+
+    Returns the :class:`~brachiation_cosim.cosim.CosimResult` of
+    :func:`~brachiation_cosim.cosim.run_closed_loop` with the config's stop time, plant
+    parameters, start, grip, noise, actuation delay and stops.
+    """
     from .cosim import run_closed_loop
 
     return run_closed_loop(
@@ -244,7 +253,7 @@ def _execute(
         # run's one error, not one after seconds of planning.
         plant.start(config.plant, config.initial_state, config.grip_enabled)
         controller = config.build_controller()
-        result = _closed_loop(config, controller, plant)
+        result = closed_loop(config, controller, plant)
     from . import __version__
 
     extra = {
