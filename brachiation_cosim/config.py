@@ -125,6 +125,18 @@ def parse_assignments(
         values[name] = value
     return values
 
+def check_paper_cost(settings: Any) -> None:
+    """The checks of the settings that carry the paper's cost and bounds (``sample_time``,
+    ``Q``, ``R``, ``theta_min``, ``theta_max``): raise ConfigError naming the first bad key."""
+    if settings.sample_time <= 0:
+        raise ConfigError(f"sample_time: must be > 0, got {settings.sample_time}")
+    check_psd("Q", settings.Q, 2)
+    if settings.R <= 0:
+        raise ConfigError(f"R: must be > 0, got {settings.R}")
+    if settings.theta_min >= settings.theta_max:
+        raise ConfigError("theta_min: must be below theta_max")
+
+
 def check_psd(name: str, matrix: Any, size: int) -> np.ndarray:
     """Return ``matrix`` as a (size, size) array, or raise ConfigError naming ``name``.
 
@@ -196,13 +208,7 @@ class PaperLMPCSettings:
             raise ConfigError(
                 f"control_horizon: must be in 0..horizon={self.horizon}, got {self.control_horizon}"
             )
-        if self.sample_time <= 0:
-            raise ConfigError(f"sample_time: must be > 0, got {self.sample_time}")
-        check_psd("Q", self.Q, 2)
-        if self.R <= 0:
-            raise ConfigError(f"R: must be > 0, got {self.R}")
-        if self.theta_min >= self.theta_max:
-            raise ConfigError("theta_min: must be below theta_max")
+        check_paper_cost(self)
         if self.max_iter < 1:
             raise ConfigError(f"max_iter: must be >= 1, got {self.max_iter}")
 

@@ -534,17 +534,11 @@ class NMPCSettings:
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad key."""
-        from ..config import check_psd
+        from ..config import check_paper_cost
 
         if not 1 <= self.horizon <= MAX_NMPC_HORIZON:
             raise ConfigError(f"horizon: must be in 1..{MAX_NMPC_HORIZON}, got {self.horizon}")
-        if self.sample_time <= 0:
-            raise ConfigError(f"sample_time: must be > 0, got {self.sample_time}")
-        check_psd("Q", self.Q, 2)
-        if self.R <= 0:
-            raise ConfigError(f"R: must be > 0, got {self.R}")
-        if self.theta_min >= self.theta_max:
-            raise ConfigError("theta_min: must be below theta_max")
+        check_paper_cost(self)
         if self.solver not in SOLVERS:
             raise ConfigError(
                 f"solver: must be one of {', '.join(SOLVERS)}, got {self.solver!r}"
