@@ -119,25 +119,6 @@ from .estimation import ESTIMATED_PARAMETERS, JointEstimator, ParameterEstimator
 
 __all__ = ["PRESETS", "GraspWindowController", "GraspWindowSettings", "gripper_outputs"]
 
-#: ProxSuite's absolute tolerance for the per-sample QPs (torques in N m; the Hessian's
-#: scale is set by the approach weights, 1e6 per m^2).
-QP_EPS_ABS = 1e-8
-#: ProxSuite's iteration limit per QP: the box QPs here take 5-30 iterations; one that
-#: needs more is a poor Gauss-Newton model, and its unfinished step is still inside the trust
-#: region (offline, the line search rejects it).
-QP_MAX_ITER = 200
-#: ProxSuite's limits on the outer and inner iterations of each QP of a new attempt's swing
-#: (:class:`_Replan`): planned in the loop, a sample at a time, its QPs must stay short. Far
-#: from its plan (e.g. a gripper that passed the line open) a step's QP otherwise ran to
-#: 200 x 40 inner iterations and 0.1-0.9 s (measured); the unfinished step stays inside its
-#: bounds, and the line search rejects it if it does not lower the cost.
-RETRY_QP_MAX_ITER = 30
-RETRY_QP_MAX_ITER_IN = 30
-#: Line search of the offline plans: the damping is divided by this after an accepted step
-#: and multiplied by its square after a rejected one (Levenberg-Marquardt).
-DAMPING_FACTOR = 3.0
-#: Smallest and largest damping of the offline plans, 1/(N m)^2.
-DAMPING_MIN, DAMPING_MAX = 1e-6, 1e8
 
 
 @dataclass(frozen=True)
@@ -253,6 +234,25 @@ class GraspWindowSettings:
         time and energy (``campaigns/grasp_window.toml`` measures both).
     stop_damping : float
         Body-joint damping after a failed transfer, N m s/rad.
+    qp_eps_abs : float
+        ProxSuite's absolute tolerance for every QP (torques in N m; the Hessian's scale is
+        set by the approach weights, 1e6 per m^2).
+    qp_max_iter : int
+        ProxSuite's iteration limit per QP of the online step and the offline plans: these
+        box QPs take 5-30 iterations; one that needs more is a poor Gauss-Newton model, and
+        its unfinished step still lies inside the trust region (offline, the line search
+        rejects it).
+    retry_qp_max_iter, retry_qp_max_iter_in : int
+        ProxSuite's limits on the outer and inner iterations of each QP of a new attempt's
+        swing (:class:`_Replan`): planned in the loop a sample at a time, its QPs must stay
+        short. Far from its plan (a gripper that passed the line open) a QP can otherwise run
+        to 200 x 40 inner iterations and 0.1-0.9 s; the unfinished step stays inside its
+        bounds, and the line search rejects it if it does not lower the cost.
+    line_search_factor : float
+        Levenberg-Marquardt line search of the plans: the damping is divided by this after
+        an accepted step and multiplied by its square after a rejected one (> 1).
+    line_search_damping_min, line_search_damping_max : float
+        Smallest damping of the line search, and the damping at which it ends, 1/(N m)^2.
     """
 
     sample_time: float = 0.01
@@ -292,13 +292,21 @@ class GraspWindowSettings:
     replan_lead: float = 0.3
     replan_iterations_per_sample: int = 1
     stop_damping: float = 2.0
+    qp_eps_abs: float = 1e-8
+    qp_max_iter: int = 200
+    retry_qp_max_iter: int = 30
+    retry_qp_max_iter_in: int = 30
+    line_search_factor: float = 3.0
+    line_search_damping_min: float = 1e-6
+    line_search_damping_max: float = 1e8
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad key."""
         positive = (
             "sample_time", "swing_duration", "approach_speed", "capture_tolerance",
             "weight_height", "weight_horizontal", "torque_weight", "trust_region",
-            "grasp_window", "capture_speed", "replan_lead", "retry_process_std",
+            "grasp_window", "capture_speed", "replan_lead", "retry_process_std", "qp_eps_abs",
+            "line_search_damping_min",
         )
         for name in positive:
             if not getattr(self, name) > 0:
@@ -322,10 +330,20 @@ class GraspWindowSettings:
                 raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
         for name in (
             "approach_samples", "estimator_window", "min_horizon", "plan_iterations",
-            "block_samples", "attempts", "replan_iterations_per_sample",
+            "block_samples", "attempts", "replan_iterations_per_sample", "qp_max_iter",
+            "retry_qp_max_iter", "retry_qp_max_iter_in",
         ):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name}: must be >= 1, got {getattr(self, name)}")
+        if not self.line_search_factor > 1.0:
+            raise ConfigError(
+                f"line_search_factor: must be > 1, got {self.line_search_factor}"
+            )
+        if not self.line_search_damping_max > self.line_search_damping_min:
+            raise ConfigError(
+                "line_search_damping_max: must be above line_search_damping_min, got "
+                f"{self.line_search_damping_max}"
+            )
         if self.swing_samples <= self.approach_samples:
             raise ConfigError(
                 f"swing_duration: {self.swing_duration} s leaves no samples before the "
@@ -740,10 +758,10 @@ class _SwingProblem:
         qp = self._qps.get(m)
         if qp is None:
             qp = proxsuite.proxqp.dense.QP(m, 0, 0, True)
-            qp.settings.eps_abs = QP_EPS_ABS
-            qp.settings.max_iter = RETRY_QP_MAX_ITER if self.guard_from_start else QP_MAX_ITER
+            qp.settings.eps_abs = s.qp_eps_abs
+            qp.settings.max_iter = s.retry_qp_max_iter if self.guard_from_start else s.qp_max_iter
             if self.guard_from_start:
-                qp.settings.max_iter_in = RETRY_QP_MAX_ITER_IN
+                qp.settings.max_iter_in = s.retry_qp_max_iter_in
             qp.settings.verbose = False
             qp.init(hessian, gradient, None, None, None, None, None, lower, upper)
             self._qps[m] = qp
@@ -793,7 +811,8 @@ class _SwingProblem:
 class _LineSearch:
     """Levenberg-Marquardt on the damping of :meth:`_SwingProblem.step`, one iteration at a
     time: a step is kept if it lowers the cost (the damping then falls), else the damping
-    rises; it ends when the damping exceeds ``DAMPING_MAX``."""
+    rises (``line_search_factor``); it ends when the damping exceeds
+    ``line_search_damping_max``."""
 
     def __init__(
         self, problem: _SwingProblem, x0: NDArray, torques: NDArray, damping: float = 1.0,
@@ -806,7 +825,8 @@ class _LineSearch:
 
     def iterate(self) -> bool:
         """One iteration; False once the search has ended."""
-        if self.damping > DAMPING_MAX:
+        s = self.problem.settings
+        if self.damping > s.line_search_damping_max:
             return False
         candidate = self.problem.step(
             self.x0, self.torques, self.damping, math.inf, blocked=self.blocked
@@ -814,10 +834,10 @@ class _LineSearch:
         value = self.problem.cost(self.x0, candidate)
         if value < self.best:
             self.torques, self.best = candidate, value
-            self.damping = max(self.damping / DAMPING_FACTOR, DAMPING_MIN)
+            self.damping = max(self.damping / s.line_search_factor, s.line_search_damping_min)
         else:
-            self.damping *= DAMPING_FACTOR**2
-        return self.damping <= DAMPING_MAX
+            self.damping *= s.line_search_factor**2
+        return self.damping <= s.line_search_damping_max
 
 
 def _swings_back(problem: _SwingProblem, states: NDArray, back: int) -> bool:
