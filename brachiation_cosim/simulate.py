@@ -18,17 +18,13 @@ from numpy.typing import NDArray
 from .config import parse_assignments
 from .errors import ConfigError, FMUError
 from .fmu import recording_callbacks
+from .model import STATE_NAMES
 
 __all__ = ["OUTPUTS", "parse_start_values", "simulate_free_swing", "configure_parser", "command"]
 
 #: Variables recorded (besides time), in CSV column order.
 OUTPUTS = (
-    "theta1",
-    "theta2",
-    "theta3",
-    "omega1",
-    "omega2",
-    "omega3",
+    *STATE_NAMES,
     "x_ee",
     "y_ee",
     "energy",
