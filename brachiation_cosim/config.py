@@ -21,6 +21,8 @@ A run configuration is one TOML document (a preset is the same document as a Pyt
     stop_on_failure = false     # end the run at the first grasp that misses the criterion
     energy_reference = false    # also solve the minimum-energy transfer of the plant (IPOPT)
                                 # and report it in metrics.json (energy_reference_J)
+    energy_reference_durations = [1.0]   # s: the fixed swing durations it tries (the least
+                                # energy of them is the reference)
     seed = 0
     success_distance_m = 0.01
     success_speed_m_s = 0.1
@@ -297,6 +299,7 @@ class RunConfig:
     deadline_s: float = DEADLINE_S
     stop_on_failure: bool = False
     energy_reference: bool = False
+    energy_reference_durations: tuple[float, ...] = (1.0,)
     seed: int = 0
     success_distance_m: float = 0.01
     success_speed_m_s: float = 0.1
@@ -547,6 +550,12 @@ def _check_run(config: RunConfig) -> None:
         value = getattr(config, name)
         if not (math.isfinite(value) and value > 0):
             raise ConfigError(f"{name}: must be a finite number > 0, got {value}")
+    durations = config.energy_reference_durations
+    if not durations or not all(math.isfinite(d) and d > 0 for d in durations):
+        raise ConfigError(
+            "energy_reference_durations: must be a non-empty array of durations > 0 s, got "
+            f"{list(durations)}"
+        )
 
 
 def load_config(path: str | Path, *, preset: str | None = None) -> RunConfig:

@@ -273,7 +273,10 @@ def _execute(
         from .cosim import _plant_model
 
         plant = _plant_model(result.plant_parameters)
-        extra.update(reference_metrics(plant, config.target_distance))
+        extra.update(reference_metrics(
+            plant, config.target_distance, start_state=config.initial_state,
+            durations=config.energy_reference_durations,
+        ))
     relaxed = getattr(controller, "relaxed_state_bounds", None)
     if relaxed is not None:
         extra["relaxed_state_bounds"] = int(relaxed)

@@ -682,3 +682,32 @@ print(path, native.library_path())
         assert archive.testzip() is None
     library = ctypes.CDLL(str(tmp_path / "brachiation-cosim" / files[1]))
     assert library.bc_gripper_output_map is not None
+
+
+def test_energy_ratio_of_a_run_and_its_report_table(fmu_path, monkeypatch) -> None:
+    """A run with ``energy_reference = true`` carries the plant's least energy and the first
+    transfer's energy over it; the report's energy table shows them. The nominal grasp at
+    1.8 l without noise closes at ~0.06 m/s, 1-2 mm from its target (a margin of ~0.04
+    m/s), so the row is a success with a transfer energy."""
+    from brachiation_cosim.campaign.report import _energy_table
+
+    monkeypatch.setenv("BRACHIATION_FMU", str(fmu_path))
+    (case,) = generate_cases(
+        parse_spec(
+            tomllib.loads(
+                '[base]\npreset = "grasp_window"\ncycles = 1\ntarget_dx = 0.9\n'
+                "stop_on_failure = true\nenergy_reference = true\n"
+                '[vary]\n"plant.m2" = [2.0]\n'
+            )
+        )
+    )
+    row = run_case(case.to_task())
+    assert row["error"] == "" and row["success"] is True
+    reference = row["energy_reference_J"]
+    assert math.isfinite(reference) and reference > 0.0
+    assert row["energy_ratio"] == pytest.approx(row["transfer_energy_J"][0] / reference)
+    table = _energy_table([("1.8 l", [row]), ("no reference", [{"energy_ratio": None}])])
+    assert [cells[0] for cells in table["rows"]] == ["1.8 l"]
+    assert table["rows"][0][1] == "1"
+    assert table["rows"][0][4].startswith(f"{row['energy_ratio']:.3g} [")
+    assert _energy_table([("none", [{"energy_ratio": None}])]) is None

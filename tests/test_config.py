@@ -98,6 +98,8 @@ BAD_FILES = [
     ("preset = 'nope'", "preset: unknown preset 'nope'"),
     ("stop_time = [", "invalid TOML"),
     ("deadline_s = 0.0", "deadline_s: must be a finite number > 0"),
+    ("energy_reference_durations = []", "energy_reference_durations: must be a non-empty"),
+    ("energy_reference_durations = [1.0, -0.5]", "energy_reference_durations: must be a"),
     ("actuation_delay = 'later'", "actuation_delay: must be one of none, one-sample, measured"),
 ]
 

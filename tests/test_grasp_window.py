@@ -135,10 +135,27 @@ def test_a_missed_transfer_tries_again_then_stops_with_a_reason_in_bounded_time(
     assert np.all(np.abs(gripper[0][near_line] - 0.9) < 0.05)
 
 
-def test_at_2_l_a_miss_stops_with_a_reason():
-    # At 2 l the swing back would turn the holding arm beyond -pi (the swing starts on it):
-    # the controller does not try again, says why, and damps the body joint.
-    result, metrics = _run(cycles=0, grip=False, stop_time=2.0)
+def test_at_2_l_a_miss_swings_back_passively_and_stays_within_the_joint_bounds():
+    # At 2 l the reversed swing would run back onto the start pose, on -pi, and set the body
+    # spinning; the swing back is guessed as the robot swinging under the stop law instead.
+    # With the gripper kept open every attempt misses; the robot swings back and forth
+    # within +-pi, then stops with the reason and damps the body joint.
+    result, metrics = _run(cycles=0, grip=False, stop_time=6.0)
+    planning = metrics["planning"]
+    reason = planning["stopped_reason"]
+    (attempts,) = planning["attempts"]
+    assert attempts >= 2 and reason is not None and f"{attempts} attempt" in reason
+    assert metrics["joint_violations"] == 0
+    last_end = float(re.search(r"last planned for ([0-9.]+) s", reason).group(1))
+    late = result.time > last_end + 0.07
+    assert np.count_nonzero(late) > 50
+    np.testing.assert_allclose(result.u[late], -2.0 * result.measured_state[late, 4], atol=1e-12)
+
+
+def test_at_2_l_with_only_the_reversed_guess_a_miss_stops_with_a_reason():
+    result, metrics = _run(
+        cycles=0, grip=False, stop_time=2.0, grasp_window={"retry_guesses": ["reversed"]}
+    )
     reason = metrics["planning"]["stopped_reason"]
     assert reason is not None and "1 attempt" in reason and "+-pi" in reason
     late = result.time > 1.0
@@ -152,13 +169,15 @@ def test_at_2_l_a_miss_stops_with_a_reason():
                "m2": 1.985, "m3": 0.975}, 1573832104),
         (0.8, {"fv1": 0.0017, "fv2": 0.0017, "fv3": 0.0017, "l": 0.5088, "m1": 0.996,
                "m2": 1.821, "m3": 0.968}, 1696885156),
+        (1.0, {"l": 0.525}, 3),
     ],
-    ids=["1.8 l", "1.6 l"],
+    ids=["1.8 l", "1.6 l", "2 l, l x1.05"],
 )
 def test_after_a_miss_the_next_attempt_grasps(spacing, plant, seed):
-    # Random plants of the Monte Carlo with the campaign's noise: the first coast to the
-    # line stops short of the capture height, the second attempt grasps with the margins
-    # above (measured: 0.022 and 0.034 m/s).
+    # Random plants of the Monte Carlo, and arms 5 % longer than the model's at 2 l, with
+    # the campaign's noise: the first coast to the line stops short of the capture height,
+    # the second attempt grasps with the margins above (measured: 0.022, 0.034 and 0.066
+    # m/s; at 2 l from the passive swing-back guess).
     _, metrics = _run(target_dx=spacing, plant=plant, noise_std=1e-3, noise_rate_std=1e-2,
                       seed=seed)
     assert metrics["planning"]["attempts"] == [2]

@@ -8,6 +8,10 @@ a row are different questions). Figures: success against each varied parameter, 
 the grasp-speed and distance margins. Tables of the slowest runs and of the failed runs with
 their reason or error.
 
+When the runs carry the plant's minimum-energy reference (``energy_reference = true``), a
+table gives per group the first transfer's motor energy, the reference and their ratio
+(median and quartiles).
+
 Figures are drawn on matplotlib's Agg canvas (no pyplot state) and embedded in the HTML as
 base64 PNG, so ``report.html`` needs no other file.
 """
@@ -156,6 +160,39 @@ def _rate_table(
             cells.append(rate_text(k, n))
         body.append(cells)
     return {"title": title, "header": [label, *splits], "rows": body}
+
+
+def _energy_table(buckets: list[tuple[str, list[dict]]]) -> dict[str, Any] | None:
+    """Per bucket, over the runs whose first transfer grasped and that carry the plant's
+    minimum-energy reference (``energy_reference = true``): the first transfer's motor
+    energy, the reference and their ratio, median [quartiles]; None without such runs."""
+    body = []
+    for name, members in buckets:
+        measured = [r for r in members if r.get("energy_ratio") is not None]
+        if not measured:
+            continue
+
+        def spread(values: list[float], digits: int) -> str:
+            q1, q2, q3 = np.percentile(values, [25, 50, 75])
+            return f"{q2:.{digits}g} [{q1:.{digits}g}, {q3:.{digits}g}]"
+
+        body.append([
+            name,
+            str(len(measured)),
+            spread([r["transfer_energy_J"][0] for r in measured], 3),
+            spread([r["energy_reference_J"] for r in measured], 3),
+            spread([r["energy_ratio"] for r in measured], 3),
+        ])
+    if not body:
+        return None
+    return {
+        "title": "Energy of the first transfer against the least energy for the plant",
+        "header": [
+            "group", "runs", "motor energy, J", "least energy (reference), J",
+            "ratio",
+        ],
+        "rows": body,
+    }
 
 
 # --------------------------------------------------------------------------- figures
@@ -318,6 +355,11 @@ def write_report(out_dir: str | Path) -> dict[str, Path]:
     if "target_dx" not in spec.varied and len({r.get("target_dx_m") for r in rows}) > 1:
         buckets = [(lab, members) for lab, _, members in _bins(rows, "target_dx_m")]
         tables.append(_rate_table("Per spacing", "target_dx, m", buckets, split_names))
+    energy = _energy_table(
+        [(g.name, [r for r in rows if r["group"] == g.name]) for g in spec.groups]
+    )
+    if energy is not None:
+        tables.append(energy)
     figures: list[tuple[str, str, bytes]] = []
     cycles_split = len(splits) > 1
     keys = {v.name: v.keys for g in spec.groups for v in g.variations}

@@ -87,6 +87,8 @@ OUTCOME_COLUMNS = (
     "joint_violations",
     "max_abs_theta_rad",
     "energy_input_J",
+    "energy_reference_J",
+    "energy_ratio",
     "controller_ms_median",
     "controller_ms_p99",
     "controller_ms_max",
@@ -186,6 +188,8 @@ def outcome_columns(config: Any, result: Any, metrics: dict[str, Any]) -> dict[s
     criterion = metrics["success_criterion"]
     within = metrics["torque_violations"] == 0 and metrics["joint_violations"] == 0
     step_ms = metrics["controller_step_ms"]
+    reference = metrics.get("energy_reference_J")
+    reference = None if reference is None else _number(float(reference))
     columns: dict[str, Any] = {
         "success": bool(metrics["success"] and within),
         "grasps_ok": bool(metrics["success"]),
@@ -206,6 +210,13 @@ def outcome_columns(config: Any, result: Any, metrics: dict[str, Any]) -> dict[s
         "joint_violations": int(metrics["joint_violations"]),
         "max_abs_theta_rad": float(metrics["max_abs_theta_rad"]),
         "energy_input_J": float(metrics["energy_input_J"]),
+        # The least energy of the first transfer for the plant (``energy_reference = true``),
+        # and the first transfer's energy over it.
+        "energy_reference_J": reference,
+        "energy_ratio": (
+            energies[0] / reference if reference and energies and math.isfinite(reference)
+            else None
+        ),
         "controller_ms_median": _number(step_ms["p50"]),
         "controller_ms_p99": _number(step_ms["p99"]),
         "controller_ms_max": _number(step_ms["max"]),

@@ -121,6 +121,10 @@ __all__ = ["PRESETS", "GraspWindowController", "GraspWindowSettings", "gripper_o
 
 
 
+#: The kinds of first guess of a new attempt's swing (:attr:`GraspWindowSettings.retry_guesses`).
+RETRY_GUESSES = ("reversed", "passive")
+
+
 @dataclass(frozen=True)
 class GraspWindowSettings:
     """Keys of the ``[grasp_window]`` table (see the module docstring for the design).
@@ -206,6 +210,19 @@ class GraspWindowSettings:
         Approaches per transfer (>= 1). After a miss (no grasp ``grasp_window`` after the
         planned time) the controller swings back and tries again, up to this many times in
         all; the new swing is planned during ``replan_lead`` (:class:`_Replan`).
+    retry_guesses : tuple of str
+        The first guesses of a new attempt's swing, in the order they are tried; the first
+        whose swing back keeps every joint within +-pi (in the model's rollout from the
+        state at the miss) is planned from, and if none does the controller stops:
+
+        - ``"reversed"``: the swing just flown, played backwards from where it stands, then
+          forwards again (rigid-body dynamics are reversible in time; only the friction
+          breaks the symmetry);
+        - ``"passive"``: the robot swinging back and forth under the stop law (the body joint
+          damped by ``stop_damping``) for one swing duration, then the planned swing.
+
+        At 2 l the reversed swing returns onto the start pose, on -pi, and sets the body
+        spinning in the model; the passive one turns back before it.
     retry_clearance : float
         A new attempt's swing keeps the gripper this much further below the guard height
         until ``guard_samples`` before its segment, m: it swings back towards the rung it
@@ -286,6 +303,7 @@ class GraspWindowSettings:
     grasp_window: float = 0.05
     plan_iterations: int = 100
     attempts: int = 3
+    retry_guesses: tuple[str, ...] = ("reversed", "passive")
     retry_clearance: float = 0.05
     retry_process_std: float = 0.003
     identification_depth: float = 0.0
@@ -319,6 +337,13 @@ class GraspWindowSettings:
         ):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
+        if not self.retry_guesses or any(
+            g not in RETRY_GUESSES for g in self.retry_guesses
+        ):
+            raise ConfigError(
+                f"retry_guesses: must be a non-empty list of {', '.join(RETRY_GUESSES)}, got "
+                f"{list(self.retry_guesses)}"
+            )
         if self.estimator not in ("window", "joint"):
             raise ConfigError(f"estimator: must be 'window' or 'joint', got {self.estimator!r}")
         if self.free_samples < 0:
@@ -978,24 +1003,51 @@ class GraspWindowController:
                 swings.update()
         return plans
 
-    def _swing_back_guess(
-        self, flown: NDArray, swing: NDArray, elapsed: int
+    def _retry_guess(
+        self, kind: str, start: NDArray, flown: NDArray, swing: NDArray, elapsed: int,
+        params: RobotParameters,
     ) -> tuple[NDArray, int]:
-        """The first guess of a new attempt's swing: the swing just flown, run backwards from
-        ``elapsed`` samples after its end, then ``swing`` (the swing to the grasp); and the
-        number of samples of its reversed part."""
-        elapsed = min(max(elapsed, 0), flown.size - 1)
-        return np.concatenate([flown[::-1][elapsed:], swing]), flown.size - elapsed
+        """A first guess of a new attempt's swing (``kind``, one of
+        :attr:`GraspWindowSettings.retry_guesses`) from ``start``, ``elapsed`` samples after
+        the end of the swing ``flown``, then ``swing`` (the swing to the grasp); and the
+        number of samples of its swing back."""
+        if kind == "reversed":
+            elapsed = min(max(elapsed, 0), flown.size - 1)
+            return np.concatenate([flown[::-1][elapsed:], swing]), flown.size - elapsed
+        # "passive": the stop law (:meth:`_damp`) for one swing duration.
+        back = swing.size
+        gains = np.zeros((back, 1, 6))
+        gains[:, 0, 4] = -self.settings.stop_damping
+        _, applied = rollout_with_feedback(
+            start, np.zeros((6, back + 1)), np.zeros(back), gains, self.sample_time,
+            params.tau_max, params,
+        )
+        return np.concatenate([applied, swing]), back
+
+    def _swing_back(
+        self, problem: _SwingProblem, start: NDArray, flown: NDArray, swing: NDArray,
+        elapsed: int, pending: float | None = None,
+    ) -> tuple[NDArray, NDArray] | None:
+        """The first guess of :attr:`GraspWindowSettings.retry_guesses` whose swing back keeps
+        every joint within +-pi in the model's rollout from ``start`` (``pending``: the
+        torque already on its way under a one-sample delay, each then acting one step late),
+        as (guess, rollout); None if none does: a swing back, not a spin (a plan from a
+        guess that spins turns the robot at up to 5 m/s and 600 J, measured)."""
+        for kind in self.settings.retry_guesses:
+            guess, back = self._retry_guess(kind, start, flown, swing, elapsed, problem.params)
+            acting = guess if pending is None else np.r_[pending, guess[:-1]]
+            states = problem.rollout(start, acting)
+            if _swings_back(problem, states, back):
+                return guess, states
+        return None
 
     def _can_swing_back(
         self, problem: _SwingProblem, end: NDArray, flown: NDArray, swing: NDArray
     ) -> bool:
-        """Whether the guess of a second attempt keeps the joints within +-pi, from the state
-        ``end`` at the end of ``flown``: a swing back, not a spin (the model's rollout; at
-        2 l the reversed swing sets the body spinning, measured)."""
+        """Whether a second attempt is possible after the planned swing ``flown`` ending in
+        ``end`` (:meth:`_swing_back` from there)."""
         elapsed = int(round(self.settings.grasp_window / self.sample_time))
-        guess, back = self._swing_back_guess(flown, swing, elapsed)
-        return _swings_back(problem, problem.rollout(end, guess), back)
+        return self._swing_back(problem, end, flown, swing, elapsed) is not None
 
     def _pivot(self, transfer: int) -> float:
         """Height of the pivot above the line in ``transfer`` (0-based), m: on the line for
@@ -1186,30 +1238,27 @@ class GraspWindowController:
         """A miss: start planning the next attempt's swing (:class:`_Replan`); False if
         there is none to try within the joint bounds.
 
-        The gripper has fallen back from the line near the target. The first guess runs the
-        planned swing backwards, from where it stands the time since the planned end, and
-        then forwards again: the rigid-body dynamics are reversible in time
-        (the same torques, reversed, drive the motion backwards; only the friction breaks
-        the symmetry), so the guess swings back towards the start pose and returns, and
-        the planner only corrects it. From zero torque it found no swing back (measured at
-        1.8 l). For ``replan_lead`` the loop applies the guess's first torques; the plan
-        starts from the state the model (the current estimate) predicts after them.
+        The gripper has fallen back from the line near the target. The first guess swings
+        back and returns (:attr:`GraspWindowSettings.retry_guesses`, the first that keeps the
+        joints within +-pi), and the planner only corrects it; from zero torque it found no
+        swing back (measured at 1.8 l). For ``replan_lead`` the loop applies the guess's
+        first torques; the plan starts from the state the model (the current estimate)
+        predicts after them.
         """
         s = self.settings
         lead = max(int(round(s.replan_lead / self.sample_time)), 1)
         plan = self._plans[min(self._grasps, len(self._plans) - 1)]
         flown = plan["first"] if self._attempt == 1 else plan["torques"]
         elapsed = int(round((measurement.time - self._planned_end) / self.sample_time))
-        guess, back = self._swing_back_guess(flown, plan["torques"], elapsed)
-        acting = guess.copy()
-        if self.delayed:
-            acting = np.r_[self._pending, acting[:-1]]  # each acts one step late
-        states = self._problem.rollout(x, acting)
-        if not plan["can_retry"] or not _swings_back(self._problem, states, back):
-            # No swing back at this spacing (the model's, at 2 l, sets the body spinning),
-            # or the guess from here turns a joint beyond +-pi (the robot spinning on after
-            # a miss): a plan from such a guess spins the robot (measured).
+        found = plan["can_retry"] and self._swing_back(
+            self._problem, x, flown, plan["torques"], elapsed,
+            self._pending if self.delayed else None,
+        )
+        if not found:
+            # No swing back at this spacing, or none from here keeps the joints within
+            # +-pi (the robot spinning on after a miss).
             return False
+        guess, states = found
         if isinstance(self._estimator, JointEstimator):
             self._estimator.set_process_noise(s.retry_process_std)
         start = states[:, lead]
