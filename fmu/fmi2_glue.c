@@ -16,7 +16,6 @@
  */
 #include <math.h>
 #include <stdarg.h>
-#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -24,6 +23,7 @@
 #include "fmi2Functions.h"
 
 #include "config.h"
+#include "glue_common.h"
 #include "model.h"
 
 /* States of the FMI 2.0 state machine, as bit masks for the "allowed in" checks. */
@@ -112,13 +112,6 @@ static const FunctionInfo FUNCTIONS[FUNCTION_COUNT] = {FMI2_FUNCTIONS(FUNCTION_I
 
 #define MESSAGE_SIZE 512
 
-/* The model identifier as a string, for messages. */
-#define STRINGIFY_(x) #x
-#define STRINGIFY(x) STRINGIFY_(x)
-#define MODEL_NAME STRINGIFY(MODEL_IDENTIFIER)
-
-typedef struct SavedState SavedState;
-
 typedef struct {
     ModelData data;
     fmi2Type type;
@@ -130,32 +123,11 @@ typedef struct {
     /* fmi2SetupExperiment's stop time: fmi2DoStep must not compute past it */
     int stop_time_defined;
     double stop_time;
-    /* the FMU states this instance handed out and has not freed yet (see SavedState) */
-    SavedState *states;
+    /* the FMU states this instance handed out and has not freed yet (glue_common.h) */
+    GlueStates states;
 } Instance;
 
-/* An FMU state handed to the importer: the model data, linked into the list of the instance's
- * live states. A pointer is only ever used after it was found in that list, so a pointer
- * that is not one of the instance's states (another instance's, one already freed, stack or
- * heap memory of the importer) is refused without being dereferenced: a stale pointer is no
- * use after free. */
-struct SavedState {
-    SavedState *next;
-    ModelData data;
-};
-
-/* Serialized FMU state: a magic tag (format version in its last byte), the payload size and an
- * FNV-1a checksum of the payload (both uint32, native byte order), then the ModelData bytes.
- * The payload is this build's memory layout: a state moves between instances and processes of
- * the same binary, not between platforms. */
-static const char SERIAL_MAGIC[8] = MODEL_STATE_MAGIC;
-#define SERIAL_HEADER_SIZE (sizeof(SERIAL_MAGIC) + 2 * sizeof(uint32_t))
-#define SERIAL_SIZE (SERIAL_HEADER_SIZE + sizeof(ModelData))
-
-/* A communication point or stop time within this of the FMU's time counts as equal: importers
- * accumulate time their own way (fmpy: a float sum compared with math.isclose's relative 1e-9;
- * libcosim: integer nanoseconds). */
-static double time_slack(double t) { return 1e-9 * fmax(1.0, fabs(t)); }
+static double time_slack(double t) { return GLUE_TIME_SLACK(t); }
 
 /* ---- logging ----------------------------------------------------------------------------- */
 
@@ -243,9 +215,9 @@ static int null_arrays(Instance *c, Function f, size_t n, const void *vr, const 
  * energy of finite but huge rates), and such a value is refused with a message
  * naming it, as an undefined derivative is. */
 static int non_finite_output(Instance *c, Function f, const char *name, double value) {
-    if (isfinite(value)) return 0;
-    log_error(c, f, "%s is not finite (%g) at t = %g s: the state or parameters overflow "
-              "the model", name ? name : "output", value, c->data.time);
+    char message[MESSAGE_SIZE];
+    if (!glue_non_finite_output(name, value, c->data.time, message, sizeof(message))) return 0;
+    log_error(c, f, "%s", message);
     return 1;
 }
 
@@ -255,75 +227,16 @@ static void check_inputs(Instance *c) {
     if (model_input_warning(&c->data, message, sizeof(message))) log_warning(c, message);
 }
 
-/* ---- the variable table ------------------------------------------------------------------ */
-
-/* The variable of value reference vr if it has the given type, else NULL. */
-static const ModelVariable *typed_variable(fmi2ValueReference vr, ModelVariableType type) {
-    const ModelVariable *v = model_variable(vr);
-    return v != NULL && v->type == type ? v : NULL;
+/* Settable in the current state as far as initialization goes: after the end of
+ * initialization only inputs and tunable parameters are (glue_set_rejected). */
+static int initialized(const Instance *c) {
+    return !(c->state & (ST_INSTANTIATED | ST_INITIALIZATION));
 }
 
-static const char *real_name(fmi2ValueReference vr) {
-    const ModelVariable *v = typed_variable(vr, MODEL_REAL);
-    return v != NULL ? v->name : NULL;
-}
-
-/* fmi2Set* may write it: a parameter, an input, or a variable with initial="exact". */
-static int settable(const ModelVariable *v) {
-    return v->causality == CAUSALITY_PARAMETER || v->causality == CAUSALITY_INPUT ||
-           v->initial == INITIAL_EXACT;
-}
-
-/* ...and after the end of initialization too: an input or a tunable parameter. */
-static int settable_when_initialized(const ModelVariable *v) {
-    return v->causality == CAUSALITY_INPUT ||
-           (v->causality == CAUSALITY_PARAMETER && v->variability == VARIABILITY_TUNABLE);
-}
-
-/* The names of the variables that pass `keep`, as "a", "a and b" or "a, b and c" (for
- * messages that list them); returns how many there are. */
-static int name_list(int (*keep)(const ModelVariable *), char *text, size_t size) {
-    int i, n = 0, total = 0;
-    size_t used = 0;
-    for (i = 0; i < MODEL_VARIABLE_COUNT; i++) total += keep(&model_variables[i]) ? 1 : 0;
-    text[0] = '\0';
-    for (i = 0; i < MODEL_VARIABLE_COUNT && used < size; i++) {
-        if (!keep(&model_variables[i])) continue;
-        n++;
-        used += (size_t)snprintf(text + used, size - used, "%s%s",
-                                 n == 1 ? "" : (n == total ? " and " : ", "),
-                                 model_variables[i].name);
-    }
-    return total;
-}
-
-static int is_integer_output(const ModelVariable *v) {
-    return v->type == MODEL_INTEGER && !settable(v);
-}
-
-static int is_analytic_input(const ModelVariable *v) {
-    return v->causality == CAUSALITY_INPUT && model_known_column(v->vr) >= 0;
-}
-
-/* The common checks of fmi2Set*: the variable exists with this type, is settable, and is
- * settable in the current state. */
-static int set_rejected(Instance *c, Function f, fmi2ValueReference vr, ModelVariableType type,
-                        const char *type_name) {
-    const ModelVariable *v = typed_variable(vr, type);
-    if (v == NULL) {
-        log_error(c, f, "unknown %s value reference %u", type_name, (unsigned int)vr);
-        return 1;
-    }
-    if (!settable(v)) {
-        log_error(c, f, "%s is an output (calculated) and cannot be set", v->name);
-        return 1;
-    }
-    if (!settable_when_initialized(v) && !(c->state & (ST_INSTANTIATED | ST_INITIALIZATION))) {
-        log_error(c, f, "%s can only be set before the end of initialization (state '%s')",
-                  v->name, state_name(c->state));
-        return 1;
-    }
-    return 0;
+/* Log a failed shared-glue call of function f (its message) and return fmi2Error. */
+static fmi2Status failed(Instance *c, Function f, const char *message) {
+    log_error(c, f, "%s", message);
+    return fmi2Error;
 }
 
 /* ---- common functions -------------------------------------------------------------------- */
@@ -332,45 +245,16 @@ const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 
 const char *fmi2GetVersion(void) { return fmi2Version; }
 
-/* FMI 2.0: "If loggingOn = fmi2True, debug logging is enabled for the log categories specified
- * in categories, otherwise it is disabled"; with nCategories = 0 the switch applies to all
- * categories. Enabling a list enables exactly those (only messages of the listed categories
- * are output); disabling a list disables those and leaves the others as they were.
- * logStatusError is accepted but errors are always logged (see log_error). */
+/* The categories as glue_log_categories switches them (FMI 2.0: with nCategories = 0 the
+ * switch applies to all categories). */
 fmi2Status fmi2SetDebugLogging(fmi2Component component, fmi2Boolean loggingOn,
                                size_t nCategories, const fmi2String categories[]) {
     Instance *c = (Instance *)component;
-    const int on = loggingOn ? 1 : 0;
-    int events = 0, warnings = 0;
-    size_t i;
+    char message[MESSAGE_SIZE];
     if (rejected(c, FN_SetDebugLogging)) return fmi2Error;
-    if (nCategories > 0 && categories == NULL) {
-        log_error(c, FN_SetDebugLogging, "NULL categories");
-        return fmi2Error;
-    }
-    for (i = 0; i < nCategories; i++) {
-        if (categories[i] == NULL ||
-            (strcmp(categories[i], "logEvents") != 0 &&
-             strcmp(categories[i], "logStatusWarning") != 0 &&
-             strcmp(categories[i], "logStatusError") != 0)) {
-            log_error(c, FN_SetDebugLogging, "unknown log category '%s' (known: logEvents, "
-                      "logStatusWarning, logStatusError)",
-                      categories[i] ? categories[i] : "(null)");
-            return fmi2Error;
-        }
-        if (strcmp(categories[i], "logEvents") == 0) events = 1;
-        if (strcmp(categories[i], "logStatusWarning") == 0) warnings = 1;
-    }
-    if (nCategories == 0) {
-        c->log_events = on;
-        c->log_warnings = on;
-    } else if (on) {
-        c->log_events = events;
-        c->log_warnings = warnings;
-    } else {
-        if (events) c->log_events = 0;
-        if (warnings) c->log_warnings = 0;
-    }
+    if (glue_log_categories(loggingOn ? 1 : 0, nCategories, categories, &c->log_events,
+                            &c->log_warnings, message, sizeof(message)))
+        return failed(c, FN_SetDebugLogging, message);
     return fmi2OK;
 }
 
@@ -422,6 +306,9 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     c->log_events = loggingOn ? 1 : 0;
     c->log_warnings = 1; /* warnings are worth a word even without debug logging */
     c->state = ST_INSTANTIATED;
+    c->states.allocate = functions->allocateMemory;
+    c->states.release = functions->freeMemory;
+    c->states.instance_name = c->instance_name;
     model_set_defaults(&c->data);
     return (fmi2Component)c;
 }
@@ -432,11 +319,7 @@ void fmi2FreeInstance(fmi2Component component) {
     if (c == NULL) return;
     free_memory = c->functions.freeMemory;
     /* "frees all the allocated memory": FMU states the importer did not free go too */
-    while (c->states != NULL) {
-        SavedState *next = c->states->next;
-        free_memory(c->states);
-        c->states = next;
-    }
+    glue_free_all_states(&c->states);
     free_memory(c->instance_name);
     free_memory(c);
 }
@@ -507,20 +390,10 @@ fmi2Status fmi2GetReal(fmi2Component component, const fmi2ValueReference vr[], s
                        fmi2Real value[]) {
     Instance *c = (Instance *)component;
     char message[MESSAGE_SIZE];
-    size_t i;
     if (rejected(c, FN_GetReal)) return fmi2Error;
     if (null_arrays(c, FN_GetReal, nvr, vr, value)) return fmi2Error;
-    for (i = 0; i < nvr; i++) {
-        if (real_name(vr[i]) == NULL) {
-            log_error(c, FN_GetReal, "unknown Real value reference %u", (unsigned int)vr[i]);
-            return fmi2Error;
-        }
-        if (model_get_real(&c->data, vr[i], &value[i], message, sizeof(message))) {
-            log_error(c, FN_GetReal, "%s", message);
-            return fmi2Error;
-        }
-        if (non_finite_output(c, FN_GetReal, real_name(vr[i]), value[i])) return fmi2Error;
-    }
+    if (glue_get_reals(&c->data, vr, nvr, value, "Real", message, sizeof(message)))
+        return failed(c, FN_GetReal, message);
     return fmi2OK;
 }
 
@@ -528,22 +401,10 @@ fmi2Status fmi2GetInteger(fmi2Component component, const fmi2ValueReference vr[]
                           fmi2Integer value[]) {
     Instance *c = (Instance *)component;
     char message[MESSAGE_SIZE];
-    size_t i;
     if (rejected(c, FN_GetInteger)) return fmi2Error;
     if (null_arrays(c, FN_GetInteger, nvr, vr, value)) return fmi2Error;
-    for (i = 0; i < nvr; i++) {
-        int v;
-        if (typed_variable(vr[i], MODEL_INTEGER) == NULL) {
-            log_error(c, FN_GetInteger, "unknown Integer value reference %u",
-                      (unsigned int)vr[i]);
-            return fmi2Error;
-        }
-        if (model_get_integer(&c->data, vr[i], &v, message, sizeof(message))) {
-            log_error(c, FN_GetInteger, "%s", message);
-            return fmi2Error;
-        }
-        value[i] = v;
-    }
+    if (glue_get_integers(&c->data, vr, nvr, value, "Integer", message, sizeof(message)))
+        return failed(c, FN_GetInteger, message);
     return fmi2OK;
 }
 
@@ -556,15 +417,13 @@ fmi2Status fmi2GetBoolean(fmi2Component component, const fmi2ValueReference vr[]
     if (null_arrays(c, FN_GetBoolean, nvr, vr, value)) return fmi2Error;
     for (i = 0; i < nvr; i++) {
         int v;
-        if (typed_variable(vr[i], MODEL_BOOLEAN) == NULL) {
+        if (glue_typed_variable(vr[i], MODEL_BOOLEAN) == NULL) {
             log_error(c, FN_GetBoolean, "unknown Boolean value reference %u",
                       (unsigned int)vr[i]);
             return fmi2Error;
         }
-        if (model_get_boolean(&c->data, vr[i], &v, message, sizeof(message))) {
-            log_error(c, FN_GetBoolean, "%s", message);
-            return fmi2Error;
-        }
+        if (model_get_boolean(&c->data, vr[i], &v, message, sizeof(message)))
+            return failed(c, FN_GetBoolean, message);
         value[i] = v ? fmi2True : fmi2False;
     }
     return fmi2OK;
@@ -587,23 +446,11 @@ fmi2Status fmi2SetReal(fmi2Component component, const fmi2ValueReference vr[], s
                        const fmi2Real value[]) {
     Instance *c = (Instance *)component;
     char message[MESSAGE_SIZE];
-    size_t i;
     if (rejected(c, FN_SetReal)) return fmi2Error;
     if (null_arrays(c, FN_SetReal, nvr, vr, value)) return fmi2Error;
-    /* check everything first, so that a rejected call changes nothing */
-    for (i = 0; i < nvr; i++) {
-        if (set_rejected(c, FN_SetReal, vr[i], MODEL_REAL, "Real")) return fmi2Error;
-        if (model_check_real(vr[i], value[i], message, sizeof(message))) {
-            log_error(c, FN_SetReal, "%s", message);
-            return fmi2Error;
-        }
-    }
-    for (i = 0; i < nvr; i++) {
-        if (model_set_real(&c->data, vr[i], value[i], message, sizeof(message))) {
-            log_error(c, FN_SetReal, "%s", message); /* a table the model disagrees with */
-            return fmi2Error;
-        }
-    }
+    if (glue_set_reals(&c->data, vr, nvr, value, "Real", initialized(c), state_name(c->state),
+                       message, sizeof(message)))
+        return failed(c, FN_SetReal, message);
     check_inputs(c);
     return fmi2OK;
 }
@@ -615,24 +462,12 @@ fmi2Status fmi2SetInteger(fmi2Component component, const fmi2ValueReference vr[]
     size_t i;
     if (rejected(c, FN_SetInteger)) return fmi2Error;
     if (null_arrays(c, FN_SetInteger, nvr, vr, value)) return fmi2Error;
-    for (i = 0; i < nvr; i++) {
-        const ModelVariable *v = typed_variable(vr[i], MODEL_INTEGER);
-        if (v == NULL || !settable(v)) {
-            char outputs[MESSAGE_SIZE / 2];
-            const int n = name_list(is_integer_output, outputs, sizeof(outputs));
-            log_error(c, FN_SetInteger, "value reference %u is not settable (%s %s)",
-                      (unsigned int)vr[i], n > 0 ? outputs : "no Integer variable",
-                      n > 1 ? "are outputs" : (n == 1 ? "is an output" : "is settable"));
-            return fmi2Error;
-        }
-        if (set_rejected(c, FN_SetInteger, vr[i], MODEL_INTEGER, "Integer")) return fmi2Error;
-    }
-    for (i = 0; i < nvr; i++) {
-        if (model_set_integer(&c->data, vr[i], value[i], message, sizeof(message))) {
-            log_error(c, FN_SetInteger, "%s", message);
-            return fmi2Error;
-        }
-    }
+    if (glue_check_set_integers(vr, nvr, "Integer", initialized(c), state_name(c->state),
+                                message, sizeof(message)))
+        return failed(c, FN_SetInteger, message);
+    for (i = 0; i < nvr; i++)
+        if (model_set_integer(&c->data, vr[i], value[i], message, sizeof(message)))
+            return failed(c, FN_SetInteger, message);
     return fmi2OK;
 }
 
@@ -645,14 +480,12 @@ fmi2Status fmi2SetBoolean(fmi2Component component, const fmi2ValueReference vr[]
      * them at events and step ends, so a change between them is simply seen there. */
     if (rejected(c, FN_SetBoolean)) return fmi2Error;
     if (null_arrays(c, FN_SetBoolean, nvr, vr, value)) return fmi2Error;
+    if (glue_check_set_booleans(vr, nvr, "Boolean", initialized(c), state_name(c->state),
+                                message, sizeof(message)))
+        return failed(c, FN_SetBoolean, message);
     for (i = 0; i < nvr; i++)
-        if (set_rejected(c, FN_SetBoolean, vr[i], MODEL_BOOLEAN, "Boolean")) return fmi2Error;
-    for (i = 0; i < nvr; i++) {
-        if (model_set_boolean(&c->data, vr[i], value[i] ? 1 : 0, message, sizeof(message))) {
-            log_error(c, FN_SetBoolean, "%s", message);
-            return fmi2Error;
-        }
-    }
+        if (model_set_boolean(&c->data, vr[i], value[i] ? 1 : 0, message, sizeof(message)))
+            return failed(c, FN_SetBoolean, message);
     return fmi2OK;
 }
 
@@ -672,27 +505,10 @@ fmi2Status fmi2SetString(fmi2Component component, const fmi2ValueReference vr[],
 /* ---- FMU state --------------------------------------------------------------------------- */
 
 /* One of the instance's FMU states, or NULL (with a logged error) for a pointer that is not. */
-static SavedState *saved_state(Instance *c, Function f, fmi2FMUstate FMUstate) {
-    SavedState *saved;
-    if (FMUstate == NULL) {
-        log_error(c, f, "NULL FMUstate");
-        return NULL;
-    }
-    for (saved = c->states; saved != NULL; saved = saved->next)
-        if ((fmi2FMUstate)saved == FMUstate) return saved;
-    log_error(c, f, "not an FMU state of " MODEL_NAME " instance '%s' (one already freed, "
-              "another instance's, or no state at all)", c->instance_name);
-    return NULL;
-}
-
-static SavedState *new_saved_state(Instance *c, Function f) {
-    SavedState *saved = (SavedState *)c->functions.allocateMemory(1, sizeof(SavedState));
-    if (saved == NULL) {
-        log_error(c, f, "out of memory");
-        return NULL;
-    }
-    saved->next = c->states;
-    c->states = saved;
+static GlueSavedState *saved_state(Instance *c, Function f, fmi2FMUstate FMUstate) {
+    char message[MESSAGE_SIZE];
+    GlueSavedState *saved = glue_find_state(&c->states, FMUstate, message, sizeof(message));
+    if (saved == NULL) log_error(c, f, "%s", message);
     return saved;
 }
 
@@ -700,11 +516,9 @@ static SavedState *new_saved_state(Instance *c, Function f) {
  * otherwise allocate a new one (fmi2GetFMUstate and fmi2DeSerializeFMUstate alike). */
 static fmi2Status store_state(Instance *c, Function f, fmi2FMUstate *FMUstate,
                               const ModelData *data) {
-    SavedState *saved = *FMUstate != NULL ? saved_state(c, f, *FMUstate)
-                                          : new_saved_state(c, f);
-    if (saved == NULL) return fmi2Error;
-    memcpy(&saved->data, data, sizeof(ModelData));
-    *FMUstate = (fmi2FMUstate)saved;
+    char message[MESSAGE_SIZE];
+    if (glue_store_state(&c->states, FMUstate, data, message, sizeof(message)))
+        return failed(c, f, message);
     return fmi2OK;
 }
 
@@ -720,7 +534,7 @@ fmi2Status fmi2GetFMUstate(fmi2Component component, fmi2FMUstate *FMUstate) {
 
 fmi2Status fmi2SetFMUstate(fmi2Component component, fmi2FMUstate FMUstate) {
     Instance *c = (Instance *)component;
-    const SavedState *saved;
+    const GlueSavedState *saved;
     if (rejected(c, FN_SetFMUstate)) return fmi2Error;
     saved = saved_state(c, FN_SetFMUstate, FMUstate);
     if (saved == NULL) return fmi2Error;
@@ -733,7 +547,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component component, fmi2FMUstate FMUstate) {
 
 fmi2Status fmi2FreeFMUstate(fmi2Component component, fmi2FMUstate *FMUstate) {
     Instance *c = (Instance *)component;
-    SavedState *saved, **link;
+    GlueSavedState *saved;
     if (rejected(c, FN_FreeFMUstate)) return fmi2Error;
     if (FMUstate == NULL) {
         log_error(c, FN_FreeFMUstate, "NULL FMUstate pointer");
@@ -742,23 +556,9 @@ fmi2Status fmi2FreeFMUstate(fmi2Component component, fmi2FMUstate *FMUstate) {
     if (*FMUstate == NULL) return fmi2OK; /* nothing to free */
     saved = saved_state(c, FN_FreeFMUstate, *FMUstate);
     if (saved == NULL) return fmi2Error;
-    for (link = &c->states; *link != saved; link = &(*link)->next) {
-    }
-    *link = saved->next;
-    c->functions.freeMemory(saved);
+    glue_free_state(&c->states, saved);
     *FMUstate = NULL;
     return fmi2OK;
-}
-
-/* FNV-1a, 32 bit: detects a corrupted or truncated byte array before it is trusted. */
-static uint32_t checksum(const unsigned char *bytes, size_t n) {
-    uint32_t hash = 2166136261u;
-    size_t i;
-    for (i = 0; i < n; i++) {
-        hash ^= bytes[i];
-        hash *= 16777619u;
-    }
-    return hash;
 }
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component component, fmi2FMUstate FMUstate,
@@ -770,33 +570,21 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component component, fmi2FMUstate FMUs
         log_error(c, FN_SerializedFMUstateSize, "NULL size");
         return fmi2Error;
     }
-    *size = SERIAL_SIZE;
+    *size = GLUE_SERIAL_SIZE;
     return fmi2OK;
 }
 
 fmi2Status fmi2SerializeFMUstate(fmi2Component component, fmi2FMUstate FMUstate,
                                  fmi2Byte serializedState[], size_t size) {
     Instance *c = (Instance *)component;
-    const SavedState *saved;
-    const uint32_t payload = (uint32_t)sizeof(ModelData);
-    uint32_t sum;
+    char message[MESSAGE_SIZE];
+    const GlueSavedState *saved;
     if (rejected(c, FN_SerializeFMUstate)) return fmi2Error;
     saved = saved_state(c, FN_SerializeFMUstate, FMUstate);
     if (saved == NULL) return fmi2Error;
-    if (serializedState == NULL) {
-        log_error(c, FN_SerializeFMUstate, "NULL buffer");
-        return fmi2Error;
-    }
-    if (size < SERIAL_SIZE) {
-        log_error(c, FN_SerializeFMUstate, "buffer of %lu bytes too small (need %lu)",
-                  (unsigned long)size, (unsigned long)SERIAL_SIZE);
-        return fmi2Error;
-    }
-    sum = checksum((const unsigned char *)&saved->data, sizeof(ModelData));
-    memcpy(serializedState, SERIAL_MAGIC, sizeof(SERIAL_MAGIC));
-    memcpy(serializedState + sizeof(SERIAL_MAGIC), &payload, sizeof(payload));
-    memcpy(serializedState + sizeof(SERIAL_MAGIC) + sizeof(payload), &sum, sizeof(sum));
-    memcpy(serializedState + SERIAL_HEADER_SIZE, &saved->data, sizeof(ModelData));
+    if (glue_serialize(&saved->data, (unsigned char *)serializedState, size, message,
+                       sizeof(message)))
+        return failed(c, FN_SerializeFMUstate, message);
     return fmi2OK;
 }
 
@@ -804,76 +592,19 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component component, const fmi2Byte seria
                                    size_t size, fmi2FMUstate *FMUstate) {
     Instance *c = (Instance *)component;
     char message[MESSAGE_SIZE];
-    uint32_t payload, sum;
     ModelData data;
     if (rejected(c, FN_DeSerializeFMUstate)) return fmi2Error;
     if (serializedState == NULL || FMUstate == NULL) {
         log_error(c, FN_DeSerializeFMUstate, "NULL buffer or FMUstate pointer");
         return fmi2Error;
     }
-    if (size < SERIAL_HEADER_SIZE ||
-        memcmp(serializedState, SERIAL_MAGIC, sizeof(SERIAL_MAGIC)) != 0) {
-        log_error(c, FN_DeSerializeFMUstate, "not a serialized " MODEL_NAME " state (%lu bytes)",
-                  (unsigned long)size);
-        return fmi2Error;
-    }
-    memcpy(&payload, serializedState + sizeof(SERIAL_MAGIC), sizeof(payload));
-    memcpy(&sum, serializedState + sizeof(SERIAL_MAGIC) + sizeof(payload), sizeof(sum));
-    if (payload != (uint32_t)sizeof(ModelData) || size != SERIAL_SIZE) {
-        log_error(c, FN_DeSerializeFMUstate, "state of %lu bytes with a payload of %lu, "
-                  "expected %lu and %lu (another build of the FMU?)", (unsigned long)size,
-                  (unsigned long)payload, (unsigned long)SERIAL_SIZE,
-                  (unsigned long)sizeof(ModelData));
-        return fmi2Error;
-    }
-    memcpy(&data, serializedState + SERIAL_HEADER_SIZE, sizeof(ModelData));
-    if (checksum((const unsigned char *)&data, sizeof(ModelData)) != sum) {
-        log_error(c, FN_DeSerializeFMUstate, "checksum mismatch (corrupted state)");
-        return fmi2Error;
-    }
-    if (model_check_data(&data, message, sizeof(message))) { /* defence in depth */
-        log_error(c, FN_DeSerializeFMUstate, "invalid state: %s", message);
-        return fmi2Error;
-    }
+    if (glue_deserialize((const unsigned char *)serializedState, size, &data, message,
+                         sizeof(message)))
+        return failed(c, FN_DeSerializeFMUstate, message);
     return store_state(c, FN_DeSerializeFMUstate, FMUstate, &data);
 }
 
 /* ---- directional derivatives -------------------------------------------------------------- */
-
-/* A Real parameter of the variable table (a known in Initialization Mode), else NULL. */
-static const ModelVariable *real_parameter(fmi2ValueReference vr) {
-    const ModelVariable *v = typed_variable(vr, MODEL_REAL);
-    return v != NULL && v->causality == CAUSALITY_PARAMETER ? v : NULL;
-}
-
-/* An unknown: a Real output or a state derivative. */
-static int is_unknown(fmi2ValueReference vr) {
-    const ModelVariable *v = typed_variable(vr, MODEL_REAL);
-    return v != NULL && (v->causality == CAUSALITY_OUTPUT || v->derivative);
-}
-
-/* d(unknown)/d(parameter vr), by central differences (one-sided where the parameter's domain,
- * model_check_real, ends below): parameters are knowns only in Initialization Mode (they are
- * fixed), where the InitialUnknowns depend on them. Step 1e-6 max(|p|, 1): truncation ~1e-12
- * and rounding ~1e-10 relative (central), far below anything an initialization solver
- * needs. */
-static int parameter_partial(const ModelData *d, fmi2ValueReference vr,
-                             fmi2ValueReference unknown, double *partial, char *message,
-                             size_t size) {
-    ModelData plus = *d, minus = *d;
-    double value, step, high, low, up, down;
-    if (model_get_real(d, vr, &value, message, size)) return 1;
-    step = 1e-6 * fmax(fabs(value), 1.0);
-    high = value + step;
-    low = model_check_real(vr, value - step, message, size) == 0 ? value - step : value;
-    if (model_set_real(&plus, vr, high, message, size) ||
-        model_set_real(&minus, vr, low, message, size) ||
-        model_get_real(&plus, unknown, &up, message, size) ||
-        model_get_real(&minus, unknown, &down, message, size))
-        return 1;
-    *partial = (up - down) / (high - low);
-    return 0;
-}
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component component,
                                         const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
@@ -881,89 +612,17 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component component,
                                         const fmi2Real dvKnown[], fmi2Real dvUnknown[]) {
     const Function f = FN_GetDirectionalDerivative;
     Instance *c = (Instance *)component;
-    const ModelData *d;
     char message[MESSAGE_SIZE];
-    ModelLinearization lin;
-    double dknown[MODEL_KNOWN_COUNT];
-    /* seeds of the parameters, by position in the variable table */
-    double dparameter[MODEL_VARIABLE_COUNT];
-    size_t i;
-    int k, p, any_parameter = 0;
     if (rejected(c, f)) return fmi2Error;
-    d = &c->data;
     if ((nUnknown > 0 && (vUnknown_ref == NULL || dvUnknown == NULL)) ||
         (nKnown > 0 && (vKnown_ref == NULL || dvKnown == NULL))) {
         log_error(c, f, "NULL array");
         return fmi2Error;
     }
-    memset(dknown, 0, sizeof(dknown));
-    memset(dparameter, 0, sizeof(dparameter));
-    for (i = 0; i < nKnown; i++) {
-        const int col = model_known_column(vKnown_ref[i]);
-        const ModelVariable *parameter = real_parameter(vKnown_ref[i]);
-        const char *name = real_name(vKnown_ref[i]);
-        if (col < 0 && parameter == NULL) {
-            char inputs[MESSAGE_SIZE / 2];
-            const int n = name_list(is_analytic_input, inputs, sizeof(inputs));
-            log_error(c, f, "%s is not a known (%s%sa state, or a parameter in "
-                      "Initialization Mode)", name ? name : "unknown value reference",
-                      inputs, n > 0 ? ", " : "");
-            return fmi2Error;
-        }
-        if (col < 0 && c->state != ST_INITIALIZATION) {
-            log_error(c, f, "%s is a fixed parameter, a known only in Initialization Mode "
-                      "(state '%s')", name, state_name(c->state));
-            return fmi2Error;
-        }
-        if (!isfinite(dvKnown[i])) {
-            log_error(c, f, "seed for %s is not finite", name);
-            return fmi2Error;
-        }
-        if (col >= 0) {
-            dknown[col] += dvKnown[i];
-        } else {
-            dparameter[parameter - model_variables] += dvKnown[i];
-            any_parameter = 1;
-        }
-    }
-    for (i = 0; i < nUnknown; i++) {
-        if (!is_unknown(vUnknown_ref[i])) {
-            const char *name = real_name(vUnknown_ref[i]);
-            log_error(c, f, "%s is not an unknown (a state, derivative or output)",
-                      name ? name : "unknown value reference");
-            return fmi2Error;
-        }
-    }
-    if (model_linearize(d, &lin, message, sizeof(message))) {
-        log_error(c, f, "%s", message);
-        return fmi2Error;
-    }
-    for (i = 0; i < nUnknown; i++) {
-        const double *row = model_directional_row(&lin, vUnknown_ref[i]);
-        double sum = 0.0;
-        if (row == NULL) {
-            log_error(c, f, "no partial derivatives of %s", real_name(vUnknown_ref[i]));
-            return fmi2Error;
-        }
-        for (k = 0; k < MODEL_KNOWN_COUNT; k++) sum += row[k] * dknown[k];
-        dvUnknown[i] = sum;
-    }
-    if (any_parameter) {
-        for (p = 0; p < MODEL_VARIABLE_COUNT; p++) {
-            if (dparameter[p] == 0.0) continue;
-            for (i = 0; i < nUnknown; i++) {
-                double partial;
-                if (parameter_partial(d, model_variables[p].vr, vUnknown_ref[i], &partial,
-                                      message, sizeof(message))) {
-                    log_error(c, f, "%s", message);
-                    return fmi2Error;
-                }
-                dvUnknown[i] += partial * dparameter[p];
-            }
-        }
-    }
-    for (i = 0; i < nUnknown; i++)
-        if (non_finite_output(c, f, real_name(vUnknown_ref[i]), dvUnknown[i])) return fmi2Error;
+    if (glue_directional(&c->data, c->state == ST_INITIALIZATION, state_name(c->state),
+                         vUnknown_ref, nUnknown, vKnown_ref, nKnown, dvKnown, dvUnknown,
+                         message, sizeof(message)))
+        return failed(c, f, message);
     return fmi2OK;
 }
 
@@ -1130,36 +789,14 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component component, const fmi2Value
     const Function f = FN_GetRealOutputDerivatives;
     Instance *c = (Instance *)component;
     char message[MESSAGE_SIZE];
-    ModelRates rates;
-    size_t i;
     if (rejected(c, f)) return fmi2Error;
     if (nvr == 0) return fmi2OK;
     if (vr == NULL || order == NULL || value == NULL) {
         log_error(c, f, "NULL array");
         return fmi2Error;
     }
-    for (i = 0; i < nvr; i++) {
-        const ModelVariable *v = typed_variable(vr[i], MODEL_REAL);
-        if (v == NULL || v->causality != CAUSALITY_OUTPUT) {
-            log_error(c, f, "%s is not a Real output",
-                      v != NULL ? v->name : "unknown value reference");
-            return fmi2Error;
-        }
-        if (order[i] != 1) {
-            log_error(c, f, "order %d of %s not available (maxOutputDerivativeOrder=1)",
-                      (int)order[i], v->name);
-            return fmi2Error;
-        }
-    }
-    if (model_output_rates(&c->data, &rates, message, sizeof(message))) {
-        log_error(c, f, "%s", message);
-        return fmi2Error;
-    }
-    for (i = 0; i < nvr; i++) {
-        const double v = model_output_derivative(&c->data, &rates, vr[i]);
-        if (non_finite_output(c, f, real_name(vr[i]), v)) return fmi2Error;
-        value[i] = v;
-    }
+    if (glue_output_derivatives(&c->data, vr, nvr, order, value, message, sizeof(message)))
+        return failed(c, f, message);
     return fmi2OK;
 }
 

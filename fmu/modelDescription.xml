@@ -22,6 +22,7 @@
     providesDirectionalDerivative="true">
     <SourceFiles>
       <File name="fmi2_glue.c"/>
+      <File name="glue_common.c"/>
       <File name="model.c"/>
       <File name="integrator.c"/>
       <File name="robot_equations.c"/>
@@ -43,6 +44,7 @@
     providesDirectionalDerivative="true">
     <SourceFiles>
       <File name="fmi2_glue.c"/>
+      <File name="glue_common.c"/>
       <File name="model.c"/>
       <File name="integrator.c"/>
       <File name="robot_equations.c"/>

@@ -40,12 +40,13 @@ def oscillator(tmp_path_factory) -> Path:
     (root / "model_variables.h").write_text(header)
     (root / "model_variables.c").write_text(source)
     # a copy, so that the glue's own directory (fmu/, the robot's config.h) is not searched
-    shutil.copyfile(FMU_SOURCE_DIR / "fmi2_glue.c", root / "fmi2_glue.c")
+    for name in ("fmi2_glue.c", "glue_common.c", "glue_common.h"):
+        shutil.copyfile(FMU_SOURCE_DIR / name, root / name)
     binary = root / "binaries" / "linux64" / "Oscillator.so"
     binary.parent.mkdir(parents=True)
     cmd = [
         "gcc", *COMPILE_FLAGS, f"-I{fmi_include_dir()}", f"-I{OSCILLATOR_DIR}", f"-I{root}",
-        str(root / "fmi2_glue.c"), str(OSCILLATOR_DIR / "model.c"),
+        str(root / "fmi2_glue.c"), str(root / "glue_common.c"), str(OSCILLATOR_DIR / "model.c"),
         str(root / "model_variables.c"), "-o", str(binary), "-lm",
     ]  # fmt: skip
     result = subprocess.run(cmd, capture_output=True, text=True, check=False)
