@@ -95,8 +95,8 @@ FMU_SOURCE_DIR = _find_source_dir()
 
 #: gcc flags: strict C99, all warnings as errors, position-independent shared object that
 #: exports only the fmi2 (fmi3) functions (``-fvisibility=hidden``; fmi2Functions.h and
-#: fmi3Functions.h mark those visible), so the FMU's internal functions can neither clash with nor be interposed by
-#: another library's symbols of the same name in the importing process.
+#: fmi3Functions.h mark those visible), so the FMU's internal functions can neither clash with
+#: nor be interposed by another library's symbols of the same name in the importing process.
 COMPILE_FLAGS = (
     "-std=c99",
     "-Wall",

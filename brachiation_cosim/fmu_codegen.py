@@ -1,8 +1,9 @@
 """Generate the FMU's interface files from :mod:`.fmu_variables`.
 
-Writes ``fmu/modelDescription.xml`` and ``fmu/generated/model_variables.{c,h}`` (the
-value-reference enum, start values and ranges, and the variable table with its look-up by
-value reference). :func:`brachiation_cosim.codegen.generated_files` includes these files, so
+Writes ``fmu/modelDescription.xml`` (FMI 2.0), ``fmu/modelDescription_fmi3.xml`` (FMI 3.0: the
+same variables, units, defaults and dependencies in FMI 3.0's form) and
+``fmu/generated/model_variables.{c,h}`` (the value-reference enum, start values and ranges,
+and the variable table with its look-up by value reference). :func:`brachiation_cosim.codegen.generated_files` includes these files, so
 ``python -m brachiation_cosim.codegen`` writes them and
 :func:`brachiation_cosim.codegen.check_generated` reports them when they drift.
 """
@@ -18,6 +19,7 @@ from .fmu import FMU_C_SOURCES
 
 __all__ = [
     "MODEL_DESCRIPTION",
+    "MODEL_DESCRIPTION_FMI3",
     "C_VARIABLES_HEADER",
     "C_VARIABLES_SOURCE",
     "generate_model_description",
@@ -27,6 +29,7 @@ __all__ = [
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 MODEL_DESCRIPTION = REPO_ROOT / "fmu" / "modelDescription.xml"
+MODEL_DESCRIPTION_FMI3 = REPO_ROOT / "fmu" / "modelDescription_fmi3.xml"
 C_VARIABLES_HEADER = REPO_ROOT / "fmu" / "generated" / "model_variables.h"
 C_VARIABLES_SOURCE = REPO_ROOT / "fmu" / "generated" / "model_variables.c"
 
@@ -38,12 +41,12 @@ BANNER = (
 #: The banner as a C comment, within 100 columns.
 _C_BANNER = "/* " + BANNER.replace(". Do not edit.", ".\n * Do not edit.") + " */"
 
-_HEADER = """\
+_ROOT = """\
 <?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription
-  fmiVersion="2.0"
+  fmiVersion="{version}"
   modelName="{identifier}"
-  guid="{guid}"
+  {token}
   description="Underactuated three-link brachiation robot (two arms and a body, only the body \
 joint actuated) hanging from a support line, with grasp and release of the line. Equations of \
 motion derived from the Lagrangian (brachiation_cosim/equations.py); see de Oliveira and Lages, \
@@ -52,9 +55,10 @@ Linear Predictive Control of a Brachiation Robot."
   version="0.1.0"
   license="BSD-3-Clause"
   generationTool="brachiation-cosim (hand-written C99, equations generated with SymPy)"
-  variableNamingConvention="flat"
-  numberOfEventIndicators="{event_indicators}">
+  variableNamingConvention="flat"{event_indicators}>
+"""
 
+_INTERFACES_FMI2 = """
   <ModelExchange
     modelIdentifier="{identifier}"
     needsExecutionTool="false"
@@ -85,7 +89,41 @@ Linear Predictive Control of a Brachiation Robot."
 {source_files}
     </SourceFiles>
   </CoSimulation>
+"""
 
+# FMI 3.0: the sources are listed in sources/buildDescription.xml (brachiation_cosim.fmu).
+_INTERFACES_FMI3 = """
+  <ModelExchange
+    modelIdentifier="{identifier}"
+    needsExecutionTool="false"
+    canBeInstantiatedOnlyOncePerProcess="false"
+    canGetAndSetFMUState="true"
+    canSerializeFMUState="true"
+    providesDirectionalDerivatives="true"
+    providesAdjointDerivatives="true"
+    providesPerElementDependencies="false"
+    needsCompletedIntegratorStep="true"
+    providesEvaluateDiscreteStates="false"/>
+
+  <CoSimulation
+    modelIdentifier="{identifier}"
+    needsExecutionTool="false"
+    canBeInstantiatedOnlyOncePerProcess="false"
+    canGetAndSetFMUState="true"
+    canSerializeFMUState="true"
+    providesDirectionalDerivatives="true"
+    providesAdjointDerivatives="true"
+    providesPerElementDependencies="false"
+    providesEvaluateDiscreteStates="false"
+    canHandleVariableCommunicationStepSize="true"
+    maxOutputDerivativeOrder="1"
+    providesIntermediateUpdate="false"
+    mightReturnEarlyFromDoStep="true"
+    canReturnEarlyAfterIntermediateUpdate="false"
+    hasEventMode="true"/>
+"""
+
+_BODY = """
   <UnitDefinitions>
     <Unit name="1"/>
     <Unit name="J"><BaseUnit kg="1" m="2" s="-2"/></Unit>
@@ -98,7 +136,7 @@ Linear Predictive Control of a Brachiation Robot."
     <Unit name="rad/s"><BaseUnit s="-1" rad="1"/><DisplayUnit name="deg/s" \
 factor="57.29577951308232"/></Unit>
     <Unit name="rad/s2"><BaseUnit s="-2" rad="1"/><DisplayUnit name="deg/s2" \
-factor="57.29577951308232"/></Unit>
+factor="57.29577951308232"/></Unit>{extra_units}
   </UnitDefinitions>
 
   <TypeDefinitions>
@@ -117,21 +155,30 @@ integration failures)"/>
 """
 
 
-def _type_definitions() -> str:
+def _type_definitions(version: int) -> str:
     lines = []
     for t in fv.DECLARED_TYPES.values():
         attrs = [("quantity", t.name), ("unit", t.unit), ("displayUnit", t.display_unit),
                  ("min", t.min_value)]  # fmt: skip
         real = " ".join(f"{k}={quoteattr(x)}" for k, x in attrs if x is not None)
-        lines.append(f'    <SimpleType name="{t.name}"><Real {real}/></SimpleType>')
+        if version == 2:
+            lines.append(f'    <SimpleType name="{t.name}"><Real {real}/></SimpleType>')
+        else:
+            lines.append(f'    <Float64Type name="{t.name}" {real}/>')
     return "\n".join(lines)
+
+
+#: FMI 3.0's element of each type of the table.
+_FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
 
 
 def _index_range(first: int, last: int) -> str:
     return str(first) if first == last else f"{first}..{last}"
 
 
-def _scalar_variable(v: fv.Variable, index: dict[str, int]) -> list[str]:
+def _variable(v: fv.Variable, index: dict[str, int], version: int) -> list[str]:
+    """A variable's element(s): FMI 2.0's ScalarVariable with its type element, or FMI 3.0's
+    typed element (``derivative`` then names the state by value reference, not by index)."""
     attrs = [
         ("name", v.name),
         ("valueReference", str(v.vr)),
@@ -141,57 +188,109 @@ def _scalar_variable(v: fv.Variable, index: dict[str, int]) -> list[str]:
     if v.initial:
         attrs.append(("initial", v.initial))
     attrs.append(("description", v.description))
+    derivative = None
+    if v.derivative_of:
+        derivative = str(index[v.derivative_of] if version == 2 else fv.variable(v.derivative_of).vr)
     typed = [
         ("declaredType", v.declared_type),
         ("unit", v.unit),
-        ("derivative", str(index[v.derivative_of]) if v.derivative_of else None),
+        ("derivative", derivative),
         ("start", v.start),
         ("min", v.min_value),
         ("max", v.max_value),
     ]
+    typed_text = [f"{k}={quoteattr(x)}" for k, x in typed if x is not None]
     opening = " ".join(f"{k}={quoteattr(value)}" for k, value in attrs)
-    element = " ".join([v.type, *(f"{k}={quoteattr(x)}" for k, x in typed if x is not None)])
+    if version == 3:
+        return [f"    <{' '.join([_FMI3_TYPES[v.type], opening, *typed_text])}/>"]
     return [
         f"    <ScalarVariable {opening}>",
-        f"      <{element}/>",
+        f"      <{' '.join([v.type, *typed_text])}/>",
         "    </ScalarVariable>",
     ]
 
 
 def _unknowns(
-    dependencies: dict[str, tuple[tuple[str, ...], str | None]], index: dict[str, int]
+    dependencies: dict[str, tuple[tuple[str, ...], str | None]],
+    index: dict[str, int],
+    element: str | None = None,
 ) -> list[str]:
+    """ModelStructure entries: FMI 2.0's ``<Unknown index=...>`` (element None; dependencies
+    by index) or FMI 3.0's ``<element valueReference=...>`` (dependencies by value
+    reference)."""
+    key = index if element is None else {v.name: v.vr for v in fv.FMI3_VARIABLES}
+    tag, attribute = ("Unknown", "index") if element is None else (element, "valueReference")
     lines = []
     for name in sorted(dependencies, key=index.__getitem__):
         names, kind = dependencies[name]
-        indices = sorted(index[n] for n in names)
-        text = f'      <Unknown index="{index[name]}" dependencies="{" ".join(map(str, indices))}"'
-        if kind is not None and indices:
-            text += f' dependenciesKind="{" ".join([kind] * len(indices))}"'
+        known = sorted(key[n] for n in names)
+        indent = "      " if element is None else "    "
+        text = f'{indent}<{tag} {attribute}="{key[name]}" dependencies="{" ".join(map(str, known))}"'
+        if kind is not None and known:
+            text += f' dependenciesKind="{" ".join([kind] * len(known))}"'
         lines.append(text + "/>")
     return lines
 
 
-def generate_model_description() -> str:
-    """Return the text of ``fmu/modelDescription.xml``."""
-    index = {v.name: i + 1 for i, v in enumerate(fv.VARIABLES)}
+def generate_model_description(version: int = 2) -> str:
+    """Return the text of the model description of an FMI version.
+
+    Parameters
+    ----------
+    version : int
+        2: ``fmu/modelDescription.xml`` (FMI 2.0); 3: ``fmu/modelDescription_fmi3.xml``
+        (FMI 3.0).
+
+    Returns
+    -------
+    str
+        The XML document.
+    """
+    variables = fv.VARIABLES if version == 2 else fv.FMI3_VARIABLES
+    index = {v.name: i + 1 for i, v in enumerate(variables)}
     sources = "\n".join(f'      <File name="{name}"/>' for name in FMU_C_SOURCES)
-    lines = [
-        _HEADER.format(
-            identifier=fv.MODEL_IDENTIFIER,
-            guid=fv.MODEL_GUID,
-            event_indicators=fv.NUMBER_OF_EVENT_INDICATORS,
-            source_files=sources,
-            type_definitions=_type_definitions(),
-        )
-        + "\n  <ModelVariables>"
-    ]
-    for group in fv.GROUPS:
+    fmi2 = version == 2
+    root = _ROOT.format(
+        version="2.0" if fmi2 else "3.0",
+        identifier=fv.MODEL_IDENTIFIER,
+        token=f'guid="{fv.MODEL_GUID}"' if fmi2 else f'instantiationToken="{fv.MODEL_GUID}"',
+        event_indicators=(
+            f'\n  numberOfEventIndicators="{fv.NUMBER_OF_EVENT_INDICATORS}"' if fmi2 else ""
+        ),
+    )
+    interfaces = (_INTERFACES_FMI2 if fmi2 else _INTERFACES_FMI3).format(
+        identifier=fv.MODEL_IDENTIFIER, source_files=sources
+    )
+    body = _BODY.format(
+        type_definitions=_type_definitions(version),
+        extra_units="" if fmi2 else '\n    <Unit name="s"><BaseUnit s="1"/></Unit>',
+    )
+    lines = [root + interfaces + body + "\n  <ModelVariables>"]
+    groups = list(fv.GROUPS)
+    if not fmi2:
+        groups.append(fv.Group("the independent variable and the event indicators (FMI 3.0)",
+                               (fv.TIME, *fv.EVENT_INDICATORS)))  # fmt: skip
+    for group in groups:
         first, last = index[group.variables[0].name], index[group.variables[-1].name]
-        lines.append(f"    <!-- {_index_range(first, last)}: {group.comment} -->")
+        label = _index_range(first, last) if fmi2 else _vr_range(group.variables)
+        lines.append(f"    <!-- {label}: {group.comment} -->")
         for v in group.variables:
-            lines += _scalar_variable(v, index)
+            lines += _variable(v, index, version)
     lines += ["  </ModelVariables>", "", "  <ModelStructure>"]
+    if fmi2:
+        lines += _fmi2_structure(index)
+    else:
+        lines += _fmi3_structure(index)
+    lines += ["  </ModelStructure>", "</fmiModelDescription>", ""]
+    return "\n".join(lines)
+
+
+def _vr_range(variables: tuple[fv.Variable, ...]) -> str:
+    first, last = variables[0].vr, variables[-1].vr
+    return f"value reference {first}" if first == last else f"value references {first}..{last}"
+
+
+def _fmi2_structure(index: dict[str, int]) -> list[str]:
     # a no-break space keeps each index next to its name; wrapped, it becomes a space again
     listing = ", ".join(f"{i}\u00a0{name}" for name, i in index.items())
     comment = textwrap.wrap(
@@ -201,9 +300,11 @@ def generate_model_description() -> str:
         width=88,
         break_on_hyphens=False,
     )
-    lines.append(("    <!-- " + "\n         ".join(comment) + " -->").replace("\u00a0", " "))
-    lines += ["    <Outputs>", *_unknowns(fv.OUTPUT_DEPENDENCIES, index), "    </Outputs>"]
-    lines += [
+    return [
+        ("    <!-- " + "\n         ".join(comment) + " -->").replace("\u00a0", " "),
+        "    <Outputs>",
+        *_unknowns(fv.OUTPUT_DEPENDENCIES, index),
+        "    </Outputs>",
         "    <Derivatives>",
         *_unknowns(fv.DERIVATIVE_DEPENDENCIES, index),
         "    </Derivatives>",
@@ -211,11 +312,19 @@ def generate_model_description() -> str:
         "    <InitialUnknowns>",
         *_unknowns(fv.INITIAL_UNKNOWN_DEPENDENCIES, index),
         "    </InitialUnknowns>",
-        "  </ModelStructure>",
-        "</fmiModelDescription>",
-        "",
     ]
-    return "\n".join(lines)
+
+
+def _fmi3_structure(index: dict[str, int]) -> list[str]:
+    return [
+        "    <!-- Dependencies by value reference. tests/test_fmu3.py checks every dependency",
+        "         against the Jacobian the FMU computes (fmi3GetDirectionalDerivative). -->",
+        *_unknowns(fv.OUTPUT_DEPENDENCIES, index, "Output"),
+        *_unknowns(fv.DERIVATIVE_DEPENDENCIES, index, "ContinuousStateDerivative"),
+        '    <!-- In Initialization Mode the knowns are also the parameters (initial="exact") -->',
+        *_unknowns(fv.INITIAL_UNKNOWN_DEPENDENCIES, index, "InitialUnknown"),
+        *_unknowns(fv.EVENT_INDICATOR_DEPENDENCIES, index, "EventIndicator"),
+    ]
 
 
 def _c_literal(v: fv.Variable, text: str) -> str:
@@ -238,6 +347,8 @@ def generate_c_variables(
     identifier: str = fv.MODEL_IDENTIFIER,
     guid: str = fv.MODEL_GUID,
     event_indicators: int = fv.NUMBER_OF_EVENT_INDICATORS,
+    time_vr: int = fv.TIME.vr,
+    event_indicator_vr: int = fv.EVENT_INDICATORS[0].vr,
 ) -> tuple[str, str]:
     """Return the text of ``model_variables.h`` and ``model_variables.c``.
 
@@ -249,6 +360,10 @@ def generate_c_variables(
         Model identifier and GUID (default: the robot's).
     event_indicators : int, optional
         numberOfEventIndicators (default: the robot's).
+    time_vr, event_indicator_vr : int, optional
+        FMI 3.0's value references of the independent variable and of the first event
+        indicator (indicator i has ``event_indicator_vr + i``); default the robot's. They must
+        not be value references of ``variables``.
 
     Returns
     -------
@@ -285,6 +400,12 @@ def generate_c_variables(
         f"#define MODEL_IDENTIFIER {identifier}",
         f'#define MODEL_GUID "{guid}"',
         f"#define MODEL_NUMBER_OF_EVENT_INDICATORS {event_indicators}",
+        "",
+        "/* FMI 3.0 only: the value references of the independent variable (the time) and of",
+        " * the first event indicator (indicator i is MODEL_EVENT_INDICATOR_VR0 + i); FMI 2.0",
+        " * has neither as a variable. */",
+        f"#define MODEL_TIME_VR {time_vr}",
+        f"#define MODEL_EVENT_INDICATOR_VR0 {event_indicator_vr}",
         "",
         "/* Value references (modelDescription.xml's valueReference, unique across all types). */",
         "typedef enum {",
@@ -373,6 +494,7 @@ def generated_fmu_files() -> dict[Path, str]:
     header, source = generate_c_variables()
     return {
         MODEL_DESCRIPTION: generate_model_description(),
+        MODEL_DESCRIPTION_FMI3: generate_model_description(3),
         C_VARIABLES_HEADER: header,
         C_VARIABLES_SOURCE: source,
     }

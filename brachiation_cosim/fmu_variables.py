@@ -13,6 +13,11 @@ The Python side reads it too: the Modelica generator takes its interface from he
 identifier, and :data:`VALUE_REFERENCES` and :data:`REAL_OUTPUT_NAMES` give this build's names
 and value references without reading an FMU. The co-simulation master reads the value
 references from the FMU it loads (which may be another build), by the names of this table.
+
+The FMI 3.0 FMU has the same variables and two kinds more that FMI 3.0 asks for:
+:data:`TIME`, the independent variable, and :data:`EVENT_INDICATORS`, the event indicators
+as variables (FMI 3.0's ModelStructure names an event indicator by value reference, FMI 2.0
+only counts them).
 """
 
 from __future__ import annotations
@@ -34,6 +39,10 @@ __all__ = [
     "OUTPUT_DEPENDENCIES",
     "DERIVATIVE_DEPENDENCIES",
     "INITIAL_UNKNOWN_DEPENDENCIES",
+    "TIME",
+    "EVENT_INDICATORS",
+    "EVENT_INDICATOR_DEPENDENCIES",
+    "FMI3_VARIABLES",
     "variable",
     "unit_of",
 ]
@@ -537,6 +546,50 @@ INITIAL_UNKNOWN_DEPENDENCIES: dict[str, tuple[tuple[str, ...], str | None]] = {
     "grasp_count": ((), None),
     "support_arm": ((), None),
 }
+
+#: FMI 3.0 only: the independent variable, the FMU's time (FMI 3.0 asks for exactly one).
+TIME = Variable(
+    "time", 60, "Real", "independent", "continuous", "Simulation time", unit="s"
+)
+
+#: FMI 3.0 only: the event indicators as variables, in the order of fmi3GetEventIndicators
+#: (consecutive value references; ``fmu/model.h``'s z[0] and z[1]).
+EVENT_INDICATORS: tuple[Variable, ...] = (
+    Variable(
+        "z_capture",
+        61,
+        "Real",
+        "local",
+        "continuous",
+        "Event indicator of the capture height, y_ee + capture_tolerance: with grip true and "
+        "the capture armed, the gripper grasps on its upward zero crossing",
+        declared_type="Length",
+    ),
+    Variable(
+        "z_arm",
+        62,
+        "Real",
+        "local",
+        "continuous",
+        "Event indicator of the arming, y_ee + 2 capture_tolerance: the capture is armed once "
+        "it is below zero",
+        declared_type="Length",
+    ),
+)
+
+#: ModelStructure/EventIndicator (FMI 3.0), in the form of :data:`OUTPUT_DEPENDENCIES`.
+EVENT_INDICATOR_DEPENDENCIES: dict[str, tuple[tuple[str, ...], str | None]] = {
+    v.name: (("theta1", "theta3"), "dependent") for v in EVENT_INDICATORS
+}
+
+#: The FMI 3.0 FMU's variables: those of FMI 2.0, then the independent variable and the
+#: event indicators.
+FMI3_VARIABLES: tuple[Variable, ...] = (*VARIABLES, TIME, *EVENT_INDICATORS)
+
+if len(EVENT_INDICATORS) != NUMBER_OF_EVENT_INDICATORS or any(  # pragma: no cover
+    v.vr != EVENT_INDICATORS[0].vr + i for i, v in enumerate(EVENT_INDICATORS)
+):
+    raise AssertionError("EVENT_INDICATORS: one per indicator, consecutive value references")
 
 
 def variable(name: str) -> Variable:

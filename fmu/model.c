@@ -326,13 +326,25 @@ int model_step_event(const ModelData *d) {
 
 int model_do_step(ModelData *d, double t_end, char *event, size_t event_size, char *message,
                   size_t size) {
-    int grasps = 0;
+    int grasps = 0, stopped = 0;
     event[0] = '\0';
-    if (model_advance(d, t_end, &grasps, message, size)) return 1;
+    if (model_advance(d, t_end, 0, &grasps, &stopped, message, size)) return 1;
     if (grasps > 0)
         snprintf(event, event_size, "grasp %d in the step ending at t = %.12g s: pivot at "
                  "x = %g m, total impact loss %g J", d->grasp_count, d->time, d->x_pivot,
                  d->impact_loss);
+    return 0;
+}
+
+int model_do_step_to_event(ModelData *d, double t_end, int stop, int *stopped, char *event,
+                           size_t event_size, char *message, size_t size) {
+    int grasps = 0;
+    event[0] = '\0';
+    *stopped = 0;
+    if (model_advance(d, t_end, stop, &grasps, stopped, message, size)) return 1;
+    if (grasps > 0)
+        snprintf(event, event_size, "grasp %d at t = %.12g s: pivot at x = %g m, total impact "
+                 "loss %g J", d->grasp_count, d->time, d->x_pivot, d->impact_loss);
     return 0;
 }
 
@@ -726,7 +738,8 @@ static double locate_capture(const ModelData *d, double h, const double *dense,
     return b;
 }
 
-int model_advance(ModelData *d, double t_end, int *grasps, char *message, size_t size) {
+int model_advance(ModelData *d, double t_end, int stop, int *grasps, int *stopped,
+                  char *message, size_t size) {
     double t = d->time, y[NX], k1[NX], ynew[NX], k7[NX], dense[5 * DOPRI_MAX_N];
     double h = d->h_next, error_norm;
     const double rtol = d->tolerance, atol = d->tolerance;
@@ -735,6 +748,7 @@ int model_advance(ModelData *d, double t_end, int *grasps, char *message, size_t
         (double)MAX_INTERNAL_STEPS_PER_DO_STEP + ceil((t_end - t) / MAX_INTERNAL_STEP);
 
     *grasps = 0;
+    *stopped = 0;
     memcpy(y, d->x, sizeof(y));
     if (integrator_rhs(d, t, y, k1)) {
         snprintf(message, size,
@@ -772,12 +786,23 @@ int model_advance(ModelData *d, double t_end, int *grasps, char *message, size_t
                     dopri5_dense(NX, dense, s, d->x);
                     d->time = s >= 1.0 ? t + h_try : t + s * h_try;
                     if (truncated && s >= 1.0) d->time = t_end;
+                    if (stop == MODEL_STOP_BEFORE_EVENT) {
+                        /* the step proposal the continuation below would take */
+                        d->h_next = fmin(h_try * factor, MAX_INTERNAL_STEP);
+                        *stopped = 1;
+                        return 0;
+                    }
                     if (model_grasp(d, &loss)) {
                         snprintf(message, size, "grasp impact system singular at t = %g s",
                                  d->time);
                         return 1;
                     }
                     *grasps += 1;
+                    if (stop == MODEL_STOP_AFTER_EVENT) {
+                        d->h_next = fmin(h_try * factor, MAX_INTERNAL_STEP);
+                        *stopped = 1;
+                        return 0;
+                    }
                     t = d->time;
                     memcpy(y, d->x, sizeof(y));
                     if (integrator_rhs(d, t, y, k1)) {

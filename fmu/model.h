@@ -40,6 +40,7 @@
 #define model_event_update             BrachiationRobot_model_event_update
 #define model_step_event               BrachiationRobot_model_step_event
 #define model_do_step                  BrachiationRobot_model_do_step
+#define model_do_step_to_event         BrachiationRobot_model_do_step_to_event
 #define model_known_column             BrachiationRobot_model_known_column
 #define model_linearize                BrachiationRobot_model_linearize
 #define model_directional_row          BrachiationRobot_model_directional_row
@@ -131,6 +132,17 @@ int model_step_event(const ModelData *d);
 int model_do_step(ModelData *d, double t_end, char *event, size_t event_size, char *message,
                   size_t size);
 
+/* fmi3DoStep when the importer handles events (FMI 3.0 Co-Simulation): as model_do_step,
+ * but the step ends at the first grasp inside it. stop = MODEL_STOP_BEFORE_EVENT leaves the
+ * state at the located event, the grasp not applied (Event Mode: the importer's
+ * fmi3UpdateDiscreteStates applies it through model_event_update); MODEL_STOP_AFTER_EVENT
+ * applies it and ends there (early return). *stopped is set if the step ended at an event
+ * (d->time is then its time, which may be t_end). */
+#define MODEL_STOP_BEFORE_EVENT 1
+#define MODEL_STOP_AFTER_EVENT 2
+int model_do_step_to_event(ModelData *d, double t_end, int stop, int *stopped, char *event,
+                           size_t event_size, char *message, size_t size);
+
 /* Directional derivatives: the knowns with analytic partials (u and the six states) are
  * columns 0 .. MODEL_KNOWN_COUNT-1. The glue takes the parameters' columns (Initialization
  * Mode) by finite differences of model_get_real. */
@@ -202,7 +214,10 @@ void model_update_arming(ModelData *d, double epsilon);
 int model_grasp(ModelData *d, double *energy_loss);
 
 /* Co-simulation: integrate from d->time to t_end with the input held, locating and applying
- * grasps inside the step. Returns 0, or nonzero with a message. *grasps counts the grasps. */
-int model_advance(ModelData *d, double t_end, int *grasps, char *message, size_t size);
+ * grasps inside the step. Returns 0, or nonzero with a message. *grasps counts the grasps.
+ * stop: 0 (go on to t_end), or MODEL_STOP_BEFORE_EVENT / MODEL_STOP_AFTER_EVENT (end at the
+ * first grasp, *stopped set; see model_do_step_to_event). */
+int model_advance(ModelData *d, double t_end, int stop, int *grasps, int *stopped,
+                  char *message, size_t size);
 
 #endif

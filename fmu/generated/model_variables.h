@@ -10,6 +10,12 @@
 #define MODEL_GUID "{8c4e810f-3df3-4a00-8276-176fa3c9f003}"
 #define MODEL_NUMBER_OF_EVENT_INDICATORS 2
 
+/* FMI 3.0 only: the value references of the independent variable (the time) and of
+ * the first event indicator (indicator i is MODEL_EVENT_INDICATOR_VR0 + i); FMI 2.0
+ * has neither as a variable. */
+#define MODEL_TIME_VR 60
+#define MODEL_EVENT_INDICATOR_VR0 61
+
 /* Value references (modelDescription.xml's valueReference, unique across all types). */
 typedef enum {
     VR_M1                = 0,  /* m1: Real parameter */
