@@ -22,6 +22,8 @@ A run configuration is one TOML document (a preset is the same document as a Pyt
     energy_reference = false    # also solve the minimum-energy transfer of the plant (IPOPT)
                                 # and report it in metrics.json (energy_reference_J)
     seed = 0
+    fmi_version = 2             # the plant FMU's FMI version, 2 or 3 (the same model; default
+                                # 2, or the version of the FMU that --fmu names)
     success_distance_m = 0.01
     success_speed_m_s = 0.1
 
@@ -59,6 +61,7 @@ import numpy as np
 
 from .cosim import ACTUATION_DELAYS, DEADLINE_S
 from .errors import ConfigError
+from .fmu import FMI_VERSIONS
 from .model import PAPER_START_STATE, RobotParameters, rungs_start_state
 
 if sys.version_info >= (3, 11):
@@ -298,6 +301,7 @@ class RunConfig:
     stop_on_failure: bool = False
     energy_reference: bool = False
     seed: int = 0
+    fmi_version: int | None = None
     success_distance_m: float = 0.01
     success_speed_m_s: float = 0.1
     model: RobotParameters = field(default_factory=RobotParameters)
@@ -531,6 +535,8 @@ def _check_run(config: RunConfig) -> None:
         )
     if config.cycles < 0:
         raise ConfigError(f"cycles: must be >= 0, got {config.cycles}")
+    if config.fmi_version is not None and config.fmi_version not in FMI_VERSIONS:
+        raise ConfigError(f"fmi_version: must be 2 or 3, got {config.fmi_version}")
     # numpy's generators take seeds in 0 .. 2**128 - 1; the campaigns draw them in 0 .. 2**31.
     if not 0 <= config.seed < 2**63:
         raise ConfigError(f"seed: must be an integer in 0 .. 2**63 - 1, got {config.seed}")

@@ -193,25 +193,33 @@ class CosimResult:
 class FMUPlant:
     """The plant FMU's Co-Simulation interface through fmpy: extracted and instantiated once.
 
-    Use as a context manager; :meth:`start` (re)initialises it for a run (``fmi2Reset`` after
+    Use as a context manager; :meth:`start` (re)initialises it for a run (``fmiReset`` after
     the first run), :meth:`read` returns the outputs, :meth:`step` sets u (and grip) and does
     one ``doStep``. Value references are cached and the ctypes buffers preallocated, so a step
-    costs a few microseconds of Python.
+    costs a few microseconds of Python. FMI 2.0 and FMI 3.0 FMUs alike (an FMI 3.0 instance
+    handles the grasp inside its step, as FMI 2.0 does: no Event Mode, no early return).
 
     Parameters
     ----------
     fmu_path : path, optional
-        The FMU (default: :func:`brachiation_cosim.fmu.default_fmu_path`, built on first use).
+        The FMU (default: :func:`brachiation_cosim.fmu.default_fmu_path` of ``fmi_version``,
+        built on first use).
+    fmi_version : int, optional
+        2 or 3: the FMI version to use; with ``fmu_path`` it must be that FMU's (default: the
+        FMU's; 2 without a path).
     """
 
-    def __init__(self, fmu_path: str | Path | None = None) -> None:
+    def __init__(self, fmu_path: str | Path | None = None, fmi_version: int | None = None) -> None:
         from fmpy import extract, read_model_description
-        from fmpy.fmi2 import FMU2Slave
 
+        from .fmu import check_fmi_version
+
+        if fmi_version is not None:
+            fmi_version = check_fmi_version(fmi_version)
         if fmu_path is None:
             from .fmu import default_fmu_path
 
-            fmu_path = default_fmu_path()
+            fmu_path = default_fmu_path(fmi_version or 2)
         self.path = Path(fmu_path)
         if not self.path.is_file():
             raise FMUError(f"FMU not found: {self.path}")
@@ -219,7 +227,14 @@ class FMUPlant:
             self.description = read_model_description(str(self.path))
         except Exception as exc:  # noqa: BLE001 - fmpy raises zip, XML and schema errors
             detail = " ".join(str(exc).split()) or type(exc).__name__
-            raise FMUError(f"{self.path}: not an FMU 2.0 ({detail})") from None
+            raise FMUError(f"{self.path}: not an FMU 2.0 or 3.0 ({detail})") from None
+        #: The FMU's FMI version, 2 or 3.
+        self.fmi_version = 3 if self.description.fmiVersion.startswith("3") else 2
+        if fmi_version is not None and fmi_version != self.fmi_version:
+            raise FMUError(
+                f"{self.path}: an FMI {self.description.fmiVersion} FMU, but fmi_version = "
+                f"{fmi_version} was asked for"
+            )
         if self.description.coSimulation is None:
             raise FMUError(f"{self.path}: no Co-Simulation interface")
         self.variables = {v.name: v for v in self.description.modelVariables}
@@ -232,18 +247,32 @@ class FMUPlant:
         self.has_grip = "grip" in self.variables
         self.can_save_state = bool(self.description.coSimulation.canGetAndSetFMUstate)
         self._unzip_dir = extract(str(self.path))
-        self._fmu = FMU2Slave(
-            guid=self.description.guid,
-            unzipDirectory=self._unzip_dir,
-            modelIdentifier=self.description.coSimulation.modelIdentifier,
-            instanceName="plant",
-        )
-        from .fmu import recording_callbacks
+        from .fmu import recording_callbacks, recording_log_message
 
-        #: The FMU's error messages (fmi2Error, fmi2Fatal) of this instance, latest last.
+        #: The FMU's error messages (fmiError, fmiFatal) of this instance, latest last.
         self.errors: list[str] = []
-        self._callbacks = recording_callbacks(self.errors)  # alive as long as the instance
-        self._fmu.instantiate(callbacks=self._callbacks)
+        if self.fmi_version == 3:
+            from fmpy.fmi3 import FMU3Slave
+
+            self._fmu = FMU3Slave(
+                guid=self.description.guid,
+                unzipDirectory=self._unzip_dir,
+                modelIdentifier=self.description.coSimulation.modelIdentifier,
+                instanceName="plant",
+            )
+            # fmpy keeps the ctypes callback alive with the instance
+            self._fmu.instantiate(logMessage=recording_log_message(self.errors))
+        else:
+            from fmpy.fmi2 import FMU2Slave
+
+            self._fmu = FMU2Slave(
+                guid=self.description.guid,
+                unzipDirectory=self._unzip_dir,
+                modelIdentifier=self.description.coSimulation.modelIdentifier,
+                instanceName="plant",
+            )
+            self._callbacks = recording_callbacks(self.errors)  # alive as long as the instance
+            self._fmu.instantiate(callbacks=self._callbacks)
         self._used = False
         # Cached value references and ctypes buffers for the per-step calls.
         present = [n for n in _REAL_OUTPUTS if n in self.variables]
@@ -264,8 +293,11 @@ class FMUPlant:
         self._grip_vr = (ctypes.c_uint * 1)(
             self.variables["grip"].valueReference if self.has_grip else 0
         )
-        self._grip_buf = (ctypes.c_int * 1)()
+        self._grip_buf = ((ctypes.c_bool if self.fmi_version == 3 else ctypes.c_int) * 1)()
         self._index = {n: i for i, n in enumerate(present)}
+        # FMI 3.0's doStep outputs
+        self._step_flags = [ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool()]
+        self._step_time = ctypes.c_double()
 
     def __enter__(self) -> FMUPlant:
         return self
@@ -295,7 +327,10 @@ class FMUPlant:
 
     def parameter_value(self, name: str) -> float:
         """Current value of a real parameter of the FMU."""
-        return float(self._fmu.getReal([self.variables[name].valueReference])[0])
+        vr = [self.variables[name].valueReference]
+        if self.fmi_version == 3:
+            return float(self._fmu.getFloat64(vr)[0])
+        return float(self._fmu.getReal(vr)[0])
 
     def start(
         self,
@@ -320,17 +355,22 @@ class FMUPlant:
         if grip and not self.has_grip:
             raise ConfigError(f"grip: the FMU {self.path.name} has no 'grip' input")
         fmu = self._fmu
+        fmi3 = self.fmi_version == 3
+        set_real = fmu.setFloat64 if fmi3 else fmu.setReal
         if self._used:
             fmu.reset()
         self._used = True
-        fmu.setupExperiment(startTime=0.0)
+        if not fmi3:
+            fmu.setupExperiment(startTime=0.0)
         for name, value in parameters.items():
             variable = self.variables[name]
             try:
-                if variable.type == "Real":
-                    fmu.setReal([variable.valueReference], [float(value)])
-                elif variable.type == "Integer":
-                    fmu.setInteger([variable.valueReference], [int(value)])
+                if variable.type in ("Real", "Float64"):
+                    set_real([variable.valueReference], [float(value)])
+                elif variable.type in ("Integer", "Int32"):
+                    (fmu.setInt32 if fmi3 else fmu.setInteger)(
+                        [variable.valueReference], [int(value)]
+                    )
                 elif variable.type == "Boolean":
                     fmu.setBoolean([variable.valueReference], [bool(value)])
             except Exception as exc:  # fmpy raises FMICallException on fmi2Error
@@ -340,7 +380,7 @@ class FMUPlant:
                 ) from None
         start_state = np.asarray(start_state, dtype=float).reshape(6)
         try:
-            fmu.setReal(
+            set_real(
                 [self.variables[n].valueReference for n in STATE_NAMES],
                 [float(v) for v in start_state],
             )
@@ -350,20 +390,27 @@ class FMUPlant:
             fmu.setBoolean([self.variables["grip"].valueReference], [bool(grip)])
             self._grip_buf[0] = int(bool(grip))
         try:
-            fmu.enterInitializationMode()
+            if fmi3:
+                fmu.enterInitializationMode(startTime=0.0)
+            else:
+                fmu.enterInitializationMode()
             fmu.exitInitializationMode()
         except Exception as exc:  # fmpy raises FMICallException on fmi2Error
             raise FMUError(f"FMU initialisation failed: {self._last_error(exc)}") from None
         values = {}
         for name in self.parameter_names:
-            if self.variables[name].type == "Real":
+            if self.variables[name].type in ("Real", "Float64"):
                 values[name] = self.parameter_value(name)
         return values
 
     def read(self) -> tuple[NDArray, tuple[int, ...]]:
         """Real outputs (in ``_REAL_OUTPUTS`` order, defaults filled in) and integer outputs."""
         fmu = self._fmu
-        fmu.fmi2GetReal(fmu.component, self._real_vr, len(self._real_names), self._real_buf)
+        n_reals = len(self._real_names)
+        if self.fmi_version == 3:
+            fmu.fmi3GetFloat64(fmu.component, self._real_vr, n_reals, self._real_buf, n_reals)
+        else:
+            fmu.fmi2GetReal(fmu.component, self._real_vr, n_reals, self._real_buf)
         if len(self._real_names) == len(_REAL_OUTPUTS):
             reals = self._real_view.copy()
         else:
@@ -374,7 +421,11 @@ class FMUPlant:
                 ]
             )
         if self._int_names:
-            fmu.fmi2GetInteger(fmu.component, self._int_vr, len(self._int_names), self._int_buf)
+            n_ints = len(self._int_names)
+            if self.fmi_version == 3:
+                fmu.fmi3GetInt32(fmu.component, self._int_vr, n_ints, self._int_buf, n_ints)
+            else:
+                fmu.fmi2GetInteger(fmu.component, self._int_vr, n_ints, self._int_buf)
         ints = tuple(
             int(self._int_buf[self._int_names.index(n)])
             if n in self._int_names
@@ -389,7 +440,10 @@ class FMUPlant:
             return
         self._grip_buf[0] = int(grip)
         fmu = self._fmu
-        fmu.fmi2SetBoolean(fmu.component, self._grip_vr, 1, self._grip_buf)
+        if self.fmi_version == 3:
+            fmu.fmi3SetBoolean(fmu.component, self._grip_vr, 1, self._grip_buf, 1)
+        else:
+            fmu.fmi2SetBoolean(fmu.component, self._grip_vr, 1, self._grip_buf)
 
     def step(self, t: float, h: float, u: float, may_restore: bool = False) -> None:
         """Set the torque and advance the FMU from t by h, s.
@@ -400,10 +454,20 @@ class FMUPlant:
         """
         fmu = self._fmu
         self._u_buf[0] = u
-        fmu.fmi2SetReal(fmu.component, self._u_vr, 1, self._u_buf)
+        fmi3 = self.fmi_version == 3
+        if fmi3:
+            fmu.fmi3SetFloat64(fmu.component, self._u_vr, 1, self._u_buf, 1)
+        else:
+            fmu.fmi2SetReal(fmu.component, self._u_vr, 1, self._u_buf)
         try:
-            fmu.fmi2DoStep(fmu.component, t, h, 0 if may_restore else 1)
-        except Exception as exc:  # fmpy raises FMICallException on fmi2Error/Discard
+            if fmi3:
+                event, terminate, early = self._step_flags
+                fmu.fmi3DoStep(fmu.component, t, h, not may_restore, ctypes.byref(event),
+                               ctypes.byref(terminate), ctypes.byref(early),
+                               ctypes.byref(self._step_time))  # fmt: skip
+            else:
+                fmu.fmi2DoStep(fmu.component, t, h, 0 if may_restore else 1)
+        except Exception as exc:  # fmpy raises FMICallException on fmiError/Discard
             raise FMUError(f"doStep at t = {t:.6g} s failed: {self._last_error(exc)}") from None
 
     def save_state(self) -> Any:

@@ -44,6 +44,7 @@ __all__ = [
     "build_fmu",
     "default_fmu_path",
     "recording_callbacks",
+    "recording_log_message",
     "configure_parser",
     "command",
 ]
@@ -78,6 +79,26 @@ def recording_callbacks(errors: list[str]):  # noqa: ANN201 - fmpy's ctypes stru
     callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
     callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
     return callbacks
+
+
+def recording_log_message(errors: list[str]):  # noqa: ANN201 - a Python callback for fmpy
+    """FMI 3.0's logMessage callback that keeps the FMU's error messages in ``errors``.
+
+    The counterpart of :func:`recording_callbacks` for ``fmpy.fmi3.FMU3Slave.instantiate
+    (logMessage=...)`` (fmpy wraps it and keeps the wrapper alive with the instance): messages
+    with fmi3Error or fmi3Fatal go into ``errors``, others to stderr. FMI 3.0 passes the
+    message as it is (no printf format).
+    """
+
+    def log_message(environment, status, category, message) -> None:  # noqa: ANN001
+        text = message.decode("utf-8", "replace")
+        if status >= 3:  # fmi3Error, fmi3Fatal
+            errors.append(text)
+        else:
+            print(f"FMU plant: {text}", file=sys.stderr)
+
+    return log_message
+
 
 _PACKAGE_DIR = Path(__file__).resolve().parent
 

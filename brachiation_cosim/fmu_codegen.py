@@ -3,7 +3,8 @@
 Writes ``fmu/modelDescription.xml`` (FMI 2.0), ``fmu/modelDescription_fmi3.xml`` (FMI 3.0: the
 same variables, units, defaults and dependencies in FMI 3.0's form) and
 ``fmu/generated/model_variables.{c,h}`` (the value-reference enum, start values and ranges,
-and the variable table with its look-up by value reference). :func:`brachiation_cosim.codegen.generated_files` includes these files, so
+and the variable table with its look-up by value reference).
+:func:`brachiation_cosim.codegen.generated_files` includes these files, so
 ``python -m brachiation_cosim.codegen`` writes them and
 :func:`brachiation_cosim.codegen.check_generated` reports them when they drift.
 """
@@ -190,7 +191,8 @@ def _variable(v: fv.Variable, index: dict[str, int], version: int) -> list[str]:
     attrs.append(("description", v.description))
     derivative = None
     if v.derivative_of:
-        derivative = str(index[v.derivative_of] if version == 2 else fv.variable(v.derivative_of).vr)
+        state = fv.variable(v.derivative_of)
+        derivative = str(index[state.name] if version == 2 else state.vr)
     typed = [
         ("declaredType", v.declared_type),
         ("unit", v.unit),
@@ -225,7 +227,8 @@ def _unknowns(
         names, kind = dependencies[name]
         known = sorted(key[n] for n in names)
         indent = "      " if element is None else "    "
-        text = f'{indent}<{tag} {attribute}="{key[name]}" dependencies="{" ".join(map(str, known))}"'
+        listed = " ".join(map(str, known))
+        text = f'{indent}<{tag} {attribute}="{key[name]}" dependencies="{listed}"'
         if kind is not None and known:
             text += f' dependenciesKind="{" ".join([kind] * len(known))}"'
         lines.append(text + "/>")

@@ -248,7 +248,7 @@ def _execute(
     from .cosim import FMUPlant
     from .results import compute_metrics, write_outputs
 
-    with FMUPlant(fmu_path) as plant:
+    with FMUPlant(fmu_path, fmi_version=config.fmi_version) as plant:
         # The FMU checks the plant before the controller plans: a value it refuses is the
         # run's one error, not one after seconds of planning.
         plant.start(config.plant, config.initial_state, config.grip_enabled)

@@ -131,6 +131,73 @@ def open_fmu(fmu_path: Path, fmu_unzipped: Path, fmu_vr: dict[str, int]):
         fmu.freeInstance()
 
 
+@pytest.fixture(scope="session")
+def fmu3_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Path of the FMI 3.0 BrachiationRobot.fmu built from the working tree (once per
+    session), or the prebuilt file named by ``$BRACHIATION_FMU3``."""
+    from brachiation_cosim.fmu import build_fmu
+
+    prebuilt = os.environ.get("BRACHIATION_FMU3")
+    if prebuilt:
+        return Path(prebuilt)
+    return build_fmu(tmp_path_factory.mktemp("fmu3") / "BrachiationRobot.fmu", fmi_version=3)
+
+
+@pytest.fixture(scope="session")
+def fmu3_unzipped(fmu3_path: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The FMI 3.0 FMU extracted once per session."""
+    from fmpy import extract
+
+    return Path(extract(str(fmu3_path), str(tmp_path_factory.mktemp("fmu3_unzipped"))))
+
+
+class FMU3Log(FMULog):
+    """Messages an FMI 3.0 instance logged (FMI 3.0's logMessage callback)."""
+
+    def log_message(self, env, status, category, message) -> None:  # noqa: ANN001
+        self.records.append((int(status), category.decode(), message.decode()))
+
+
+def new_instance3(unzipped: str | Path, kind: str = "cs", name: str = "test", **options):
+    """A fresh FMI 3.0 fmpy instance ("cs" or "me") of the unzipped FMU, logging into a new
+    FMU3Log; CS options: eventModeUsed, earlyReturnAllowed. Returns (fmu, log)."""
+    from fmpy import read_model_description
+    from fmpy.fmi3 import FMU3Model, FMU3Slave
+
+    md = read_model_description(str(unzipped))
+    cls = FMU3Slave if kind == "cs" else FMU3Model
+    log = FMU3Log()
+    fmu = cls(guid=md.guid, unzipDirectory=str(unzipped), modelIdentifier="BrachiationRobot",
+              instanceName=name)  # fmt: skip
+    fmu.instantiate(logMessage=log.log_message, **options)
+    return fmu, log
+
+
+@pytest.fixture
+def open_fmu3(fmu3_unzipped: Path, fmu_vr: dict[str, int]):
+    """Factory: open_fmu3(kind="cs"|"me", start={name: value}, initialize=True, **options)
+    -> (fmu, log), as open_fmu for the FMI 3.0 FMU (the same value references). Initialized
+    instances are in Step Mode (CS without Event Mode) or Event Mode."""
+    opened = []
+
+    def _open(kind: str = "cs", start: dict | None = None, initialize: bool = True, **options):
+        fmu, log = new_instance3(fmu3_unzipped, kind, f"test{len(opened)}", **options)
+        opened.append(fmu)
+        if initialize:
+            for name, value in (start or {}).items():
+                if isinstance(value, bool):
+                    fmu.setBoolean([fmu_vr[name]], [value])
+                else:
+                    fmu.setFloat64([fmu_vr[name]], [float(value)])
+            fmu.enterInitializationMode(startTime=0.0)
+            fmu.exitInitializationMode()
+        return fmu, log
+
+    yield _open
+    for fmu in opened:
+        fmu.freeInstance()
+
+
 @pytest.fixture
 def run_notebook(fmu_path, monkeypatch, tmp_path):
     """Execute ``notebooks/NAME`` top to bottom in a fresh kernel; return its code outputs.
