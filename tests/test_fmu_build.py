@@ -102,8 +102,8 @@ def test_c_value_references_and_names_match_the_model_description():
     reals = sorted((v["vr"], n) for n, v in variables.items() if v["type"] == "Real")
     assert c_names == [n for _, n in reals]
     # the glue switches on no value reference: it looks variables up in the table
-    glue = (SOURCE_DIR / "fmi2_glue.c").read_text()
-    assert "VR_" not in glue
+    for name in ("fmi2_glue.c", "fmi3_glue.c", "glue_common.c", "glue_common.h"):
+        assert "VR_" not in (SOURCE_DIR / name).read_text(), name
 
 
 def test_c_defaults_match_the_model_description():

@@ -666,13 +666,14 @@ def test_external_names_of_the_sources_carry_the_model_identifier(tmp_path):
     """A source-code FMU may be linked statically with others (fmi2 functions prefixed by
     FMI2_FUNCTION_PREFIX): every other external name of its objects carries the model
     identifier (BrachiationRobot_..., or brachiation_... for the generated equations), so two
-    FMUs' internals cannot clash."""
+    FMUs' internals cannot clash. The same for the FMI 3.0 glue (fmi3 functions)."""
     from brachiation_cosim.fmu import fmi_include_dir, source_files
 
     if shutil.which("gcc") is None or shutil.which("nm") is None:
         pytest.skip("gcc or nm not found")
     names = set()
-    for name, path in source_files().items():
+    sources = {**source_files(), **source_files(fmi_version=3)}  # both glues
+    for name, path in sources.items():
         if not name.endswith(".c"):
             continue
         obj = tmp_path / (name + ".o")
@@ -682,6 +683,6 @@ def test_external_names_of_the_sources_carry_the_model_identifier(tmp_path):
         listing = subprocess.run(["nm", "-g", "--defined-only", str(obj)], check=True,
                                  capture_output=True, text=True).stdout  # fmt: skip
         names |= {line.split()[-1] for line in listing.splitlines() if len(line.split()) == 3}
-    foreign = sorted(n for n in names if not n.startswith(("fmi2", "BrachiationRobot_",
+    foreign = sorted(n for n in names if not n.startswith(("fmi2", "fmi3", "BrachiationRobot_",
                                                             "brachiation_")))  # fmt: skip
     assert not foreign and "BrachiationRobot_model_advance" in names, foreign

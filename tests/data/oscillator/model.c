@@ -214,3 +214,10 @@ double model_output_derivative(const ModelData *d, const ModelRates *rates, unsi
     if (vr == VR_ENERGY) return d->k * d->x[0] * rates->dx[0] + d->x[1] * rates->dx[1];
     return 0.0;
 }
+
+int model_do_step_to_event(ModelData *d, double t_end, int stop, int *stopped, char *event,
+                           size_t event_size, char *message, size_t size) {
+    (void)stop;
+    *stopped = 0;
+    return model_do_step(d, t_end, event, event_size, message, size);
+}

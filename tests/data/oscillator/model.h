@@ -31,6 +31,12 @@ int model_event_update(ModelData *d, int *states_changed, char *event, size_t ev
 int model_step_event(const ModelData *d);
 int model_do_step(ModelData *d, double t_end, char *event, size_t event_size, char *message,
                   size_t size);
+/* FMI 3.0's step with the importer's event handling: the oscillator has no events, so it is
+ * model_do_step and never stops early. */
+#define MODEL_STOP_BEFORE_EVENT 1
+#define MODEL_STOP_AFTER_EVENT 2
+int model_do_step_to_event(ModelData *d, double t_end, int stop, int *stopped, char *event,
+                           size_t event_size, char *message, size_t size);
 
 /* knowns: x, v, F; unknowns: x, v, der(x), der(v), energy (value references 3..7) */
 #define MODEL_KNOWN_COUNT 3
