@@ -39,29 +39,39 @@ def _compile_driver(
     return binary
 
 
-def test_memcheck_driver_passes_without_valgrind(tmp_path):
-    binary = _compile_driver(tmp_path, "memcheck", "-O1")
-    result = subprocess.run([str(binary), "50"], capture_output=True, text=True, timeout=60)
-    assert result.returncode == 0, result.stderr
-    assert "0 failures" in result.stdout
+#: The drivers: FMI 2.0 (fmu/drivers/memcheck.c) and FMI 3.0 (memcheck3.c).
+DRIVERS = [("memcheck", 2), ("memcheck3", 3)]
 
 
-def test_valgrind_reports_no_leak_and_no_invalid_access(tmp_path):
-    if shutil.which("valgrind") is None:
-        pytest.skip("valgrind not installed (apt-get install valgrind)")
-    binary = _compile_driver(tmp_path, "memcheck", "-O1")
+def _valgrind(binary, cycles: int):
     cmd = [
         "valgrind", "--error-exitcode=99", "--leak-check=full", "--show-leak-kinds=all",
-        "--errors-for-leak-kinds=all", "--track-origins=yes", str(binary), "1000",
+        "--errors-for-leak-kinds=all", "--track-origins=yes", str(binary), str(cycles),
     ]
-    result = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.parametrize(("driver", "fmi_version"), DRIVERS)
+def test_memcheck_driver_passes_without_valgrind(tmp_path, driver, fmi_version):
+    binary = _compile_driver(tmp_path, driver, "-O1", fmi_version=fmi_version)
+    result = subprocess.run([str(binary), "50"], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert "50 cycles" in result.stdout and "0 failures" in result.stdout
+
+
+@pytest.mark.parametrize(("driver", "fmi_version"), DRIVERS)
+def test_valgrind_reports_no_leak_and_no_invalid_access(tmp_path, driver, fmi_version):
+    if shutil.which("valgrind") is None:
+        pytest.skip("valgrind not installed (apt-get install valgrind)")
+    binary = _compile_driver(tmp_path, driver, "-O1", fmi_version=fmi_version)
+    result = _valgrind(binary, 1000)
     assert result.returncode == 0, result.stderr[-4000:]
     assert "ERROR SUMMARY: 0 errors" in result.stderr
     assert "All heap blocks were freed -- no leaks are possible" in result.stderr
     assert "1000 cycles" in result.stdout and "0 failures" in result.stdout
 
 
-@pytest.mark.parametrize(("driver", "fmi_version"), [("memcheck", 2), ("memcheck3", 3)])
+@pytest.mark.parametrize(("driver", "fmi_version"), DRIVERS)
 def test_address_and_undefined_behaviour_sanitizers_report_nothing(tmp_path, driver, fmi_version):
     """The same driver built with AddressSanitizer and UndefinedBehaviorSanitizer (which
     valgrind does not cover: e.g. a member access through a NULL instance pointer, signed
@@ -75,29 +85,3 @@ def test_address_and_undefined_behaviour_sanitizers_report_nothing(tmp_path, dri
     assert result.returncode == 0, result.stderr[-4000:]
     assert "runtime error" not in result.stderr and "Sanitizer" not in result.stderr
     assert "0 failures" in result.stdout
-
-
-def _valgrind(binary, cycles: int):
-    cmd = [
-        "valgrind", "--error-exitcode=99", "--leak-check=full", "--show-leak-kinds=all",
-        "--errors-for-leak-kinds=all", "--track-origins=yes", str(binary), str(cycles),
-    ]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-
-
-def test_fmi3_memcheck_driver_passes_without_valgrind(tmp_path):
-    binary = _compile_driver(tmp_path, "memcheck3", "-O1", fmi_version=3)
-    result = subprocess.run([str(binary), "50"], capture_output=True, text=True, timeout=60)
-    assert result.returncode == 0, result.stderr
-    assert "50 cycles, 0 failures" in result.stdout
-
-
-def test_valgrind_reports_nothing_for_the_fmi3_life_cycles(tmp_path):
-    if shutil.which("valgrind") is None:
-        pytest.skip("valgrind not installed (apt-get install valgrind)")
-    binary = _compile_driver(tmp_path, "memcheck3", "-O1", fmi_version=3)
-    result = _valgrind(binary, 1000)
-    assert result.returncode == 0, result.stderr[-4000:]
-    assert "ERROR SUMMARY: 0 errors" in result.stderr
-    assert "All heap blocks were freed -- no leaks are possible" in result.stderr
-    assert "1000 cycles, 0 failures" in result.stdout

@@ -13,9 +13,7 @@
 #include "fmi2Functions.h"
 
 #include "config.h"
-
-static int logged_errors = 0;
-static int failures = 0;
+#include "checks.h"
 
 static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
                    fmi2String category, fmi2String message, ...) {
@@ -27,28 +25,6 @@ static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status sta
 }
 
 static const fmi2CallbackFunctions CALLBACKS = {logger, calloc, free, NULL, NULL};
-
-#define CHECK_OK(call)                                                                    \
-    do {                                                                                  \
-        if ((call) != fmi2OK) {                                                           \
-            fprintf(stderr, "line %d: %s did not return fmi2OK\n", __LINE__, #call);      \
-            failures++;                                                                   \
-        }                                                                                 \
-    } while (0)
-
-/* A bad input: must return fmi2Error (or worse) and log exactly one more error. */
-#define CHECK_ERROR(call)                                                                 \
-    do {                                                                                  \
-        const int before = logged_errors;                                                 \
-        if ((call) < fmi2Error) {                                                         \
-            fprintf(stderr, "line %d: %s was accepted\n", __LINE__, #call);               \
-            failures++;                                                                   \
-        } else if (logged_errors != before + 1) {                                         \
-            fprintf(stderr, "line %d: %s logged %d errors\n", __LINE__, #call,            \
-                    logged_errors - before);                                              \
-            failures++;                                                                   \
-        }                                                                                 \
-    } while (0)
 
 static fmi2Component instantiate(fmi2Type type) {
     return fmi2Instantiate("memcheck", type, MODEL_GUID, "file:///tmp", &CALLBACKS, fmi2False,

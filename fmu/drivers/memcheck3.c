@@ -14,9 +14,7 @@
 #include "fmi3Functions.h"
 
 #include "config.h"
-
-static int logged_errors = 0;
-static int failures = 0;
+#include "checks.h"
 
 static void logger(fmi3InstanceEnvironment env, fmi3Status status, fmi3String category,
                    fmi3String message) {
@@ -25,28 +23,6 @@ static void logger(fmi3InstanceEnvironment env, fmi3Status status, fmi3String ca
     (void)message;
     if (status >= fmi3Error) logged_errors++;
 }
-
-#define CHECK_OK(call)                                                                    \
-    do {                                                                                  \
-        if ((call) != fmi3OK) {                                                           \
-            fprintf(stderr, "line %d: %s did not return fmi3OK\n", __LINE__, #call);      \
-            failures++;                                                                   \
-        }                                                                                 \
-    } while (0)
-
-/* A bad input: must return fmi3Error (or worse) and log exactly one more error. */
-#define CHECK_ERROR(call)                                                                 \
-    do {                                                                                  \
-        const int before = logged_errors;                                                 \
-        if ((call) < fmi3Error) {                                                         \
-            fprintf(stderr, "line %d: %s was accepted\n", __LINE__, #call);               \
-            failures++;                                                                   \
-        } else if (logged_errors != before + 1) {                                         \
-            fprintf(stderr, "line %d: %s logged %d errors\n", __LINE__, #call,            \
-                    logged_errors - before);                                              \
-            failures++;                                                                   \
-        }                                                                                 \
-    } while (0)
 
 static const fmi3ValueReference STATE_VRS[6] = {VR_THETA1, VR_THETA2, VR_THETA3,
                                                 VR_OMEGA1, VR_OMEGA2, VR_OMEGA3};
