@@ -175,7 +175,38 @@ def test_default_fmu_path_honours_the_environment(fmu_path, tmp_path, monkeypatc
 def test_build_fmu_command(tmp_path, capsys):
     out = tmp_path / "sub" / "Robot.fmu"
     assert cli.main(["build-fmu", "-o", str(out)]) == 0
-    assert out.is_file() and "wrote" in capsys.readouterr().out
+    assert out.is_file() and "FMI 2.0 ME+CS" in capsys.readouterr().out
+    with zipfile.ZipFile(out) as zf:  # the default stays FMI 2.0
+        assert 'fmiVersion="2.0"' in zf.read("modelDescription.xml").decode()
+
+
+def test_build_fmu_command_for_fmi3(tmp_path, capsys):
+    out = tmp_path / "Robot3.fmu"
+    assert cli.main(["build-fmu", "--fmi-version", "3", "-o", str(out)]) == 0
+    assert "FMI 3.0 ME+CS" in capsys.readouterr().out
+    with zipfile.ZipFile(out) as zf:
+        assert zf.read("modelDescription.xml") == (SOURCE_DIR / "modelDescription_fmi3.xml"
+                                                   ).read_bytes()  # fmt: skip
+        listed = ET.fromstring(zf.read("sources/buildDescription.xml")).iter("SourceFile")
+        assert [f.get("name") for f in listed] == list(fmu_module.fmu_c_sources(3))
+        assert {f"sources/{n}" for n in fmu_module.source_files(fmi_version=3)} <= set(
+            zf.namelist()
+        )
+    with pytest.raises(SystemExit):  # argparse: only 2 or 3
+        cli.main(["build-fmu", "--fmi-version", "4", "-o", str(out)])
+    with pytest.raises(FMUError, match="fmi_version: must be 2 or 3, got 1"):
+        fmu_module.build_fmu(out, fmi_version=1)
+
+
+def test_default_fmu_path_of_fmi3_has_its_own_cache_and_variable(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.delenv("BRACHIATION_FMU3", raising=False)
+    path = fmu_module.default_fmu_path(3)
+    assert path.name == f"BrachiationRobot-fmi3-{fmu_module.sources_hash(3)}.fmu"
+    assert fmu_module.sources_hash(3) != fmu_module.sources_hash(2)
+    monkeypatch.setenv("BRACHIATION_FMU3", str(tmp_path / "missing.fmu"))
+    with pytest.raises(FMUError, match="BRACHIATION_FMU3=.* does not name an existing file"):
+        fmu_module.default_fmu_path(3)
 
 
 def test_simulate_command_prints_a_summary_and_writes_csv(fmu_path, tmp_path, capsys):
