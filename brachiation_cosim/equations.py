@@ -22,7 +22,15 @@ from functools import lru_cache
 
 import sympy as sp
 
-__all__ = ["Symbols", "RobotExpressions", "derive", "paper_terms"]
+__all__ = [
+    "Symbols",
+    "RobotExpressions",
+    "GraspExpressions",
+    "derive",
+    "grasp_expressions",
+    "wrapped_angle",
+    "paper_terms",
+]
 
 
 @dataclass(frozen=True)
@@ -198,6 +206,105 @@ def derive() -> RobotExpressions:
         potential_energy=sp.simplify(potential),
         extended_mass_matrix=extended_mass,
         extended_gripper_jacobian=extended_jacobian,
+    )
+
+
+@dataclass(frozen=True)
+class GraspExpressions:
+    """The grasp as expressions: the impact map in the joint rates, and the relabelling.
+
+    The impact is that of :attr:`RobotExpressions.extended_mass_matrix` ``M`` and
+    :attr:`RobotExpressions.extended_gripper_jacobian` ``J`` (the FMU solves their KKT system
+    ``[M -J^T; J 0][qd+; Lambda] = [M qd-; 0]`` numerically): after the impact the free
+    gripper is at rest, ``J qd+ = 0``, so ``qd+ = T omega+`` with ``T = [-J_p^-1 J_theta; I]``
+    spanning the null space of ``J``, and ``T^T J^T = 0`` removes the impulse:
+    ``(T^T M T) omega+ = (T^T M E) omega-`` with ``E = [0; I]`` (the pivot is at rest before).
+    That is the conservation of the angular momentum about the new pivot; the two matrices
+    are printed as they are, a 3x3 system like eq. 1.
+
+    Attributes
+    ----------
+    pivoted_mass_matrix : sympy.Matrix
+        ``T^T M T``, 3x3, kg m^2: the inertia about the free gripper, in the joint rates of the
+        current labelling (symmetric, positive definite).
+    momentum_map : sympy.Matrix
+        ``T^T M E``, 3x3, kg m^2: the angular momentum about the free gripper of the rates
+        before the impact.
+    relabel_matrix : sympy.Matrix
+        ``R``, 3x3: in the new support frame (old arm 3 holding) the angles are
+        ``R theta + relabel_offset``, wrapped by :func:`wrapped_angle` around
+        ``wrap_centres``, and the rates are ``R omega+``.
+    relabel_offset : sympy.Matrix
+        3x1, rad.
+    wrap_centres : sympy.Matrix
+        3x1, rad: the holding arm's angle around the hanging pose (a swing below the line,
+        from about -pi to about 0, never crosses the cut), the relative angles around 0.
+    """
+
+    pivoted_mass_matrix: sp.Matrix
+    momentum_map: sp.Matrix
+    relabel_matrix: sp.Matrix
+    relabel_offset: sp.Matrix
+    wrap_centres: sp.Matrix
+
+
+def wrapped_angle(angle: sp.Expr, centre: sp.Expr) -> sp.Expr:
+    """``angle`` wrapped to ``[centre - pi, centre + pi)`` (floored modulo, as Python's ``%``)."""
+    return sp.Mod(angle - centre + sp.pi, 2 * sp.pi) - sp.pi + centre
+
+
+def _reduce_trig(expr: sp.Expr, angles) -> sp.Expr:
+    """``expr`` with the sums of angles expanded and sin^2 = 1 - cos^2 applied, simplified.
+
+    Exact identities only; far faster than :func:`sympy.simplify` on these products of the
+    Jacobian and the mass matrix (the absolute angle theta1 cancels here: the inertia about
+    a point of the body does not depend on the body's orientation).
+    """
+    expr = sp.expand(sp.expand_trig(expr))
+    for q in angles:
+        expr = sp.expand(expr.subs(sp.sin(q) ** 2, 1 - sp.cos(q) ** 2))
+    return sp.factor_terms(sp.trigsimp(expr))
+
+
+@lru_cache(maxsize=4)
+def _impact_matrices(
+    mass: sp.ImmutableMatrix, jacobian: sp.ImmutableMatrix, angles: tuple[sp.Symbol, ...]
+) -> tuple[sp.Matrix, sp.Matrix]:
+    n_pivot = jacobian.rows
+    j_pivot, j_theta = jacobian[:, :n_pivot], jacobian[:, n_pivot:]
+    null_space = sp.Matrix.vstack(-j_pivot.inv() * j_theta, sp.eye(len(angles)))
+    rates = sp.Matrix.vstack(sp.zeros(n_pivot, len(angles)), sp.eye(len(angles)))
+    pivoted = (null_space.T * mass * null_space).applyfunc(lambda x: _reduce_trig(x, angles))
+    momentum = (null_space.T * mass * rates).applyfunc(lambda x: _reduce_trig(x, angles))
+    return pivoted, momentum
+
+
+def grasp_expressions(e: RobotExpressions | None = None) -> GraspExpressions:
+    """The grasp's impact map and relabelling from the derivation (cached; about a second).
+
+    Parameters
+    ----------
+    e : RobotExpressions, optional
+        The derivation (default: :func:`derive`).
+
+    Returns
+    -------
+    GraspExpressions
+        The matrices of the impact in the joint rates and the relabelling to the new
+        support frame, as :func:`brachiation_cosim.model.grasp_transition` applies them.
+    """
+    e = e or derive()
+    pivoted, momentum = _impact_matrices(
+        sp.ImmutableMatrix(e.extended_mass_matrix),
+        sp.ImmutableMatrix(e.extended_gripper_jacobian),
+        tuple(e.symbols.theta),
+    )
+    return GraspExpressions(
+        pivoted_mass_matrix=pivoted,
+        momentum_map=momentum,
+        relabel_matrix=sp.Matrix([[1, 0, 1], [0, 1, -1], [0, 0, -1]]),
+        relabel_offset=sp.Matrix([sp.pi, -sp.pi, 0]),
+        wrap_centres=sp.Matrix([-sp.pi / 2, 0, 0]),
     )
 
 

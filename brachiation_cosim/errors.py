@@ -16,6 +16,10 @@ class FMUError(BrachiationError, RuntimeError):
     """The FMU could not be built, loaded or stepped."""
 
 
+class ModelicaToolError(BrachiationError, RuntimeError):
+    """The Modelica tool (:mod:`brachiation_cosim.modelica_tool`) is missing or failed."""
+
+
 class NativeError(BrachiationError, RuntimeError):
     """The compiled kernels (:mod:`brachiation_cosim.native`) could not be built or loaded.
 

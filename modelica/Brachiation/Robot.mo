@@ -10,7 +10,9 @@ model Robot "Underactuated three-link brachiation robot (plant of the LMPC paper
   parameter Real fv2(unit="N.m.s/rad", min=0) = 0.01 "Viscous friction coefficient of joint 2 (the actuated body joint)";
   parameter Real fv3(unit="N.m.s/rad", min=0) = 0.01 "Viscous friction coefficient of joint 3 (the free arm's joint)";
   parameter Real tau_max(unit="N.m", min=0) = 30.0 "Torque limit of the motor at joint 2; u is saturated to +-tau_max";
+  parameter Real capture_tolerance(unit="m", min=0) = 0.001 "Capture band: with grip true the free gripper closes when it comes up to y = -capture_tolerance (armed once it has been 2 capture_tolerance below the line)";
   input Real u(unit="N.m", start=0.0) "Torque commanded at joint 2 (the body joint), saturated to +-tau_max";
+  input Boolean grip(start=false) "Gripper command: while true, the free gripper closes when it comes up to the line (a state event located inside the step)";
   output Real theta1(unit="rad", start=-pi, fixed=true) "Absolute angle of the holding arm (joint 1, passive) from the +x axis, in the current support frame";
   output Real theta2(unit="rad", start=0.0, fixed=true) "Angle of the body relative to the holding arm (joint 2, actuated)";
   output Real theta3(unit="rad", start=0.0, fixed=true) "Angle of the free arm relative to the holding arm (joint 3, passive)";
@@ -21,8 +23,16 @@ model Robot "Underactuated three-link brachiation robot (plant of the LMPC paper
   output Real y_ee(unit="m") "World y of the free gripper (the support line is y = 0)";
   output Real energy(unit="J") "Kinetic plus potential energy, potential zero on the support line y = 0";
   output Real u_applied(unit="N.m") "Torque applied at joint 2: u saturated to +-tau_max";
+  discrete output Real x_pivot(unit="m", start=0.0, fixed=true) "World x of the holding gripper (the pivot; 0 until the first grasp)";
+  discrete output Real y_pivot(unit="m", start=0.0, fixed=true) "World y of the holding gripper (0, or -capture_tolerance after a grasp located at the capture height)";
+  discrete output Real impact_loss_J(unit="J", start=0.0, fixed=true) "Kinetic energy lost in all grasps so far (plastic impacts)";
+  discrete output Integer grasp_count(start=0, fixed=true) "Number of grasps so far";
+  discrete output Integer support_arm(min=1, max=3, start=1, fixed=true) "Physical arm holding the line (1 or 3, numbering at t = 0); arm 1 of the equations is always the holding arm";
 protected
   constant Real pi = 3.141592653589793 "Ratio of circumference to diameter";
+  discrete Real m_hold(unit="kg", start=m1, fixed=true) "Mass of the arm holding the line (m1 while support_arm = 1, else m3)";
+  discrete Real m_free(unit="kg", start=m3, fixed=true) "Mass of the free arm";
+  discrete Boolean armed(start=false) "Capture armed: the free gripper has been 2*capture_tolerance below the line since it last passed the capture height";
   Real D11(unit="kg.m2") "Inertia matrix D(theta), entry (1, 1)";
   Real D12(unit="kg.m2") "Inertia matrix D(theta), entry (1, 2)";
   Real D13(unit="kg.m2") "Inertia matrix D(theta), entry (1, 3)";
@@ -32,7 +42,27 @@ protected
   Real bias2(unit="N.m") "Bias torque H + G + F_v*omega at joint 2";
   Real bias3(unit="N.m") "Bias torque H + G + F_v*omega at joint 3";
   Real kinetic_energy(unit="J") "Kinetic energy T";
-  Real potential_energy(unit="J") "Potential energy V, zero on the support line";
+  Real potential_energy(unit="J") "Potential energy V, zero on the support line y = 0";
+  Real Dg11(unit="kg.m2") "Inertia about the free gripper, entry (1, 1)";
+  Real Dg12(unit="kg.m2") "Inertia about the free gripper, entry (1, 2)";
+  Real Dg13(unit="kg.m2") "Inertia about the free gripper, entry (1, 3)";
+  Real Dg22(unit="kg.m2") "Inertia about the free gripper, entry (2, 2)";
+  Real Dg23(unit="kg.m2") "Inertia about the free gripper, entry (2, 3)";
+  Real Dg33(unit="kg.m2") "Inertia about the free gripper, entry (3, 3)";
+  Real Pg11(unit="kg.m2") "Angular momentum about the free gripper per joint rate, entry (1, 1)";
+  Real Pg12(unit="kg.m2") "Angular momentum about the free gripper per joint rate, entry (1, 2)";
+  Real Pg13(unit="kg.m2") "Angular momentum about the free gripper per joint rate, entry (1, 3)";
+  Real Pg21(unit="kg.m2") "Angular momentum about the free gripper per joint rate, entry (2, 1)";
+  Real Pg22(unit="kg.m2") "Angular momentum about the free gripper per joint rate, entry (2, 2)";
+  Real Pg31(unit="kg.m2") "Angular momentum about the free gripper per joint rate, entry (3, 1)";
+  Real Pg32(unit="kg.m2") "Angular momentum about the free gripper per joint rate, entry (3, 2)";
+  Real Pg33(unit="kg.m2") "Angular momentum about the free gripper per joint rate, entry (3, 3)";
+  Real omega1_after(unit="rad/s") "Rate of joint 1 just after a grasp at this instant (current labelling)";
+  Real omega2_after(unit="rad/s") "Rate of joint 2 just after a grasp at this instant (current labelling)";
+  Real omega3_after(unit="rad/s") "Rate of joint 3 just after a grasp at this instant (current labelling)";
+  Real kinetic_energy_after(unit="J") "Kinetic energy just after a grasp at this instant";
+initial equation
+  armed = y_ee + 2*capture_tolerance < 0;
 equation
   // Parameter checks (the FMU rejects the same values).
   assert(m1 > 0, "m1 must be positive");
@@ -40,60 +70,129 @@ equation
   assert(m3 > 0, "m3 must be positive");
   assert(l > 0, "l must be positive");
   assert(g > 0, "g must be positive");
+  assert(capture_tolerance > 0, "capture_tolerance must be positive");
   assert(fv1 >= 0, "fv1 must not be negative");
   assert(fv2 >= 0, "fv2 must not be negative");
   assert(fv3 >= 0, "fv3 must not be negative");
   assert(tau_max >= 0, "tau_max must not be negative");
+  assert(capture_tolerance < l, "capture_tolerance must be smaller than l");
   // Motor torque limit (eq. 22). The saturation is continuous in u: no event needed.
   u_applied = max(-tau_max, min(tau_max, u));
   // Joint rates.
   der(theta1) = omega1;
   der(theta2) = omega2;
   der(theta3) = omega3;
+  // The discrete state (masses by role, pivot) enters through pre(): within an event
+  // iteration step the values that go with the states, else pre(v) = v.
   // Inertia matrix D(theta), symmetric: upper triangle, zero entries left out.
-  D11 = l^2*(m1 + 3*m2*cos(theta2) + 4*m2 + 3*m3*cos(theta3) + 4*m3)/3;
+  D11 = l^2*(3*m2*cos(theta2) + 4*m2 + 3*pre(m_free)*cos(theta3) + 4*pre(m_free) + pre(m_hold))/3;
   D12 = l^2*m2*(3*cos(theta2) + 2)/6;
-  D13 = l^2*m3*(3*cos(theta3) + 2)/6;
+  D13 = l^2*(3*cos(theta3) + 2)*pre(m_free)/6;
   D22 = l^2*m2/3;
-  D33 = l^2*m3/3;
+  D33 = l^2*pre(m_free)/3;
   // Coriolis, centrifugal, gravity and viscous friction torques H + G + F_v*omega.
-  bias1 = fv1*omega1 + g*l*(m1*cos(theta1) + m2*(2*cos(theta1) + cos(theta1 + theta2)) + m3*(2*cos(theta1) + cos(theta1 + theta3)))/2 + l^2*(-m2*omega1*omega2*sin(theta2) - m2*omega2^2*sin(theta2)/2 - m3*omega1*omega3*sin(theta3) - m3*omega3^2*sin(theta3)/2);
+  bias1 = fv1*omega1 + g*l*(m2*(2*cos(theta1) + cos(theta1 + theta2)) + (2*cos(theta1) + cos(theta1 + theta3))*pre(m_free) + pre(m_hold)*cos(theta1))/2 + l^2*(-m2*omega1*omega2*sin(theta2) - m2*omega2^2*sin(theta2)/2 - omega1*omega3*pre(m_free)*sin(theta3) - omega3^2*pre(m_free)*sin(theta3)/2);
   bias2 = fv2*omega2 + g*l*m2*cos(theta1 + theta2)/2 + l^2*m2*omega1^2*sin(theta2)/2;
-  bias3 = fv3*omega3 + g*l*m3*cos(theta1 + theta3)/2 + l^2*m3*omega1^2*sin(theta3)/2;
+  bias3 = fv3*omega3 + g*l*pre(m_free)*cos(theta1 + theta3)/2 + l^2*omega1^2*pre(m_free)*sin(theta3)/2;
   // Equations of motion (eq. 1) as a linear system in der(omega):
   // D*der(omega) = P*u_applied - bias, P = {0, 1, 0}.
   D11*der(omega1) + D12*der(omega2) + D13*der(omega3) = -bias1;
   D12*der(omega1) + D22*der(omega2) = u_applied - bias2;
   D13*der(omega1) + D33*der(omega3) = -bias3;
-  // Free gripper (end of link 3) in the support frame.
-  x_ee = l*(cos(theta1) + cos(theta1 + theta3));
-  y_ee = l*(sin(theta1) + sin(theta1 + theta3));
-  // Mechanical energy.
-  kinetic_energy = l^2*(m1*omega1^2 + 3*m2*omega1^2*cos(theta2) + 4*m2*omega1^2 + 3*m2*omega1*omega2*cos(theta2) + 2*m2*omega1*omega2 + m2*omega2^2 + 3*m3*omega1^2*cos(theta3) + 4*m3*omega1^2 + 3*m3*omega1*omega3*cos(theta3) + 2*m3*omega1*omega3 + m3*omega3^2)/6;
-  potential_energy = g*l*(m1*sin(theta1) + m2*(2*sin(theta1) + sin(theta1 + theta2)) + m3*(2*sin(theta1) + sin(theta1 + theta3)))/2;
+  // Free gripper (end of link 3) in the world frame.
+  x_ee = l*(cos(theta1) + cos(theta1 + theta3)) + pre(x_pivot);
+  y_ee = l*(sin(theta1) + sin(theta1 + theta3)) + pre(y_pivot);
+  // Mechanical energy, potential zero on the support line y = 0.
+  kinetic_energy = l^2*(3*m2*omega1^2*cos(theta2) + 4*m2*omega1^2 + 3*m2*omega1*omega2*cos(theta2) + 2*m2*omega1*omega2 + m2*omega2^2 + 3*omega1^2*pre(m_free)*cos(theta3) + 4*omega1^2*pre(m_free) + omega1^2*pre(m_hold) + 3*omega1*omega3*pre(m_free)*cos(theta3) + 2*omega1*omega3*pre(m_free) + omega3^2*pre(m_free))/6;
+  potential_energy = g*l*(m2*(2*sin(theta1) + sin(theta1 + theta2)) + (2*sin(theta1) + sin(theta1 + theta3))*pre(m_free) + pre(m_hold)*sin(theta1))/2 + g*(m2 + pre(m_free) + pre(m_hold))*pre(y_pivot);
   energy = kinetic_energy + potential_energy;
+  // Grasp impact: the free gripper stops, the holding one lets go; the angular
+  // momentum about the free gripper is conserved: Dg*omega_after = Pg*omega.
+  Dg11 = l^2*(-m2*cos(theta2 - theta3) + 4*m2/3 + pre(m_free)/3 + pre(m_hold)*cos(theta3) + 4*pre(m_hold)/3);
+  Dg12 = l^2*m2*(2 - 3*cos(theta2 - theta3))/6;
+  Dg13 = l^2*(-m2*cos(theta2 - theta3)/2 + m2 + pre(m_free)/3 + pre(m_hold)*cos(theta3)/2 + pre(m_hold));
+  Dg22 = l^2*m2/3;
+  Dg23 = -l^2*m2*cos(theta2 - theta3)/2;
+  Dg33 = l^2*(m2 + pre(m_free)/3 + pre(m_hold));
+  Pg11 = l^2*(m2*cos(theta2)/2 - m2*cos(theta3) - m2*cos(theta2 - theta3)/2 + m2/3 - pre(m_free)*cos(theta3)/2 - pre(m_free)/6 - pre(m_hold)*cos(theta3)/2 - pre(m_hold)/6);
+  Pg12 = l^2*m2*(2 - 3*cos(theta2 - theta3))/6;
+  Pg13 = -l^2*pre(m_free)/6;
+  Pg21 = l^2*m2*(3*cos(theta2) + 2)/6;
+  Pg22 = l^2*m2/3;
+  Pg31 = -l^2*(m2*cos(theta3) + m2*cos(theta2 - theta3)/2 + pre(m_free)*cos(theta3)/2 + pre(m_free)/6 + pre(m_hold)*cos(theta3)/2);
+  Pg32 = -l^2*m2*cos(theta2 - theta3)/2;
+  Pg33 = -l^2*pre(m_free)/6;
+  Dg11*omega1_after + Dg12*omega2_after + Dg13*omega3_after = Pg11*omega1 + Pg12*omega2 + Pg13*omega3;
+  Dg12*omega1_after + Dg22*omega2_after + Dg23*omega3_after = Pg21*omega1 + Pg22*omega2;
+  Dg13*omega1_after + Dg23*omega2_after + Dg33*omega3_after = Pg31*omega1 + Pg32*omega2 + Pg33*omega3;
+  kinetic_energy_after = Dg11*omega1_after^2/2 + Dg12*omega1_after*omega2_after + Dg13*omega1_after*omega3_after + Dg22*omega2_after^2/2 + Dg23*omega2_after*omega3_after + Dg33*omega3_after^2/2;
+  // The capture height y = -capture_tolerance reached from below: with the capture
+  // armed and grip true, a grasp (impact, new support frame, new pivot); else the
+  // capture disarms. Every reinit and assignment keeps the value unless it grasps.
+  when y_ee + capture_tolerance >= 0 then
+    reinit(theta1, if pre(armed) and grip then mod(theta1 + theta3 + pi/2, 2*pi) - 3*pi/2 else theta1);
+    reinit(theta2, if pre(armed) and grip then mod(theta2 - theta3, 2*pi) - pi else theta2);
+    reinit(theta3, if pre(armed) and grip then mod(pi - theta3, 2*pi) - pi else theta3);
+    reinit(omega1, if pre(armed) and grip then omega1_after + omega3_after else omega1);
+    reinit(omega2, if pre(armed) and grip then omega2_after - omega3_after else omega2);
+    reinit(omega3, if pre(armed) and grip then -omega3_after else omega3);
+    x_pivot = if pre(armed) and grip then l*(cos(theta1) + cos(theta1 + theta3)) + pre(x_pivot) else pre(x_pivot);
+    y_pivot = if pre(armed) and grip then l*(sin(theta1) + sin(theta1 + theta3)) + pre(y_pivot) else pre(y_pivot);
+    impact_loss_J = if pre(armed) and grip then pre(impact_loss_J) + kinetic_energy - kinetic_energy_after else pre(impact_loss_J);
+    grasp_count = if pre(armed) and grip then pre(grasp_count) + 1 else pre(grasp_count);
+    support_arm = if pre(armed) and grip then 4 - pre(support_arm) else pre(support_arm);
+    m_hold = if pre(armed) and grip then pre(m_free) else pre(m_hold);
+    m_free = if pre(armed) and grip then pre(m_hold) else pre(m_free);
+    armed = false;
+  // Arm the capture once the gripper is 2*capture_tolerance below the line.
+  elsewhen y_ee + 2*capture_tolerance < 0 then
+    x_pivot = pre(x_pivot);
+    y_pivot = pre(y_pivot);
+    impact_loss_J = pre(impact_loss_J);
+    grasp_count = pre(grasp_count);
+    support_arm = pre(support_arm);
+    m_hold = pre(m_hold);
+    m_free = pre(m_free);
+    armed = true;
+  end when;
   annotation(
     experiment(StartTime=0, StopTime=3, Tolerance=1e-08, Interval=0.001),
     Documentation(info="<html>
 <p>Underactuated three-link brachiation robot of <em>Linear Predictive Control of a Brachiation
-Robot</em> (V. M. de Oliveira and W. F. Lages), the plant of the brachiation-cosim project.</p>
-<p>Three uniform rods of length <code>l</code>: arm 1 (mass <code>m1</code>) hangs from the
-support line at the pivot (passive joint 1, absolute angle <code>theta1</code> from the +x axis,
-y up); at its far end, the shoulder, the body (<code>m2</code>, actuated joint 2, relative angle
-<code>theta2</code>) and the free arm (<code>m3</code>, passive joint 3, relative angle
-<code>theta3</code>) are hinged. The pivot is the origin of the support frame; the potential
-energy is zero on the support line. <code>theta1 = -pi/2</code> hangs straight down; the start
-pose (-pi, 0, 0) of the paper lies stretched along the line.</p>
+Robot</em> (V. M. de Oliveira and W. F. Lages), the plant of the brachiation-cosim project,
+with the grasp of the support line.</p>
+<p>Three uniform rods of length <code>l</code>: arm 1 hangs from the support line at the pivot
+(passive joint 1, absolute angle <code>theta1</code> from the +x axis, y up); at its far end,
+the shoulder, the body (<code>m2</code>, actuated joint 2, relative angle <code>theta2</code>)
+and the free arm (passive joint 3, relative angle <code>theta3</code>) are hinged. The angles
+are those of the current support frame, whose origin is the pivot, at
+(<code>x_pivot</code>, <code>y_pivot</code>) in the world frame (the support line is y = 0);
+<code>x_ee</code>, <code>y_ee</code> and <code>energy</code> are in the world frame.
+<code>theta1 = -pi/2</code> hangs straight down; the start pose (-pi, 0, 0) of the paper lies
+stretched along the line.</p>
 <p>Equations of motion (eq. 1 of the paper), derived from the Lagrangian with SymPy:
 <code>D(theta)*der(omega) + H(theta, omega) + G(theta) = P*u_applied - F_v*omega</code>,
 <code>P = {0, 1, 0}</code>, written here as a linear system in <code>der(omega)</code>. The
 gravity term of joint 3 is <code>m3*g*l*cos(theta1 + theta3)/2</code>; the paper prints
 <code>cos(theta1 + theta2)</code>, a typo. The torque command is saturated to
 <code>+-tau_max</code> (eq. 22); <code>u_applied</code> shows the applied torque.</p>
+<p>Grasp: while <code>grip</code> is true, the free gripper closes when it comes up to the
+capture height y = -capture_tolerance; the capture is armed once the gripper has been
+2*capture_tolerance below the line (so a gripper that starts on the line or has just let go
+does not grasp at once), and passing the capture height with <code>grip</code> false disarms
+it. The impact is plastic: the free gripper stops, the holding gripper lets go, the angular
+momentum about the new pivot is conserved (<code>Dg*omega_after = Pg*omega</code>, from the
+extended mass matrix and gripper Jacobian of the derivation); <code>impact_loss_J</code> adds
+the kinetic energy lost. The state is then re-expressed in the new support frame: the old
+arm 3 holds, theta = (theta1 + theta3 + pi, theta2 - theta3 - pi, -theta3) wrapped to
+[-3*pi/2, pi/2) for theta1 and [-pi, pi) for the others, omega = (omega1 + omega3,
+omega2 - omega3, -omega3); the pivot moves to the gripper, the masses <code>m1</code> and
+<code>m3</code> swap roles (<code>support_arm</code> tells which physical arm holds; friction
+stays with the joint role), <code>grasp_count</code> counts the grasps.</p>
 <p>The masses, the length and the friction are the project's assumptions (the paper gives
 none). The variable names, units, descriptions and start values are those of the project's
-FMU <code>BrachiationRobot.fmu</code> (the same interface, minus its integrator settings and
-grasp extension), so an FMU exported from this model can replace it.</p>
+FMU <code>BrachiationRobot.fmu</code> (the same interface, minus its integrator tolerance),
+so an FMU exported from this model can replace it.</p>
 <p>This file is generated by <code>brachiation_cosim/modelica_codegen.py</code> from the single
 source <code>brachiation_cosim/equations.py</code>; a test fails when it drifts.</p>
 </html>"));
