@@ -106,8 +106,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 #: names one: the package's robust brachiation controller (``--preset paper`` is the paper).
 DEFAULT_PRESET = "grasp_window"
 
-#: Time a transfer may take from its release to its grasp, s (the success window).
-TRANSFER_TIME_S = 4.5
+#: Time a transfer may take from its release to its grasp, s (the success window: the
+#: grasp_window controller's four attempts, a swing and three swings back and forth).
+TRANSFER_TIME_S = 6.5
 
 
 def parse_plant_params(items: list[str]) -> dict[str, float]:

@@ -411,9 +411,9 @@ cycles = [1, 5]
 """
     cases = generate_cases(parse_spec(tomllib.loads(text)))
     assert [c.document["plant"]["m2"] for c in cases] == [pytest.approx(2.25)] * 2
-    # K transfers get K * TRANSFER_TIME_S (4.5 s) unless stop_time is given, as on the
+    # K transfers get K * TRANSFER_TIME_S (6.5 s) unless stop_time is given, as on the
     # command line.
-    assert [c.document["stop_time"] for c in cases] == [4.5, 22.5]
+    assert [c.document["stop_time"] for c in cases] == [6.5, 32.5]
     document = tomllib.loads(text)
     document["base"]["stop_time"] = 4.0
     assert {c.document["stop_time"] for c in generate_cases(parse_spec(document))} == {4.0}
@@ -706,8 +706,11 @@ def test_energy_ratio_of_a_run_and_its_report_table(fmu_path, monkeypatch) -> No
     reference = row["energy_reference_J"]
     assert math.isfinite(reference) and reference > 0.0
     assert row["energy_ratio"] == pytest.approx(row["transfer_energy_J"][0] / reference)
-    table = _energy_table([("1.8 l", [row]), ("no reference", [{"energy_ratio": None}])])
+    failed = {**row, "success": False}
+    table = _energy_table([
+        ("1.8 l", [row, failed]), ("no reference", [{"success": True, "energy_ratio": None}])
+    ])
     assert [cells[0] for cells in table["rows"]] == ["1.8 l"]
     assert table["rows"][0][1] == "1"
     assert table["rows"][0][4].startswith(f"{row['energy_ratio']:.3g} [")
-    assert _energy_table([("none", [{"energy_ratio": None}])]) is None
+    assert _energy_table([("failed", [failed])]) is None

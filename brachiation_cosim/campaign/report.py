@@ -9,8 +9,8 @@ the grasp-speed and distance margins. Tables of the slowest runs and of the fail
 their reason or error.
 
 When the runs carry the plant's minimum-energy reference (``energy_reference = true``), a
-table gives per group the first transfer's motor energy, the reference and their ratio
-(median and quartiles).
+table gives per group, over the successful runs, the first transfer's motor energy, the
+reference and their ratio (median and quartiles).
 
 Figures are drawn on matplotlib's Agg canvas (no pyplot state) and embedded in the HTML as
 base64 PNG, so ``report.html`` needs no other file.
@@ -163,12 +163,14 @@ def _rate_table(
 
 
 def _energy_table(buckets: list[tuple[str, list[dict]]]) -> dict[str, Any] | None:
-    """Per bucket, over the runs whose first transfer grasped and that carry the plant's
-    minimum-energy reference (``energy_reference = true``): the first transfer's motor
-    energy, the reference and their ratio, median [quartiles]; None without such runs."""
+    """Per bucket, over the successful runs that carry the plant's minimum-energy reference
+    (``energy_reference = true``): the first transfer's motor energy, the reference and
+    their ratio, median [quartiles]; None without such runs."""
     body = []
     for name, members in buckets:
-        measured = [r for r in members if r.get("energy_ratio") is not None]
+        measured = [
+            r for r in members if r.get("success") and r.get("energy_ratio") is not None
+        ]
         if not measured:
             continue
 
@@ -186,7 +188,8 @@ def _energy_table(buckets: list[tuple[str, list[dict]]]) -> dict[str, Any] | Non
     if not body:
         return None
     return {
-        "title": "Energy of the first transfer against the least energy for the plant",
+        "title": "Energy of the first transfer against the least energy for the plant "
+        "(successful runs)",
         "header": [
             "group", "runs", "motor energy, J", "least energy (reference), J",
             "ratio",

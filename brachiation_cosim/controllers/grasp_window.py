@@ -48,16 +48,17 @@ recovers from a miss:
 5. **After a miss it tries again.** If the gripper has not closed ``grasp_window`` (0.05 s)
    after the planned end, it has passed below the line. The controller plans a new swing
    that falls back, swings back and returns to the approach (:class:`_Replan`): its first
-   guess is the planned swing run backwards from where it stands, then forwards again (the
-   rigid-body dynamics are reversible in time), and the plan is made over the next
+   guess is the first of ``retry_guesses`` whose swing back keeps the joints within +-pi
+   (the planned swing run backwards from where it stands, then forwards again: the
+   rigid-body dynamics are reversible in time; or the robot swinging back under the stop
+   law, which also turns back before the start pose at 2 l), and the plan is made over the next
    ``replan_lead`` (0.3 s) in the loop's own thread, one line-search iteration a sample
    once its torque is out (:meth:`GraspWindowController.after_answer`), while the loop
    applies the guess's first torques. The new swing keeps the gripper
    ``retry_clearance`` below the line until its approach, the hand stays open while it
    swings (:attr:`GraspWindowController.gripper_open`), and the estimator, which has seen a
-   whole swing, averages over longer (``retry_process_std``). Up to ``attempts`` (3) in all;
-   a swing back that would turn a joint beyond +-pi (always at 2 l, where the swing starts
-   on -pi) is not tried: the controller stops with the reason.
+   whole swing, averages over longer (``retry_process_std``). Up to ``attempts`` (4) in all;
+   if no guess swings back within +-pi, the controller stops with the reason.
 
 The horizontal error on the segment is weighted at ``weight_horizontal`` (1e5 per m^2: 1 cm
 costs as much as 3 mm of height): at 2 l the gripper's horizontal position barely depends on
@@ -243,12 +244,15 @@ class GraspWindowSettings:
         longer (the gripper's height error near the grasp halves with 0.003, in place of
         ``process_acceleration_std``).
     identification_depth : float
-        If > 0, the first attempt of the first transfer is an identification swing: the
-        same swing, aimed this far below the capture height (m), so that it cannot end in an
-        impact. The estimator learns the plant from it, and the second attempt grasps. Only
-        where a second attempt is possible (:meth:`GraspWindowController._can_swing_back`).
-        Off by default: it raises the single transfers at bent spacings, but costs a swing's
-        time and energy (``campaigns/grasp_window.toml`` measures both).
+        The first attempt of the first transfer aims this far below the capture height (m),
+        scaled by :func:`coast_weight` at the grasp pose: where the gripper coasts to the
+        line (bent grasps, weight ~1) its apex is aimed low, so that the noise more often
+        leaves it below the line (a miss, tried again with the plant learnt from the swing)
+        than above the apex window (an impact, which ends the transfer); at 2 l, where the
+        motor regulates the climb, the weight is ~0.02 and the aim barely moves. Only where
+        a second attempt is possible (:meth:`GraspWindowController._can_swing_back`); 0
+        switches it off. It costs a swing's time and energy where the first swing misses
+        (``campaigns/grasp_window.toml`` measures both).
     stop_damping : float
         Body-joint damping after a failed transfer, N m s/rad.
     qp_eps_abs : float
@@ -302,11 +306,11 @@ class GraspWindowSettings:
     process_acceleration_std: float = 0.05
     grasp_window: float = 0.05
     plan_iterations: int = 100
-    attempts: int = 3
+    attempts: int = 4
     retry_guesses: tuple[str, ...] = ("reversed", "passive")
     retry_clearance: float = 0.05
     retry_process_std: float = 0.003
-    identification_depth: float = 0.0
+    identification_depth: float = 6e-4
     replan_lead: float = 0.3
     replan_iterations_per_sample: int = 1
     stop_damping: float = 2.0
@@ -395,8 +399,8 @@ class GraspWindowSettings:
 PRESETS = {
     "grasp_window": {
         "controller": "grasp_window",
-        # three attempts: the swing (0.9 s), its grasp window and two swings back and forth
-        "stop_time": 5.5,
+        # four attempts: the swing (0.9 s), its grasp window and three swings back and forth
+        "stop_time": 7.5,
         "start_state": "rungs",
         "grip": True,
         "cycles": 1,
@@ -437,14 +441,34 @@ def approach_acceleration(
 ) -> NDArray:
     """The acceleration the gripper cannot escape as it reaches ``gripper_xy``, m/s^2.
 
-    :func:`model.free_gripper_acceleration` gives it for arms at rest. A gripper slower than
-    ``capture_speed`` leaves the arms at rest only up to rates of ``capture_speed / s`` (s
-    the smallest singular value of the arms' Jacobian), whose centripetal accelerations,
-    ``l (capture_speed / s)^2``, the torque does not reach either. Near the stretched pose s
-    vanishes: the gripper can be slow while the arms turn, the rest value says little, and
-    it is trusted by the weight ``|free|^2 / (|free|^2 + centripetal^2)`` (~0.02 at 2 mm
-    short of 2 l with ``capture_speed`` 0.2 m/s, ~1 at 1.8 l and below).
+    :func:`model.free_gripper_acceleration` gives it for arms at rest, trusted by
+    :func:`coast_weight` (the rest value says little near the stretched pose).
     """
+    free_x, free_y, weight = _free_and_weight(gripper_xy, params, shoulder_below, capture_speed)
+    return np.array([free_x * weight, free_y * weight])
+
+
+def coast_weight(
+    gripper_xy: NDArray, params: RobotParameters, shoulder_below: bool, capture_speed: float
+) -> float:
+    """How far the gripper coasts to ``gripper_xy``, in [0, 1).
+
+    A gripper slower than ``capture_speed`` leaves the arms at rest only up to rates of
+    ``capture_speed / s`` (s the smallest singular value of the arms' Jacobian), whose
+    centripetal accelerations, ``l (capture_speed / s)^2``, the torque does not reach either.
+    Near the stretched pose s vanishes: the gripper can be slow while the arms turn, and the
+    motor regulates its climb. The weight ``|free|^2 / (|free|^2 + centripetal^2)`` of the
+    free acceleration ``free`` (:func:`model.free_gripper_acceleration`) says which: ~0.02
+    at 2 mm short of 2 l with ``capture_speed`` 0.2 m/s, ~1 at 1.8 l and below, where the
+    gripper coasts to the line like a thrown ball.
+    """
+    return _free_and_weight(gripper_xy, params, shoulder_below, capture_speed)[2]
+
+
+def _free_and_weight(
+    gripper_xy: NDArray, params: RobotParameters, shoulder_below: bool, capture_speed: float
+) -> tuple[float, float, float]:
+    """The free acceleration at the pose (x, y, m/s^2) and its :func:`coast_weight`."""
     theta1, theta3 = model.arm_pose(gripper_xy, params, shoulder_below, nearest=True)
     _, _, free_x, free_y = model.free_acceleration_components(
         theta1, theta1 + theta3, params.g
@@ -461,11 +485,10 @@ def approach_acceleration(
     largest = math.sqrt(0.5 * (squares + math.sqrt(max(squares**2 - 4.0 * det**2, 0.0))))
     smallest = abs(det) / largest if largest > 0.0 else 0.0
     if smallest <= 0.0:
-        return np.zeros(2)
+        return free_x, free_y, 0.0
     centripetal = params.l * (capture_speed / smallest) ** 2
     size = free_x * free_x + free_y * free_y
-    weight = size / (size + centripetal**2)
-    return np.array([free_x * weight, free_y * weight])
+    return free_x, free_y, size / (size + centripetal**2)
 
 
 @lru_cache(maxsize=1024)
@@ -987,11 +1010,16 @@ class GraspWindowController:
                 grasp = self._capture_sample(states, problem.capture_height)
                 first, depth = torques, 0.0
                 can_retry = self._can_swing_back(problem, states[:, -1], torques, torques)
-                # Only the first transfer identifies: the later ones start with the plant
-                # learnt.
+                # Only the first transfer identifies (the later ones start with the plant
+                # learnt), and only where a second attempt is possible; its swing is aimed
+                # lower where the gripper coasts to the line (at 2 l the motor regulates its
+                # climb: the weight is ~0.02 there).
                 if index == 0 and can_retry and self.settings.identification_depth > 0.0:
+                    depth = self.settings.identification_depth * coast_weight(
+                        np.array([problem.target[0], problem.capture_height]), params,
+                        math.sin(states[0, -1]) < 0.0, self.settings.capture_speed,
+                    )
                     # The first attempt identifies: the same swing, aimed below the line.
-                    depth = self.settings.identification_depth
                     first, _ = _SwingProblem(
                         self.settings, params, self.target_dx, self._pivot(index) + depth
                     ).plan(start, np.zeros(self.settings.swing_samples),
@@ -1284,11 +1312,11 @@ class GraspWindowController:
         replan = self._replan
         torques = replan.torques
         self.replan_iterations.append(replan.iterations)
+        self._attempt += 1
         replan.problem.params = self._problem.params  # the estimate has moved on meanwhile
         self._problem = replan.problem
         self._torques = torques[1 if self.delayed else 0:].copy()
         self._planned_end = replan.start_time + torques.size * self.sample_time
-        self._attempt += 1
         self._replan = None
 
     def _damp(self, x: NDArray) -> float:
