@@ -224,6 +224,13 @@ class GraspWindowSettings:
 
         At 2 l the reversed swing returns onto the start pose, on -pi, and sets the body
         spinning in the model; the passive one turns back before it.
+    retry_grasp_weight : float
+        A new attempt's swing is pulled towards the state in which the offline plan grasps
+        (its angles at this weight per rad^2, its rates at a tenth of it per (rad/s)^2, at
+        the same number of samples before the end): the next transfer's offline plan starts
+        from there. Without it a grasp on a later attempt left the robot in a state the next
+        plans were not made for, and five noise-free transfers at 1.8 l with arms 2 % longer
+        spun off on the third (measured; 0 switches it off).
     retry_clearance : float
         A new attempt's swing keeps the gripper this much further below the guard height
         until ``guard_samples`` before its segment, m: it swings back towards the rung it
@@ -308,6 +315,7 @@ class GraspWindowSettings:
     plan_iterations: int = 100
     attempts: int = 4
     retry_guesses: tuple[str, ...] = ("reversed", "passive")
+    retry_grasp_weight: float = 100.0
     retry_clearance: float = 0.05
     retry_process_std: float = 0.003
     identification_depth: float = 6e-4
@@ -337,6 +345,7 @@ class GraspWindowSettings:
             "approach_overshoot", "target_offset", "weight_vertical_speed",
             "weight_horizontal_speed", "guard_margin", "power_weight", "joint_margin",
             "damping", "stop_damping", "process_acceleration_std", "retry_clearance",
+            "retry_grasp_weight",
             "identification_depth",
         ):
             if not getattr(self, name) >= 0:
@@ -661,6 +670,11 @@ def swing_step_qp(
     return hessian, gradient, lower, upper
 
 
+#: Relative weights of the angles (per rad^2) and rates (per (rad/s)^2) in a new attempt's
+#: pull towards the offline plan's grasp state (``retry_grasp_weight``).
+_GRASP_STATE_SCALE = np.array([1.0, 1.0, 1.0, 0.1, 0.1, 0.1])
+
+
 class _SwingProblem:
     """The optimal-control problem of one swing, and its Gauss-Newton step (one QP)."""
 
@@ -671,11 +685,15 @@ class _SwingProblem:
         target_x: float,
         pivot_height: float = 0.0,
         guard_from_start: bool = False,
+        grasp_state: tuple[int, NDArray] | None = None,
     ):
         self.settings = settings
         # A swing that starts below the line (a new attempt) is kept below it throughout; the
         # first swing starts with the released gripper on the line.
         self.guard_from_start = guard_from_start
+        # (samples before the end, state): the state the swing is to grasp in.
+        self.grasp_state = grasp_state
+        self._grasp_weights = settings.retry_grasp_weight * _GRASP_STATE_SCALE
         self.params = params
         s = settings
         # Heights are relative to the pivot. It lies on the line at the start; after a grasp
@@ -772,6 +790,10 @@ class _SwingProblem:
         total += self.settings.weight_height * float(excess @ excess)
         clear = self._clearance_excess(states, self._clearance_stages(first))
         total += self.settings.weight_height * float(clear @ clear)
+        if self.grasp_state is not None:
+            k, ref = self.grasp_state
+            error = states[:, n - k] - ref
+            total += float(error @ (self._grasp_weights * error))
         beyond = self._joint_excess(states[:3, 1:])
         return total + self.settings.weight_height * float(np.sum(beyond**2))
 
@@ -802,6 +824,15 @@ class _SwingProblem:
             trust_region, self.params.tau_max,
         )
         self._add_clearance(hessian, gradient, states, a, b, first, starts)
+        if self.grasp_state is not None:
+            k, ref = self.grasp_state
+            sens, _ = closed_loop_sensitivities(a, b, np.zeros((n, 1, 6)))
+            rows = sens[n - k]
+            if starts is not None:
+                rows = rows @ blocking_matrix(starts, n)
+            weights = self._grasp_weights
+            hessian += 2.0 * rows.T @ (weights[:, None] * rows)
+            gradient += 2.0 * rows.T @ (weights * (states[:, n - k] - ref))
         m = gradient.size
         qp = self._qps.get(m)
         if qp is None:
@@ -1290,9 +1321,17 @@ class GraspWindowController:
         if isinstance(self._estimator, JointEstimator):
             self._estimator.set_process_noise(s.retry_process_std)
         start = states[:, lead]
+        # The offline plan's grasp, where the next transfer's offline plan starts from.
+        offline = _SwingProblem(s, plan["params"], self.target_dx, self._pivot(self._grasps))
+        grasp = plan["grasp_sample"]
+        grasp_state = (
+            plan["torques"].size - grasp,
+            offline.rollout(plan["start"], plan["torques"])[:, grasp],
+        )
         problem = _SwingProblem(
             s, self._problem.params, self.target_dx, self._pivot(self._grasps),
             guard_from_start=True,
+            grasp_state=grasp_state if s.retry_grasp_weight > 0.0 else None,
         )
         self._replan = _Replan(
             problem, start, guess[lead:], guess[:lead],
