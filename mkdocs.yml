@@ -50,6 +50,7 @@ nav:
           - gait: reference/controllers/gait.md
           - discrete_model: reference/controllers/discrete_model.md
           - grasp_window: reference/controllers/grasp_window.md
+          - grasp_window_nmpc: reference/controllers/grasp_window_nmpc.md
           - estimation: reference/controllers/estimation.md
           - lmpc_core: reference/controllers/lmpc_core.md
           - nmpc: reference/controllers/nmpc.md

@@ -235,6 +235,7 @@ CONTROLLER_KINDS: dict[str, str] = {
     "paper_lmpc": "brachiation_cosim.config:PaperLMPCSettings",
     "tuned": "brachiation_cosim.controllers.tuned:TunedSettings",
     "grasp_window": "brachiation_cosim.controllers.grasp_window:GraspWindowSettings",
+    "grasp_window_nmpc": "brachiation_cosim.controllers.grasp_window_nmpc:GraspWindowNMPCSettings",
     "nmpc": "brachiation_cosim.controllers.nmpc:NMPCSettings",
     "nmpc_rti": "brachiation_cosim.controllers.nmpc:NMPCRTISettings",
 }

@@ -192,6 +192,9 @@ def test_compare_runs_end_to_end(fmu_path, tmp_path, capsys) -> None:
         (["--repeats", "0"], "--repeats: must be at least 1"),
         (["--horizons", "2,x"], "--horizons: expected integers"),
         (["--controllers", "tuned"], "--controllers: unknown controller 'tuned'"),
+        (["--tasks", "paper,five,nosuch"], "--tasks: unknown task 'nosuch'"),
+        (["--tasks", "paper", "--controllers", "grasp_window"],
+         "--controllers: none of them is compared on task 'paper'"),
     ],
 )
 def test_compare_refuses_bad_arguments_in_one_line(arguments, message, tmp_path, capsys) -> None:
