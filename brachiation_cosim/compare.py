@@ -1,19 +1,28 @@
 """``brachiation-cosim compare``: linear against nonlinear MPC, side by side.
 
 Runs the paper's linear MPC (``paper_lmpc``), the nonlinear MPC solved by IPOPT (``nmpc``)
-and its real-time iteration on ProxSuite (``nmpc_rti``) through :func:`run_closed_loop`
-against the plant FMU, on the same tasks with the same horizon, cost and bounds, and writes
+and its real-time iteration on ProxSuite (``nmpc_rti``), all with the paper's cost, and the
+project's ``grasp_window`` controller (one Gauss-Newton step a sample) with its counterpart
+that solves the same per-sample problem by IPOPT (``grasp_window_nmpc``), through
+:func:`run_closed_loop` against the plant FMU, on the same tasks (:data:`TASKS`: ``paper``,
+``transfer``, ``five``, ``robust``; each names the kinds it compares), and writes
 ``compare.md``, ``compare.html`` (self-contained: the figures are embedded) and
 ``compare.json`` (every number of the two, with units in the key names), plus the figures
-as PNG files.
+as PNG files. A task may hold several runs per controller (``five``: 2 l and 1.8 l;
+``robust``: six random plants): its table gives the successes and pools the samples, and a
+second table each run's grasps.
 
-Timing: every controller is built once per task (its build time is reported apart), then
-the runs repeat ``--repeats`` times with the controllers alternating (the order rotated by
-one each round), all in this process on one plant, so that a load that comes and goes on a
+Timing: every controller is built once per task and run (its build time is reported apart),
+then the runs repeat ``--repeats`` times with the controllers alternating (the order rotated
+by one each round), all in this process on one plant, so that a load that comes and goes on a
 shared machine falls on all of them alike. The time per sample is the master's measurement
 of ``compute()`` (``controller_time_s``); per run its median, p95 and max are taken, and the
-table reports the median of each over the repeats. The horizon sweep does the same on the
-paper's task, shortened to ``--sweep-time``, for each horizon of ``--horizons``.
+table reports the median of each over the repeats. The grasp-window NMPC's online problems of
+the first round are also solved again by the grasp window's Gauss-Newton step
+(:func:`~brachiation_cosim.controllers.grasp_window_nmpc.replay_gauss_newton`): the two
+steps on the very same problems, timed alike, and the cost of each answer. The horizon sweep
+times the paper-cost kinds on the paper's task, shortened to ``--sweep-time``, for each
+horizon of ``--horizons``.
 """
 
 from __future__ import annotations

@@ -37,15 +37,21 @@ along the rollout, plus the damping ``damping * |v|^2``; IPOPT minimises the cos
 (no damping: the step's damping only regularises the linearisation).
 
 Solver: ``casadi.nlpsol`` over SX (exact Hessian), one NLP per horizon length and structure
-(guard or clearance stages, blocking), built once per process and kept; the controller builds
-those of its first swings' horizons when it is made, within the run's stop time (a new
-attempt's swing builds its own when first needed, inside that sample). IPOPT options: those
-of the NMPC, :data:`~.nmpc.IPOPT_OPTIONS`, with ``tol`` and ``max_iter`` from the settings.
-Warm start: the primal point is ``ubar`` (v = 0) and its rollout, the defects' multipliers
-those of the previous sample shifted by one stage (the horizon shrinks by one, so the previous
-solution's tail is this problem's whole horizon). A solve that IPOPT does not report as
-``Solve_Succeeded`` or ``Solved_To_Acceptable_Level``, or a non-finite answer, counts as a
-failure (``stats.qp_failures``) and the controller keeps ``ubar``.
+(guard or clearance stages, blocking). Those of the first swings are built once per process
+and kept: the controller builds the horizons its swings meet within the run's stop time when
+it is made (the 89 of a 0.9 s swing: ~80 s and ~5 GB, measured; an NLP over SX runs about
+twice as fast per IPOPT iteration as the same NLP over MX, which would build in a fifth of
+the time). A new attempt's swing (after a miss, at the bent spacings) builds each of its NLPs
+in the sample that first needs it (seconds each), and only the last
+:data:`RETRY_NLP_CACHE` are kept; ``nlp_builds_in_loop`` counts them. IPOPT options:
+:data:`IPOPT_OPTIONS`, the NMPC's (:data:`.nmpc.IPOPT_OPTIONS`: warm start, ``mu_init``
+1e-3, MUMPS) with IPOPT's adaptive barrier update; ``tol`` (1e-8) and ``max_iter`` (100)
+from the settings. Warm start: the primal point is ``ubar`` (v = 0) and its rollout, the
+defects' multipliers those of the previous sample shifted by one stage (the horizon shrinks
+by one, so the previous solution's tail is this problem's whole horizon). A solve that
+IPOPT does not report as ``Solve_Succeeded`` or ``Solved_To_Acceptable_Level``, or a
+non-finite answer, counts as a failure (``stats.qp_failures``) and the controller keeps
+``ubar``.
 
 Each online solve is kept in :attr:`GraspWindowNMPC.last_solution` (an
 :class:`~.nmpc.NMPCSolution`: IPOPT's iterations, status and objective) and, with
