@@ -22,6 +22,7 @@ from brachiation_cosim.controllers.grasp_window_nmpc import (
     GraspWindowNMPCSettings,
     _nlp,
     _structure,
+    gauss_newton_problem,
     nlp_parameters,
 )
 from brachiation_cosim.errors import ConfigError
@@ -46,12 +47,13 @@ def _case(controller: GraspWindowNMPC) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _problems(controller: GraspWindowNMPC, params: model.RobotParameters):
-    """The controller's (IPOPT) problem and a plain one (the Gauss-Newton step), both with
-    ``params``."""
+    """The controller's (IPOPT) problem and a plain copy of it (the Gauss-Newton step), both
+    with ``params``."""
     nlp = controller._problem
     nlp.params = params
     nlp._multipliers = None
-    plain = _SwingProblem(controller.settings, params, controller.target_dx)
+    plain = gauss_newton_problem(nlp)
+    assert type(plain) is _SwingProblem and plain.capture_height == nlp.capture_height
     return nlp, plain
 
 

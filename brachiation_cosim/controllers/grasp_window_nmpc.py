@@ -88,6 +88,7 @@ __all__ = [
     "GraspWindowNMPC",
     "GraspWindowNMPCSettings",
     "SampleRecord",
+    "gauss_newton_problem",
     "nlp_parameters",
     "replay_gauss_newton",
 ]
@@ -494,6 +495,18 @@ class GraspWindowNMPC(GraspWindowController):
             self.records.append(record)
 
 
+def gauss_newton_problem(problem: _SwingProblem) -> _SwingProblem:
+    """A plain :class:`~.grasp_window._SwingProblem` with the attributes of ``problem`` (its
+    settings, model, target, pivot, guard), its own ProxSuite QPs: the grasp window's step on
+    the same problem."""
+    plain = _SwingProblem.__new__(_SwingProblem)
+    plain.__dict__.update(
+        {k: v for k, v in problem.__dict__.items() if k not in ("controller", "_multipliers")}
+    )
+    plain._qps = {}
+    return plain
+
+
 def replay_gauss_newton(records: list[SampleRecord]) -> dict[str, NDArray]:
     """The Gauss-Newton step of :class:`~.grasp_window.GraspWindowController` on each recorded
     problem: its time, its cost and its QP iterations, beside IPOPT's.
@@ -509,8 +522,6 @@ def replay_gauss_newton(records: list[SampleRecord]) -> dict[str, NDArray]:
         ``ipopt_cost`` (:meth:`~.grasp_window._SwingProblem.cost` of each answer),
         ``qp_iterations`` (ProxSuite's) and ``horizon`` (n).
     """
-    import proxsuite  # noqa: F401 - the plain problems' QPs
-
     plain: dict[int, _SwingProblem] = {}
     out: dict[str, list[float]] = {
         key: [] for key in ("gauss_newton_s", "ipopt_s", "gauss_newton_cost", "ipopt_cost",
@@ -519,13 +530,7 @@ def replay_gauss_newton(records: list[SampleRecord]) -> dict[str, NDArray]:
     for record in records:
         problem = plain.get(id(record.problem))
         if problem is None:
-            problem = _SwingProblem.__new__(_SwingProblem)
-            problem.__dict__.update(
-                {k: v for k, v in record.problem.__dict__.items()
-                 if k not in ("controller", "_multipliers")}
-            )
-            problem._qps = {}
-            plain[id(record.problem)] = problem
+            problem = plain[id(record.problem)] = gauss_newton_problem(record.problem)
         problem.params = record.params
         tic = time.perf_counter()
         stepped = problem.step(
