@@ -232,21 +232,18 @@ def test_without_the_free_acceleration_a_bent_grasp_is_fast(spacing):
 
 
 @pytest.mark.parametrize(
-    ("spacing", "plant", "depth"),
-    [(0.9, {}, None), (0.9, {"l": 0.51}, 0.0), (0.8, {"m2": 2.2}, None),
-     (0.8, {"fv1": 0.0, "fv2": 0.0, "fv3": 0.0}, None)],
-    ids=["1.8 l nominal", "1.8 l lx1.02, first attempt at the window", "1.6 l m2x1.1",
-         "1.6 l friction x0"],
+    ("spacing", "plant"),
+    [(0.9, {}), (0.9, {"l": 0.51}), (0.8, {"m2": 2.2}), (0.8, {"fv1": 0.0, "fv2": 0.0,
+                                                              "fv3": 0.0})],
+    ids=["1.8 l nominal", "1.8 l lx1.02", "1.6 l m2x1.1", "1.6 l friction x0"],
 )
-def test_five_bent_transfers_in_a_row(spacing, plant, depth):
-    # Noise-free (by default the first swing aims low and misses, the second grasps): each
-    # later swing starts from the grasp before it (the arms' roles swapped, the pivot at
-    # the capture height); every grasp with the margins above. With arms 2 % longer the
-    # default fails at the third transfer: a grasp on the second attempt leaves the robot
-    # where the later offline plans were not made for (docs/grasp_window_controller.md).
-    settings = {} if depth is None else {"identification_depth": depth}
-    _, metrics = _run(target_dx=spacing, plant=plant, cycles=5, stop_time=14.0,
-                      grasp_window=settings)
+def test_five_bent_transfers_in_a_row(spacing, plant):
+    # Noise-free: the first swing aims low and misses, the second attempt grasps in the
+    # state the offline plan grasps in, and each later swing starts from the grasp before
+    # it (the arms' roles swapped, the pivot at the capture height); every grasp with the
+    # margins above.
+    _, metrics = _run(target_dx=spacing, plant=plant, cycles=5, stop_time=14.0)
+    assert metrics["planning"]["attempts"] == [2, 1, 1, 1, 1]
     assert metrics["success"], metrics["grasps"]
     assert len(metrics["grasps"]) == 5
     for grasp in metrics["grasps"]:
@@ -363,3 +360,13 @@ def test_after_its_grasp_the_controller_only_damps_the_body():
     assert "grasped" in metrics["planning"]["stopped_reason"]
     after = result.time > result.grasps[0].time_s + 0.02
     np.testing.assert_allclose(result.u[after], -2.0 * result.measured_state[after, 4], atol=1e-12)
+
+
+def test_without_the_pull_to_the_planned_grasp_a_later_transfer_spins_off():
+    # The case above with arms 2 % longer, its second attempt free to grasp in any state:
+    # the next transfers start where their offline plans were not made for, and the third
+    # one spins off (the joints beyond +-pi).
+    _, metrics = _run(target_dx=0.9, plant={"l": 0.51}, cycles=5, stop_time=14.0,
+                      grasp_window={"retry_grasp_weight": 0.0})
+    assert not metrics["success"]
+    assert len(metrics["grasps"]) <= 3 and metrics["joint_violations"] > 0
