@@ -4,8 +4,8 @@ Why it is built this way. A controller that tracks a time-indexed swing and plan
 the apex of the gripper's path, exactly at the line, needs that apex to ~0.01 mm: near the
 line the gripper decelerates at ~10 m/s^2, so its speed at the capture height is set by how
 far below the apex that height lies, and a few per cent of model error move the apex by more
-than the whole speed budget. This controller reduces that sensitivity in four ways, and
-recovers from a miss:
+than the whole speed budget. This controller reduces that sensitivity in four ways, recovers
+from a miss, and makes misses likelier than impacts:
 
 1. **The grasp is a window, not an instant.** Each swing ends with an *approach segment* of
    ``approach_samples`` samples on which the gripper is to cross the capture height straight
@@ -57,8 +57,15 @@ recovers from a miss:
    applies the guess's first torques. The new swing keeps the gripper
    ``retry_clearance`` below the line until its approach, the hand stays open while it
    swings (:attr:`GraspWindowController.gripper_open`), and the estimator, which has seen a
-   whole swing, averages over longer (``retry_process_std``). Up to ``attempts`` (4) in all;
-   if no guess swings back within +-pi, the controller stops with the reason.
+   whole swing, averages over longer (``retry_process_std``). The new swing is pulled
+   towards the state the offline plan grasps in (``retry_grasp_weight``), where the next
+   transfer's plan starts. Up to ``attempts`` (4) in all; if no guess swings back within
+   +-pi, the controller stops with the reason.
+6. **The first attempt aims low where the gripper coasts.** A miss can be tried again, a
+   crossing that is too fast cannot: the first attempt of the first transfer aims its apex
+   ``identification_depth`` (0.6 mm) below the capture height, scaled by
+   :func:`coast_weight` (~1 at bent grasps, ~0.02 at 2 l, where the motor regulates the
+   climb), and the estimator learns the plant on it.
 
 The horizontal error on the segment is weighted at ``weight_horizontal`` (1e5 per m^2: 1 cm
 costs as much as 3 mm of height): at 2 l the gripper's horizontal position barely depends on
@@ -89,8 +96,9 @@ cross at 0.09-0.12 m/s, measured). At bent poses the coast to the line puts the 
 v^2 / (2 a) of the capture height (0.41 mm at 1.8 l), and the measurement noise of the
 campaigns lets no estimator know the gripper's height that well:
 :mod:`brachiation_cosim.analysis.capture_limits` bounds the success of one swing at ~77 %
-there, whatever the controller. A miss (apex below the capture height) is tried again; a
-crossing that is too fast is an impact, and ends the transfer.
+there, whatever the controller, for one swing. A miss (apex below the capture height) is
+tried again; a crossing that is too fast is an impact, and ends the transfer: hence the
+first attempt's low aim.
 """
 
 from __future__ import annotations
