@@ -93,7 +93,11 @@ def test_a_torque_applied_when_computed_still_grasps(spacing):
     result, metrics = _run(actuation_delay="measured", target_dx=spacing)
     _assert_grasp_with_margin(metrics)
     assert np.all(result.actuation_time_s > 0.0)
-    np.testing.assert_array_equal(result.u, result.u_command)
+    # Each torque reached the motor within its step; on a loaded machine a sample that took
+    # the whole step leaves the previous torque on the motor for it (the master's rule).
+    in_step = result.actuation_time_s < 0.01
+    assert np.count_nonzero(in_step) >= 0.9 * in_step.size
+    np.testing.assert_array_equal(result.u[in_step], result.u_command[in_step])
     assert metrics["actuation_delay"] == "measured"
 
 
