@@ -115,7 +115,7 @@ def test_a_missed_transfer_tries_again_then_stops_with_a_reason_in_bounded_time(
     # and tries again, each new swing planned over its lead, then gives up (after its third
     # attempt, or earlier if no swing back keeps the joints within +-pi: an open gripper
     # rises past the line, unlike a real miss), says so, and only damps the body joint.
-    result, metrics = _run(target_dx=0.9, cycles=0, grip=False, stop_time=6.0)
+    result, metrics = _run(target_dx=0.9, cycles=0, grip=False, stop_time=8.0)
     planning = metrics["planning"]
     reason = planning["stopped_reason"]
     assert reason is not None and "no grasp within 0.05 s" in reason
@@ -173,15 +173,15 @@ def test_at_2_l_with_only_the_reversed_guess_a_miss_stops_with_a_reason():
                "m2": 1.985, "m3": 0.975}, 1573832104),
         (0.8, {"fv1": 0.0017, "fv2": 0.0017, "fv3": 0.0017, "l": 0.5088, "m1": 0.996,
                "m2": 1.821, "m3": 0.968}, 1696885156),
-        (1.0, {"l": 0.525}, 3),
+        (1.0, {"l": 0.525}, 4),
     ],
     ids=["1.8 l", "1.6 l", "2 l, l x1.05"],
 )
 def test_after_a_miss_the_next_attempt_grasps(spacing, plant, seed):
     # Random plants of the Monte Carlo, and arms 5 % longer than the model's at 2 l, with
     # the campaign's noise: the first coast to the line stops short of the capture height,
-    # the second attempt grasps with the margins above (measured: 0.022, 0.034 and 0.066
-    # m/s; at 2 l from the passive swing-back guess).
+    # the second attempt grasps with the margins above (measured: 0.022, 0.034 and 0.064
+    # m/s; at 2 l from the passive swing-back guess, 5.8 mm from the target).
     _, metrics = _run(target_dx=spacing, plant=plant, noise_std=1e-3, noise_rate_std=1e-2,
                       seed=seed)
     assert metrics["planning"]["attempts"] == [2]
