@@ -60,11 +60,14 @@ def _problems(controller: GraspWindowNMPC, params: model.RobotParameters):
 @pytest.mark.parametrize("retry", [False, True], ids=["first swing", "new attempt"])
 def test_the_nlp_objective_is_the_problem_s_cost(retry: bool) -> None:
     # power_weight > 0 weights u^2 by the body's rate; a new attempt's swing has the guard
-    # from stage 1 and the clearance. Torques of +-8 N m drive the gripper above the guard
-    # and the joints beyond +-pi, so every term of the cost is active somewhere.
+    # from stage 1, the clearance and the pull to a planned grasp state 5 stages before its
+    # end. Torques of +-8 N m drive the gripper above the guard and the joints beyond +-pi,
+    # so every term of the cost is active somewhere.
     settings = GraspWindowNMPCSettings(power_weight=1e-2, joint_margin=0.3)
     params = model.RobotParameters()
-    problem = _SwingProblem(settings, params, 1.0, guard_from_start=retry)
+    grasp_state = (5, np.array([0.05, -0.5, -0.1, -0.5, 9.0, 1.0])) if retry else None
+    problem = _SwingProblem(settings, params, 1.0, guard_from_start=retry,
+                            grasp_state=grasp_state)
     n = 40
     structure = _structure(problem, n, False, settings)
     nlp = _nlp(structure)
@@ -80,6 +83,7 @@ def test_the_nlp_objective_is_the_problem_s_cost(retry: bool) -> None:
         assert np.any(heights > problem.guard_height)
         if retry:
             assert np.any(problem._clearance_excess(states, problem._clearance_stages(first)))
+            assert structure.grasp == n - 5
         assert np.any(problem._joint_excess(states[:3, 1:]) > 0.0)
         p = nlp_parameters(problem, x0, ubar, problem.rollout(x0, ubar))
         w = np.concatenate([states.T.ravel(), torques - ubar])

@@ -798,9 +798,9 @@ class _SwingProblem:
         total += self.settings.weight_height * float(excess @ excess)
         clear = self._clearance_excess(states, self._clearance_stages(first))
         total += self.settings.weight_height * float(clear @ clear)
-        if self.grasp_state is not None:
-            k, ref = self.grasp_state
-            error = states[:, n - k] - ref
+        stage = self._grasp_stage(n)
+        if stage is not None:
+            error = states[:, stage] - self.grasp_state[1]
             total += float(error @ (self._grasp_weights * error))
         beyond = self._joint_excess(states[:3, 1:])
         return total + self.settings.weight_height * float(np.sum(beyond**2))
@@ -831,16 +831,7 @@ class _SwingProblem:
             self.guard_height, s.weight_height, math.pi - s.joint_margin, starts,
             trust_region, self.params.tau_max,
         )
-        self._add_clearance(hessian, gradient, states, a, b, first, starts)
-        if self.grasp_state is not None:
-            k, ref = self.grasp_state
-            sens, _ = closed_loop_sensitivities(a, b, np.zeros((n, 1, 6)))
-            rows = sens[n - k]
-            if starts is not None:
-                rows = rows @ blocking_matrix(starts, n)
-            weights = self._grasp_weights
-            hessian += 2.0 * rows.T @ (weights[:, None] * rows)
-            gradient += 2.0 * rows.T @ (weights * (states[:, n - k] - ref))
+        self._add_retry_rows(hessian, gradient, states, a, b, first, starts)
         m = gradient.size
         qp = self._qps.get(m)
         if qp is None:
@@ -861,28 +852,43 @@ class _SwingProblem:
         limit = self.params.tau_max
         return np.clip(torques + change, -limit, limit)
 
-    def _add_clearance(
+    def _grasp_stage(self, n: int) -> int | None:
+        """The stage of a horizon of n torques that the pull to the planned grasp acts on
+        (:attr:`GraspWindowSettings.retry_grasp_weight`), or None: none is set, or that stage
+        has passed (after the planned end the horizon floats shorter than the grasp's lead)."""
+        if self.grasp_state is None or n - self.grasp_state[0] < 1:
+            return None
+        return n - self.grasp_state[0]
+
+    def _add_retry_rows(
         self, hessian: NDArray, gradient: NDArray, states: NDArray, a: NDArray, b: NDArray,
         first: int, starts: NDArray | None,
     ) -> None:
-        """Add the clearance's one-sided rows (a new attempt's swing only) to the QP, in
-        place: the same Gauss-Newton form as the guard of :func:`swing_step_qp`."""
+        """Add a new attempt's own terms to the QP, in place, in the Gauss-Newton form of the
+        guard of :func:`swing_step_qp`: the clearance's one-sided rows and the pull to the
+        planned grasp. Both need the stages' sensitivities, computed once."""
         stages = self._clearance_stages(first)
-        if not stages.size:
-            return
-        excess = self._clearance_excess(states, stages)
+        excess = self._clearance_excess(states, stages) if stages.size else np.zeros(0)
         above = stages[excess > 0.0]
-        if not above.size:
+        grasp = self._grasp_stage(a.shape[0])
+        if not above.size and grasp is None:
             return
         n = a.shape[0]
         sens, _ = closed_loop_sensitivities(a, b, np.zeros((n, 1, 6)))
-        _, jac = gripper_outputs(states[:, above], self.params)
-        rows = np.matmul(jac[:, 1:2, :], sens[above])[:, 0, :]
-        if starts is not None:
-            rows = rows @ blocking_matrix(starts, n)
-        weight = self.settings.weight_height
-        hessian += 2.0 * weight * rows.T @ rows
-        gradient += 2.0 * weight * rows.T @ excess[excess > 0.0]
+        blocks = None if starts is None else blocking_matrix(starts, n)
+        if above.size:
+            _, jac = gripper_outputs(states[:, above], self.params)
+            rows = np.matmul(jac[:, 1:2, :], sens[above])[:, 0, :]
+            if blocks is not None:
+                rows = rows @ blocks
+            weight = self.settings.weight_height
+            hessian += 2.0 * weight * rows.T @ rows
+            gradient += 2.0 * weight * rows.T @ excess[excess > 0.0]
+        if grasp is not None:
+            rows = sens[grasp] if blocks is None else sens[grasp] @ blocks
+            weights = self._grasp_weights
+            hessian += 2.0 * rows.T @ (weights[:, None] * rows)
+            gradient += 2.0 * rows.T @ (weights * (states[:, grasp] - self.grasp_state[1]))
 
     def plan(
         self, x0: NDArray, torques: NDArray, iterations: int, damping: float = 1.0

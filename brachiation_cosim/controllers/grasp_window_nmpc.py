@@ -175,6 +175,7 @@ class _Structure:
     starts: tuple[int, ...]
     tol: float
     max_iter: int
+    grasp: int = 0  # the stage of a new attempt's pull to the planned grasp (0: none)
 
     @property
     def moves(self) -> NDArray:
@@ -201,6 +202,7 @@ def _structure(
         starts=tuple(int(i) for i in starts),
         tol=float(settings.tol),
         max_iter=int(settings.max_iter),
+        grasp=problem._grasp_stage(n) or 0,
     )
 
 
@@ -223,7 +225,8 @@ def _build_nlp(structure: _Structure) -> _NLP:
 
     Variables w: the nodes x_0..x_n (column-major, 6 (n + 1)) and the block moves v (m).
     Parameters p: x0 (6), ubar (n), the physical parameters (8), the segment's references
-    (4 per stage, stage by stage), its four weights, then :data:`_SCALARS`.
+    (4 per stage, stage by stage), its four weights, :data:`_SCALARS`, then the planned grasp
+    state (6) and its weights (6) of a new attempt's pull (``structure.grasp``).
     """
     import casadi as ca
 
@@ -236,7 +239,7 @@ def _build_nlp(structure: _Structure) -> _NLP:
     gripper = casadi_gripper()
     X = ca.SX.sym("X", 6, n + 1)
     V = ca.SX.sym("V", m)
-    P = ca.SX.sym("P", 6 + n + 8 + 4 * n_ref + 4 + len(_SCALARS))
+    P = ca.SX.sym("P", 6 + n + 8 + 4 * n_ref + 4 + len(_SCALARS) + 12)
     x0, ubar, phys = P[:6], P[6 : 6 + n], P[6 + n : 14 + n]
     refs = ca.reshape(P[14 + n : 14 + n + 4 * n_ref], 4, n_ref)
     weights = P[14 + n + 4 * n_ref : 18 + n + 4 * n_ref]
@@ -252,6 +255,10 @@ def _build_nlp(structure: _Structure) -> _NLP:
     for (begin, end), height in ((structure.guard, guard_h), (structure.clearance, clear_h)):
         if end > begin:
             cost += weight_h * ca.sumsqr(ca.fmax(z[1, begin - 1 : end - 1] - height, 0))
+    if structure.grasp:
+        tail = 18 + n + 4 * n_ref + len(_SCALARS)
+        grasp_ref, grasp_w = P[tail : tail + 6], P[tail + 6 : tail + 12]
+        cost += ca.dot(grasp_w, (X[:, structure.grasp] - grasp_ref) ** 2)
     theta = nodes[:3, :]
     cost += weight_h * (
         ca.sumsqr(ca.fmax(theta - bound, 0)) + ca.sumsqr(ca.fmax(-theta - bound, 0))
@@ -282,9 +289,13 @@ def nlp_parameters(
         s.torque_weight, s.power_weight, s.weight_height, problem.guard_height,
         problem.guard_height - s.retry_clearance, math.pi - s.joint_margin,
     )
+    grasp = (
+        np.zeros(12) if problem.grasp_state is None
+        else np.concatenate([problem.grasp_state[1], problem._grasp_weights])
+    )
     return np.concatenate([
         x0, torques, np.asarray(problem.params.physical, dtype=float), refs.ravel(),
-        problem.weights, scalars,
+        problem.weights, scalars, grasp,
     ])
 
 
