@@ -166,27 +166,104 @@ def test_at_2_l_with_only_the_reversed_guess_a_miss_stops_with_a_reason():
     np.testing.assert_allclose(result.u[late], -2.0 * result.measured_state[late, 4], atol=1e-12)
 
 
+#: Arms 5 % longer than the model's at 2 l, with the campaign's noise (seed 4): the first
+#: attempt stops short of the line, and the estimate predicts the second crossing too fast.
+_LONG_2L = {"target_dx": 1.0, "plant": {"l": 0.525}, "noise_std": 1e-3,
+            "noise_rate_std": 1e-2, "seed": 4}
+
+
 @pytest.mark.parametrize(
-    ("spacing", "plant", "seed"),
+    ("spacing", "plant", "seed", "closing"),
     [
         (0.9, {"fv1": 0.0165, "fv2": 0.0165, "fv3": 0.0165, "l": 0.5045, "m1": 1.038,
-               "m2": 1.985, "m3": 0.975}, 1573832104),
+               "m2": 1.985, "m3": 0.975}, 1573832104, {}),
         (0.8, {"fv1": 0.0017, "fv2": 0.0017, "fv3": 0.0017, "l": 0.5088, "m1": 0.996,
-               "m2": 1.821, "m3": 0.968}, 1696885156),
-        (1.0, {"l": 0.525}, 4),
+               "m2": 1.821, "m3": 0.968}, 1696885156, {}),
+        # The closing rule off: it lets this second crossing pass (the test below).
+        (1.0, {"l": 0.525}, 4, {"closing_confidence": -1.0}),
     ],
     ids=["1.8 l", "1.6 l", "2 l, l x1.05"],
 )
-def test_after_a_miss_the_next_attempt_grasps(spacing, plant, seed):
+def test_after_a_miss_the_next_attempt_grasps(spacing, plant, seed, closing):
     # Random plants of the Monte Carlo, and arms 5 % longer than the model's at 2 l, with
     # the campaign's noise: the first coast to the line stops short of the capture height,
     # the second attempt grasps with the margins above (measured: 0.022, 0.034 and 0.064
     # m/s; at 2 l from the passive swing-back guess, 5.8 mm from the target).
     _, metrics = _run(target_dx=spacing, plant=plant, noise_std=1e-3, noise_rate_std=1e-2,
-                      seed=seed)
+                      seed=seed, grasp_window=closing)
     assert metrics["planning"]["attempts"] == [2]
     grasp = _assert_grasp_with_margin(metrics)
     assert grasp["time_s"] > 2.0
+
+
+@pytest.fixture
+def closing_record(monkeypatch):
+    """Per sample of a grasp_window run: (time, gripper_open, predicted crossing or None)."""
+    from brachiation_cosim.controllers import grasp_window
+
+    record = []
+    compute = grasp_window.GraspWindowController.compute
+
+    def recording(self, measurement):
+        u = compute(self, measurement)
+        active = self.stopped_reason is None and self._replan is None
+        crossing = self.predicted_crossing(self._last_applied, u) if active else None
+        record.append((measurement.time, self.gripper_open, crossing))
+        return u
+
+    monkeypatch.setattr(grasp_window.GraspWindowController, "compute", recording)
+    return record
+
+
+@pytest.mark.parametrize("spacing", [1.0, 0.9, 0.8], ids=["2 l", "1.8 l", "1.6 l"])
+def test_the_predicted_crossing_speed_is_the_plants(spacing, closing_record):
+    # Nominal plant, no noise: the sample before the capture predicts the grasp's speed to
+    # 1 mm/s (measured: 0.5, 0.2 and 0.5 mm/s apart), and its deviation is the filter's
+    # (it assumes the campaigns' noise): positive, below the squared speed limit.
+    _, metrics = _run(target_dx=spacing)
+    grasp = _assert_grasp_with_margin(metrics)
+    time, gripper_open, crossing = [r for r in closing_record if r[0] < grasp["time_s"]][-1]
+    assert not gripper_open and crossing is not None
+    speed2, deviation = crossing
+    assert abs(np.sqrt(speed2) - grasp["gripper_speed_m_s"]) < 1e-3
+    assert 0.0 < deviation < 0.1**2
+
+
+def test_a_crossing_predicted_too_fast_passes_with_the_hand_open(closing_record):
+    # The second crossing of _LONG_2L is predicted above 0.1 m/s with one deviation to
+    # spare: the hand stays open, the gripper passes the capture height and falls back, and
+    # the third attempt grasps, 1.7 mm from the target at 0.084 m/s (measured; margins
+    # 8 mm and 0.016 m/s). With the rule off it grasps there at 0.064 m/s (test above).
+    result, metrics = _run(**_LONG_2L)
+    assert metrics["planning"]["attempts"] == [3]
+    assert metrics["success"] and metrics["joint_violations"] == 0
+    (grasp,) = metrics["grasps"]
+    assert grasp["gripper_speed_m_s"] <= 0.09 and grasp["target_distance_m"] <= 0.007
+    # The samples before the grasp whose hand was opened by the rule: a crossing predicted,
+    # too fast by its own measure, inside the closing phase of the second attempt.
+    opened = [
+        (t, c) for t, gripper_open, c in closing_record
+        if gripper_open and c is not None and t < grasp["time_s"]
+        and c[0] + c[1] > 0.1**2
+    ]
+    assert opened
+    # The gripper rose through the capture height (1 mm below the line) while the hand was
+    # open there, and nothing was grasped.
+    times = np.round(result.time, 6)
+    rose = [
+        k for k in range(len(times) - 1)
+        if result.y_ee[k] < -1e-3 <= result.y_ee[k + 1] and result.grasp_count[k + 1] == 0
+    ]
+    opened_times = {round(t, 6) for t, _ in opened}
+    assert any(times[k] in opened_times for k in rose)
+
+
+def test_the_last_attempt_closes_on_any_crossing():
+    # With two attempts the second is the last: the rule leaves the hand closed, and it
+    # grasps where the rule off does (0.064 m/s, test above).
+    _, metrics = _run(**_LONG_2L, grasp_window={"attempts": 2})
+    assert metrics["planning"]["attempts"] == [2]
+    _assert_grasp_with_margin(metrics)
 
 
 @pytest.mark.parametrize("spacing", [0.9, 0.8], ids=["1.8 l", "1.6 l"])
@@ -276,6 +353,10 @@ def test_settings_and_scope_errors_name_the_key():
         resolve_config({"target_dx": 1.2}, preset="grasp_window").build_controller()
     with pytest.raises(ConfigError, match="estimator"):
         resolve_config({"grasp_window": {"estimator": "magic"}}, preset="grasp_window")
+    for key, value in (("closing_speed", 0.0), ("closing_lookahead", 0),
+                       ("retry_joint_margin", -0.1)):
+        with pytest.raises(ConfigError, match=key):
+            GraspWindowSettings(**{key: value}).validate()
 
 
 @pytest.mark.parametrize(
@@ -357,13 +438,17 @@ def test_power_weight_lowers_the_energy_and_the_joint_guard_keeps_the_bound():
     assert weighted["energy_input_J"] < plain["energy_input_J"] - 0.5
 
 
-def test_after_its_grasp_the_controller_only_damps_the_body():
+def test_after_its_grasp_the_controller_only_damps_the_body(closing_record):
     # grip on but no stop at the grasp: the run goes on after the transfer it planned.
     result, metrics = _run(cycles=0, grip=True, stop_time=1.4)
     assert len(result.grasps) >= 1
     assert "grasped" in metrics["planning"]["stopped_reason"]
     after = result.time > result.grasps[0].time_s + 0.02
     np.testing.assert_allclose(result.u[after], -2.0 * result.measured_state[after, 4], atol=1e-12)
+    # With nothing left to grasp the hand stays open: one grasp only.
+    assert all(gripper_open for t, gripper_open, _ in closing_record
+               if t > result.grasps[0].time_s + 0.02)
+    assert len(result.grasps) == 1
 
 
 def test_without_the_pull_to_the_planned_grasp_a_later_transfer_spins_off():
@@ -374,3 +459,54 @@ def test_without_the_pull_to_the_planned_grasp_a_later_transfer_spins_off():
                       grasp_window={"retry_grasp_weight": 0.0})
     assert not metrics["success"]
     assert len(metrics["grasps"]) <= 3 and metrics["joint_violations"] > 0
+
+
+def test_a_new_attempt_keeps_its_joints_clear_of_the_bounds():
+    # A random plant of the five-transfer Monte Carlo at 1.8 l, with the campaign's noise:
+    # the first two attempts miss, and the third swing back turns the holding arm towards
+    # -pi. Planned within pi - retry_joint_margin (0.05 rad) it stays 0.0498 rad inside
+    # (measured; margin 0.03 rad asserted); planned up to pi itself it went 1.6e-4 rad
+    # beyond in one sample, a failure by the plant's rounding of the estimate's error.
+    plant = {"fv1": 0.02485, "fv2": 0.02485, "fv3": 0.02485, "l": 0.475256, "m1": 1.098155,
+             "m2": 1.860877, "m3": 1.029165}
+    _, metrics = _run(target_dx=0.9, plant=plant, noise_std=1e-3, noise_rate_std=1e-2,
+                      seed=2200582)
+    assert metrics["planning"]["attempts"][0] >= 2
+    assert metrics["success"] and metrics["joint_violations"] == 0
+    assert metrics["max_abs_theta_rad"] < np.pi - 0.03
+
+
+def test_a_new_attempt_starts_from_the_cheapest_guess_that_swings_back():
+    from brachiation_cosim.controllers.grasp_window import (
+        GraspWindowController,
+        _SwingProblem,
+        _swings_back,
+    )
+
+    params = model.RobotParameters()
+    controller = GraspWindowController(
+        params, target_dx=0.9, start_state=model.rungs_start_state(0.9, params), transfers=2
+    )
+    plan = controller._plans[1]  # the second transfer starts from a moving robot
+    problem = _SwingProblem(controller.settings, plan["params"], 0.9, controller._pivot(1))
+    end = problem.rollout(plan["start"], plan["torques"])[:, -1]
+    rng = np.random.default_rng(0)
+    chose_a_later_guess = False
+    for _ in range(12):
+        state = end + np.r_[0.0, 0.0, 0.0, rng.normal(0.0, 1.0, 3)]
+        costs = {}
+        for kind in controller.settings.retry_guesses:
+            guess, back = controller._retry_guess(
+                kind, state, plan["torques"], plan["torques"], 5, problem.params
+            )
+            if _swings_back(problem, problem.rollout(state, guess), back):
+                costs[kind] = (problem.cost(state, guess), guess)
+        chosen = controller._swing_back(problem, state, plan["torques"], plan["torques"], 5)
+        if not costs:
+            assert chosen is None
+            continue
+        best = min(costs, key=lambda kind: costs[kind][0])
+        np.testing.assert_array_equal(chosen[0], costs[best][1])
+        chose_a_later_guess |= best != controller.settings.retry_guesses[0] and len(costs) > 1
+    # Not simply the first guess that swings back: here the passive one was cheaper.
+    assert chose_a_later_guess

@@ -48,8 +48,8 @@ from a miss, and makes misses likelier than impacts:
 5. **After a miss it tries again.** If the gripper has not closed ``grasp_window`` (0.05 s)
    after the planned end, it has passed below the line. The controller plans a new swing
    that falls back, swings back and returns to the approach (:class:`_Replan`): its first
-   guess is the first of ``retry_guesses`` whose swing back keeps the joints within +-pi
-   (the planned swing run backwards from where it stands, then forwards again: the
+   guess is the cheapest of ``retry_guesses`` whose swing back keeps the joints within
+   +-pi (the planned swing run backwards from where it stands, then forwards again: the
    rigid-body dynamics are reversible in time; or the robot swinging back under the stop
    law, which also turns back before the start pose at 2 l), and the plan is made over the next
    ``replan_lead`` (0.3 s) in the loop's own thread, one line-search iteration a sample
@@ -57,10 +57,17 @@ from a miss, and makes misses likelier than impacts:
    applies the guess's first torques. The new swing keeps the gripper
    ``retry_clearance`` below the line until its approach, the hand stays open while it
    swings (:attr:`GraspWindowController.gripper_open`), and the estimator, which has seen a
-   whole swing, averages over longer (``retry_process_std``). The new swing is pulled
-   towards the state the offline plan grasps in (``retry_grasp_weight``), where the next
-   transfer's plan starts. Up to ``attempts`` (4) in all; if no guess swings back within
-   +-pi, the controller stops with the reason.
+   whole swing, averages over longer (``retry_process_std``, and so on every later
+   transfer). The new swing is pulled towards the state the offline plan grasps in
+   (``retry_grasp_weight``), where the next transfer's plan starts, and keeps its joints
+   ``retry_joint_margin`` inside +-pi. Up to ``attempts`` (4) in all; if no guess swings
+   back within +-pi, the controller stops with the reason, and the hand stays open.
+7. **It closes only on a crossing slow enough.** A crossing that is too fast is an impact;
+   one that the hand lets pass is a miss. While another attempt remains, the hand stays
+   open through a crossing that the filtered state and the plan predict faster than
+   ``closing_speed`` (0.1 m/s) with ``closing_confidence`` (1) standard deviations of the
+   filter to spare (:meth:`GraspWindowController.predicted_crossing`); the gripper passes
+   the capture height, falls back, and the next attempt follows.
 6. **The first attempt aims low where the gripper coasts.** A miss can be tried again, a
    crossing that is too fast cannot: the first attempt of the first transfer aims its apex
    ``identification_depth`` (0.6 mm) below the capture height, scaled by
@@ -220,9 +227,10 @@ class GraspWindowSettings:
         planned time) the controller swings back and tries again, up to this many times in
         all; the new swing is planned during ``replan_lead`` (:class:`_Replan`).
     retry_guesses : tuple of str
-        The first guesses of a new attempt's swing, in the order they are tried; the first
-        whose swing back keeps every joint within +-pi (in the model's rollout from the
-        state at the miss) is planned from, and if none does the controller stops:
+        The candidate first guesses of a new attempt's swing: of those whose swing back
+        keeps every joint within +-pi (in the model's rollout from the state at the miss),
+        the one of least cost is planned from (on a tie, the earlier in the list), and if
+        none does the controller stops:
 
         - ``"reversed"``: the swing just flown, played backwards from where it stands, then
           forwards again (rigid-body dynamics are reversible in time; only the friction
@@ -239,10 +247,27 @@ class GraspWindowSettings:
         from there. Without it a grasp on a later attempt left the robot in a state the next
         plans were not made for, and five noise-free transfers at 1.8 l with arms 2 % longer
         spun off on the third (measured; 0 switches it off).
+    retry_joint_margin : float
+        A new attempt's swing keeps every joint within +-(pi - retry_joint_margin), rad (the
+        same one-sided penalty): it starts inside the bounds, and a plan that rides on +-pi
+        leaves the plant beyond it by the estimate's error (1e-4 rad beyond, measured at
+        1.8 l). The first swing keeps ``joint_margin``: at 2 l it starts on -pi.
     retry_clearance : float
         A new attempt's swing keeps the gripper this much further below the guard height
         until ``guard_samples`` before its segment, m: it swings back towards the rung it
         left, and must not close on it.
+    closing_speed : float
+        The fastest crossing the hand may close on, m/s (the grasp's success speed). While
+        another attempt remains, the hand stays open through a crossing that the estimate
+        predicts faster than this with ``closing_confidence`` standard deviations to spare:
+        the gripper then passes the capture height, falls back, and the transfer goes on as
+        after a miss, where a closure would have been an impact that ends it.
+    closing_confidence : float
+        Standard deviations of the predicted squared crossing speed (from the joint
+        estimator's covariance) that the closing rule keeps below ``closing_speed**2``;
+        a negative value switches the rule off (the hand closes on any crossing).
+    closing_lookahead : int
+        Samples ahead over which the closing rule looks for the next crossing (>= 1).
     replan_lead : float
         A new attempt's swing starts this long after the miss is declared, s: the loop
         applies the first torques of the plan's guess meanwhile and runs
@@ -253,11 +278,11 @@ class GraspWindowSettings:
         its second sample: the first computes the guesses). One iteration of a ~1.6 s swing
         takes ~1 ms, so one a sample keeps every sample inside the 2 ms deadline.
     retry_process_std : float
-        Process noise of the joint estimator from a new attempt on, rad/s^2 (> 0): the
-        estimator has seen a whole swing by then, the parameters are known to a fraction of
-        their prior, and a smaller process noise lets it average the measurements over
-        longer (the gripper's height error near the grasp halves with 0.003, in place of
-        ``process_acceleration_std``).
+        Process noise of the joint estimator from a new attempt on, and on every transfer
+        after the first, rad/s^2 (> 0): the estimator has seen a whole swing by then, the
+        parameters are known to a fraction of their prior, and a smaller process noise lets
+        it average the measurements over longer (the gripper's height error near the grasp
+        halves with 0.003, in place of ``process_acceleration_std``).
     identification_depth : float
         The first attempt of the first transfer aims this far below the capture height (m),
         scaled by :func:`coast_weight` at the grasp pose: where the gripper coasts to the
@@ -325,8 +350,12 @@ class GraspWindowSettings:
     retry_guesses: tuple[str, ...] = ("reversed", "passive")
     retry_grasp_weight: float = 100.0
     retry_clearance: float = 0.05
+    retry_joint_margin: float = 0.05
     retry_process_std: float = 0.003
     identification_depth: float = 6e-4
+    closing_speed: float = 0.1
+    closing_confidence: float = 1.0
+    closing_lookahead: int = 15
     replan_lead: float = 0.3
     replan_iterations_per_sample: int = 1
     stop_damping: float = 2.0
@@ -344,6 +373,7 @@ class GraspWindowSettings:
             "sample_time", "swing_duration", "approach_speed", "capture_tolerance",
             "weight_height", "weight_horizontal", "torque_weight", "trust_region",
             "grasp_window", "capture_speed", "replan_lead", "retry_process_std", "qp_eps_abs",
+            "closing_speed",
             "line_search_damping_min",
         )
         for name in positive:
@@ -353,7 +383,7 @@ class GraspWindowSettings:
             "approach_overshoot", "target_offset", "weight_vertical_speed",
             "weight_horizontal_speed", "guard_margin", "power_weight", "joint_margin",
             "damping", "stop_damping", "process_acceleration_std", "retry_clearance",
-            "retry_grasp_weight",
+            "retry_grasp_weight", "retry_joint_margin",
             "identification_depth",
         ):
             if not getattr(self, name) >= 0:
@@ -377,7 +407,7 @@ class GraspWindowSettings:
         for name in (
             "approach_samples", "estimator_window", "min_horizon", "plan_iterations",
             "block_samples", "attempts", "replan_iterations_per_sample", "qp_max_iter",
-            "retry_qp_max_iter", "retry_qp_max_iter_in",
+            "retry_qp_max_iter", "retry_qp_max_iter_in", "closing_lookahead",
         ):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name}: must be >= 1, got {getattr(self, name)}")
@@ -713,6 +743,7 @@ class _SwingProblem:
             s.weight_vertical_speed,
         ])
         self.guard_height = self.capture_height - s.guard_margin
+        self.joint_bound = math.pi - (s.retry_joint_margin if guard_from_start else s.joint_margin)
         self._qps: dict[int, Any] = {}
 
     def _blocking(self, n: int) -> tuple[NDArray, NDArray]:
@@ -740,9 +771,10 @@ class _SwingProblem:
             return 1
         return max(first - self.settings.guard_samples, 1)
 
-    def _joint_excess(self, theta: NDArray) -> NDArray:
-        """How far each joint is beyond +-(pi - joint_margin), rad (0 inside), shape (3, k)."""
-        bound = math.pi - self.settings.joint_margin
+    def _joint_excess(self, theta: NDArray, bound: float | None = None) -> NDArray:
+        """How far each joint is beyond +-bound (default :attr:`joint_bound`), rad (0
+        inside), shape (3, k)."""
+        bound = self.joint_bound if bound is None else bound
         return np.maximum(np.abs(theta) - bound, 0.0)
 
     def _torque_weights(self, states: NDArray, n: int) -> NDArray:
@@ -828,7 +860,7 @@ class _SwingProblem:
         hessian, gradient, lower, upper = swing_step_qp(
             states, a, b, torques, self.params, self._torque_weights(states, n),
             damping, first, self._references(n, stages, states), self.weights, start,
-            self.guard_height, s.weight_height, math.pi - s.joint_margin, starts,
+            self.guard_height, s.weight_height, self.joint_bound, starts,
             trust_region, self.params.tau_max,
         )
         self._add_retry_rows(hessian, gradient, states, a, b, first, starts)
@@ -938,7 +970,7 @@ def _swings_back(problem: _SwingProblem, states: NDArray, back: int) -> bool:
     part) keep every joint within +-pi: a swing back, not a spin. The forward part after it
     is only a guess that the plan corrects; played from a state it does not fit it may turn
     the arms over near its end (measured at 1.6 l), which the plan removes."""
-    return not np.any(problem._joint_excess(states[:3, : back + 1]) > 0.0)
+    return not np.any(problem._joint_excess(states[:3, : back + 1], math.pi) > 0.0)
 
 
 class _Replan:
@@ -1101,18 +1133,24 @@ class GraspWindowController:
         self, problem: _SwingProblem, start: NDArray, flown: NDArray, swing: NDArray,
         elapsed: int, pending: float | None = None,
     ) -> tuple[NDArray, NDArray] | None:
-        """The first guess of :attr:`GraspWindowSettings.retry_guesses` whose swing back keeps
-        every joint within +-pi in the model's rollout from ``start`` (``pending``: the
-        torque already on its way under a one-sample delay, each then acting one step late),
-        as (guess, rollout); None if none does: a swing back, not a spin (a plan from a
-        guess that spins turns the robot at up to 5 m/s and 600 J, measured)."""
+        """The guess of :attr:`GraspWindowSettings.retry_guesses` of least cost (``problem``'s)
+        among those whose swing back keeps every joint within +-pi in the model's rollout
+        from ``start`` (``pending``: the torque already on its way under a one-sample delay,
+        each then acting one step late), as (guess, rollout); None if none does: a swing
+        back, not a spin (a plan from a guess that spins turns the robot at up to 5 m/s and
+        600 J, measured). After the first transfer the robot starts moving, and the
+        reversed swing returns it there with the start's rates reversed, which the forward
+        part does not fit, and the passive guess can be the cheaper."""
+        best, best_cost = None, math.inf
         for kind in self.settings.retry_guesses:
             guess, back = self._retry_guess(kind, start, flown, swing, elapsed, problem.params)
             acting = guess if pending is None else np.r_[pending, guess[:-1]]
             states = problem.rollout(start, acting)
             if _swings_back(problem, states, back):
-                return guess, states
-        return None
+                cost = problem.cost(start, acting)
+                if cost < best_cost:
+                    best, best_cost = (guess, states), cost
+        return best
 
     def _can_swing_back(
         self, problem: _SwingProblem, end: NDArray, flown: NDArray, swing: NDArray
@@ -1233,10 +1271,12 @@ class GraspWindowController:
         # The hand stays open while it swings and closes guard_samples before the approach
         # segment, so it cannot close on the line anywhere but near the target (on a swing
         # back towards the rung it left, for one).
+        # Once stopped (every transfer grasped, or one given up) it has nothing to close on.
         closing = (self.settings.guard_samples + self.settings.approach_samples) * self.sample_time
-        self.gripper_open = self.stopped_reason is None and (
+        self.gripper_open = self.stopped_reason is not None or (
             self._replan is not None
             or measurement.time + self.sample_time < self._planned_end - closing - 1e-9
+            or (joint and self._too_fast_to_close(applied, u))
         )
         self.stats.solve_times_s.append(time.perf_counter() - tic)
         return u
@@ -1258,7 +1298,8 @@ class GraspWindowController:
         )
         if isinstance(self._estimator, JointEstimator):
             self._estimator.swap_arms(x)
-            self._estimator.set_process_noise(self.settings.process_acceleration_std)
+            # It has seen at least one whole swing: the plant is learnt.
+            self._estimator.set_process_noise(self.settings.retry_process_std)
         elif self._estimator is not None:
             self._estimator.swap_arms()
         self._first = isinstance(self._estimator, JointEstimator)
@@ -1371,6 +1412,63 @@ class GraspWindowController:
         self._torques = torques[1 if self.delayed else 0:].copy()
         self._planned_end = replan.start_time + torques.size * self.sample_time
         self._replan = None
+
+    def predicted_crossing(self, applied: float, computed: float) -> tuple[float, float] | None:
+        """The next upward crossing of the capture height that the joint estimator's state
+        and the plan predict within ``closing_lookahead`` samples: its squared speed
+        ((m/s)^2) and that value's standard deviation; None if the plan crosses in none.
+
+        The rollout starts from the filtered state under ``applied`` (the torque on the
+        motor over the coming step), then ``computed`` if it acts one sample late, then the
+        planned torques. Within the step of the
+        crossing the gripper's vertical acceleration is taken as constant (its change over
+        the step), so the crossing speed follows from the height still to climb; its
+        deviation is that of the filter's state covariance carried along the rollout's
+        Jacobians, the parameters taken as known.
+        """
+        s = self.settings
+        estimator = self._estimator
+        params = self._problem.params
+        count = s.closing_lookahead
+        ahead = [applied, computed] if self.delayed else [applied]
+        torques = np.r_[ahead, self._torques][:count]
+        if torques.size < count:
+            torques = np.r_[torques, np.full(count - torques.size, torques[-1])]
+        states, a, _ = rollout_with_jacobians(estimator.state, torques, self.sample_time, params)
+        z, jac = gripper_outputs(states, params)
+        height = z[:, 1] - (-s.capture_tolerance - self._pivot(self._grasps))
+        crossing = np.flatnonzero((height[:-1] < 0.0) & (height[1:] >= 0.0))
+        if not crossing.size:
+            return None
+        k = int(crossing[0])
+        vy = z[k, 3]
+        accel = (z[k + 1, 3] - vy) / self.sample_time
+        vy2 = max(vy * vy - 2.0 * accel * height[k], 0.0)
+        # The horizontal speed where the climb reaches the height (linear within the step).
+        climb = math.sqrt(vy2)
+        tau = (climb - vy) / accel if abs(accel) > 1e-12 else -height[k] / max(vy, 1e-12)
+        share = min(max(tau / self.sample_time, 0.0), 1.0)
+        vx = z[k, 2] + share * (z[k + 1, 2] - z[k, 2])
+        transition = np.eye(6)
+        for step in range(k):
+            transition = a[step] @ transition
+        covariance = transition @ estimator.covariance[:6, :6] @ transition.T
+        # d(vy^2 at the crossing) = 2 vy dvy - 2 accel dy at sample k.
+        gradient = 2.0 * vy * jac[k, 3] - 2.0 * accel * jac[k, 1]
+        return vx * vx + vy2, float(math.sqrt(max(gradient @ covariance @ gradient, 0.0)))
+
+    def _too_fast_to_close(self, applied: float, computed: float) -> bool:
+        """The closing rule (:attr:`GraspWindowSettings.closing_speed`): True while another
+        attempt remains and the next crossing is predicted too fast to close on."""
+        s = self.settings
+        plan = self._plans[min(self._grasps, len(self._plans) - 1)]
+        if s.closing_confidence < 0.0 or self._attempt >= s.attempts or not plan["can_retry"]:
+            return False
+        crossing = self.predicted_crossing(applied, computed)
+        if crossing is None:
+            return False
+        speed2, deviation = crossing
+        return speed2 + s.closing_confidence * deviation > s.closing_speed**2
 
     def _damp(self, x: NDArray) -> float:
         """The torque once the controller has stopped: damping of the body joint, N m."""

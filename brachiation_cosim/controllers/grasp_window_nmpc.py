@@ -287,7 +287,7 @@ def nlp_parameters(
     refs = problem._references(n, np.arange(first, n + 1), states)
     scalars = (
         s.torque_weight, s.power_weight, s.weight_height, problem.guard_height,
-        problem.guard_height - s.retry_clearance, math.pi - s.joint_margin,
+        problem.guard_height - s.retry_clearance, problem.joint_bound,
     )
     grasp = (
         np.zeros(12) if problem.grasp_state is None
