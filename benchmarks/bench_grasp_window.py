@@ -38,7 +38,7 @@ _MISS_THEN_GRASP = {"fv1": 0.0165, "fv2": 0.0165, "fv3": 0.0165, "l": 0.5045, "m
 CASES = {
     "nominal, 2 l": (2.0, {}, 0.0, 0.0, 1, "none", 1, 1.2),
     "m2 x1.1, friction x3, noise, 2 l": (2.0, _OFF_MODEL, 1e-3, 1e-2, 1, "none", 1, 1.2),
-    "m2 x1.1, noise, 1.8 l": (1.8, {"m2": 2.2}, 1e-3, 1e-2, 1, "none", 1, 3.0),
+    "m2 x1.1, noise, 1.8 l": (1.8, {"m2": 2.2}, 1e-3, 1e-2, 1, "none", 1, 6.5),
     "nominal, five transfers, 1.8 l": (1.8, {}, 0.0, 0.0, 5, "none", 1, 1.2),
     "nominal, 2 l, torque applied when computed": (2.0, {}, 0.0, 0.0, 1, "measured", 1, 1.2),
     "a miss and a second attempt, noise, 1.8 l": (

@@ -714,3 +714,20 @@ def test_energy_ratio_of_a_run_and_its_report_table(fmu_path, monkeypatch) -> No
     assert table["rows"][0][1] == "1"
     assert table["rows"][0][4].startswith(f"{row['energy_ratio']:.3g} [")
     assert _energy_table([("failed", [failed])]) is None
+
+
+def test_a_run_whose_grasps_all_passed_fails_only_by_its_bounds():
+    from brachiation_cosim.campaign.runner import _reason
+
+    grasp = {"index": 1, "success": True, "target_distance_m": 0.002, "gripper_speed_m_s": 0.05}
+    metrics = {
+        "success": False,
+        "success_criterion": {"distance_m": 0.01, "speed_m_s": 0.1},
+        "grasps": [dict(grasp, index=k) for k in range(1, 6)],
+        "torque_violations": 0,
+        "joint_violations": 17,
+    }
+    assert _reason(metrics, 5) == "joints beyond +-pi in 17 samples"
+    # One grasp short: that one is named.
+    metrics["grasps"] = metrics["grasps"][:4]
+    assert _reason(metrics, 5) == "transfer 5: no grasp; joints beyond +-pi in 17 samples"

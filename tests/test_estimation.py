@@ -15,6 +15,7 @@ from brachiation_cosim.controllers.estimation import (
     ESTIMATED_PARAMETERS,
     JointEstimator,
     ParameterEstimator,
+    _through_grasp,
 )
 
 
@@ -119,14 +120,65 @@ def test_after_a_grasp_the_arms_swap_roles_in_both_estimators():
         before = estimator.parameters()
         std = estimator.standard_deviations()
         if estimator is joint:
-            relabelled = np.r_[states[-1][:3] + 0.1, states[-1][3:]]
-            estimator.swap_arms(relabelled)
-            np.testing.assert_array_equal(estimator.state, relabelled)
+            # Through a grasp: the correction by the first measurement moves the parameters
+            # a little (they correlate with the state), the roles swap all the same.
+            x, u, capture_height = _crossing(nominal)
+            measured = _through_grasp(x, u, 0.01, nominal, capture_height)
+            estimator.mean[:6] = x
+            estimator.through_grasp(measured, u, capture_height)
+            tolerance = {"rtol": 1e-3, "atol": 1e-4}
         else:
             estimator.swap_arms()
+            tolerance = {"rtol": 0.0}
         after = estimator.parameters()
-        assert (after.m1, after.m3, after.fv1, after.fv3) == (
-            before.m3, before.m1, before.fv3, before.fv1)
-        assert (after.m2, after.l, after.fv2) == (before.m2, before.l, before.fv2)
+        np.testing.assert_allclose([after.m1, after.m3, after.fv1, after.fv3],
+                                   [before.m3, before.m1, before.fv3, before.fv1], **tolerance)
+        np.testing.assert_allclose([after.m2, after.l, after.fv2],
+                                   [before.m2, before.l, before.fv2], **tolerance)
         swapped = estimator.standard_deviations()
-        assert swapped["m1"] == std["m3"] and swapped["fv3"] == std["fv1"]
+        np.testing.assert_allclose([swapped["m1"], swapped["fv3"]], [std["m3"], std["fv1"]],
+                                   rtol=0.05 if estimator is joint else 0.0)
+
+
+def _crossing(params: model.RobotParameters):
+    """A state whose free gripper rises through the capture height (1 mm below the line)
+    within the next 10 ms step, near a target 0.9 m away: 0.5 mm below it at 0.15 m/s, the
+    body turning at 2 rad/s; the torque over the step and the capture height (m)."""
+    theta1, theta3 = model.arm_pose(np.array([0.898, -1.5e-3]), params)
+    theta = np.array([theta1, 1.1, theta3])
+    jacobian = model.gripper_jacobian(theta, params)
+    body = 2.0
+    arms = np.linalg.solve(jacobian[:, [0, 2]], np.array([0.0, 0.15]) - jacobian[:, 1] * body)
+    return np.r_[theta, arms[0], body, arms[1]], 0.5, -1e-3
+
+
+def test_through_a_grasp_the_filter_keeps_what_it_knew_of_the_state():
+    # The filter's gripper 0.2 mm below the plant's (its height error near the line), the
+    # plant captured within the step. Predicted through the grasp at the capture time that
+    # fits the first measurement after it, the filtered state is within a fraction of that
+    # measurement's error (measured: 0.4 against 1.1 mrad, 11 against 18 mrad/s); at the
+    # time its own height implies (its gripper does not reach the capture height within the
+    # step) the rates after the impact are off by
+    # twice as much (measured: 0.019 against 0.010 rad/s).
+    params = model.RobotParameters()
+    x, u, capture_height = _crossing(params)
+    truth = _through_grasp(x, u, 0.01, params, capture_height)
+    # 0.2 mm lower at the gripper: the free arm turned back a little.
+    low = x.copy()
+    low[2] -= 2e-4 / (params.l * abs(np.cos(x[0] + x[2])) + 1e-9)
+    naive = _through_grasp(low, u, 0.01, params, capture_height)
+    rng = np.random.default_rng(3)
+    noise = np.r_[np.full(3, 1e-3), np.full(3, 1e-2)]
+    filtered_error, measured_error = [], []
+    for _ in range(20):
+        estimator = JointEstimator(params, 0.01)
+        estimator.start(low)
+        estimator.covariance[:6, :6] = np.diag(np.r_[np.full(3, 3e-4), np.full(3, 3e-3)] ** 2)
+        measured = truth + rng.normal(0.0, noise)
+        filtered_error.append(estimator.through_grasp(measured, u, capture_height) - truth)
+        measured_error.append(measured - truth)
+    filtered = np.sqrt(np.mean(np.square(filtered_error), axis=0))
+    measured = np.sqrt(np.mean(np.square(measured_error), axis=0))
+    assert np.all(filtered[:3] < 0.5 * measured[:3]), (filtered, measured)
+    assert np.linalg.norm(filtered[3:]) < 0.7 * np.linalg.norm(measured[3:]), (filtered, measured)
+    assert np.max(np.abs(naive[3:] - truth[3:])) > 1.5 * np.max(filtered[3:])

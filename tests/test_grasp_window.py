@@ -507,6 +507,135 @@ def test_a_new_attempt_starts_from_the_cheapest_guess_that_swings_back():
             continue
         best = min(costs, key=lambda kind: costs[kind][0])
         np.testing.assert_array_equal(chosen[0], costs[best][1])
+        assert chosen[2] == best
         chose_a_later_guess |= best != controller.settings.retry_guesses[0] and len(costs) > 1
     # Not simply the first guess that swings back: here the passive one was cheaper.
     assert chose_a_later_guess
+
+
+
+def test_a_filtered_gripper_already_above_the_capture_height_crosses_now():
+    # The filter's height is off by ~0.3 mm: it can have the gripper above the capture
+    # height while the plant's, not captured, is still below. Rising, that is a crossing
+    # now, at the speed the climb from there implies; the rule used to see none and close
+    # (measured: impacts at 0.13-0.36 m/s in the five-transfer Monte Carlo).
+    from brachiation_cosim.controllers.base import Measurement
+    from brachiation_cosim.controllers.grasp_window import GraspWindowController, _SwingProblem
+
+    params = model.RobotParameters()
+    start = model.rungs_start_state(0.9, params)
+    controller = GraspWindowController(params, target_dx=0.9, start_state=start)
+    controller.reset(Measurement(time=0.0, state=start, pivot_x=0.0, grasp_count=0,
+                                 support_arm=1))
+    plan = controller._plans[0]
+    problem = _SwingProblem(controller.settings, params, 0.9)
+    states = problem.rollout(start, plan["torques"])
+    grasp = plan["grasp_sample"]
+    heights = model.gripper_position(states[:3], params)[1] - problem.capture_height
+    assert heights[grasp - 1] < 0.0 <= heights[grasp]
+    crossings = {}
+    for sample in (grasp - 1, grasp):
+        controller._estimator.mean[:6] = states[:, sample]
+        controller._torques = plan["torques"][sample:].copy()
+        u = float(plan["torques"][sample])
+        crossings[sample] = controller.predicted_crossing(u, u)
+    below, above = crossings[grasp - 1], crossings[grasp]
+    assert below is not None and above is not None
+    # Both near the planned approach speed (0.05 m/s), the one from above a little faster
+    # (extrapolated back to the capture height).
+    assert abs(np.sqrt(below[0]) - 0.05) < 0.02
+    assert np.sqrt(above[0]) >= np.sqrt(below[0]) - 1e-3
+    # Falling after the apex, there is no crossing ahead.
+    apex = grasp + int(np.argmax(heights[grasp:]))
+    controller._estimator.mean[:6] = states[:, apex + 3]
+    controller._torques = plan["torques"][min(apex + 3, plan["torques"].size - 1):].copy()
+    assert controller.predicted_crossing(0.0, 0.0) is None
+
+
+#: A random plant of the five-transfer Monte Carlo at 1.8 l (campaigns/closing.toml's plants,
+#: seed 307853670, the campaign's noise): its second transfer grasps on a second attempt.
+_HANDOVER_PLANT = {"fv1": 0.0046986861400027, "fv2": 0.0046986861400027,
+                   "fv3": 0.0046986861400027, "l": 0.522785830447617, "m1": 1.0973209636427752,
+                   "m2": 1.8848194862771623, "m3": 1.075841759643014}
+
+
+@pytest.mark.parametrize("handover", [True, False], ids=["pulled", "free"])
+def test_each_grasp_hands_the_robot_over_to_the_next_plan(handover):
+    # Left free, a transfer's first attempt grasps in whatever body state it arrives in:
+    # here the third grasp came with the body at 6 rad/s against the 2.7 rad/s the next
+    # plan starts from, and the body joint passed +pi in the fourth swing (3.27 rad,
+    # measured). Pulled towards the state its offline plan grasps in (handover_weight), it
+    # stays 0.25 rad inside (margin asserted: 0.15 rad), and all four grasps have the
+    # margins above (worst 0.073 m/s, 2.7 mm).
+    _, metrics = _run(target_dx=0.9, cycles=4, stop_time=26.0, stop_on_failure=True,
+                      plant=_HANDOVER_PLANT, noise_std=1e-3, noise_rate_std=1e-2,
+                      seed=307853670, grasp_window={"handover_weight": 100.0 if handover else 0.0})
+    if handover:
+        assert metrics["success"] and len(metrics["grasps"]) == 4
+        assert metrics["max_abs_theta_rad"] < np.pi - 0.15
+        for grasp in metrics["grasps"]:
+            assert grasp["gripper_speed_m_s"] <= SPEED_LIMIT_M_S
+            assert grasp["target_distance_m"] <= DISTANCE_LIMIT_M
+    else:
+        assert not metrics["success"]
+        assert metrics["joint_violations"] > 0 and metrics["max_abs_theta_rad"] > np.pi + 0.05
+
+
+def _height_errors(monkeypatch, restart: bool, seeds: range) -> dict[int, float]:
+    """RMS of the joint filter's error in the gripper's height (m) over the last 2 cm of the
+    climb to each transfer's first crossing, per transfer (1-based): three noisy transfers
+    at 1.8 l, nominal plant, each seed of ``seeds``; ``restart``: after a grasp the filter
+    restarts from the measurement instead of predicting through the grasp."""
+    from brachiation_cosim import cosim
+    from brachiation_cosim.controllers import estimation, grasp_window
+
+    truth = {}
+    measure = cosim._Sensor.measure
+
+    def measuring(self, state):
+        truth["x"] = np.array(state[:6], dtype=float)
+        return measure(self, state)
+
+    def restarting(self, measured, applied_torque, capture_height):
+        estimation._swap_roles(self, 6)
+        self.mean[:6] = measured
+        self.covariance[:6, :] = 0.0
+        self.covariance[:, :6] = 0.0
+        self.covariance[:6, :6] = self._measurement
+        return self.state
+
+    errors: dict[int, list[float]] = {}
+    compute = grasp_window.GraspWindowController.compute
+
+    def recording(self, measurement):
+        u = compute(self, measurement)
+        params = model.RobotParameters()
+        true_height = model.gripper_position(truth["x"][:3], params)[1]
+        rising = gripper_outputs(truth["x"][None, :], params)[0][0, 3] > 0.0
+        if self._attempt == 1 and rising and -0.02 < true_height < -1e-3 * (self._grasps == 0):
+            estimated = model.gripper_position(self._estimator.state[:3], params)[1]
+            errors.setdefault(measurement.grasp_count + 1, []).append(estimated - true_height)
+        return u
+
+    monkeypatch.setattr(cosim._Sensor, "measure", measuring)
+    monkeypatch.setattr(grasp_window.GraspWindowController, "compute", recording)
+    if restart:
+        monkeypatch.setattr(estimation.JointEstimator, "through_grasp", restarting)
+    for seed in seeds:
+        _run(target_dx=0.9, cycles=3, stop_time=20.0, noise_std=1e-3, noise_rate_std=1e-2,
+             seed=seed)
+    return {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errors.items()}
+
+
+def test_through_a_grasp_the_next_swing_starts_with_what_the_filter_knew(monkeypatch):
+    # Nominal plant at 1.8 l with the campaigns' noise, three transfers, four seeds. The
+    # filter's height error near the later transfers' crossings, predicting through each
+    # grasp, against restarting from the first measurement after it (measured, RMS: 0.09
+    # and 0.07 mm against 0.17 and 0.15 mm for transfers 2 and 3, ratios 0.55 and 0.48,
+    # 0.75 asserted; 0.1 mm of height is a quarter of the window of a slow crossing).
+    through = _height_errors(monkeypatch, False, range(4))
+    monkeypatch.undo()
+    restart = _height_errors(monkeypatch, True, range(4))
+    assert through[1] == pytest.approx(restart[1], rel=1e-6)  # the first transfer is the same
+    for transfer in (2, 3):
+        assert through[transfer] < 0.75 * restart[transfer], (through, restart)

@@ -153,7 +153,9 @@ def _reason(metrics: dict[str, Any], wanted: int) -> str:
                 reasons.append(f"transfer {grasp['index']}: {what}")
                 break
             else:
-                reasons.append(f"transfer {len(grasps) + 1}: no grasp")
+                # Every grasp made was good: either one is missing, or only a bound failed.
+                if len(grasps) < wanted:
+                    reasons.append(f"transfer {len(grasps) + 1}: no grasp")
         else:
             reasons.append(
                 f"never within {d_ok:g} m at <= {v_ok:g} m/s (closest "

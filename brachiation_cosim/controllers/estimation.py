@@ -255,13 +255,93 @@ def _joint_update(
     ends = rk4_step_per_parameters(x[:, 0], float(u[0]), sample_time, sets)
     jac[:6, 6:] = (ends[:, 1:] - ends[:, :1]) / steps
     mean = np.r_[nxt[:, 0], mean[6:]]
-    cov = jac @ covariance @ jac.T + process
+    return _joint_correct(
+        mean, jac @ covariance @ jac.T + process, measured, measurement, lower, upper
+    )
+
+
+def _joint_correct(
+    mean: NDArray, cov: NDArray, measured: NDArray, measurement: NDArray, lower: NDArray,
+    upper: NDArray,
+) -> tuple[NDArray, NDArray]:
+    """The correction of :class:`JointEstimator`'s filter by a measurement of the six
+    states: the predicted ``mean`` (13,) and ``cov`` (13, 13) corrected by ``measured``
+    (6,) with noise ``measurement`` (6, 6), the parameters clipped to ``[lower, upper]``."""
     innovation = measured - mean[:6]
     gain = np.linalg.solve(cov[:6, :6] + measurement, cov[:6, :]).T
     mean = mean + gain @ innovation
     mean[6:] = np.clip(mean[6:], lower, upper)
     cov = cov - gain @ cov[:6, :]
     return mean, 0.5 * (cov + cov.T)
+
+
+def _through_grasp(
+    x: NDArray, torque: float, sample_time: float, params: RobotParameters,
+    capture_height: float, capture_time: float | None = None,
+) -> NDArray:
+    """The state at the end of a sample in which the free gripper was captured, in the new
+    support frame (rad, rad/s): the model (RK4, ``torque`` N m held) runs from ``x`` until
+    the gripper rises to ``capture_height`` (m, relative to the old pivot; regula falsi on
+    the time within the sample, to ~1e-7 of it: the height is smooth there), the impact
+    (:func:`model.grasp_transition`) maps the state into the new frame, and the model runs
+    on for the rest of the sample. A gripper that the model has above the height already is
+    captured at once; one that stays below, at the end of the sample. ``capture_time``
+    (s into the sample) sets the capture instead."""
+    from .discrete_model import rk4_step, rk4_step_with_jacobians
+
+    if capture_time is not None:
+        def step(state: NDArray, h: float, parameters: RobotParameters) -> NDArray:
+            if h <= 0.0:
+                return state
+            return rk4_step_with_jacobians(state[:, None], np.array([torque]), h,
+                                           parameters)[0][:, 0]
+
+        tau = float(capture_time)
+        after, new_params, _ = model.grasp_transition(step(x, tau, params), params)
+        return step(after, sample_time - tau, new_params)
+
+    def height(tau: float) -> tuple[float, NDArray]:
+        state = rk4_step(x, torque, tau, params) if tau > 0.0 else x
+        return float(model.gripper_position(state[:3], params)[1]) - capture_height, state
+
+    low, high = 0.0, sample_time
+    h_low, state = height(low)
+    h_high, end = height(high)
+    if h_low >= 0.0:
+        tau = low
+    elif h_high <= 0.0:
+        tau, state = high, end
+    else:
+        tau = high
+        for _ in range(30):
+            tau = low - h_low * (high - low) / (h_high - h_low)
+            h_tau, state = height(tau)
+            if abs(h_tau) < 1e-12 or high - low < 1e-7 * sample_time:
+                break
+            if h_tau < 0.0:
+                low, h_low = tau, h_tau
+            else:
+                high, h_high = tau, h_tau
+    after, new_params, _ = model.grasp_transition(state, params)
+    rest = sample_time - tau
+    return rk4_step(after, torque, rest, new_params) if rest > 0.0 else after
+
+
+#: The parameters whose uncertainty :meth:`JointEstimator.through_grasp` carries through the
+#: impact.
+_IMPACT_PARAMETERS = ("m1", "m2", "m3", "l")
+
+
+def _parabola_minimum(
+    times: NDArray, costs: list[float], sample_time: float
+) -> tuple[float, float]:
+    """The minimum of the least-squares parabola a t^2 + b t + c through (``times``,
+    ``costs``), kept within [0, ``sample_time``] (the least of the costs if it opens
+    downwards), and its a."""
+    curvature, slope, _ = np.polyfit(times, costs, 2)
+    if curvature <= 0.0:
+        return float(times[int(np.argmin(costs))]), float(curvature)
+    return float(np.clip(-slope / (2.0 * curvature), 0.0, sample_time)), float(curvature)
 
 
 class JointEstimator:
@@ -274,7 +354,9 @@ class JointEstimator:
     states corrects both. Unlike :class:`ParameterEstimator`, whose windows start from a
     measured (noisy) state, it uses the start the swing leaves from (at rest on the rungs,
     known) and every sample once, which is what the Cramér-Rao bound of
-    :mod:`brachiation_cosim.analysis.capture_limits` assumes.
+    :mod:`brachiation_cosim.analysis.capture_limits` assumes. Through a grasp it predicts
+    across the impact and into the new support frame (:meth:`through_grasp`), so that the
+    next swing starts with what the filter knew, not with one noisy measurement.
 
     Parameters
     ----------
@@ -335,15 +417,76 @@ class JointEstimator:
             self.covariance[:6, :6] = self._measurement
         self._started = True
 
-    def swap_arms(self, measured: NDArray) -> None:
-        """After a grasp: the arms swap roles (m1 with m3, fv1 with fv3) and the state, now
-        in the new support frame, restarts from the measurement."""
+    def through_grasp(
+        self, measured: NDArray, applied_torque: float, capture_height: float
+    ) -> NDArray:
+        """After a sample in which the free gripper was captured: predict through the
+        grasp (:func:`_through_grasp`, its Jacobian in the state, the masses and the length
+        by forward differences), swap the arms' roles, and correct with ``measured``, the first
+        measurement in the new support frame. The filter keeps what it knew of the state:
+        restarted from that one measurement instead, the new swing began with the
+        measurement's error (~1e-3 rad, up to a millimetre at the gripper), and later
+        transfers crossed the line too fast where the first did not (measured at 1.8 l).
+        Returns the filtered state."""
+        t = self.sample_time
+        torque = float(applied_torque)
+
+        measured = np.asarray(measured, dtype=float)
+        weights = 1.0 / np.diag(self._measurement)
+
+        def predicted(augmented: NDArray, tau: float | None) -> NDArray:
+            params = replace(self.nominal, **dict(zip(
+                ESTIMATED_PARAMETERS, augmented[6:].tolist(), strict=True)))
+            return _through_grasp(augmented[:6], torque, t, params, capture_height, tau)
+
+        seen: dict[float, NDArray] = {}
+
+        def misfit(tau: float) -> float:
+            seen[tau] = predicted(self.mean, tau)
+            error = seen[tau] - measured
+            error[:3] -= 2.0 * math.pi * np.round(error[:3] / (2.0 * math.pi))
+            return float(error @ (weights * error))
+
+        # The capture time within the sample: the one whose prediction fits the measurement
+        # best. The impact changes the joints' accelerations, so the rates after it tell the
+        # time (to a fraction of a millisecond); the filter's own height, a few tenths of a
+        # millimetre off, could put the capture outside the sample. Over one sample the
+        # prediction is nearly linear in that time and the misfit (a chi-square) a
+        # parabola: fitted on four times, then on three around its minimum.
+        grid = np.linspace(0.0, t, 4)
+        tau, _ = _parabola_minimum(grid, [misfit(value) for value in grid], t)
+        delta = 0.1 * t
+        near = np.clip(np.array([tau - delta, tau, tau + delta]), 0.0, t)
+        if near[0] == near[1] or near[1] == near[2]:  # at an end of the sample
+            near = np.array([near[0], 0.5 * (near[0] + near[2]), near[2]])
+        tau, curvature = _parabola_minimum(near, [misfit(value) for value in near], t)
+        centre = predicted(self.mean, tau)
+        # That time's uncertainty (the misfit rises by 1 at one standard deviation), and the
+        # prediction's sensitivity to it: the state after the grasp is no better known.
+        tau_variance = min(1.0 / curvature if curvature > 0.0 else math.inf, (0.5 * t) ** 2)
+        by_tau = (seen[near[2]] - seen[near[0]]) / (near[2] - near[0])
+        # The Jacobian by forward differences in the state and in the masses and the length
+        # (the impact's inertia); the frictions act over one sample only and are left out.
+        jac = np.eye(13)
+        steps = np.r_[np.full(6, 1e-7), DIFFERENCE_STEP * np.maximum(np.abs(self.mean[6:]),
+                                                                        1e-2)]
+        for i in (*range(6), *(6 + ESTIMATED_PARAMETERS.index(n) for n in _IMPACT_PARAMETERS)):
+            moved = self.mean.copy()
+            moved[i] += steps[i]
+            jac[:6, i] = (predicted(moved, tau) - centre) / steps[i]
+        # The angles on the measurement's side of each 2 pi cut.
+        centre[:3] += 2.0 * math.pi * np.round((measured[:3] - centre[:3]) / (2.0 * math.pi))
+        self.mean = np.r_[centre, self.mean[6:]]
+        self.covariance = jac @ self.covariance @ jac.T + self._process
+        self.covariance[:6, :6] += tau_variance * np.outer(by_tau, by_tau)
         _swap_roles(self, 6)
-        self.mean[:6] = np.asarray(measured, dtype=float)
-        self.covariance[:6, :] = 0.0
-        self.covariance[:, :6] = 0.0
-        self.covariance[:6, :6] = self._measurement
-        self._started = True
+        self.mean, self.covariance = _joint_correct(
+            self.mean, self.covariance, measured, self._measurement,
+            self._lower, self._upper,
+        )
+        self.samples += 1
+        self.updates += 1
+        return self.state
 
     @property
     def state(self) -> NDArray:

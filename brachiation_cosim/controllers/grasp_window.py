@@ -5,7 +5,7 @@ the apex of the gripper's path, exactly at the line, needs that apex to ~0.01 mm
 line the gripper decelerates at ~10 m/s^2, so its speed at the capture height is set by how
 far below the apex that height lies, and a few per cent of model error move the apex by more
 than the whole speed budget. This controller reduces that sensitivity in four ways, recovers
-from a miss, and makes misses likelier than impacts:
+from a miss, and makes misses likelier than impacts (parts 6 and 7):
 
 1. **The grasp is a window, not an instant.** Each swing ends with an *approach segment* of
    ``approach_samples`` samples on which the gripper is to cross the capture height straight
@@ -40,9 +40,11 @@ from a miss, and makes misses likelier than impacts:
    (``trust_region``, N m) bounds each sample's change of the plan.
 4. **It learns the plant.** :class:`~brachiation_cosim.controllers.estimation.JointEstimator`
    filters the state and the masses, the link length and the joint frictions together,
-   from the known start (at rest on the rungs) and every measurement; each sample plans from
-   the filtered state with the current estimate. ``campaigns/estimators.toml`` compares it
-   with the windowed :class:`~brachiation_cosim.controllers.estimation.ParameterEstimator`
+   from the known start (at rest on the rungs) and every measurement, and through each grasp
+   (:meth:`~brachiation_cosim.controllers.estimation.JointEstimator.through_grasp`); each
+   sample plans from the filtered state with the current estimate.
+   ``campaigns/estimators.toml`` compares it with the windowed
+   :class:`~brachiation_cosim.controllers.estimation.ParameterEstimator`
    (``estimator = "window"``) and with no estimate (docs/grasp_window_controller.md).
 
 5. **After a miss it tries again.** If the gripper has not closed ``grasp_window`` (0.05 s)
@@ -62,17 +64,18 @@ from a miss, and makes misses likelier than impacts:
    (``retry_grasp_weight``), where the next transfer's plan starts, and keeps its joints
    ``retry_joint_margin`` inside +-pi. Up to ``attempts`` (4) in all; if no guess swings
    back within +-pi, the controller stops with the reason, and the hand stays open.
-7. **It closes only on a crossing slow enough.** A crossing that is too fast is an impact;
-   one that the hand lets pass is a miss. While another attempt remains, the hand stays
-   open through a crossing that the filtered state and the plan predict faster than
-   ``closing_speed`` (0.1 m/s) with ``closing_confidence`` (1) standard deviations of the
-   filter to spare (:meth:`GraspWindowController.predicted_crossing`); the gripper passes
-   the capture height, falls back, and the next attempt follows.
 6. **The first attempt aims low where the gripper coasts.** A miss can be tried again, a
    crossing that is too fast cannot: the first attempt of the first transfer aims its apex
    ``identification_depth`` (0.6 mm) below the capture height, scaled by
    :func:`coast_weight` (~1 at bent grasps, ~0.02 at 2 l, where the motor regulates the
    climb), and the estimator learns the plant on it.
+7. **It closes only on a crossing slow enough.** A crossing that is too fast is an impact;
+   one that the hand lets pass is a miss. While another attempt remains, the hand stays
+   open through a crossing that the filtered state and the plan predict faster than
+   ``closing_speed`` (0.1 m/s) with ``closing_confidence`` (1) standard deviations of the
+   filter to spare (:meth:`GraspWindowController.predicted_crossing`); the gripper passes
+   the capture height, falls back, and the next attempt follows. A filtered gripper
+   already above the capture height and rising crosses now (the plant's is still below).
 
 The horizontal error on the segment is weighted at ``weight_horizontal`` (1e5 per m^2: 1 cm
 costs as much as 3 mm of height): at 2 l the gripper's horizontal position barely depends on
@@ -95,7 +98,10 @@ from the state the model predicts after the grasp before it (:func:`model.grasp_
 the arms swap roles, in the model and in the estimators, and the new pivot lies at the
 capture height, ``capture_tolerance`` below the line, so later swings are planned to cross
 the line's capture height relative to it). Online, each swing starts with its plan and the
-measured post-grasp state.
+measured post-grasp state, and the first attempt of every transfer but the last is pulled
+towards the state its plan grasps in (``handover_weight``): the next plan starts there.
+Left free, a grasp could leave the body turning at twice the rate the next plan starts
+with, and the body joint passed +pi in the next swing (measured at 1.8 l).
 
 Limits. At 2 l the grasp leaves the shoulder above the line, so the new holding arm starts
 beyond -pi and the second transfer fails (keeping the shoulder below made the first grasp
@@ -252,6 +258,11 @@ class GraspWindowSettings:
         same one-sided penalty): it starts inside the bounds, and a plan that rides on +-pi
         leaves the plant beyond it by the estimate's error (1e-4 rad beyond, measured at
         1.8 l). The first swing keeps ``joint_margin``: at 2 l it starts on -pi.
+    handover_weight : float
+        The first attempt of every transfer but the last is pulled the same way towards the
+        state in which its offline plan grasps (angles per rad^2, rates at a tenth per
+        (rad/s)^2): the grasp hands the robot over to the next plan, which starts from
+        there (0 switches it off).
     retry_clearance : float
         A new attempt's swing keeps the gripper this much further below the guard height
         until ``guard_samples`` before its segment, m: it swings back towards the rung it
@@ -351,6 +362,7 @@ class GraspWindowSettings:
     retry_grasp_weight: float = 100.0
     retry_clearance: float = 0.05
     retry_joint_margin: float = 0.05
+    handover_weight: float = 100.0
     retry_process_std: float = 0.003
     identification_depth: float = 6e-4
     closing_speed: float = 0.1
@@ -383,7 +395,7 @@ class GraspWindowSettings:
             "approach_overshoot", "target_offset", "weight_vertical_speed",
             "weight_horizontal_speed", "guard_margin", "power_weight", "joint_margin",
             "damping", "stop_damping", "process_acceleration_std", "retry_clearance",
-            "retry_grasp_weight", "retry_joint_margin",
+            "retry_grasp_weight", "retry_joint_margin", "handover_weight",
             "identification_depth",
         ):
             if not getattr(self, name) >= 0:
@@ -562,6 +574,29 @@ def blocking_matrix(starts: NDArray, n: int) -> NDArray:
     return matrix
 
 
+def _crossing_speed2(
+    outputs: NDArray, jacobians: NDArray | None, height: NDArray, k: int, h: float
+) -> tuple[float, NDArray | None]:
+    """The squared speed at which the gripper crosses the capture height in the step after
+    sample ``k`` of a rollout ((m/s)^2), from its ``outputs`` (:func:`gripper_outputs`) and
+    ``height`` above the capture height (m) per sample; and its gradient in the state at
+    sample k if ``jacobians`` is given. Within the step the vertical acceleration is taken
+    as constant, so the crossing speed follows from the height still to climb."""
+    vy = outputs[k, 3]
+    accel = (outputs[k + 1, 3] - vy) / h
+    vy2 = max(vy * vy - 2.0 * accel * height[k], 0.0)
+    # The horizontal speed where the climb reaches the height (linear within the step).
+    climb = math.sqrt(vy2)
+    tau = (climb - vy) / accel if abs(accel) > 1e-12 else -height[k] / max(vy, 1e-12)
+    share = min(max(tau / h, 0.0), 1.0)
+    vx = outputs[k, 2] + share * (outputs[k + 1, 2] - outputs[k, 2])
+    gradient = None
+    if jacobians is not None:
+        # d(vy^2 at the crossing) = 2 vy dvy - 2 accel dy at sample k.
+        gradient = 2.0 * vy * jacobians[k, 3] - 2.0 * accel * jacobians[k, 1]
+    return vx * vx + vy2, gradient
+
+
 @native.accelerated(native.rollout_with_jacobians)
 def rollout_with_jacobians(
     start: NDArray, torques: NDArray, h: float, params: RobotParameters
@@ -731,7 +766,8 @@ class _SwingProblem:
         self.guard_from_start = guard_from_start
         # (samples before the end, state): the state the swing is to grasp in.
         self.grasp_state = grasp_state
-        self._grasp_weights = settings.retry_grasp_weight * _GRASP_STATE_SCALE
+        weight = settings.retry_grasp_weight if guard_from_start else settings.handover_weight
+        self._grasp_weights = weight * _GRASP_STATE_SCALE
         self.params = params
         s = settings
         # Heights are relative to the pivot. It lies on the line at the start; after a grasp
@@ -1103,7 +1139,9 @@ class GraspWindowController:
                            self.settings.plan_iterations)
                 plans.append({"torques": torques, "cost": cost, "grasp_sample": grasp,
                               "start": start, "params": params, "first": first,
-                              "first_depth": depth, "can_retry": can_retry})
+                              "first_depth": depth, "can_retry": can_retry,
+                              # Where the next transfer's plan starts from.
+                              "grasp_state": (torques.size - grasp, states[:, grasp])})
                 start, params, _ = model.grasp_transition(states[:, grasp], params)
                 swings.update()
         return plans
@@ -1132,11 +1170,11 @@ class GraspWindowController:
     def _swing_back(
         self, problem: _SwingProblem, start: NDArray, flown: NDArray, swing: NDArray,
         elapsed: int, pending: float | None = None,
-    ) -> tuple[NDArray, NDArray] | None:
+    ) -> tuple[NDArray, NDArray, str] | None:
         """The guess of :attr:`GraspWindowSettings.retry_guesses` of least cost (``problem``'s)
         among those whose swing back keeps every joint within +-pi in the model's rollout
         from ``start`` (``pending``: the torque already on its way under a one-sample delay,
-        each then acting one step late), as (guess, rollout); None if none does: a swing
+        each then acting one step late), as (guess, rollout, kind); None if none does: a swing
         back, not a spin (a plan from a guess that spins turns the robot at up to 5 m/s and
         600 J, measured). After the first transfer the robot starts moving, and the
         reversed swing returns it there with the start's rates reversed, which the forward
@@ -1149,7 +1187,7 @@ class GraspWindowController:
             if _swings_back(problem, states, back):
                 cost = problem.cost(start, acting)
                 if cost < best_cost:
-                    best, best_cost = (guess, states), cost
+                    best, best_cost = (guess, states, kind), cost
         return best
 
     def _can_swing_back(
@@ -1159,6 +1197,14 @@ class GraspWindowController:
         ``end`` (:meth:`_swing_back` from there)."""
         elapsed = int(round(self.settings.grasp_window / self.sample_time))
         return self._swing_back(problem, end, flown, swing, elapsed) is not None
+
+    def _handover(self, transfer: int) -> tuple[int, NDArray] | None:
+        """The pull of the first attempt of ``transfer`` (0-based) towards the state its
+        offline plan grasps in, where the next transfer's plan starts: only where another
+        transfer follows (:attr:`GraspWindowSettings.handover_weight`)."""
+        if self.settings.handover_weight <= 0.0 or transfer + 1 >= self.transfers:
+            return None
+        return self._plans[transfer]["grasp_state"]
 
     def _pivot(self, transfer: int) -> float:
         """Height of the pivot above the line in ``transfer`` (0-based), m: on the line for
@@ -1215,7 +1261,11 @@ class GraspWindowController:
         self.gripper_open = False
         self._iterations_due = 0
         self.replan_iterations: list[int] = []
-        self._problem = _SwingProblem(s, self.params, self.target_dx, self._plan["first_depth"])
+        self.retry_guesses_used: list[str] = []  # the first guess of each new attempt
+        self._problem = _SwingProblem(
+            s, self.params, self.target_dx, self._plan["first_depth"],
+            grasp_state=self._handover(0),
+        )
         # The torque of the first step under a one-sample delay was never computed (the
         # master applies zero): the plan the controller keeps starts with the next step.
         self._torques = self._plan["first"][1 if self.delayed else 0:].copy()
@@ -1295,9 +1345,15 @@ class GraspWindowController:
         self._problem = _SwingProblem(
             self.settings, swapped, self.target_dx,
             self._pivot(self._grasps) + plan["first_depth"],
+            grasp_state=self._handover(self._grasps),
         )
         if isinstance(self._estimator, JointEstimator):
-            self._estimator.swap_arms(x)
+            # Through the grasp from what the filter knew, then this first measurement in
+            # the new frame (not a restart from it).
+            self._estimator.through_grasp(
+                x, self._last_applied,
+                -self.settings.capture_tolerance - self._pivot(self._grasps - 1),
+            )
             # It has seen at least one whole swing: the plant is learnt.
             self._estimator.set_process_noise(self.settings.retry_process_std)
         elif self._estimator is not None:
@@ -1372,21 +1428,16 @@ class GraspWindowController:
             # No swing back at this spacing, or none from here keeps the joints within
             # +-pi (the robot spinning on after a miss).
             return False
-        guess, states = found
+        guess, states, kind = found
+        self.retry_guesses_used.append(kind)
         if isinstance(self._estimator, JointEstimator):
             self._estimator.set_process_noise(s.retry_process_std)
         start = states[:, lead]
-        # The offline plan's grasp, where the next transfer's offline plan starts from.
-        offline = _SwingProblem(s, plan["params"], self.target_dx, self._pivot(self._grasps))
-        grasp = plan["grasp_sample"]
-        grasp_state = (
-            plan["torques"].size - grasp,
-            offline.rollout(plan["start"], plan["torques"])[:, grasp],
-        )
+        # Pulled to the offline plan's grasp, where the next transfer's offline plan starts.
         problem = _SwingProblem(
             s, self._problem.params, self.target_dx, self._pivot(self._grasps),
             guard_from_start=True,
-            grasp_state=grasp_state if s.retry_grasp_weight > 0.0 else None,
+            grasp_state=plan["grasp_state"] if s.retry_grasp_weight > 0.0 else None,
         )
         self._replan = _Replan(
             problem, start, guess[lead:], guess[:lead],
@@ -1420,11 +1471,14 @@ class GraspWindowController:
 
         The rollout starts from the filtered state under ``applied`` (the torque on the
         motor over the coming step), then ``computed`` if it acts one sample late, then the
-        planned torques. Within the step of the
-        crossing the gripper's vertical acceleration is taken as constant (its change over
-        the step), so the crossing speed follows from the height still to climb; its
-        deviation is that of the filter's state covariance carried along the rollout's
-        Jacobians, the parameters taken as known.
+        planned torques. A filtered gripper already above the capture height and rising
+        crosses now: the hand has not closed, so the plant's is still below (the filter's
+        error in the height is ~0.3 mm, the climb's last ~3 samples). The speed is that of
+        :func:`_crossing_speed2`; its deviation is that of the filter's state covariance
+        carried to the crossing by the rollout's Jacobians. The parameters are taken as
+        known: by the crossing the filter has seen a swing, and with their covariance
+        carried too (forward differences) the deviation was the same to two digits
+        (measured at 1.8 l), at four times the cost of the rule.
         """
         s = self.settings
         estimator = self._estimator
@@ -1436,26 +1490,23 @@ class GraspWindowController:
             torques = np.r_[torques, np.full(count - torques.size, torques[-1])]
         states, a, _ = rollout_with_jacobians(estimator.state, torques, self.sample_time, params)
         z, jac = gripper_outputs(states, params)
-        height = z[:, 1] - (-s.capture_tolerance - self._pivot(self._grasps))
+        level = -s.capture_tolerance - self._pivot(self._grasps)  # the capture height, m
+        height = z[:, 1] - level
         crossing = np.flatnonzero((height[:-1] < 0.0) & (height[1:] >= 0.0))
-        if not crossing.size:
+        if height[0] >= 0.0 and z[0, 3] > 0.0:
+            # The filter has the gripper above the capture height and rising, but the hand
+            # has not closed: the plant's gripper is still below, and crosses now.
+            k = 0
+        elif crossing.size:
+            k = int(crossing[0])
+        else:
             return None
-        k = int(crossing[0])
-        vy = z[k, 3]
-        accel = (z[k + 1, 3] - vy) / self.sample_time
-        vy2 = max(vy * vy - 2.0 * accel * height[k], 0.0)
-        # The horizontal speed where the climb reaches the height (linear within the step).
-        climb = math.sqrt(vy2)
-        tau = (climb - vy) / accel if abs(accel) > 1e-12 else -height[k] / max(vy, 1e-12)
-        share = min(max(tau / self.sample_time, 0.0), 1.0)
-        vx = z[k, 2] + share * (z[k + 1, 2] - z[k, 2])
+        speed2, gradient = _crossing_speed2(z, jac, height, k, self.sample_time)
         transition = np.eye(6)
         for step in range(k):
             transition = a[step] @ transition
         covariance = transition @ estimator.covariance[:6, :6] @ transition.T
-        # d(vy^2 at the crossing) = 2 vy dvy - 2 accel dy at sample k.
-        gradient = 2.0 * vy * jac[k, 3] - 2.0 * accel * jac[k, 1]
-        return vx * vx + vy2, float(math.sqrt(max(gradient @ covariance @ gradient, 0.0)))
+        return speed2, float(math.sqrt(max(gradient @ covariance @ gradient, 0.0)))
 
     def _too_fast_to_close(self, applied: float, computed: float) -> bool:
         """The closing rule (:attr:`GraspWindowSettings.closing_speed`): True while another
@@ -1485,6 +1536,7 @@ class GraspWindowController:
             "stopped_reason": self.stopped_reason,
             "attempts": [*self.attempts_made, self._attempt],
             "replan_iterations": self.replan_iterations,
+            "retry_guesses": self.retry_guesses_used,
             "estimate": None if self._estimator is None else {
                 "parameters": dict(zip(
                     ESTIMATED_PARAMETERS,
