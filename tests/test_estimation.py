@@ -123,9 +123,9 @@ def test_after_a_grasp_the_arms_swap_roles_in_both_estimators():
             # Through a grasp: the correction by the first measurement moves the parameters
             # a little (they correlate with the state), the roles swap all the same.
             x, u, capture_height = _crossing(nominal)
-            measured = _through_grasp(x, u, 0.01, nominal, capture_height)
+            measured = _captured(x, u, nominal, capture_height)
             estimator.mean[:6] = x
-            estimator.through_grasp(measured, u, capture_height)
+            estimator.through_grasp(measured, u)
             tolerance = {"rtol": 1e-3, "atol": 1e-4}
         else:
             estimator.swap_arms()
@@ -138,6 +138,24 @@ def test_after_a_grasp_the_arms_swap_roles_in_both_estimators():
         swapped = estimator.standard_deviations()
         np.testing.assert_allclose([swapped["m1"], swapped["fv3"]], [std["m3"], std["fv1"]],
                                    rtol=0.05 if estimator is joint else 0.0)
+
+
+def _captured(x, u, params: model.RobotParameters, capture_height: float, h: float = 0.01):
+    """The state at the end of the 10 ms step from ``x`` in which the gripper is captured
+    where the model's gripper rises to ``capture_height`` (bisection on the time, to 1e-12
+    s), or at the end of the step if it stays below."""
+
+    def height(tau: float) -> float:
+        state = rk4_step(x, u, tau, params) if tau > 0.0 else x
+        return float(model.gripper_position(state[:3], params)[1]) - capture_height
+
+    low, high = 0.0, h
+    if height(high) < 0.0:
+        low = high
+    while high - low > 1e-12:
+        middle = 0.5 * (low + high)
+        low, high = (middle, high) if height(middle) < 0.0 else (low, middle)
+    return _through_grasp(x, u, h, params, high)
 
 
 def _crossing(params: model.RobotParameters):
@@ -162,11 +180,11 @@ def test_through_a_grasp_the_filter_keeps_what_it_knew_of_the_state():
     # twice as much (measured: 0.019 against 0.010 rad/s).
     params = model.RobotParameters()
     x, u, capture_height = _crossing(params)
-    truth = _through_grasp(x, u, 0.01, params, capture_height)
+    truth = _captured(x, u, params, capture_height)
     # 0.2 mm lower at the gripper: the free arm turned back a little.
     low = x.copy()
     low[2] -= 2e-4 / (params.l * abs(np.cos(x[0] + x[2])) + 1e-9)
-    naive = _through_grasp(low, u, 0.01, params, capture_height)
+    naive = _captured(low, u, params, capture_height)
     rng = np.random.default_rng(3)
     noise = np.r_[np.full(3, 1e-3), np.full(3, 1e-2)]
     filtered_error, measured_error = [], []
@@ -175,7 +193,7 @@ def test_through_a_grasp_the_filter_keeps_what_it_knew_of_the_state():
         estimator.start(low)
         estimator.covariance[:6, :6] = np.diag(np.r_[np.full(3, 3e-4), np.full(3, 3e-3)] ** 2)
         measured = truth + rng.normal(0.0, noise)
-        filtered_error.append(estimator.through_grasp(measured, u, capture_height) - truth)
+        filtered_error.append(estimator.through_grasp(measured, u) - truth)
         measured_error.append(measured - truth)
     filtered = np.sqrt(np.mean(np.square(filtered_error), axis=0))
     measured = np.sqrt(np.mean(np.square(measured_error), axis=0))

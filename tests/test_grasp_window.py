@@ -596,7 +596,7 @@ def _height_errors(monkeypatch, restart: bool, seeds: range) -> dict[int, float]
         truth["x"] = np.array(state[:6], dtype=float)
         return measure(self, state)
 
-    def restarting(self, measured, applied_torque, capture_height):
+    def restarting(self, measured, applied_torque):
         estimation._swap_roles(self, 6)
         self.mean[:6] = measured
         self.covariance[:6, :] = 0.0

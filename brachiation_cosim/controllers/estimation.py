@@ -277,54 +277,23 @@ def _joint_correct(
 
 def _through_grasp(
     x: NDArray, torque: float, sample_time: float, params: RobotParameters,
-    capture_height: float, capture_time: float | None = None,
+    capture_time: float,
 ) -> NDArray:
-    """The state at the end of a sample in which the free gripper was captured, in the new
-    support frame (rad, rad/s): the model (RK4, ``torque`` N m held) runs from ``x`` until
-    the gripper rises to ``capture_height`` (m, relative to the old pivot; regula falsi on
-    the time within the sample, to ~1e-7 of it: the height is smooth there), the impact
+    """The state at the end of a sample in which the free gripper was captured
+    ``capture_time`` s into it, in the new support frame (rad, rad/s): the model (RK4,
+    ``torque`` N m held) runs from ``x`` to the capture, the impact
     (:func:`model.grasp_transition`) maps the state into the new frame, and the model runs
-    on for the rest of the sample. A gripper that the model has above the height already is
-    captured at once; one that stays below, at the end of the sample. ``capture_time``
-    (s into the sample) sets the capture instead."""
-    from .discrete_model import rk4_step, rk4_step_with_jacobians
+    on for the rest of the sample."""
+    from .discrete_model import rk4_step_with_jacobians
 
-    if capture_time is not None:
-        def step(state: NDArray, h: float, parameters: RobotParameters) -> NDArray:
-            if h <= 0.0:
-                return state
-            return rk4_step_with_jacobians(state[:, None], np.array([torque]), h,
-                                           parameters)[0][:, 0]
+    def step(state: NDArray, h: float, parameters: RobotParameters) -> NDArray:
+        if h <= 0.0:
+            return state
+        return rk4_step_with_jacobians(state[:, None], np.array([torque]), h,
+                                       parameters)[0][:, 0]
 
-        tau = float(capture_time)
-        after, new_params, _ = model.grasp_transition(step(x, tau, params), params)
-        return step(after, sample_time - tau, new_params)
-
-    def height(tau: float) -> tuple[float, NDArray]:
-        state = rk4_step(x, torque, tau, params) if tau > 0.0 else x
-        return float(model.gripper_position(state[:3], params)[1]) - capture_height, state
-
-    low, high = 0.0, sample_time
-    h_low, state = height(low)
-    h_high, end = height(high)
-    if h_low >= 0.0:
-        tau = low
-    elif h_high <= 0.0:
-        tau, state = high, end
-    else:
-        tau = high
-        for _ in range(30):
-            tau = low - h_low * (high - low) / (h_high - h_low)
-            h_tau, state = height(tau)
-            if abs(h_tau) < 1e-12 or high - low < 1e-7 * sample_time:
-                break
-            if h_tau < 0.0:
-                low, h_low = tau, h_tau
-            else:
-                high, h_high = tau, h_tau
-    after, new_params, _ = model.grasp_transition(state, params)
-    rest = sample_time - tau
-    return rk4_step(after, torque, rest, new_params) if rest > 0.0 else after
+    after, new_params, _ = model.grasp_transition(step(x, capture_time, params), params)
+    return step(after, sample_time - capture_time, new_params)
 
 
 #: The parameters whose uncertainty :meth:`JointEstimator.through_grasp` carries through the
@@ -417,16 +386,14 @@ class JointEstimator:
             self.covariance[:6, :6] = self._measurement
         self._started = True
 
-    def through_grasp(
-        self, measured: NDArray, applied_torque: float, capture_height: float
-    ) -> NDArray:
+    def through_grasp(self, measured: NDArray, applied_torque: float) -> NDArray:
         """After a sample in which the free gripper was captured: predict through the
         grasp (:func:`_through_grasp`, its Jacobian in the state, the masses and the length
         by forward differences), swap the arms' roles, and correct with ``measured``, the first
         measurement in the new support frame. The filter keeps what it knew of the state:
-        restarted from that one measurement instead, the new swing began with the
+        restarted from that one measurement instead, the new swing begins with the
         measurement's error (~1e-3 rad, up to a millimetre at the gripper), and later
-        transfers crossed the line too fast where the first did not (measured at 1.8 l).
+        transfers cross the line too fast where the first does not (measured at 1.8 l).
         Returns the filtered state."""
         t = self.sample_time
         torque = float(applied_torque)
@@ -434,10 +401,10 @@ class JointEstimator:
         measured = np.asarray(measured, dtype=float)
         weights = 1.0 / np.diag(self._measurement)
 
-        def predicted(augmented: NDArray, tau: float | None) -> NDArray:
+        def predicted(augmented: NDArray, tau: float) -> NDArray:
             params = replace(self.nominal, **dict(zip(
                 ESTIMATED_PARAMETERS, augmented[6:].tolist(), strict=True)))
-            return _through_grasp(augmented[:6], torque, t, params, capture_height, tau)
+            return _through_grasp(augmented[:6], torque, t, params, tau)
 
         seen: dict[float, NDArray] = {}
 

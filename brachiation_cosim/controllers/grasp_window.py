@@ -575,13 +575,14 @@ def blocking_matrix(starts: NDArray, n: int) -> NDArray:
 
 
 def _crossing_speed2(
-    outputs: NDArray, jacobians: NDArray | None, height: NDArray, k: int, h: float
-) -> tuple[float, NDArray | None]:
+    outputs: NDArray, jacobians: NDArray, height: NDArray, k: int, h: float
+) -> tuple[float, NDArray]:
     """The squared speed at which the gripper crosses the capture height in the step after
-    sample ``k`` of a rollout ((m/s)^2), from its ``outputs`` (:func:`gripper_outputs`) and
-    ``height`` above the capture height (m) per sample; and its gradient in the state at
-    sample k if ``jacobians`` is given. Within the step the vertical acceleration is taken
-    as constant, so the crossing speed follows from the height still to climb."""
+    sample ``k`` of a rollout ((m/s)^2), from its ``outputs`` and their ``jacobians``
+    (:func:`gripper_outputs`) and ``height`` above the capture height (m) per sample; and
+    the gradient of its vertical part in the state at sample k. Within the step the
+    vertical acceleration is taken as constant, so the crossing speed follows from the
+    height still to climb."""
     vy = outputs[k, 3]
     accel = (outputs[k + 1, 3] - vy) / h
     vy2 = max(vy * vy - 2.0 * accel * height[k], 0.0)
@@ -590,10 +591,8 @@ def _crossing_speed2(
     tau = (climb - vy) / accel if abs(accel) > 1e-12 else -height[k] / max(vy, 1e-12)
     share = min(max(tau / h, 0.0), 1.0)
     vx = outputs[k, 2] + share * (outputs[k + 1, 2] - outputs[k, 2])
-    gradient = None
-    if jacobians is not None:
-        # d(vy^2 at the crossing) = 2 vy dvy - 2 accel dy at sample k.
-        gradient = 2.0 * vy * jacobians[k, 3] - 2.0 * accel * jacobians[k, 1]
+    # d(vy^2 at the crossing) = 2 vy dvy - 2 accel dy at sample k.
+    gradient = 2.0 * vy * jacobians[k, 3] - 2.0 * accel * jacobians[k, 1]
     return vx * vx + vy2, gradient
 
 
@@ -899,7 +898,7 @@ class _SwingProblem:
             self.guard_height, s.weight_height, self.joint_bound, starts,
             trust_region, self.params.tau_max,
         )
-        self._add_retry_rows(hessian, gradient, states, a, b, first, starts)
+        self._add_attempt_rows(hessian, gradient, states, a, b, first, starts)
         m = gradient.size
         qp = self._qps.get(m)
         if qp is None:
@@ -928,13 +927,14 @@ class _SwingProblem:
             return None
         return n - self.grasp_state[0]
 
-    def _add_retry_rows(
+    def _add_attempt_rows(
         self, hessian: NDArray, gradient: NDArray, states: NDArray, a: NDArray, b: NDArray,
         first: int, starts: NDArray | None,
     ) -> None:
-        """Add a new attempt's own terms to the QP, in place, in the Gauss-Newton form of the
-        guard of :func:`swing_step_qp`: the clearance's one-sided rows and the pull to the
-        planned grasp. Both need the stages' sensitivities, computed once."""
+        """Add the terms of this attempt's own to the QP, in place, in the Gauss-Newton form
+        of the guard of :func:`swing_step_qp`: a new attempt's clearance (one-sided rows), and
+        the pull to the planned grasp (a new attempt's, or a first attempt's hand-over to the
+        next transfer). Both need the stages' sensitivities, computed once."""
         stages = self._clearance_stages(first)
         excess = self._clearance_excess(states, stages) if stages.size else np.zeros(0)
         above = stages[excess > 0.0]
@@ -1350,10 +1350,7 @@ class GraspWindowController:
         if isinstance(self._estimator, JointEstimator):
             # Through the grasp from what the filter knew, then this first measurement in
             # the new frame (not a restart from it).
-            self._estimator.through_grasp(
-                x, self._last_applied,
-                -self.settings.capture_tolerance - self._pivot(self._grasps - 1),
-            )
+            self._estimator.through_grasp(x, self._last_applied)
             # It has seen at least one whole swing: the plant is learnt.
             self._estimator.set_process_noise(self.settings.retry_process_std)
         elif self._estimator is not None:
