@@ -98,6 +98,21 @@ class RobotParameters:
                     f"parameter {name} must be non-negative, got {getattr(self, name)}"
                 )
 
+    def with_estimate(self, **changes: float) -> RobotParameters:
+        """A copy with some parameters changed as an estimator holds them: checked as
+        :meth:`with_values`, except that the viscous frictions may be negative.
+
+        The estimate of a friction near zero passes below it as often as the measurement
+        noise pushes it there, and a filter that clips it at zero biases the other
+        parameters (:class:`~brachiation_cosim.controllers.estimation.JointEstimator`).
+        A model for the plant or the planner keeps the check.
+        """
+        friction = {name: changes.get(name, getattr(self, name)) for name in ("fv1", "fv2", "fv3")}
+        params = replace(self, **{**changes, **{n: abs(v) for n, v in friction.items()}})
+        for name, value in friction.items():
+            object.__setattr__(params, name, float(value))  # frozen: past the check
+        return params
+
     @property
     def physical(self) -> tuple[float, ...]:
         """(m1, m2, m3, l, g, fv1, fv2, fv3): the argument of the generated functions."""
@@ -332,8 +347,14 @@ def grasp_transition(
     m_ext = m_ext.reshape(5, 5)
     j_ext = j_ext.reshape(2, 5)
     qdot_minus = np.concatenate([[0.0, 0.0], omega])
-    kkt = np.block([[m_ext, -j_ext.T], [j_ext, np.zeros((2, 2))]])
-    rhs = np.concatenate([m_ext @ qdot_minus, np.zeros(2)])
+    # [[M, -J^T], [J, 0]], filled in place (np.block costs more than the solve here: the
+    # joint filter evaluates this ~20 times on the sample after each grasp).
+    kkt = np.zeros((7, 7))
+    kkt[:5, :5] = m_ext
+    kkt[:5, 5:] = -j_ext.T
+    kkt[5:, :5] = j_ext
+    rhs = np.zeros(7)
+    rhs[:5] = m_ext @ qdot_minus
     qdot_plus = np.linalg.solve(kkt, rhs)[:5]
     loss = 0.5 * qdot_minus @ m_ext @ qdot_minus - 0.5 * qdot_plus @ m_ext @ qdot_plus
     w1, w2, w3 = qdot_plus[2:]
@@ -344,7 +365,8 @@ def grasp_transition(
     centre = np.array([-0.5 * math.pi, 0.0, 0.0])
     new_theta = (new_theta - centre + math.pi) % (2 * math.pi) - math.pi + centre
     new_omega = np.array([w1 + w3, w2 - w3, -w3])
-    new_params = params.with_values(m1=params.m3, m3=params.m1)
+    # (An estimate's negative friction stays as it is: RobotParameters.with_estimate.)
+    new_params = params.with_estimate(m1=params.m3, m3=params.m1)
     return np.concatenate([new_theta, new_omega]), new_params, float(loss)
 
 

@@ -200,3 +200,47 @@ def test_through_a_grasp_the_filter_keeps_what_it_knew_of_the_state():
     assert np.all(filtered[:3] < 0.5 * measured[:3]), (filtered, measured)
     assert np.linalg.norm(filtered[3:]) < 0.7 * np.linalg.norm(measured[3:]), (filtered, measured)
     assert np.max(np.abs(naive[3:] - truth[3:])) > 1.5 * np.max(filtered[3:])
+
+
+def _z_scores(plant, clip_friction_at_zero: bool, seeds: int = 8) -> np.ndarray:
+    """RMS over noise seeds of the joint filter's parameter errors in its own standard
+    deviations, after a 0.9 s swing of ``plant`` from the known start: (7,)."""
+    nominal = model.RobotParameters()
+    states, torques = _swing(plant, 90)
+    true = np.array([getattr(plant, name) for name in ESTIMATED_PARAMETERS])
+    scores = []
+    for seed in range(seeds):
+        rng = np.random.default_rng(seed)
+        estimator = JointEstimator(nominal, 0.01)
+        if clip_friction_at_zero:
+            estimator._lower[4:] = 0.0
+        estimator.start(states[0])
+        for k, u in enumerate(torques):
+            noise = np.r_[rng.normal(0.0, 1e-3, 3), rng.normal(0.0, 1e-2, 3)]
+            estimator.update(states[k + 1] + noise, u)
+        std = np.sqrt(np.diag(estimator.covariance)[6:])
+        scores.append((estimator.mean[6:] - true) / std)
+    return np.sqrt(np.mean(np.square(scores), axis=0))
+
+
+def test_on_a_plant_without_friction_the_joint_filter_stays_consistent():
+    # Longer arms and no friction, from the stretched start (the campaigns draw friction
+    # x0-3). The frictions' estimates may pass below zero: every parameter's error stays
+    # within ~1 of its standard deviation (1.07 at most, measured); clipped at zero, the
+    # mean leaves its covariance behind and the masses are off by 4.5 (measured). The
+    # planner still gets no negative friction.
+    plant = model.RobotParameters().with_values(l=0.52, fv1=0.0, fv2=0.0, fv3=0.0)
+    assert _z_scores(plant, clip_friction_at_zero=False).max() < 2.0
+    assert _z_scores(plant, clip_friction_at_zero=True).max() > 3.0
+    estimator = JointEstimator(model.RobotParameters(), 0.01)
+    estimator.mean[10:] = -0.004
+    assert [getattr(estimator.parameters(), name) for name in ("fv1", "fv2", "fv3")] == [0.0] * 3
+
+
+def test_an_estimate_may_hold_a_negative_friction_and_a_model_may_not():
+    estimate = model.RobotParameters().with_estimate(fv1=-0.002, fv2=0.003)
+    assert (estimate.fv1, estimate.fv2, estimate.fv3) == (-0.002, 0.003, 0.01)
+    with pytest.raises(ValueError, match="fv1 must be non-negative"):
+        model.RobotParameters().with_values(fv1=-0.002)
+    with pytest.raises(ValueError, match="m2 must be positive"):
+        model.RobotParameters().with_estimate(m2=-1.0, fv1=-0.002)

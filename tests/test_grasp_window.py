@@ -121,9 +121,11 @@ def test_a_missed_transfer_tries_again_then_stops_with_a_reason_in_bounded_time(
     assert reason is not None and "no grasp within 0.05 s" in reason
     (attempts,) = planning["attempts"]
     assert attempts >= 2 and f"{attempts} attempt" in reason
-    # Each new swing was planned over its lead, one line-search iteration a sample.
+    # Each new swing was planned over its lead (30 samples), at most
+    # replan_iterations_per_sample line-search iterations a sample from its second.
+    per_sample = GraspWindowSettings().replan_iterations_per_sample
     assert len(planning["replan_iterations"]) == attempts - 1
-    assert all(0 < n <= 30 for n in planning["replan_iterations"])
+    assert all(0 < n <= 29 * per_sample for n in planning["replan_iterations"])
     assert metrics["controller_step_ms"]["max"] < 100.0
     # After the stop: the torque is -2 N m s/rad times omega2.
     last_end = float(re.search(r"last planned for ([0-9.]+) s", reason).group(1))
@@ -166,10 +168,10 @@ def test_at_2_l_with_only_the_reversed_guess_a_miss_stops_with_a_reason():
     np.testing.assert_allclose(result.u[late], -2.0 * result.measured_state[late, 4], atol=1e-12)
 
 
-#: Arms 5 % longer than the model's at 2 l, with the campaign's noise (seed 4): the first
+#: Arms 4 % longer than the model's at 2 l, with the campaign's noise (seed 8): the first
 #: attempt stops short of the line, and the estimate predicts the second crossing too fast.
-_LONG_2L = {"target_dx": 1.0, "plant": {"l": 0.525}, "noise_std": 1e-3,
-            "noise_rate_std": 1e-2, "seed": 4}
+_LONG_2L = {"target_dx": 1.0, "plant": {"l": 0.52}, "noise_std": 1e-3,
+            "noise_rate_std": 1e-2, "seed": 8}
 
 
 @pytest.mark.parametrize(
@@ -179,16 +181,13 @@ _LONG_2L = {"target_dx": 1.0, "plant": {"l": 0.525}, "noise_std": 1e-3,
                "m2": 1.985, "m3": 0.975}, 1573832104, {}),
         (0.8, {"fv1": 0.0017, "fv2": 0.0017, "fv3": 0.0017, "l": 0.5088, "m1": 0.996,
                "m2": 1.821, "m3": 0.968}, 1696885156, {}),
-        # The closing rule off: it lets this second crossing pass (the test below).
-        (1.0, {"l": 0.525}, 4, {"closing_confidence": -1.0}),
     ],
-    ids=["1.8 l", "1.6 l", "2 l, l x1.05"],
+    ids=["1.8 l", "1.6 l"],
 )
 def test_after_a_miss_the_next_attempt_grasps(spacing, plant, seed, closing):
-    # Random plants of the Monte Carlo, and arms 5 % longer than the model's at 2 l, with
-    # the campaign's noise: the first coast to the line stops short of the capture height,
-    # the second attempt grasps with the margins above (measured: 0.022, 0.034 and 0.064
-    # m/s; at 2 l from the passive swing-back guess, 5.8 mm from the target).
+    # Random plants of the Monte Carlo, with the campaign's noise: the first coast to the
+    # line stops short of the capture height, the second attempt grasps with the margins
+    # above (2 l with longer arms: the test below).
     _, metrics = _run(target_dx=spacing, plant=plant, noise_std=1e-3, noise_rate_std=1e-2,
                       seed=seed, grasp_window=closing)
     assert metrics["planning"]["attempts"] == [2]
@@ -232,8 +231,8 @@ def test_the_predicted_crossing_speed_is_the_plants(spacing, closing_record):
 def test_a_crossing_predicted_too_fast_passes_with_the_hand_open(closing_record):
     # The second crossing of _LONG_2L is predicted above 0.1 m/s with one deviation to
     # spare: the hand stays open, the gripper passes the capture height and falls back, and
-    # the third attempt grasps, 1.7 mm from the target at 0.084 m/s (measured; margins
-    # 8 mm and 0.016 m/s). With the rule off it grasps there at 0.064 m/s (test above).
+    # the third attempt grasps, 1.7 mm from the target at 0.062 m/s (measured; margins
+    # 5 mm and 0.028 m/s). With two attempts it closes there, too fast (the test below).
     result, metrics = _run(**_LONG_2L)
     assert metrics["planning"]["attempts"] == [3]
     assert metrics["success"] and metrics["joint_violations"] == 0
@@ -258,12 +257,21 @@ def test_a_crossing_predicted_too_fast_passes_with_the_hand_open(closing_record)
     assert any(times[k] in opened_times for k in rose)
 
 
-def test_the_last_attempt_closes_on_any_crossing():
-    # With two attempts the second is the last: the rule leaves the hand closed, and it
-    # grasps where the rule off does (0.064 m/s, test above).
+def test_the_last_attempt_closes_on_any_crossing(closing_record):
+    # With two attempts the second is the last: the rule leaves the hand closed through the
+    # crossing it lets pass with four (the test above), predicted too fast, and the gripper
+    # is captured there as predicted, too fast (0.141 m/s, measured): an impact, which ends
+    # the transfer.
     _, metrics = _run(**_LONG_2L, grasp_window={"attempts": 2})
     assert metrics["planning"]["attempts"] == [2]
-    _assert_grasp_with_margin(metrics)
+    (grasp,) = metrics["grasps"]
+    assert grasp["gripper_speed_m_s"] > 0.1 and not metrics["success"]
+    closed_on_fast = [
+        t for t, gripper_open, c in closing_record
+        if not gripper_open and c is not None and t < grasp["time_s"]
+        and c[0] + c[1] > 0.1**2 and t > 2.0
+    ]
+    assert closed_on_fast
 
 
 @pytest.mark.parametrize("spacing", [0.9, 0.8], ids=["1.8 l", "1.6 l"])
@@ -612,7 +620,9 @@ def _height_errors(monkeypatch, restart: bool, seeds: range) -> dict[int, float]
         params = model.RobotParameters()
         true_height = model.gripper_position(truth["x"][:3], params)[1]
         rising = gripper_outputs(truth["x"][None, :], params)[0][0, 3] > 0.0
-        if self._attempt == 1 and rising and -0.02 < true_height < -1e-3 * (self._grasps == 0):
+        # While the filter runs: once the controller has stopped it is no longer updated.
+        active = self.stopped_reason is None and self._attempt == 1
+        if active and rising and -0.02 < true_height < -1e-3 * (self._grasps == 0):
             estimated = model.gripper_position(self._estimator.state[:3], params)[1]
             errors.setdefault(measurement.grasp_count + 1, []).append(estimated - true_height)
         return u
@@ -630,8 +640,8 @@ def _height_errors(monkeypatch, restart: bool, seeds: range) -> dict[int, float]
 def test_through_a_grasp_the_next_swing_starts_with_what_the_filter_knew(monkeypatch):
     # Nominal plant at 1.8 l with the campaigns' noise, three transfers, four seeds. The
     # filter's height error near the later transfers' crossings, predicting through each
-    # grasp, against restarting from the first measurement after it (measured, RMS: 0.09
-    # and 0.07 mm against 0.17 and 0.15 mm for transfers 2 and 3, ratios 0.55 and 0.48,
+    # grasp, against restarting from the first measurement after it (measured, RMS: 0.08
+    # and 0.07 mm against 0.17 and 0.12 mm for transfers 2 and 3, ratios 0.48 and 0.60,
     # 0.75 asserted; 0.1 mm of height is a quarter of the window of a slow crossing).
     through = _height_errors(monkeypatch, False, range(4))
     monkeypatch.undo()

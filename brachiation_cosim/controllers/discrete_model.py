@@ -108,7 +108,10 @@ def rk4_step_per_parameters(x: ArrayLike, u: float, h: float, physical: ArrayLik
     sets = np.atleast_2d(np.asarray(physical, dtype=float))
     steps = [
         rk4_step(
-            x, u, h, RobotParameters(**dict(zip(model.PHYSICAL_NAMES, row.tolist(), strict=True)))
+            x, u, h,
+            RobotParameters().with_estimate(
+                **dict(zip(model.PHYSICAL_NAMES, row.tolist(), strict=True))
+            ),
         )
         for row in sets
     ]

@@ -239,9 +239,7 @@ def _joint_update(
     """
     from .discrete_model import rk4_step_per_parameters, rk4_step_with_jacobians
 
-    params = replace(
-        nominal, **dict(zip(ESTIMATED_PARAMETERS, mean[6:].tolist(), strict=True))
-    )
+    params = _estimated(nominal, mean[6:])
     x = mean[:6, None]
     u = np.array([float(torque)])
     nxt, a, _ = rk4_step_with_jacobians(x, u, sample_time, params)
@@ -273,6 +271,12 @@ def _joint_correct(
     mean[6:] = np.clip(mean[6:], lower, upper)
     cov = cov - gain @ cov[:6, :]
     return mean, 0.5 * (cov + cov.T)
+
+
+def _estimated(nominal: RobotParameters, values: NDArray) -> RobotParameters:
+    """``nominal`` with the filter's estimate of :data:`ESTIMATED_PARAMETERS` (its
+    frictions may be negative: :meth:`RobotParameters.with_estimate`)."""
+    return nominal.with_estimate(**dict(zip(ESTIMATED_PARAMETERS, values.tolist(), strict=True)))
 
 
 def _through_grasp(
@@ -354,6 +358,13 @@ class JointEstimator:
         self.nominal = nominal
         self.sample_time = float(sample_time)
         values, self._scale, self._lower, self._upper = parameter_prior(nominal)
+        # The frictions' estimates may pass below zero, down to minus their nominal values.
+        # Clipped at zero, the mean leaves its covariance behind, and on a plant with
+        # little friction (the campaigns draw it x0-3) the masses and the length take up
+        # the difference: at 2 l, with no friction, their errors at the end of the first
+        # swing were 7-15 of their standard deviations (RMS over noise seeds), against ~1
+        # with the estimate free. parameters() hands the planner no negative friction.
+        self._lower[4:] = -values[4:]
         angle = max(angle_std, ParameterEstimator.NOISE_FLOOR[0])
         rate = max(rate_std, ParameterEstimator.NOISE_FLOOR[1])
         self._measurement = np.diag(np.r_[np.full(3, angle**2), np.full(3, rate**2)])
@@ -402,9 +413,9 @@ class JointEstimator:
         weights = 1.0 / np.diag(self._measurement)
 
         def predicted(augmented: NDArray, tau: float) -> NDArray:
-            params = replace(self.nominal, **dict(zip(
-                ESTIMATED_PARAMETERS, augmented[6:].tolist(), strict=True)))
-            return _through_grasp(augmented[:6], torque, t, params, tau)
+            return _through_grasp(
+                augmented[:6], torque, t, _estimated(self.nominal, augmented[6:]), tau
+            )
 
         seen: dict[float, NDArray] = {}
 
@@ -461,9 +472,12 @@ class JointEstimator:
         return self.mean[:6].copy()
 
     def parameters(self) -> RobotParameters:
-        """The current parameter estimate as RobotParameters."""
-        values = dict(zip(ESTIMATED_PARAMETERS, self.mean[6:].tolist(), strict=True))
-        return replace(self.nominal, **values)
+        """The current parameter estimate as RobotParameters, a friction estimated below
+        zero taken as zero (the filter itself keeps the estimate: see ``__init__``)."""
+        values = self.mean[6:].copy()
+        values[4:] = np.maximum(values[4:], 0.0)
+        return replace(self.nominal, **dict(zip(ESTIMATED_PARAMETERS, values.tolist(),
+                                                strict=True)))
 
     def standard_deviations(self) -> dict[str, float]:
         """The posterior standard deviation of each parameter."""

@@ -54,8 +54,9 @@ from a miss, and makes misses likelier than impacts (parts 6 and 7):
    +-pi (the planned swing run backwards from where it stands, then forwards again: the
    rigid-body dynamics are reversible in time; or the robot swinging back under the stop
    law, which also turns back before the start pose at 2 l), and the plan is made over the next
-   ``replan_lead`` (0.3 s) in the loop's own thread, one line-search iteration a sample
-   once its torque is out (:meth:`GraspWindowController.after_answer`), while the loop
+   ``replan_lead`` (0.3 s) in the loop's own thread, ``replan_iterations_per_sample`` (2)
+   line-search iterations a sample once its torque is out
+   (:meth:`GraspWindowController.after_answer`), while the loop
    applies the guess's first torques. The new swing keeps the gripper
    ``retry_clearance`` below the line until its approach, the hand stays open while it
    swings (:attr:`GraspWindowController.gripper_open`), and the estimator, which has seen a
@@ -287,7 +288,12 @@ class GraspWindowSettings:
     replan_iterations_per_sample : int
         Line-search iterations of a new attempt's plan per sample of ``replan_lead`` (from
         its second sample: the first computes the guesses). One iteration of a ~1.6 s swing
-        takes ~1 ms, so one a sample keeps every sample inside the 2 ms deadline.
+        takes ~1 ms. Two a sample leave the plan nearer its optimum when the swing starts:
+        on the plants of ``campaigns/robustness.toml``, against one, 2 l single transfers
+        went from 80 to 88/100 (9 gained, 1 lost; three a sample: 91) and five transfers at
+        1.8 l from 87 to 90/100 (8 gained, 5 lost), and those samples take ~2-3 ms, inside
+        the 10 ms budget but over the 2 ms deadline (three took up to 11 ms with both cores
+        busy).
     retry_process_std : float
         Process noise of the joint estimator from a new attempt on, and on every transfer
         after the first, rad/s^2 (> 0): the estimator has seen a whole swing by then, the
@@ -369,7 +375,7 @@ class GraspWindowSettings:
     closing_confidence: float = 1.0
     closing_lookahead: int = 15
     replan_lead: float = 0.3
-    replan_iterations_per_sample: int = 1
+    replan_iterations_per_sample: int = 2
     stop_damping: float = 2.0
     qp_eps_abs: float = 1e-8
     qp_max_iter: int = 200
@@ -1361,7 +1367,8 @@ class GraspWindowController:
         s = self.settings
         if self._replan is not None:
             # The guess's torques until the new attempt's swing starts (the state it is
-            # planned from is predicted under them), one iteration of its plan a sample.
+            # planned from is predicted under them), replan_iterations_per_sample
+            # iterations of its plan a sample.
             if measurement.time < self._replan.start_time - 0.5 * self.sample_time:
                 self._iterations_due = s.replan_iterations_per_sample
                 return self._replan.torque()
