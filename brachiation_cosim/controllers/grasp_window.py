@@ -288,12 +288,11 @@ class GraspWindowSettings:
     replan_iterations_per_sample : int
         Line-search iterations of a new attempt's plan per sample of ``replan_lead`` (from
         its second sample: the first computes the guesses). One iteration of a ~1.6 s swing
-        takes ~1 ms. Two a sample leave the plan nearer its optimum when the swing starts:
-        on the plants of ``campaigns/robustness.toml``, against one, 2 l single transfers
-        went from 80 to 88/100 (9 gained, 1 lost; three a sample: 91) and five transfers at
-        1.8 l from 87 to 90/100 (8 gained, 5 lost), and those samples take ~2-3 ms, inside
-        the 10 ms budget but over the 2 ms deadline (three took up to 11 ms with both cores
-        busy).
+        takes ~1 ms. Two a sample leave the plan nearer its optimum when the swing starts.
+        On the plants of ``campaigns/robustness.toml``, one / two / three a sample: 2 l
+        single transfers 80 / 88 / 91 of 100, five transfers at 1.8 l 87 / 90 / 87. With two
+        those samples take ~3-4 ms, inside the 10 ms budget but over the 2 ms deadline;
+        with three they took up to 11 ms with both cores busy.
     retry_process_std : float
         Process noise of the joint estimator from a new attempt on, and on every transfer
         after the first, rad/s^2 (> 0): the estimator has seen a whole swing by then, the
