@@ -775,6 +775,7 @@ def _run(
                 pivot_x=float(reals[i_pivot]),
                 grasp_count=ints[_GRASP_COUNT],
                 support_arm=ints[_SUPPORT_ARM],
+                previous_actuation=float(record.actuation_time[k - 1]) if k else None,
             )
             if k == 0:
                 controller.reset(meas)

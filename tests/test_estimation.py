@@ -244,3 +244,37 @@ def test_an_estimate_may_hold_a_negative_friction_and_a_model_may_not():
         model.RobotParameters().with_values(fv1=-0.002)
     with pytest.raises(ValueError, match="m2 must be positive"):
         model.RobotParameters().with_estimate(m2=-1.0, fv1=-0.002)
+
+
+def test_a_torque_written_late_is_filtered_as_the_two_torques_it_was():
+    # Applied when computed, each torque follows the previous one after a computing time
+    # of 0.3-3 ms. Told how long the previous one stayed on, the filter's model is the plant's
+    # (two RK4 steps: its state error here is 0); fed only the step's mean torque it is off by
+    # ~1e-4 rad/s a step where the torque changes by ~5 N m, and its state error reaches
+    # 1e-2 (in a closed loop at 1.8 l its parameters drifted 9-20 standard deviations).
+    nominal = model.RobotParameters()
+    rng = np.random.default_rng(3)
+    torques = rng.uniform(-6.0, 6.0, 90)  # a jumpy torque, as the MPC's near the line
+    held_times = rng.uniform(3e-4, 3e-3, torques.size)
+    states = [np.array(model.PAPER_START_STATE, dtype=float)]
+    held = 0.0
+    for u, d in zip(torques, held_times, strict=True):
+        states.append(rk4_step(rk4_step(states[-1], held, d, nominal), u, 0.01 - d, nominal))
+        held = u
+    split, mean = JointEstimator(nominal, 0.01), JointEstimator(nominal, 0.01)
+    split.start(states[0])
+    mean.start(states[0])
+    held = 0.0
+    split_error, mean_error = [], []
+    for k, (u, d) in enumerate(zip(torques, held_times, strict=True)):
+        share = d / 0.01
+        split.update(states[k + 1], u, held, d)
+        mean.update(states[k + 1], share * held + (1.0 - share) * u)
+        split_error.append(np.abs(split.state - states[k + 1]).max())
+        mean_error.append(np.abs(mean.state - states[k + 1]).max())
+        held = u
+    assert max(split_error) < 1e-6
+    assert max(mean_error) > 1e-5
+    for name in ("m1", "m2", "m3", "l"):
+        assert getattr(split.parameters(), name) == pytest.approx(getattr(nominal, name),
+                                                                  rel=1e-4)

@@ -93,6 +93,13 @@ def test_a_torque_applied_when_computed_still_grasps(spacing):
     result, metrics = _run(actuation_delay="measured", target_dx=spacing)
     _assert_grasp_with_margin(metrics)
     assert np.all(result.actuation_time_s > 0.0)
+    # The filter is told when each torque reached the motor, so its model stays the plant's:
+    # every estimate within 2 standard deviations of the truth (measured: < 0.05; fed the
+    # step's mean torque instead, m2 was 9-20 off and the grasp speed at 1.8 l varied with
+    # the machine's timing between 0.02 and 0.11 m/s).
+    estimate = metrics["planning"]["estimate"]
+    for name, value in estimate["parameters"].items():
+        assert abs(value - estimate["nominal"][name]) < 2.0 * estimate["std"][name], name
     # Each torque reached the motor within its step; on a loaded machine a sample that took
     # the whole step leaves the previous torque on the motor for it (the master's rule).
     in_step = result.actuation_time_s < 0.01
@@ -206,7 +213,7 @@ def closing_record(monkeypatch):
     def recording(self, measurement):
         u = compute(self, measurement)
         active = self.stopped_reason is None and self._replan is None
-        crossing = self.predicted_crossing(self._last_applied, u) if active else None
+        crossing = self.predicted_crossing(u, u) if active else None  # no delay: u all along
         record.append((measurement.time, self.gripper_open, crossing))
         return u
 

@@ -942,6 +942,30 @@ def test_joint_update_matches_numpy_on_random_filter_states():
             assert_close(actual, desired)
 
 
+def test_joint_update_matches_numpy_with_a_held_torque():
+    """A torque written when it was computed: the previous one held for part of the sample
+    (two RK4 steps), and the limits of that split (none held, or held all along)."""
+    from brachiation_cosim.controllers import estimation
+
+    rng = np.random.default_rng(4)
+    for arguments in _estimator_calls(P, 20)[5::5]:
+        for held_time in (0.0, 1e-3, 4.5e-3, 0.01):
+            extended = (*arguments, rng.uniform(-5.0, 5.0), held_time)
+            for actual, desired in zip(
+                native.joint_update(*extended), estimation._joint_update.numpy(*extended),
+                strict=True,
+            ):
+                assert_close(actual, desired)
+    # Held for none of the sample is one step under its torque; held all along, under the
+    # held one.
+    np.testing.assert_array_equal(native.joint_update(*arguments, 7.0, 0.0)[0],
+                                  native.joint_update(*arguments)[0])
+    held_all_along = list(arguments)
+    held_all_along[3] = 7.0
+    np.testing.assert_array_equal(native.joint_update(*arguments, 7.0, 0.02)[0],
+                                  native.joint_update(*held_all_along)[0])
+
+
 def test_the_grasp_window_kernels_are_dispatched_from_their_numpy_code():
     from brachiation_cosim.controllers.estimation import _joint_update
     from brachiation_cosim.controllers.grasp_window import rollout_with_jacobians, swing_step_qp

@@ -28,6 +28,7 @@ class SleepyController:
         self.sample_time = SAMPLE_TIME
         self.stats = ControllerStats()
         self._k = 0
+        self.reported_actuation: list[float | None] = []
 
     def reset(self, measurement: Measurement) -> None:
         self._k = 0
@@ -35,6 +36,7 @@ class SleepyController:
     def compute(self, measurement: Measurement) -> float:
         k = self._k
         self._k += 1
+        self.reported_actuation.append(measurement.previous_actuation)
         if self.sleeps[k] > 0:
             time.sleep(self.sleeps[k])
         return self.torques[k]
@@ -46,9 +48,9 @@ def plant(fmu_path):
         yield open_plant
 
 
-def _run(plant, torques, sleeps, delay):
+def _run(plant, torques, sleeps, delay, controller=None):
     return run_closed_loop(
-        SleepyController(torques, sleeps),
+        controller or SleepyController(torques, sleeps),
         plant=plant,
         stop_time=len(torques) * SAMPLE_TIME,
         start_state=START,
@@ -87,9 +89,12 @@ def test_latency_quantiles_interpolate_between_samples() -> None:
 def test_a_measured_delay_applies_each_torque_when_it_is_ready(plant) -> None:
     # Each torque takes ~2 ms to compute; the FMU must see the previous torque until then.
     torques = [2.0, -1.5, 3.0, 0.5, -2.5]
-    result = _run(plant, torques, [2e-3] * 5, "measured")
+    controller = SleepyController(torques, [2e-3] * 5)
+    result = _run(plant, torques, None, "measured", controller)
     ready = result.actuation_time_s
     np.testing.assert_array_equal(ready, np.minimum(result.controller_time_s, SAMPLE_TIME))
+    # Each measurement reports when the torque before reached the motor.
+    assert controller.reported_actuation == [None, *ready[:-1].tolist()]
     assert np.all(ready >= 2e-3)
     # A sleep may overrun the period on a loaded machine; most steps must still be split.
     assert np.count_nonzero(ready < SAMPLE_TIME) >= 3

@@ -26,6 +26,10 @@ class Measurement:
         Grasps so far.
     support_arm : int
         Physical arm (1 or 3, numbering at t = 0) that holds the line.
+    previous_actuation : float or None
+        When the previous torque reached the motor, s after the previous sample, as the
+        actuator reports it (``actuation_delay = "measured"``: the previous torque before it
+        stayed on until then); None if not reported.
     """
 
     time: float
@@ -33,6 +37,7 @@ class Measurement:
     pivot_x: float = 0.0
     grasp_count: int = 0
     support_arm: int = 1
+    previous_actuation: float | None = None
 
 
 @dataclass

@@ -224,6 +224,8 @@ def _joint_update(
     upper: NDArray,
     physical_index: NDArray,
     difference_step: float,
+    held_torque: float = 0.0,
+    held_time: float = 0.0,
 ) -> tuple[NDArray, NDArray]:
     """One prediction and correction of :class:`JointEstimator`'s filter: the new mean (13,)
     and covariance (13, 13).
@@ -231,26 +233,47 @@ def _joint_update(
     ``mean`` is (x, p): the joint state (rad, rad/s) and the parameters
     :data:`ESTIMATED_PARAMETERS` (their places in ``RobotParameters.physical``:
     ``physical_index``), the others those of ``nominal``. The model predicts x
-    over ``sample_time`` s under ``torque`` (N m); its Jacobian in x is exact, in p forward
-    differences of relative step ``difference_step``; ``process`` (13, 13) is the noise added
-    per sample. The measured state (6,) with noise ``measurement`` (6, 6) corrects both, the
-    parameters clipped to ``[lower, upper]``. Runs as the C kernel
-    :func:`brachiation_cosim.native.joint_update` when available (the same to rounding).
+    over ``sample_time`` s under ``torque`` (N m), after ``held_torque`` for the first
+    ``held_time`` s if that is > 0 (a torque written when it was computed; all along if it
+    is >= ``sample_time``), one RK4 step for each part: the mean torque over the sample is
+    off by ~1e-4 rad per N m of change and ms of delay (measured). Its Jacobian in x is
+    exact, in p forward differences of relative step ``difference_step``; ``process``
+    (13, 13) is the noise added per sample. The measured state (6,) with noise
+    ``measurement`` (6, 6) corrects both, the parameters clipped to ``[lower, upper]``.
+    Runs as the C kernel :func:`brachiation_cosim.native.joint_update` when available (the
+    same to rounding).
     """
     from .discrete_model import rk4_step_per_parameters, rk4_step_with_jacobians
 
+    if held_time >= sample_time:  # held over the whole sample
+        torque, held_time = held_torque, 0.0
     params = _estimated(nominal, mean[6:])
     x = mean[:6, None]
     u = np.array([float(torque)])
-    nxt, a, _ = rk4_step_with_jacobians(x, u, sample_time, params)
+    split = held_time > 0.0
     jac = np.eye(13)
-    jac[:6, :6] = a[0]
+    if split:
+        held, a_held, _ = rk4_step_with_jacobians(x, np.array([float(held_torque)]),
+                                                  held_time, params)
+        nxt, a_rest, _ = rk4_step_with_jacobians(held, u, sample_time - held_time, params)
+        jac[:6, :6] = a_rest[0] @ a_held[0]
+    else:
+        nxt, a, _ = rk4_step_with_jacobians(x, u, sample_time, params)
+        jac[:6, :6] = a[0]
     # The parameter columns by forward differences, all in one call: the first set is
     # the estimate itself, so that both ends of each difference round alike.
     steps = difference_step * np.maximum(np.abs(mean[6:]), 1e-2)
     sets = np.tile(np.asarray(params.physical, dtype=float), (1 + steps.size, 1))
     sets[1 + np.arange(steps.size), physical_index] += steps
-    ends = rk4_step_per_parameters(x[:, 0], float(u[0]), sample_time, sets)
+    if split:
+        held_ends = rk4_step_per_parameters(x[:, 0], float(held_torque), held_time, sets)
+        ends = np.column_stack([
+            rk4_step_per_parameters(held_ends[:, j], float(u[0]), sample_time - held_time,
+                                    sets[j:j + 1])[:, 0]
+            for j in range(sets.shape[0])
+        ])
+    else:
+        ends = rk4_step_per_parameters(x[:, 0], float(u[0]), sample_time, sets)
     jac[:6, 6:] = (ends[:, 1:] - ends[:, :1]) / steps
     mean = np.r_[nxt[:, 0], mean[6:]]
     return _joint_correct(
@@ -484,9 +507,14 @@ class JointEstimator:
         std = np.sqrt(np.diag(self.covariance)[6:])
         return dict(zip(ESTIMATED_PARAMETERS, std.tolist(), strict=True))
 
-    def update(self, measured: NDArray, applied_torque: float) -> NDArray:
-        """Predict over the last sample under ``applied_torque`` (N m), correct with the
-        measurement; return the filtered state."""
+    def update(
+        self, measured: NDArray, applied_torque: float, held_torque: float = 0.0,
+        held_time: float = 0.0,
+    ) -> NDArray:
+        """Predict over the last sample under ``applied_torque`` (N m), after
+        ``held_torque`` (N m) for its first ``held_time`` s if that is > 0 (the torque before
+        it, still on the motor while the controller computed), correct with the measurement;
+        return the filtered state."""
         measured = np.asarray(measured, dtype=float)
         self.samples += 1
         if not self._started:
@@ -495,7 +523,7 @@ class JointEstimator:
         self.mean, self.covariance = _joint_update(
             self.mean, self.covariance, measured, float(applied_torque), self.sample_time,
             self.nominal, self._process, self._measurement, self._lower, self._upper,
-            _PHYSICAL_INDEX, DIFFERENCE_STEP,
+            _PHYSICAL_INDEX, DIFFERENCE_STEP, float(held_torque), float(held_time),
         )
         self.updates += 1
         if self.samples % self.record_every == 0:

@@ -1071,8 +1071,10 @@ class GraspWindowController:
         controller plans from the state the model predicts there under the pending torque.
         With "measured" it is applied when the controller has computed it: the controller
         times itself, plans from the state the model predicts when its previous sample's
-        computing time has passed (under the torque still on the motor), and feeds its
-        estimator the torque that acted on average over each step.
+        computing time has passed (under the torque still on the motor), and its filter
+        models each step as the two torques it was: the previous one until the actuator
+        reported the new one on the motor (:attr:`Measurement.previous_actuation`, else the
+        controller's own time), then the new one.
     """
 
     def __init__(
@@ -1257,7 +1259,9 @@ class GraspWindowController:
                 self.params, s.sample_time, s.estimator_window, s.estimator_angle_std,
                 s.estimator_rate_std,
             )
-        self._last_applied = 0.0
+        # The torques on the motor over the last step: (torque, held torque, held time s),
+        # the held one first for that long (JointEstimator.update).
+        self._last_step = (0.0, 0.0, 0.0)
         self._grasps = measurement.grasp_count
         self._planned_end = measurement.time + s.swing_duration
         self._attempt = 1
@@ -1276,11 +1280,12 @@ class GraspWindowController:
         self._torques = self._plan["first"][1 if self.delayed else 0:].copy()
         self._pending = 0.0
         self._latency_s = 0.0  # the previous sample's computing time (measured delay)
+        self._tic = 0.0  # when this sample's computing started (perf_counter, s)
         self.stopped_reason: str | None = None
         self._first = True
 
     def compute(self, measurement: Measurement) -> float:
-        tic = time.perf_counter()
+        tic = self._tic = time.perf_counter()
         x = np.asarray(measurement.state, dtype=float)
         if measurement.grasp_count != self._grasps and self.stopped_reason is None:
             self._grasps = measurement.grasp_count
@@ -1300,20 +1305,23 @@ class GraspWindowController:
                 # The first sample is the start itself; later ones are predicted and
                 # corrected by the measurement.
                 if not self._first:
-                    self._estimator.update(x, self._last_applied)
+                    torque, held, held_time = self._last_step
+                    if self.timed and measurement.previous_actuation is not None:
+                        # The actuator's own time: a few microseconds after this controller's
+                        # are ~1e-4 rad/s when the torque changes by 5 N m (measured).
+                        held_time = measurement.previous_actuation
+                    self._estimator.update(x, torque, held, held_time)
                     self._problem.params = self._estimator.parameters()
                 x_plan = self._estimator.state
             u = self._mpc_sample(measurement, x_plan)
         self._first = False
         applied = self._pending if self.delayed else u
+        held = self._pending
         if self.timed:
-            # The motor keeps the previous torque until this one is written (the master
-            # measures the same time, to a few microseconds), so over the coming step it
-            # acts on average as this blend.
-            self._latency_s = min(time.perf_counter() - tic, self.sample_time)
-            share = self._latency_s / self.sample_time
+            # The motor keeps the previous torque until this one is written, the window
+            # estimator sees their mean over the step.
+            share = min(time.perf_counter() - tic, self.sample_time) / self.sample_time
             applied = share * self._pending + (1.0 - share) * u
-        self._last_applied = applied
         if self.delayed or self.timed:
             self._pending = u
         if (
@@ -1331,9 +1339,17 @@ class GraspWindowController:
         self.gripper_open = self.stopped_reason is not None or (
             self._replan is not None
             or measurement.time + self.sample_time < self._planned_end - closing - 1e-9
-            or (joint and self._too_fast_to_close(applied, u))
+            or (joint and self._too_fast_to_close(held, u))
         )
-        self.stats.solve_times_s.append(time.perf_counter() - tic)
+        elapsed = time.perf_counter() - tic
+        self.stats.solve_times_s.append(elapsed)
+        if self.timed:
+            # The torque is written as this returns (the master measures the same time, to a
+            # few microseconds): the previous one stays on the motor until then.
+            self._latency_s = min(elapsed, self.sample_time)
+            self._last_step = (u, held, self._latency_s)
+        else:
+            self._last_step = (held if self.delayed else u, 0.0, 0.0)
         return u
 
     def _next_swing(self, measurement: Measurement, x: NDArray) -> None:
@@ -1355,7 +1371,10 @@ class GraspWindowController:
         if isinstance(self._estimator, JointEstimator):
             # Through the grasp from what the filter knew, then this first measurement in
             # the new frame (not a restart from it).
-            self._estimator.through_grasp(x, self._last_applied)
+            torque, held, held_time = self._last_step
+            share = held_time / self.sample_time
+            # Through the grasp under the mean torque over its step.
+            self._estimator.through_grasp(x, share * held + (1.0 - share) * torque)
             # It has seen at least one whole swing: the plant is learnt.
             self._estimator.set_process_noise(self.settings.retry_process_std)
         elif self._estimator is not None:
@@ -1467,16 +1486,18 @@ class GraspWindowController:
         self._planned_end = replan.start_time + torques.size * self.sample_time
         self._replan = None
 
-    def predicted_crossing(self, applied: float, computed: float) -> tuple[float, float] | None:
+    def predicted_crossing(self, held: float, computed: float) -> tuple[float, float] | None:
         """The next upward crossing of the capture height that the joint estimator's state
         and the plan predict within ``closing_lookahead`` samples: its squared speed
         ((m/s)^2) and that value's standard deviation; None if the plan crosses in none.
 
-        The rollout starts from the filtered state under ``applied`` (the torque on the
-        motor over the coming step), then ``computed`` if it acts one sample late, then the
-        planned torques. A filtered gripper already above the capture height and rising
-        crosses now: the hand has not closed, so the plant's is still below (the filter's
-        error in the height is ~0.3 mm, the climb's last ~3 samples). The speed is that of
+        The rollout starts from the filtered state under ``computed`` (N m), the torques
+        before it on the motor first: ``held`` (the previous one) for the computing time so
+        far when it is applied as it is computed, or over the coming step when it acts one
+        sample late; then the planned torques. A filtered gripper already above the capture
+        height and rising crosses now: the hand has not closed, so the plant's is still
+        below (the filter's error in the height is ~0.3 mm, the climb's last ~3 samples).
+        The speed is that of
         :func:`_crossing_speed2`; its deviation is that of the filter's state covariance
         carried to the crossing by the rollout's Jacobians. The parameters are taken as
         known: by the crossing the filter has seen a swing, and with their covariance
@@ -1487,11 +1508,19 @@ class GraspWindowController:
         estimator = self._estimator
         params = self._problem.params
         count = s.closing_lookahead
-        ahead = [applied, computed] if self.delayed else [applied]
+        ahead = [held, computed] if self.delayed else [computed]
         torques = np.r_[ahead, self._torques][:count]
         if torques.size < count:
             torques = np.r_[torques, np.full(count - torques.size, torques[-1])]
-        states, a, _ = rollout_with_jacobians(estimator.state, torques, self.sample_time, params)
+        start, transition = estimator.state, np.eye(6)
+        if self.timed:
+            # Until it is written (the rollout's samples then lag the loop's by as much).
+            computing = min(time.perf_counter() - self._tic, self.sample_time)
+            start, a_held, _ = rk4_step_with_jacobians(
+                start[:, None], np.array([held]), computing, params
+            )
+            start, transition = start[:, 0], a_held[0]
+        states, a, _ = rollout_with_jacobians(start, torques, self.sample_time, params)
         z, jac = gripper_outputs(states, params)
         level = -s.capture_tolerance - self._pivot(self._grasps)  # the capture height, m
         height = z[:, 1] - level
@@ -1505,20 +1534,19 @@ class GraspWindowController:
         else:
             return None
         speed2, gradient = _crossing_speed2(z, jac, height, k, self.sample_time)
-        transition = np.eye(6)
         for step in range(k):
             transition = a[step] @ transition
         covariance = transition @ estimator.covariance[:6, :6] @ transition.T
         return speed2, float(math.sqrt(max(gradient @ covariance @ gradient, 0.0)))
 
-    def _too_fast_to_close(self, applied: float, computed: float) -> bool:
+    def _too_fast_to_close(self, held: float, computed: float) -> bool:
         """The closing rule (:attr:`GraspWindowSettings.closing_speed`): True while another
         attempt remains and the next crossing is predicted too fast to close on."""
         s = self.settings
         plan = self._plans[min(self._grasps, len(self._plans) - 1)]
         if s.closing_confidence < 0.0 or self._attempt >= s.attempts or not plan["can_retry"]:
             return False
-        crossing = self.predicted_crossing(applied, computed)
+        crossing = self.predicted_crossing(held, computed)
         if crossing is None:
             return False
         speed2, deviation = crossing

@@ -1035,6 +1035,8 @@ def joint_update(
     upper: ArrayLike,
     physical_index: ArrayLike,
     difference_step: float,
+    held_torque: float = 0.0,
+    held_time: float = 0.0,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """One prediction and correction of the joint estimator's extended Kalman filter.
 
@@ -1051,7 +1053,7 @@ def joint_update(
     measured : array_like, shape (6,)
         The measured state.
     torque : float
-        The torque applied over the sample, N m.
+        The torque applied over the sample (after ``held_time``), N m.
     sample_time : float
         s.
     nominal : RobotParameters
@@ -1067,6 +1069,11 @@ def joint_update(
         Where each estimated parameter sits in ``params.physical``.
     difference_step : float
         Relative step of the forward differences in the parameters.
+    held_torque : float
+        The torque still on the motor at the start of the sample, N m.
+    held_time : float
+        How long it stays there before ``torque`` replaces it, s (0: ``torque`` acts over the
+        whole sample).
 
     Returns
     -------
@@ -1103,7 +1110,8 @@ def joint_update(
     cov_out = np.empty((13, 13))
     status = lib.bc_joint_update(
         physical, index, float(difference_step), _ptr(state), _ptr(cov), _ptr(y),
-        float(torque), float(sample_time), _ptr(q), _ptr(r), _ptr(lo), _ptr(hi),
+        float(torque), float(held_torque), float(held_time), float(sample_time), _ptr(q),
+        _ptr(r), _ptr(lo), _ptr(hi),
         _ptr(mean_out), _ptr(cov_out),
     )
     if status:

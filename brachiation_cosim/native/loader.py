@@ -182,7 +182,7 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.bc_swing_step_qp.argtypes = [d, i, d, d, d, d, d, f, i, d, d, i, f, f, f, i, ints, f,
                                      f, d, d, d, d]
     lib.bc_swing_step_qp.restype = ctypes.c_int
-    lib.bc_joint_update.argtypes = [d, ints, f, d, d, d, f, f, d, d, d, d, d, d]
+    lib.bc_joint_update.argtypes = [d, ints, f, d, d, d, f, f, f, f, d, d, d, d, d, d]
     lib.bc_joint_update.restype = ctypes.c_int
 
 

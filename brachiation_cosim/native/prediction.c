@@ -458,7 +458,10 @@ static inline double nan_min(double a, double b) { return (a != a || a < b) ? a 
 
 /* estimation._joint_update: one step of the joint estimator's extended Kalman filter.
  * Predict: x' = RK4(x, u, h) under the estimate (the nominal model's physical with the
- * entries at index replaced by mean[6..12]), the parameters constant; the Jacobian in x exact, in p by forward differences of steps
+ * entries at index replaced by mean[6..12]), the parameters constant; if 0 < held_time < h,
+ * the torque `held` acts for the first held_time s (the previous torque still on the motor)
+ * and x' = RK4(RK4(x, held, held_time), u, h - held_time), its Jacobian the product of the
+ * two steps' (held_time >= h: RK4(x, held, h)). The Jacobian in x exact, in p by forward differences of steps
  * difference_step max(|p_j|, 1e-2) (the first set the estimate itself, so that both ends of
  * a difference round alike); cov = (F P) F' + process. Correct with the measured state:
  * gain = (solve(cov[:6, :6] + measurement, cov[:6, :]))', mean += gain (measured - x'),
@@ -469,7 +472,8 @@ static inline double nan_min(double a, double b) { return (a != a || a < b) ? a 
 BC_EXPORT int bc_joint_update(const double physical[8], const int index[NP],
                               double difference_step, const double *mean,
                               const double *covariance, const double measured[NX], double u,
-                              double h, const double *process, const double *measurement,
+                              double held, double held_time, double h,
+                              const double *process, const double *measurement,
                               const double lower[NP], const double upper[NP], double *mean_out,
                               double *cov_out) {
     double x[NX], x_next[NX], a[NX * NX], b[NX], steps[NP], sets[(NP + 1) * 8];
@@ -479,12 +483,41 @@ BC_EXPORT int bc_joint_update(const double physical[8], const int index[NP],
     for (j = 0; j < 8; j++) estimate[j] = physical[j];
     for (j = 0; j < NP; j++) estimate[index[j]] = mean[NX + j];
     for (i = 0; i < NX; i++) x[i] = mean[i];
-    bc_rk4_step_with_jacobians(estimate, 1, x, &u, h, x_next, a, b);
+    int split;
+    if (held_time >= h) { /* held over the whole sample */
+        u = held;
+        held_time = 0.0;
+    }
+    split = held_time > 0.0;
+    if (split) {
+        double x_held[NX], a_held[NX * NX], a_rest[NX * NX];
+        bc_rk4_step_with_jacobians(estimate, 1, x, &held, held_time, x_held, a_held, b);
+        bc_rk4_step_with_jacobians(estimate, 1, x_held, &u, h - held_time, x_next, a_rest, b);
+        for (i = 0; i < NX; i++)
+            for (j = 0; j < NX; j++) {
+                double s = 0.0;
+                for (l = 0; l < NX; l++) s += a_rest[i * NX + l] * a_held[l * NX + j];
+                a[i * NX + j] = s;
+            }
+    } else {
+        bc_rk4_step_with_jacobians(estimate, 1, x, &u, h, x_next, a, b);
+    }
     for (j = 0; j < NP; j++) steps[j] = difference_step * nan_max(fabs(mean[NX + j]), 1e-2);
     for (i = 0; i <= NP; i++)
         for (j = 0; j < 8; j++) sets[i * 8 + j] = estimate[j];
     for (j = 0; j < NP; j++) sets[(1 + j) * 8 + index[j]] += steps[j];
-    bc_rk4_step_per_parameters(NP + 1, sets, x, u, h, ends);
+    if (split) {
+        BrachiationParameters p;
+        double x_held[NX], out[NX];
+        for (l = 0; l <= NP; l++) {
+            set_parameters(sets + l * 8, &p);
+            rk4_step(&p, x, held, held_time, x_held);
+            rk4_step(&p, x_held, u, h - held_time, out);
+            for (i = 0; i < NX; i++) ends[i * (NP + 1) + l] = out[i];
+        }
+    } else {
+        bc_rk4_step_per_parameters(NP + 1, sets, x, u, h, ends);
+    }
     for (i = 0; i < NE; i++)
         for (j = 0; j < NE; j++) jac[i * NE + j] = (i == j) ? 1.0 : 0.0;
     for (i = 0; i < NX; i++) {
