@@ -38,6 +38,14 @@ STATE_NAMES = model.STATE_NAMES  # re-exported: the columns of trajectory.csv
 #: Real outputs read every sample (those the FMU lacks are recorded as their default).
 _REAL_OUTPUTS = STATE_NAMES + ("x_ee", "y_ee", "energy", "u_applied", "x_pivot", "impact_loss_J")
 _REAL_DEFAULTS = {"x_pivot": 0.0, "impact_loss_J": 0.0}
+#: The number of state components; a row of real outputs starts with the state.
+_N_STATE = len(STATE_NAMES)
+#: Columns of a row of real outputs (``_REAL_OUTPUTS`` order).
+_OMEGA2 = _REAL_OUTPUTS.index("omega2")
+_Y_EE = _REAL_OUTPUTS.index("y_ee")
+_U_APPLIED = _REAL_OUTPUTS.index("u_applied")
+_X_PIVOT = _REAL_OUTPUTS.index("x_pivot")
+_IMPACT_LOSS = _REAL_OUTPUTS.index("impact_loss_J")
 _INTEGER_OUTPUTS = ("grasp_count", "support_arm")
 _INTEGER_DEFAULTS = {"grasp_count": 0, "support_arm": 1}
 _GRASP_COUNT = _INTEGER_OUTPUTS.index("grasp_count")
@@ -719,9 +727,9 @@ def _advance(
         saved = plant.save_state() if locate else None
         plant.step(t + offset, h, u, may_restore=saved is not None)
         new_reals, new_ints = plant.read()
-        w2_start = reals[4]
+        w2_start = reals[_OMEGA2]
         grasped = new_ints[_GRASP_COUNT] > ints[_GRASP_COUNT]
-        w2_end = w2_start if grasped else new_reals[4]
+        w2_end = w2_start if grasped else new_reals[_OMEGA2]
         energy = 0.5 * h * (abs(u * w2_start) + abs(u * w2_end))
         step_energy += energy
         transfers.energy += energy
@@ -752,8 +760,6 @@ def _run(
     record = _Recorder(n)
     transfers = _Transfers(plant_model)
     locate = options.grip and plant.can_save_state
-    i_u_applied = _REAL_OUTPUTS.index("u_applied")
-    i_pivot = _REAL_OUTPUTS.index("x_pivot")
 
     reals, ints = plant.read()
     torque_violations = 0
@@ -766,13 +772,13 @@ def _run(
             t = k * T
             record.reals[k] = reals
             record.ints[k] = ints
-            record.target_x[k] = reals[i_pivot] + target_dx
-            state = sensor.measure(reals[:6])
+            record.target_x[k] = reals[_X_PIVOT] + target_dx
+            state = sensor.measure(reals[:_N_STATE])
             record.measured[k] = state
             meas = Measurement(
                 time=t,
                 state=state,
-                pivot_x=float(reals[i_pivot]),
+                pivot_x=float(reals[_X_PIVOT]),
                 grasp_count=ints[_GRASP_COUNT],
                 support_arm=ints[_SUPPORT_ARM],
                 previous_actuation=float(record.actuation_time[k - 1]) if k else None,
@@ -806,7 +812,7 @@ def _run(
             new_reals, new_ints, record.motor_energy[k] = _advance(
                 plant, t, parts, reals, ints, record.target_x[k], transfers, locate
             )
-            record.u_applied[k] = new_reals[i_u_applied]
+            record.u_applied[k] = new_reals[_U_APPLIED]
             reals, ints = new_reals, new_ints
             grasped = len(transfers.grasps) > grasps_before
             if grasped:
@@ -825,7 +831,7 @@ def _run(
                     failed_grasp = True
                     break
     m = k + 1
-    state_log = record.reals[:m, :6]
+    state_log = record.reals[:m, :_N_STATE]
     joint_violations = int(
         np.count_nonzero(np.any(np.abs(state_log[:, :3]) > math.pi + JOINT_VIOLATION_TOLERANCE, 1))
     )
@@ -848,7 +854,7 @@ def _run(
         motor_energy_J=record.motor_energy[:m],
         target_x=record.target_x[:m],
         final_time=m * T,
-        final_state=reals[:6].copy(),
+        final_state=reals[:_N_STATE].copy(),
         sample_time=T,
         target_dx=float(target_dx),
         tau_max=float(tau_max),
@@ -877,17 +883,15 @@ def _grasp_event(
     energy: float,
     plant_model: model.RobotParameters,
 ) -> GraspEvent:
-    i_pivot = _REAL_OUTPUTS.index("x_pivot")
-    i_loss = _REAL_OUTPUTS.index("impact_loss_J")
-    pivot_new = float(reals_end[i_pivot])
-    loss = float(reals_end[i_loss] - reals_start[i_loss])
+    pivot_new = float(reals_end[_X_PIVOT])
+    loss = float(reals_end[_IMPACT_LOSS] - reals_start[_IMPACT_LOSS])
     event_time, speed, located, y_event = t + T, math.nan, False, 0.0
     if saved is not None:
         found = _locate_grasp(plant, saved, t, T, u, grasps_before)
         if found is not None:
             event_time, before = found
-            speed = float(np.linalg.norm(model.gripper_velocity(before[:6], plant_model)))
-            y_event = float(before[7])
+            speed = float(np.linalg.norm(model.gripper_velocity(before[:_N_STATE], plant_model)))
+            y_event = float(before[_Y_EE])
             located = True
         # Put the FMU back exactly where the uninstrumented step left it.
         plant.restore_state(saved)

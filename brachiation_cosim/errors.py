@@ -31,5 +31,9 @@ class ControllerError(BrachiationError, RuntimeError):
     """A controller returned what the loop cannot apply (a non-finite torque)."""
 
 
+class AnalysisError(BrachiationError, RuntimeError):
+    """An analysis computation (e.g. the free swing's integration) failed."""
+
+
 class OutputError(BrachiationError, OSError):
     """An output folder cannot be written (e.g. another run is writing into it)."""

@@ -36,6 +36,7 @@ __all__ = [
     "VARIABLES",
     "VALUE_REFERENCES",
     "REAL_OUTPUT_NAMES",
+    "STATE_NAMES",
     "OUTPUT_DEPENDENCIES",
     "DERIVATIVE_DEPENDENCIES",
     "INITIAL_UNKNOWN_DEPENDENCIES",
@@ -502,15 +503,17 @@ REAL_OUTPUT_NAMES: tuple[str, ...] = tuple(
     v.name for v in VARIABLES if v.type == "Real" and v.causality == "output"
 )
 
-_STATES = ("theta1", "theta2", "theta3", "omega1", "omega2", "omega3")
+#: The state's components, in order: the joint angles theta1..3 (rad), then their rates
+#: omega1..3 (rad/s); :mod:`brachiation_cosim.model` and the co-simulation use this order.
+STATE_NAMES: tuple[str, ...] = ("theta1", "theta2", "theta3", "omega1", "omega2", "omega3")
 _PHYSICAL = ("m1", "m2", "m3", "l", "g", "fv1", "fv2", "fv3")
 
 #: ModelStructure/Outputs: output -> (dependencies, dependenciesKind; None: kind not given).
 OUTPUT_DEPENDENCIES: dict[str, tuple[tuple[str, ...], str | None]] = {
-    **{name: ((name,), "constant") for name in _STATES},
+    **{name: ((name,), "constant") for name in STATE_NAMES},
     "x_ee": (("theta1", "theta3"), "dependent"),
     "y_ee": (("theta1", "theta3"), "dependent"),
-    "energy": (_STATES, "dependent"),
+    "energy": (STATE_NAMES, "dependent"),
     "u_applied": (("u",), "dependent"),
     "x_pivot": ((), None),
     "y_pivot": ((), None),
@@ -524,7 +527,7 @@ DERIVATIVE_DEPENDENCIES: dict[str, tuple[tuple[str, ...], str | None]] = {
     "der(theta1)": (("omega1",), "constant"),
     "der(theta2)": (("omega2",), "constant"),
     "der(theta3)": (("omega3",), "constant"),
-    **{f"der({w})": (("u", *_STATES), "dependent") for w in ("omega1", "omega2", "omega3")},
+    **{f"der({w})": (("u", *STATE_NAMES), "dependent") for w in ("omega1", "omega2", "omega3")},
 }
 
 #: ModelStructure/InitialUnknowns: in Initialization Mode the parameters are knowns too.
@@ -533,12 +536,12 @@ INITIAL_UNKNOWN_DEPENDENCIES: dict[str, tuple[tuple[str, ...], str | None]] = {
     "der(theta2)": (("omega2",), "constant"),
     "der(theta3)": (("omega3",), "constant"),
     **{
-        f"der({w})": ((*_PHYSICAL, "tau_max", "u", *_STATES), None)
+        f"der({w})": ((*_PHYSICAL, "tau_max", "u", *STATE_NAMES), None)
         for w in ("omega1", "omega2", "omega3")
     },
     "x_ee": (("l", "theta1", "theta3"), None),
     "y_ee": (("l", "theta1", "theta3"), None),
-    "energy": (("m1", "m2", "m3", "l", "g", *_STATES), None),
+    "energy": (("m1", "m2", "m3", "l", "g", *STATE_NAMES), None),
     "u_applied": (("tau_max", "u"), None),
     "x_pivot": ((), None),
     "y_pivot": ((), None),

@@ -17,6 +17,7 @@ from dataclasses import asdict, dataclass, fields, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .fmu_variables import STATE_NAMES as STATE_NAMES  # re-exported: the state's order
 from .generated import robot_equations as eq
 
 __all__ = [
@@ -44,9 +45,6 @@ PAPER_START_STATE = np.array([-math.pi, 0.0, 0.0, 0.0, 0.0, 0.0])
 HANGING_STATE = np.array([-math.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0])
 
 
-#: The state's components, in order: the joint angles theta1..3 (rad), then their rates
-#: omega1..3 (rad/s).
-STATE_NAMES = ("theta1", "theta2", "theta3", "omega1", "omega2", "omega3")
 #: The order of :attr:`RobotParameters.physical`: the argument of the generated functions
 #: (:data:`brachiation_cosim.equations.PARAMETER_NAMES`) and of the C kernels.
 PHYSICAL_NAMES = ("m1", "m2", "m3", "l", "g", "fv1", "fv2", "fv3")

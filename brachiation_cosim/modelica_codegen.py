@@ -614,9 +614,6 @@ def generate_robot_model(e: RobotExpressions | None = None) -> str:
     return "\n".join(lines)
 
 
-_STATE_NAMES = ("theta1", "theta2", "theta3", "omega1", "omega2", "omega3")
-
-
 @dataclass(frozen=True)
 class Example:
     """A simulation of ``Brachiation.Robot`` with its inputs driven, a model of
@@ -676,7 +673,7 @@ class Example:
     @property
     def start_values(self) -> dict[str, float]:
         """The initial state by name."""
-        return dict(zip(_STATE_NAMES, self.start, strict=True))
+        return dict(zip(fmu_variables.STATE_NAMES, self.start, strict=True))
 
 
 #: The examples: a free swing under a torque profile that saturates, and a run that passes the

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.integrate import solve_ivp
 
-from ..errors import ConfigError, FMUError
+from ..errors import AnalysisError, ConfigError, FMUError
 from ..model import PAPER_START_STATE, RobotParameters, state_derivative
 
 __all__ = [
@@ -178,7 +178,7 @@ def free_swing_trajectory(
         atol=1e-10,
     )
     if not solution.success:  # pragma: no cover - the free swing is smooth
-        raise RuntimeError(f"free swing integration failed: {solution.message}")
+        raise AnalysisError(f"free swing integration failed: {solution.message}")
     return Trajectory(
         time,
         solution.y.T.copy(),

@@ -22,47 +22,38 @@ the module only sees the affine model. A terminal cost is a larger ``Q_N``.
 
 Design choices (numerics)
 -------------------------
+The measurements behind them are in docs/tuned_controller.md, "Design notes: the LTV MPC core".
+
 * The ProxSuite solver is built once (``dense.QP(n_var, 0, n_in)`` and ``init`` on the first
   call) and then only updated; each solve is warm-started from the previous optimal input
   sequence shifted by one sample (last input repeated), which is what the receding horizon
   predicts for the new sample.
 * Conditioning: ProxSuite's preconditioner (its equilibration of H and the rows) is kept
   from one sample to the next, and recomputed only when the set of nonzero rows changes
-  (output rows that the caller fills only near the grasp). The state and output rows are
-  scaled to unit norm first. Both for the tuned controller's gripper-height rows
-  (1e-4..1e-2 m per N m): equilibrated at init while they were zero, they cost ProxSuite
-  25 iterations per sample in every later grasp window instead of 2-11, and 2.6x the
-  iterations over a five-transfer run (3839 against 1898, measured); refreshing the
-  preconditioner without the scaling let the last sample of each swing be reported
+  (output rows that the caller fills only near the grasp), after the state and output rows
+  are scaled to unit norm: a preconditioner equilibrated while rows were zero slows every
+  later solve that fills them, and one refreshed on unscaled rows reports feasible problems
   infeasible.
 * ProxSuite starts every solve with the proximal parameter ``mu_in = INITIAL_MU_IN = 1e-3``
   of the inequality rows (its default 1e-1) and divides it by 10 per outer iteration: with
-  the rows at unit scale, starting stiffer skips outer iterations that only shrink mu. Over
-  the QPs of a five-transfer run, replayed: 1232 iterations against 1954 with the default
-  (grasp windows 4.1 per sample against 9.7), 1155 with 1e-4; every QP solved, solutions
-  within 2e-7 (measured).
+  the rows at unit scale, starting stiffer skips outer iterations that only shrink mu.
 * Per sample, the whole QP (Hessian and gradient with the R and u_ref terms, symmetrised;
   the bound rows, lifted where unreachable, see below) is written by one call of
   :func:`condensed_qp` into buffers built once (:class:`brachiation_cosim.native.CondensedQP`)
   and handed to ProxSuite as they are; :func:`condensed_solution` maps the solution back.
-  Both run as C kernels when available: at the tuned controller's size (N = 30) the numpy
-  code cost several times ProxSuite's solve in call overhead (measured). The kernel condenses
-  the output cost by the backward recursion of its cost-to-go in state space, the numpy code
-  (the reference) by the output gains; the two agree to rounding.
+  Both run as C kernels when available, since at the MPC's sizes numpy's call overhead
+  outweighs ProxSuite's solve. The kernel condenses the output cost by the backward
+  recursion of its cost-to-go in state space, the numpy code (the reference) by the output
+  gains; the two agree to rounding.
 * Solver accuracy ``eps_abs = eps_rel = 1e-9`` (on primal and dual residuals; the relative
-  part scales with the norms of H v, g and C^T z): the problems are small, so a tight tolerance
-  costs only a few iterations and keeps the KKT conditions checkable to ~1e-8. A purely
-  absolute 1e-9 (eps_rel = 0) was tried and rejected: with gradients of order 1e2 the dual
-  residual stalls near 1e-8 and N = 50 problems ran to the iteration limit.
-* Iteration limit ``max_iter = 100`` outer ProxSuite iterations. Solved problems of the paper
-  preset take 2 outer iterations (at most 9 with N = 20, measured over 3 s runs), so the limit
-  only bounds the time spent on a problem that will fail anyway.
-* Cold retry: warm-started from the previous sample (with the preconditioner of the first
-  problem), ProxSuite was seen to miss the infeasibility of a jointly infeasible QP and to run
-  for tens of thousands of inner iterations (18 s for one N = 50 sample). A fresh ``init``
-  detects the same infeasibility in about 10 iterations. So a failed warm solve is retried once
-  from a fresh init (``cold_retry``, default on), and only a failed retry is reported as a
-  failure.
+  part scales with the norms of H v, g and C^T z): the problems are small, so a tight
+  tolerance costs only a few iterations and keeps the KKT conditions checkable, and the
+  relative part keeps the dual residual reachable when the gradients are large.
+* Iteration limit ``max_iter = 100`` outer ProxSuite iterations, far above what a solved
+  problem takes, so the limit only bounds the time spent on a problem that fails anyway.
+* Cold retry: a failed warm solve is retried once from a fresh init (``cold_retry``, default
+  on), and only a failed retry is reported as a failure, since a warm-started ProxSuite can
+  miss the infeasibility of a jointly infeasible QP that a fresh ``init`` detects quickly.
 * A state-bound row that no input inside the box can satisfy (the prediction lies beyond
   the bound whatever the input, e.g. an angle measured a hair below -pi, or an angle whose
   next value is fixed by the current velocity, since Euler's theta(k+1) = theta(k) + T
@@ -383,6 +374,9 @@ class LinearTimeVaryingMPC:
     bounded_outputs : sequence of int
         Outputs that may get per-stage bounds at each solve (``y_min``/``y_max`` of
         :meth:`solve`); each adds N constraint rows, infinite bounds leave them inactive.
+    max_iter_in : int or None
+        ProxSuite's limit on the inner iterations of each outer iteration; None keeps
+        ProxSuite's default.
 
     Notes
     -----
@@ -406,6 +400,7 @@ class LinearTimeVaryingMPC:
         eps_rel: float = DEFAULT_EPS_REL,
         cold_retry: bool = True,
         bounded_outputs: tuple[int, ...] = (),
+        max_iter_in: int | None = None,
     ) -> None:
         if horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {horizon}")
@@ -440,6 +435,8 @@ class LinearTimeVaryingMPC:
         self._qp.settings.default_mu_in = INITIAL_MU_IN
         self.cold_retry = bool(cold_retry)
         self._qp.settings.max_iter = int(max_iter)
+        if max_iter_in is not None:
+            self._qp.settings.max_iter_in = int(max_iter_in)
         self._qp.settings.verbose = False
         self._initialised = False
         self._row_pattern: bytes | None = None

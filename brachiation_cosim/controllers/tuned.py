@@ -597,11 +597,12 @@ class TunedController:
             6, 1, 10, n, u_min=-tau, u_max=tau,
             x_min=[-math.pi] * 3 + [-np.inf] * 3, x_max=[math.pi] * 3 + [np.inf] * 3,
             max_iter=self.settings.max_iter, bounded_outputs=guard_rows,
+            # ProxQP's max_iter bounds its outer iterations only; on a nearly infeasible QP
+            # the inner loop (default 1500 per outer step) can run for seconds
+            # (docs/tuned_controller.md, Design). Bound it so a bad sample costs at most a few
+            # ms and falls back.
+            max_iter_in=MAX_INNER_ITERATIONS,
         )
-        # ProxQP's max_iter bounds its outer iterations only; on a nearly infeasible QP the
-        # inner loop (default 1500 per outer step) can run for seconds (docs/tuned_controller.md,
-        # Design). Bound it so a bad sample costs at most a few ms and falls back.
-        self._mpc.settings.max_iter_in = MAX_INNER_ITERATIONS
         self._q = np.diag([self.settings.q_angle] * 3 + [self.settings.q_rate] * 3)
         self._r = np.full((n, 1, 1), self.settings.r_torque)  # per stage: no broadcast per call
         # Per-sample buffers of compute. Output map: state rows fixed, gripper rows filled
