@@ -538,6 +538,7 @@ BAD_CALLS = {
         **{**SWING_QP, "starts": [0, 3]})),
     "swing_step_qp: starts 2-D": ("starts", lambda: native.swing_step_qp(
         **{**SWING_QP, "starts": [[0, 1]]})),
+    "through_grasp: x": ("x", lambda: native.through_grasp(np.zeros(5), 0.0, 0.01, P, 0.0)),
     **{
         f"joint_update: {name}": (name, lambda name=name, value=value: native.joint_update(
             **{**JOINT_UPDATE, name: value}))
@@ -966,11 +967,26 @@ def test_joint_update_matches_numpy_with_a_held_torque():
                                   native.joint_update(*held_all_along)[0])
 
 
+@pytest.mark.parametrize("params", list(PARAMETERS.values()), ids=list(PARAMETERS))
+def test_through_grasp_matches_numpy(params: RobotParameters):
+    """Random states, torques and capture times, the sample's ends included."""
+    from brachiation_cosim.controllers import estimation
+
+    rng = np.random.default_rng(6)
+    states = random_states(rng, 40)
+    for k in range(states.shape[1]):
+        capture = (0.0, 0.01, rng.uniform(0.0, 0.01))[k % 3]
+        torque = rng.uniform(-20.0, 20.0)
+        assert_close(native.through_grasp(states[:, k], torque, 0.01, params, capture),
+                     estimation._through_grasp.numpy(states[:, k], torque, 0.01, params,
+                                                     capture))
+
+
 def test_the_grasp_window_kernels_are_dispatched_from_their_numpy_code():
-    from brachiation_cosim.controllers.estimation import _joint_update
+    from brachiation_cosim.controllers.estimation import _joint_update, _through_grasp
     from brachiation_cosim.controllers.grasp_window import rollout_with_jacobians, swing_step_qp
 
-    for function in (swing_step_qp, rollout_with_jacobians, _joint_update):
+    for function in (swing_step_qp, rollout_with_jacobians, _joint_update, _through_grasp):
         assert callable(function.numpy) and function is not function.numpy
 
 

@@ -302,6 +302,7 @@ def _estimated(nominal: RobotParameters, values: NDArray) -> RobotParameters:
     return nominal.with_estimate(**dict(zip(ESTIMATED_PARAMETERS, values.tolist(), strict=True)))
 
 
+@native.accelerated(native.through_grasp)
 def _through_grasp(
     x: NDArray, torque: float, sample_time: float, params: RobotParameters,
     capture_time: float,
@@ -310,7 +311,9 @@ def _through_grasp(
     ``capture_time`` s into it, in the new support frame (rad, rad/s): the model (RK4,
     ``torque`` N m held) runs from ``x`` to the capture, the impact
     (:func:`model.grasp_transition`) maps the state into the new frame, and the model runs
-    on for the rest of the sample."""
+    on for the rest of the sample. Runs as the C kernel
+    :func:`brachiation_cosim.native.through_grasp` when available (the same to rounding):
+    :meth:`JointEstimator.through_grasp` evaluates it ~18 times."""
     from .discrete_model import rk4_step_with_jacobians
 
     def step(state: NDArray, h: float, parameters: RobotParameters) -> NDArray:
@@ -435,15 +438,16 @@ class JointEstimator:
         measured = np.asarray(measured, dtype=float)
         weights = 1.0 / np.diag(self._measurement)
 
-        def predicted(augmented: NDArray, tau: float) -> NDArray:
-            return _through_grasp(
-                augmented[:6], torque, t, _estimated(self.nominal, augmented[6:]), tau
-            )
+        # The estimate as a model, made once (making one costs more than the kernel's step).
+        estimate = _estimated(self.nominal, self.mean[6:])
+
+        def predicted(state: NDArray, params: RobotParameters, tau: float) -> NDArray:
+            return _through_grasp(state, torque, t, params, tau)
 
         seen: dict[float, NDArray] = {}
 
         def misfit(tau: float) -> float:
-            seen[tau] = predicted(self.mean, tau)
+            seen[tau] = predicted(self.mean[:6], estimate, tau)
             error = seen[tau] - measured
             error[:3] -= 2.0 * math.pi * np.round(error[:3] / (2.0 * math.pi))
             return float(error @ (weights * error))
@@ -461,7 +465,7 @@ class JointEstimator:
         if near[0] == near[1] or near[1] == near[2]:  # at an end of the sample
             near = np.array([near[0], 0.5 * (near[0] + near[2]), near[2]])
         tau, curvature = _parabola_minimum(near, [misfit(value) for value in near], t)
-        centre = predicted(self.mean, tau)
+        centre = predicted(self.mean[:6], estimate, tau)
         # That time's uncertainty (the misfit rises by 1 at one standard deviation), and the
         # prediction's sensitivity to it: the state after the grasp is no better known.
         tau_variance = min(1.0 / curvature if curvature > 0.0 else math.inf, (0.5 * t) ** 2)
@@ -474,7 +478,8 @@ class JointEstimator:
         for i in (*range(6), *(6 + ESTIMATED_PARAMETERS.index(n) for n in _IMPACT_PARAMETERS)):
             moved = self.mean.copy()
             moved[i] += steps[i]
-            jac[:6, i] = (predicted(moved, tau) - centre) / steps[i]
+            params = estimate if i < 6 else _estimated(self.nominal, moved[6:])
+            jac[:6, i] = (predicted(moved[:6], params, tau) - centre) / steps[i]
         # The angles on the measurement's side of each 2 pi cut.
         centre[:3] += 2.0 * math.pi * np.round((measured[:3] - centre[:3]) / (2.0 * math.pi))
         self.mean = np.r_[centre, self.mean[6:]]

@@ -29,6 +29,7 @@ from .kernels import (
     rollout_with_feedback,
     rollout_with_jacobians,
     swing_step_qp,
+    through_grasp,
 )
 from .loader import (
     COMPILE_FLAGS,
@@ -62,4 +63,5 @@ __all__ = [
     "rollout_with_jacobians",
     "swing_step_qp",
     "joint_update",
+    "through_grasp",
 ]

@@ -36,7 +36,9 @@ that callers can swap them in and keep the numpy code as the fallback:
   input blocking), :func:`brachiation_cosim.controllers.grasp_window.swing_step_qp`
   (``mpc.c``);
 * :func:`joint_update`: one prediction and correction of the joint estimator's extended
-  Kalman filter (13 states), ``brachiation_cosim.controllers.estimation._joint_update``.
+  Kalman filter (13 states), ``brachiation_cosim.controllers.estimation._joint_update``;
+* :func:`through_grasp`: the state through a sample with a grasp (RK4, the impact, RK4),
+  ``brachiation_cosim.controllers.estimation._through_grasp``.
 
 The results agree with numpy's to rounding: the C code follows numpy's evaluation order
 term by term, but its sums of products cannot follow BLAS's (largest deviation measured
@@ -1117,3 +1119,53 @@ def joint_update(
     if status:
         raise np.linalg.LinAlgError("Singular matrix")
     return mean_out, cov_out
+
+
+def through_grasp(
+    x: ArrayLike, torque: float, sample_time: float, params: RobotParameters,
+    capture_time: float,
+) -> NDArray[np.float64]:
+    """The state at the end of a sample in which the free gripper was captured.
+
+    The kernel of ``brachiation_cosim.controllers.estimation._through_grasp``, whose
+    docstring states it (RK4 to the capture, the impact of
+    :func:`brachiation_cosim.model.grasp_transition` with its relabelling, RK4 on); the same
+    arguments.
+
+    Parameters
+    ----------
+    x : array_like, shape (6,)
+        The state at the start of the sample: theta1..3 (rad), omega1..3 (rad/s).
+    torque : float
+        The torque held over the sample, N m.
+    sample_time : float
+        s.
+    params : RobotParameters
+        The model before the grasp (m1 and m3 swap roles after it).
+    capture_time : float
+        When the gripper was captured, s after the start of the sample.
+
+    Returns
+    -------
+    ndarray, shape (6,)
+        The state at the end of the sample in the new support frame.
+
+    Raises
+    ------
+    ValueError
+        If a shape is wrong.
+    numpy.linalg.LinAlgError
+        If the impact's system is singular (as ``np.linalg.solve``).
+    NativeError
+        If the kernels are unavailable.
+    """
+    state = _array(x, "x")
+    _check(state, "x", (6,), "(6,)")
+    out = np.empty(6)
+    status = _load().bc_through_grasp(
+        _physical(params), _ptr(state), float(torque), float(sample_time),
+        float(capture_time), _ptr(out),
+    )
+    if status:
+        raise np.linalg.LinAlgError("Singular matrix")
+    return out

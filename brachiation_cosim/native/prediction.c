@@ -453,6 +453,44 @@ BC_EXPORT void bc_closed_loop_sensitivities(int count, const double *a, const do
 static inline double nan_max(double a, double b) { return (a != a || a > b) ? a : b; }
 static inline double nan_min(double a, double b) { return (a != a || a < b) ? a : b; }
 
+/* Solve a x = b in place: a (n, n) is overwritten by its LU factors (partial pivoting: the
+ * largest magnitude, the first of equals, as LAPACK's idamax), b (n, nrhs) by x. Returns 0, or
+ * 1 if a pivot is an exact zero (a singular matrix, as np.linalg.solve refuses it). */
+static int lu_solve(int n, double *a, int nrhs, double *b) {
+    int i, j, l;
+    for (l = 0; l < n; l++) {
+        int pivot = l;
+        for (i = l + 1; i < n; i++)
+            if (fabs(a[i * n + l]) > fabs(a[pivot * n + l])) pivot = i;
+        if (a[pivot * n + l] == 0.0) return 1;
+        if (pivot != l) {
+            for (j = 0; j < n; j++) {
+                const double t = a[l * n + j];
+                a[l * n + j] = a[pivot * n + j];
+                a[pivot * n + j] = t;
+            }
+            for (j = 0; j < nrhs; j++) {
+                const double t = b[l * nrhs + j];
+                b[l * nrhs + j] = b[pivot * nrhs + j];
+                b[pivot * nrhs + j] = t;
+            }
+        }
+        for (i = l + 1; i < n; i++) {
+            const double factor = a[i * n + l] / a[l * n + l];
+            for (j = l + 1; j < n; j++) a[i * n + j] -= factor * a[l * n + j];
+            for (j = 0; j < nrhs; j++) b[i * nrhs + j] -= factor * b[l * nrhs + j];
+        }
+    }
+    for (l = n - 1; l >= 0; l--) {
+        for (j = 0; j < nrhs; j++) {
+            double s = b[l * nrhs + j];
+            for (i = l + 1; i < n; i++) s -= a[l * n + i] * b[i * nrhs + j];
+            b[l * nrhs + j] = s / a[l * n + l];
+        }
+    }
+    return 0;
+}
+
 #define NE 13 /* the joint estimator's augmented state: 6 joint states, 7 parameters */
 #define NP (NE - NX)
 
@@ -545,36 +583,7 @@ BC_EXPORT int bc_joint_update(const double physical[8], const int index[NP],
         for (j = 0; j < NX; j++) lu[i * NX + j] = cov[i * NE + j] + measurement[i * NX + j];
         for (j = 0; j < NE; j++) gain_t[i * NE + j] = cov[i * NE + j];
     }
-    for (l = 0; l < NX; l++) {
-        int pivot = l;
-        for (i = l + 1; i < NX; i++)
-            if (fabs(lu[i * NX + l]) > fabs(lu[pivot * NX + l])) pivot = i;
-        if (lu[pivot * NX + l] == 0.0) return 1;
-        if (pivot != l) {
-            for (j = 0; j < NX; j++) {
-                const double t = lu[l * NX + j];
-                lu[l * NX + j] = lu[pivot * NX + j];
-                lu[pivot * NX + j] = t;
-            }
-            for (j = 0; j < NE; j++) {
-                const double t = gain_t[l * NE + j];
-                gain_t[l * NE + j] = gain_t[pivot * NE + j];
-                gain_t[pivot * NE + j] = t;
-            }
-        }
-        for (i = l + 1; i < NX; i++) {
-            const double factor = lu[i * NX + l] / lu[l * NX + l];
-            for (j = l + 1; j < NX; j++) lu[i * NX + j] -= factor * lu[l * NX + j];
-            for (j = 0; j < NE; j++) gain_t[i * NE + j] -= factor * gain_t[l * NE + j];
-        }
-    }
-    for (l = NX - 1; l >= 0; l--) {
-        for (j = 0; j < NE; j++) {
-            double s = gain_t[l * NE + j];
-            for (i = l + 1; i < NX; i++) s -= lu[l * NX + i] * gain_t[i * NE + j];
-            gain_t[l * NE + j] = s / lu[l * NX + l];
-        }
-    }
+    if (lu_solve(NX, lu, NE, gain_t)) return 1;
     /* mean = (x', p) + gain innovation, the parameters clipped */
     for (i = 0; i < NE; i++) {
         double s = 0.0;
@@ -593,5 +602,75 @@ BC_EXPORT int bc_joint_update(const double physical[8], const int index[NP],
     for (i = 0; i < NE; i++)
         for (j = 0; j < NE; j++)
             cov_out[i * NE + j] = 0.5 * (left[i * NE + j] + left[j * NE + i]);
+    return 0;
+}
+
+/* math.pi, the double nearest pi (C99's math.h need not define a constant for it). */
+static const double PI = 3.141592653589793;
+
+/* numpy's float remainder a % m for m > 0: fmod is exact, then the result takes m's sign. */
+static double remainder_of(double a, double m) {
+    double r = fmod(a, m);
+    if (r != 0.0 && r < 0.0) r += m;
+    return r;
+}
+
+/* estimation._through_grasp: the state at the end of a sample of h s in which the free
+ * gripper was captured capture_time s into it, in the new support frame. RK4 (the states of
+ * bc_rk4_step_with_jacobians) under u to the capture; the plastic impact of
+ * model.grasp_transition, M (q+ - q-) = J' Lambda with J q+ = 0 in the extended coordinates
+ * (pivot_x, pivot_y, theta), as the 7 x 7 system [[M, -J'], [J, 0]] (q+, Lambda) = (M q-, 0);
+ * the relabelling (theta1 + theta3 + pi, theta2 - theta3 - pi, -theta3) wrapped around
+ * (-pi/2, 0, 0), rates (w1 + w3, w2 - w3, -w3), and m1, m3 swapped; RK4 on for the rest.
+ * x, out: (6). Returns 0, or 1 if the impact's system is singular. */
+BC_EXPORT int bc_through_grasp(const double physical[8], const double x[NX], double u,
+                               double h, double capture_time, double out[NX]) {
+    static const double centre[3] = {-0.5 * PI, 0.0, 0.0};
+    BrachiationParameters p;
+    double before[NX], after[NX], a[NX * NX], b[NX], mass[25], jacobian[10];
+    double kkt[49], rhs[7], qdot_minus[5], swapped[8];
+    int i, j;
+    if (capture_time > 0.0) {
+        bc_rk4_step_with_jacobians(physical, 1, x, &u, capture_time, before, a, b);
+    } else {
+        for (i = 0; i < NX; i++) before[i] = x[i];
+    }
+    set_parameters(physical, &p);
+    brachiation_impact_matrices(&p, before, mass, jacobian);
+    qdot_minus[0] = qdot_minus[1] = 0.0;
+    for (i = 0; i < 3; i++) qdot_minus[2 + i] = before[3 + i];
+    for (i = 0; i < 49; i++) kkt[i] = 0.0;
+    for (i = 0; i < 5; i++) {
+        double s = 0.0;
+        for (j = 0; j < 5; j++) {
+            kkt[i * 7 + j] = mass[i * 5 + j];
+            s += mass[i * 5 + j] * qdot_minus[j];
+        }
+        rhs[i] = s;
+        for (j = 0; j < 2; j++) {
+            kkt[i * 7 + 5 + j] = -jacobian[j * 5 + i];
+            kkt[(5 + j) * 7 + i] = jacobian[j * 5 + i];
+        }
+    }
+    rhs[5] = rhs[6] = 0.0;
+    if (lu_solve(7, kkt, 1, rhs)) return 1;
+    {
+        const double th1 = before[0], th2 = before[1], th3 = before[2];
+        const double w1 = rhs[2], w2 = rhs[3], w3 = rhs[4];
+        const double theta[3] = {th1 + th3 + PI, th2 - th3 - PI, -th3};
+        for (i = 0; i < 3; i++)
+            after[i] = remainder_of(theta[i] - centre[i] + PI, 2.0 * PI) - PI + centre[i];
+        after[3] = w1 + w3;
+        after[4] = w2 - w3;
+        after[5] = -w3;
+    }
+    for (i = 0; i < 8; i++) swapped[i] = physical[i];
+    swapped[0] = physical[2];
+    swapped[2] = physical[0];
+    if (h - capture_time > 0.0) {
+        bc_rk4_step_with_jacobians(swapped, 1, after, &u, h - capture_time, out, a, b);
+    } else {
+        for (i = 0; i < NX; i++) out[i] = after[i];
+    }
     return 0;
 }
