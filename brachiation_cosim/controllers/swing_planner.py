@@ -71,6 +71,8 @@ from .discrete_model import (
 __all__ = [
     "SwingProblem",
     "SwingPlan",
+    "PlannerOptions",
+    "DEFAULT_PLANNER_OPTIONS",
     "grasp_pose",
     "plan_swing",
     "is_bent",
@@ -208,6 +210,122 @@ class SwingPlan:
     @property
     def final_state(self) -> NDArray[np.float64]:
         return self.states[:, -1]
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """Numerical settings of :func:`plan_swing`: penalties, trust region, stopping, ProxQP.
+
+    What a swing must do is its :class:`SwingProblem`; these settings only decide how the
+    SQP gets there. The defaults are the values every plan of the tuned controller uses (the
+    measurements of docs/tuned_controller.md are taken with them).
+
+    Attributes
+    ----------
+    terminal_weight : float
+        Weight of the squared shifted terminal residual ``|R x_n - values + shift|^2``, per
+        unit of each row squared (1/rad^2, s^2/rad^2, s^2/m^2). Large enough that the
+        residual left at the optimum is far below the controller's tolerances, small enough
+        to keep the Gauss-Newton Hessian well conditioned (the augmented-Lagrangian shift
+        removes the rest).
+    penalty_weight : float
+        Weight of the squared bound violations: joint bounds (1/rad^2) and the gripper above
+        its end height (1/m^2). Chosen like ``terminal_weight``: violations of the optimum far
+        below the tolerances, Hessian still well conditioned.
+    terminal_lqr_scale : float
+        Terminal weight of the LQR recursion that gives the rollouts' feedback gains, as a
+        multiple of its stage weight ``_ROLLOUT_Q`` (dimensionless): the feedback holds the
+        final state, on which the terminal condition acts, more firmly than the states on
+        the way.
+    initial_damping : float
+        Levenberg-Marquardt damping ``lm`` of the first subproblem, added as ``lm * |dv|^2``,
+        1/(N^2 m^2). Small against the cost's curvature, so the first step is nearly the
+        Gauss-Newton step.
+    min_damping : float
+        Floor of ``lm``, 1/(N^2 m^2): keeps the subproblem's Hessian strictly positive
+        definite where the Gauss-Newton Hessian is singular.
+    damping_decrease : float
+        ``lm`` is divided by this after a step whose ratio exceeds ``expand_ratio``
+        (dimensionless): a good model needs less damping.
+    damping_increase : float
+        ``lm`` is multiplied by this after a rejected step (dimensionless): the damping
+        grows faster than it falls, so a run of rejected steps moves towards short
+        gradient steps.
+    initial_trust : float
+        Trust radius of the first subproblem, the bound on every ``|dv_k|``, N m. A quarter
+        of the default torque limit: the first steps may change the seed's torques a lot.
+    min_trust : float
+        The step search of one iteration gives up below this trust radius, N m: more than
+        seven orders of magnitude below ``initial_trust``, where no further shrinking is
+        expected to find a decrease.
+    trust_growth : float
+        Factor of the trust radius after a step whose ratio exceeds ``expand_ratio``
+        (dimensionless): the classic doubling of the ratio rule.
+    max_trust_per_torque_limit : float
+        The trust radius grows to at most this multiple of ``SwingProblem.torque_limit``
+        (dimensionless): a step of ``2 torque_limit`` spans the whole torque range, so a
+        larger box would add nothing.
+    expand_ratio : float
+        Ratio of actual to predicted cost decrease above which the trust radius grows and the
+        damping falls (dimensionless): the classic 3/4 of the ratio rule.
+    shrink_ratio : float
+        Ratio below which an accepted step shrinks the trust radius (dimensionless): the
+        classic 1/4 of the ratio rule.
+    trust_shrink : float
+        Factor of the trust radius after an accepted step with a ratio below
+        ``shrink_ratio`` (dimensionless): the classic halving of the ratio rule.
+    reject_shrink : float
+        Factor of the trust radius after a rejected step (dimensionless): smaller than
+        ``trust_shrink``, because a rejected step shows the linear model failing at that
+        radius, a poor accepted one only its inaccuracy.
+    min_step : float
+        The SQP stops when the largest ``|dv_k|`` of an accepted step is below this, N m:
+        the iterates no longer move.
+    bound_tolerance : float
+        A plan counts as converged only with every joint-bound violation below this, rad:
+        the bounds are penalties, so a tiny violation remains; this one is far below the
+        joint margin (``SwingProblem.joint_margin``).
+    qp_eps_abs : float
+        ProxQP's absolute accuracy ``eps_abs`` on its primal and dual residuals: solved
+        tightly, the ratio test judges the linear model, not the QP's error.
+    qp_eps_primal_inf : float
+        ProxQP's primal infeasibility threshold ``eps_primal_inf`` (dimensionless): small
+        enough to switch the test off, because ``dv = 0`` is feasible by construction (see
+        :func:`_trust_region_step`).
+    qp_max_iter : int
+        ProxQP's limit ``max_iter`` on its outer iterations: an unfinished QP still gives a
+        trial step, which the ratio test of :func:`plan_swing` judges.
+    qp_max_iter_in : int
+        ProxQP's limit ``max_iter_in`` on the inner iterations of each outer one: with the
+        default limit (1500) the inner loop can run for tens of seconds on a nearly
+        infeasible subproblem (docs/tuned_controller.md, Design notes).
+    """
+
+    terminal_weight: float = 1e4
+    penalty_weight: float = 1e4
+    terminal_lqr_scale: float = 100.0
+    initial_damping: float = 1e-3
+    min_damping: float = 1e-9
+    damping_decrease: float = 3.0
+    damping_increase: float = 4.0
+    initial_trust: float = 5.0
+    min_trust: float = 1e-7
+    trust_growth: float = 2.0
+    max_trust_per_torque_limit: float = 2.0
+    expand_ratio: float = 0.75
+    shrink_ratio: float = 0.25
+    trust_shrink: float = 0.5
+    reject_shrink: float = 0.3
+    min_step: float = 1e-7
+    bound_tolerance: float = 1e-6
+    qp_eps_abs: float = 1e-9
+    qp_eps_primal_inf: float = 1e-14
+    qp_max_iter: int = 300
+    qp_max_iter_in: int = 100
+
+
+#: The settings :func:`plan_swing` uses unless given others.
+DEFAULT_PLANNER_OPTIONS = PlannerOptions()
 
 
 def grasp_pose(
@@ -350,6 +468,7 @@ def _trust_region_step(
     upper: NDArray,
     reach: NDArray,
     box: NDArray,
+    options: PlannerOptions = DEFAULT_PLANNER_OPTIONS,
 ) -> NDArray:
     """The step of one SQP subproblem of :func:`plan_swing`, by ProxQP.
 
@@ -362,22 +481,100 @@ def _trust_region_step(
     to their current violation), so ProxQP's infeasibility test is switched off: at its
     default threshold it declares some of these QPs infeasible and returns a step far from
     their optimum, which the ratio test then rejects or takes as a poor step. The numbers:
-    docs/tuned_controller.md, Design notes.
+    docs/tuned_controller.md, Design notes. ProxQP's accuracy and iteration limits are the
+    ``qp_*`` fields of ``options``.
     """
     live = (lower > -reach) | (upper < reach)
     qp = proxqp.dense.QP(hessian.shape[0], 0, int(np.count_nonzero(live)), True)
-    qp.settings.eps_abs = 1e-9
-    qp.settings.eps_primal_inf = 1e-14
+    qp.settings.eps_abs = options.qp_eps_abs
+    qp.settings.eps_primal_inf = options.qp_eps_primal_inf
     # An unfinished QP still gives a trial step; the ratio test of plan_swing judges it.
-    qp.settings.max_iter = 300
+    qp.settings.max_iter = options.qp_max_iter
     # ProxQP bounds only its outer iterations by max_iter; unbounded, the inner loop
     # (default 1500 per outer step) can run for tens of seconds on a nearly infeasible
     # subproblem (docs/tuned_controller.md, Design notes).
-    qp.settings.max_iter_in = 100
+    qp.settings.max_iter_in = options.qp_max_iter_in
     qp.settings.verbose = False
     qp.init(hessian, gradient, None, None, rows[live], lower[live], upper[live], -box, box)
     qp.solve()
     return np.array(qp.results.x)
+
+
+def _approach_sensitivity(
+    states: NDArray, sens: NDArray, n: int, n_approach: int, params: RobotParameters
+) -> NDArray:
+    """Sensitivity of the gripper velocity over the approach window to ``dv`` in :func:`plan_swing`.
+
+    The window is the last ``n_approach`` samples of ``states`` (6, n + 1); ``sens`` are the
+    closed-loop state sensitivities (n + 1, 6, n). The velocity ``J(theta) omega`` is
+    linearised in the whole state (through the gripper position's Hessian for theta).
+    Returns the rows, shape (2 n_approach, n), sample by sample, x before y.
+    """
+    window = states[:, n + 1 - n_approach :]
+    jac_w = model.gripper_jacobian(window[:3], params)  # (2, 3, L)
+    hess_w = eq.gripper_position_hessian(params.physical, window[:3]).reshape(
+        2, 3, 3, n_approach
+    )
+    dv_dtheta = np.einsum("ikjl,kl->ijl", hess_w, window[3:])
+    dv_dx = np.concatenate([dv_dtheta, jac_w], axis=1)  # (2, 6, L)
+    return np.einsum("ijl,lja->lia", dv_dx, sens[n + 1 - n_approach :]).reshape(
+        2 * n_approach, n
+    )
+
+
+def _linearised_bounds(
+    states: NDArray,
+    torques: NDArray,
+    sens: NDArray,
+    du: NDArray,
+    n: int,
+    limit: float,
+    theta_high: NDArray,
+    ceiling: float,
+    params: RobotParameters,
+) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+    """The bounds of one SQP subproblem of :func:`plan_swing`, linearised in ``dv``.
+
+    ``sens`` (n + 1, 6, n) and ``du`` (n, n) are the closed-loop sensitivities of the states
+    and torques; the bounds are ``|u_k| <= limit``, ``|theta| <= theta_high`` at every
+    sample after the start and the gripper not above ``ceiling`` before the end.
+
+    Returns
+    -------
+    o_rows, o_values : ndarray
+        The violated joint and height bounds, as rows on ``dv`` and their violations (for
+        the Gauss-Newton penalty).
+    c_matrix, c_low, c_high : ndarray
+        The constraint rows (torques, joints, heights) and their bounds on ``c_matrix dv``,
+        each relaxed to its current violation so that ``dv = 0`` is feasible.
+    """
+    thetas = states[:3, 1:]
+    s_theta = sens[1:, :3]  # (n, 3, n)
+    jac_y = model.gripper_jacobian(states[:3, 1:-1], params)[1]  # (3, n - 1)
+    # Heights above the planned end height: the gripper stays below it until the end.
+    height = model.gripper_position(states[:3, 1:-1], params)[1] - ceiling
+    s_height = np.einsum("ik,kij->kj", jac_y, sens[1:-1, :3])
+    # Bound violations: penalised (Gauss-Newton) and their rows relaxed (below).
+    over_i, over_k = np.nonzero(np.abs(thetas) > theta_high[:, None])
+    rows = [np.sign(thetas[over_i, over_k])[:, None] * s_theta[over_k, over_i]]
+    values = [np.abs(thetas[over_i, over_k]) - theta_high[over_i]]
+    above = np.nonzero(height > 0)[0]
+    rows.append(s_height[above])
+    values.append(height[above])
+    o_rows = np.concatenate(rows)
+    o_values = np.concatenate(values)
+    c_matrix = np.concatenate([du, s_theta.transpose(1, 0, 2).reshape(3 * n, n), s_height])
+    c_low = np.concatenate([
+        -limit - torques,
+        (np.minimum(-theta_high[:, None], thetas) - thetas).ravel(),
+        np.full(n - 1, -1e20),
+    ])
+    c_high = np.concatenate([
+        limit - torques,
+        (np.maximum(theta_high[:, None], thetas) - thetas).ravel(),
+        np.maximum(0.0, height) - height,
+    ])
+    return o_rows, o_values, c_matrix, c_low, c_high
 
 
 def plan_swing(
@@ -389,6 +586,8 @@ def plan_swing(
     warm_start_feedback: bool = False,
     initial_shift: NDArray | None = None,
     update_shift_at_stalls: bool = False,
+    *,
+    options: PlannerOptions = DEFAULT_PLANNER_OPTIONS,
 ) -> SwingPlan:
     """Plan a swing by sequential linearisation with ProxQP subproblems.
 
@@ -412,7 +611,9 @@ def plan_swing(
 
     A step is accepted when the rollout's true cost decreases; ``trust`` and ``lm`` follow
     the classic ratio rule. The first rollout tracks a kinematic guess (smooth step of the
-    joints from the start to the grasp pose) with the same feedback.
+    joints from the start to the grasp pose) with the same feedback. The weights
+    ``terminal_weight`` and ``penalty_weight``, the ratio rule's thresholds and factors and
+    the stopping thresholds are fields of ``options`` (:class:`PlannerOptions`).
 
     Parameters
     ----------
@@ -443,6 +644,8 @@ def plan_swing(
         :func:`plan_bent_swing`, for a bent swing the first try did not find; the stretched
         gait is planned without it (docs/tuned_controller.md, "The multiplier travels with
         the continuation").
+    options : PlannerOptions, keyword-only
+        The planner's numerical settings (default: ``DEFAULT_PLANNER_OPTIONS``).
 
     Returns
     -------
@@ -462,10 +665,10 @@ def plan_swing(
     # ends below the line (the first one ending just above its capture height, which is
     # below the line) starts on it, at the old rung.
     ceiling = max(problem.terminal_height, 0.0)
-    # Penalty weights: large enough that the terminal residual and bound violations of the
-    # optimum are far below the controller's tolerances (rad, rad/s), small enough to keep
-    # the Gauss-Newton Hessian well conditioned.
-    terminal_weight = 1e4
+    # Penalty weights (PlannerOptions): large enough that the terminal residual and bound
+    # violations of the optimum are far below the controller's tolerances (rad, rad/s),
+    # small enough to keep the Gauss-Newton Hessian well conditioned.
+    terminal_weight = options.terminal_weight
     # Augmented-Lagrangian shift of the terminal target: the penalty alone would leave a
     # residual of order (effort gradient) / terminal_weight; updating the shift by the
     # residual drives it to zero with a moderate, well-conditioned weight.
@@ -477,7 +680,7 @@ def plan_swing(
                 f"condition {term_values.size} rows"
             )
         shift = np.array(initial_shift, dtype=float).reshape(-1)
-    penalty_weight = 1e4
+    penalty_weight = options.penalty_weight
     limit = problem.torque_limit
     n_approach = min(problem.approach_samples, n)
     approach_target = np.array([0.0, problem.terminal_speed])[:, None]
@@ -486,7 +689,7 @@ def plan_swing(
         window = states_[:, n + 1 - n_approach :]
         return model.gripper_velocity(window, params) - approach_target  # (2, L)
 
-    p_end = 100.0 * _ROLLOUT_Q
+    p_end = options.terminal_lqr_scale * _ROLLOUT_Q
 
     def rollout(nominal: NDArray, torques_: NDArray, gains_: NDArray) -> tuple[NDArray, NDArray]:
         return rollout_with_feedback(start, nominal, torques_, gains_, h, limit, params)
@@ -522,8 +725,8 @@ def plan_swing(
         states, torques = rollout(states, torques, initial_gains)
     value, residual = evaluate(states, torques)
 
-    lm = 1e-3
-    trust = 5.0
+    lm = options.initial_damping
+    trust = options.initial_trust
     history: list[float] = []
     converged = False
     iteration = 0
@@ -544,54 +747,23 @@ def plan_swing(
             hess += 2.0 * problem.terminal_rate_weight * s_rate.T @ s_rate
             grad += 2.0 * problem.terminal_rate_weight * s_rate.T @ states[3:, -1]
         if n_approach:
-            window = states[:, n + 1 - n_approach :]
-            jac_w = model.gripper_jacobian(window[:3], params)  # (2, 3, L)
-            hess_w = eq.gripper_position_hessian(params.physical, window[:3]).reshape(
-                2, 3, 3, n_approach
-            )
-            dv_dtheta = np.einsum("ikjl,kl->ijl", hess_w, window[3:])
-            dv_dx = np.concatenate([dv_dtheta, jac_w], axis=1)  # (2, 6, L)
-            s_v = np.einsum("ijl,lja->lia", dv_dx, sens[n + 1 - n_approach :]).reshape(
-                2 * n_approach, n
-            )
+            s_v = _approach_sensitivity(states, sens, n, n_approach, params)
             r_v = approach_residual(states).T.reshape(2 * n_approach)
             hess += 2.0 * problem.approach_weight * s_v.T @ s_v
             grad += 2.0 * problem.approach_weight * s_v.T @ r_v
-        thetas = states[:3, 1:]
-        s_theta = sens[1:, :3]  # (n, 3, n)
-        jac_y = model.gripper_jacobian(states[:3, 1:-1], params)[1]  # (3, n - 1)
-        # Heights above the planned end height: the gripper stays below it until the end.
-        height = model.gripper_position(states[:3, 1:-1], params)[1] - ceiling
-        s_height = np.einsum("ik,kij->kj", jac_y, sens[1:-1, :3])
-        # Bound violations: penalised (Gauss-Newton) and their rows relaxed (below).
-        over_i, over_k = np.nonzero(np.abs(thetas) > theta_high[:, None])
-        rows = [np.sign(thetas[over_i, over_k])[:, None] * s_theta[over_k, over_i]]
-        values = [np.abs(thetas[over_i, over_k]) - theta_high[over_i]]
-        above = np.nonzero(height > 0)[0]
-        rows.append(s_height[above])
-        values.append(height[above])
-        o_rows = np.concatenate(rows)
-        o_values = np.concatenate(values)
+        o_rows, o_values, c_matrix, c_low, c_high = _linearised_bounds(
+            states, torques, sens, du, n, limit, theta_high, ceiling, params
+        )
         if o_values.size:
             hess += 2.0 * penalty_weight * o_rows.T @ o_rows
             grad += 2.0 * penalty_weight * o_rows.T @ o_values
-        c_matrix = np.concatenate([du, s_theta.transpose(1, 0, 2).reshape(3 * n, n), s_height])
-        c_low = np.concatenate([
-            -limit - torques,
-            (np.minimum(-theta_high[:, None], thetas) - thetas).ravel(),
-            np.full(n - 1, -1e20),
-        ])
-        c_high = np.concatenate([
-            limit - torques,
-            (np.maximum(theta_high[:, None], thetas) - thetas).ravel(),
-            np.maximum(0.0, height) - height,
-        ])
         row_reach = np.abs(c_matrix).sum(axis=1)  # |row dv| <= row_reach * trust
         accepted = False
-        while not accepted and trust > 1e-7:
+        while not accepted and trust > options.min_trust:
             box = np.full(n, trust)
             step = _trust_region_step(
-                hess + lm * eye_n, grad, c_matrix, c_low, c_high, row_reach * trust, box
+                hess + lm * eye_n, grad, c_matrix, c_low, c_high, row_reach * trust, box,
+                options,
             )
             predicted = -(grad @ step + 0.5 * step @ (hess @ step))
             trial_states, trial_torques = rollout(states, torques + step, gains)
@@ -602,14 +774,16 @@ def plan_swing(
                 states, torques, value, residual = (
                     trial_states, trial_torques, trial_value, trial_residual
                 )
-                if ratio > 0.75:
-                    trust = min(2.0 * trust, 2.0 * limit)
-                    lm = max(lm / 3.0, 1e-9)
-                elif ratio < 0.25:
-                    trust *= 0.5
+                if ratio > options.expand_ratio:
+                    trust = min(
+                        options.trust_growth * trust, options.max_trust_per_torque_limit * limit
+                    )
+                    lm = max(lm / options.damping_decrease, options.min_damping)
+                elif ratio < options.shrink_ratio:
+                    trust *= options.trust_shrink
             else:
-                trust *= 0.3
-                lm *= 4.0
+                trust *= options.reject_shrink
+                lm *= options.damping_increase
         history.append(float(np.max(np.abs(residual))))
         # The shift is the multiplier estimate of the method of multipliers (see
         # update_shift_at_stalls).
@@ -626,10 +800,13 @@ def plan_swing(
             value, residual = evaluate(states, torques)
         if history[-1] < problem.tolerance:
             break
-        if not accepted or float(np.max(np.abs(step))) < 1e-7:
+        if not accepted or float(np.max(np.abs(step))) < options.min_step:
             break
     over = np.maximum(np.abs(states[:3, 1:]) - theta_high[:, None], 0.0)
-    converged = bool(np.max(np.abs(residual)) < problem.tolerance and not np.any(over > 1e-6))
+    converged = bool(
+        np.max(np.abs(residual)) < problem.tolerance
+        and not np.any(over > options.bound_tolerance)
+    )
     return SwingPlan(
         times=h * np.arange(n + 1),
         states=states,
