@@ -610,8 +610,8 @@ def plan_swing(
       to their current violation so that ``dv = 0`` stays feasible), ``|dv| <= trust``.
 
     A step is accepted when the rollout's true cost decreases; ``trust`` and ``lm`` follow
-    the classic ratio rule. The first rollout tracks a kinematic guess (smooth step of the
-    joints from the start to the grasp pose) with the same feedback. The weights
+    the classic ratio rule. Without a previous plan the first rollout is the body-PD one
+    (:func:`_body_hold_rollout`: the body moved smoothly to its terminal angle). The weights
     ``terminal_weight`` and ``penalty_weight``, the ratio rule's thresholds and factors and
     the stopping thresholds are fields of ``options`` (:class:`PlannerOptions`).
 
