@@ -48,6 +48,8 @@ from hypothesis.stateful import (
     run_state_machine_as_test,
 )
 
+from brachiation_cosim import fmu_variables
+
 from .fmi2lib import (
     CS,
     FMI2_DISCARD,
@@ -179,45 +181,45 @@ def fmu_allows(function: str, state: str) -> bool:
 
 # ---- the model's variables ---------------------------------------------------------------------
 
-N_REAL = 31
-VR_U, VR_THETA1, VR_OMEGA1, VR_OMEGA3, VR_DER_THETA1 = 11, 12, 15, 17, 18
-VR_IMPACT_LOSS, VR_CAPTURE_TOLERANCE, VR_L = 30, 10, 3
-VR_GRASP_COUNT, VR_SUPPORT_ARM, VR_GRIP = 40, 41, 50
-PARAMETERS = range(0, 11)
+# From the FMU's one source of its variables (brachiation_cosim/fmu_variables.py). The
+# machine relies on its layout: the Reals numbered 0..N_REAL-1, parameters first, then u, the
+# states, the derivatives and the other outputs.
+_VR = fmu_variables.VALUE_REFERENCES
+_REALS = [v for v in fmu_variables.VARIABLES if v.type == "Real"]
+N_REAL = len(_REALS)
+VR_U, VR_THETA1, VR_OMEGA1, VR_OMEGA3, VR_DER_THETA1 = (
+    _VR[name] for name in ("u", "theta1", "omega1", "omega3", "der(theta1)")
+)
+VR_IMPACT_LOSS, VR_CAPTURE_TOLERANCE, VR_L = (
+    _VR[name] for name in ("impact_loss_J", "capture_tolerance", "l")
+)
+VR_GRASP_COUNT, VR_SUPPORT_ARM, VR_GRIP = (
+    _VR[name] for name in ("grasp_count", "support_arm", "grip")
+)
+PARAMETERS = tuple(v.vr for v in _REALS if v.causality == "parameter")
 STATES = range(VR_THETA1, VR_OMEGA3 + 1)
-DEFAULTS = {
-    0: 1.0,
-    1: 2.0,
-    2: 1.0,
-    3: 0.5,
-    4: 9.81,
-    5: 0.01,
-    6: 0.01,
-    7: 0.01,
-    8: 30.0,
-    9: 1e-10,
-    10: 1e-3,
-    11: 0.0,
-    12: -math.pi,
-    13: 0.0,
-    14: 0.0,
-    15: 0.0,
-    16: 0.0,
-    17: 0.0,
-}
+#: The outputs after the states and derivatives: x_ee .. impact_loss_J.
+OTHER_OUTPUTS = range(_VR["x_ee"], VR_IMPACT_LOSS + 1)
+DEFAULTS = {v.vr: float(v.start) for v in _REALS if v.start is not None}
+assert sorted(v.vr for v in _REALS) == list(range(N_REAL)), "the Reals must be numbered 0.."
+assert PARAMETERS == tuple(range(len(PARAMETERS))) and VR_U == len(PARAMETERS)
 
 
 def real_value_ok(vr: int, value: float) -> bool:
     """model_check_real: whether fmi2SetReal accepts ``value`` for the Real ``vr``."""
     if not math.isfinite(value):
         return False
-    if vr in (0, 1, 2, 3, VR_CAPTURE_TOLERANCE):
+    if vr in _POSITIVE:
         return value > 0.0
-    if vr in (4, 5, 6, 7, 8):
+    if vr in _NON_NEGATIVE:
         return value >= 0.0
-    if vr == 9:
+    if vr == _VR["tolerance"]:
         return 1e-14 <= value <= 1e-2
     return True
+
+
+_POSITIVE = {_VR[name] for name in ("m1", "m2", "m3", "l", "capture_tolerance")}
+_NON_NEGATIVE = {_VR[name] for name in ("g", "fv1", "fv2", "fv3", "tau_max")}
 
 
 # ---- strategies ------------------------------------------------------------------------------
@@ -842,7 +844,7 @@ class FMI2Machine(RuleBasedStateMachine):
                 if self.call(inst, function, out, n, may_fail=True) == FMI2_OK:
                     self.assert_finite(out, function)
         elif inst.state != INIT:
-            outputs = list(STATES) + list(range(24, 31))
+            outputs = list(STATES) + list(OTHER_OUTPUTS)
             out = real_array([0.0] * len(outputs))
             if (
                 self.call(
@@ -1120,7 +1122,7 @@ class FMI2Machine(RuleBasedStateMachine):
         self, index: int, prep: str | None, vrs: list[int], orders: list[int], null: bool
     ) -> None:
         inst = self.prepare(index, prep)
-        outputs = set(range(VR_THETA1, VR_OMEGA3 + 1)) | set(range(24, 31))
+        outputs = set(STATES) | set(OTHER_OUTPUTS)
         bad = None
         if vrs and null:
             bad = "NULL"
