@@ -697,6 +697,48 @@ class _Recorder:
         return self.reals[:m, _REAL_OUTPUTS.index(name)].copy()
 
 
+class _Verdict:
+    """What the samples add up to as they come: the torques outside the bound, and whether
+    the run stops (``stop_on_grasps``, ``stop_on_failed_grasp`` of the run options)."""
+
+    def __init__(self, options: _RunOptions, tau_max: float) -> None:
+        self.options, self.tau_max = options, tau_max
+        self.torque_violations = 0
+        self.stopped_on_grasps = self.stopped_on_failed_grasp = False
+
+    def torque(self, u: float, t: float) -> float:
+        """The controller's answer as a float, counted if beyond the bound; a non-finite
+        one is the controller's error."""
+        u = float(u)
+        if not math.isfinite(u):
+            raise ControllerError(f"controller returned a non-finite torque {u} at t = {t:.6g} s")
+        if abs(u) > self.tau_max + TORQUE_VIOLATION_TOLERANCE:
+            self.torque_violations += 1
+        return u
+
+    def stops(self, grasps: list[GraspEvent], grasped: bool) -> bool:
+        """Whether the run ends after this step (``grasped``: the step made the last of
+        ``grasps``)."""
+        options = self.options
+        if options.stop_on_grasps is not None and len(grasps) >= options.stop_on_grasps:
+            self.stopped_on_grasps = True
+            return True
+        if grasped and options.stop_on_failed_grasp is not None:
+            event = grasps[-1]
+            distance, speed = options.stop_on_failed_grasp
+            # "not <=" so that a grasp whose speed could not be located (NaN) fails too.
+            if not (event.target_distance_m <= distance and event.gripper_speed_m_s <= speed):
+                self.stopped_on_failed_grasp = True
+                return True
+        return False
+
+
+def _joint_violations(states: NDArray) -> int:
+    """Samples with a joint beyond +-pi (``JOINT_VIOLATION_TOLERANCE`` to spare)."""
+    beyond = np.abs(states[:, :3]) > math.pi + JOINT_VIOLATION_TOLERANCE
+    return int(np.count_nonzero(np.any(beyond, 1)))
+
+
 class _Transfers:
     """The grasps of a run and the motor energy spent since the last one."""
 
@@ -762,8 +804,7 @@ def _run(
     locate = options.grip and plant.can_save_state
 
     reals, ints = plant.read()
-    torque_violations = 0
-    stopped = failed_grasp = False
+    verdict = _Verdict(options, tau_max)
     k = 0
     with progress.bar(n, "closed loop", "sample") as bar:
         if options.grip:
@@ -788,13 +829,7 @@ def _run(
             tic = _time.perf_counter()
             u = controller.compute(meas)
             record.controller_time[k] = _time.perf_counter() - tic
-            u = float(u)
-            if not math.isfinite(u):
-                raise ControllerError(
-                    f"controller returned a non-finite torque {u} at t = {t:.6g} s"
-                )
-            if abs(u) > tau_max + TORQUE_VIOLATION_TOLERANCE:
-                torque_violations += 1
+            u = verdict.torque(u, t)
             if options.grip:
                 # A controller may hold the gripper open for this step (Controller).
                 plant.set_grip(not getattr(controller, "gripper_open", False))
@@ -818,23 +853,10 @@ def _run(
             if grasped:
                 bar.set(grasps=len(transfers.grasps))
             bar.update()
-            if options.stop_on_grasps is not None and (
-                len(transfers.grasps) >= options.stop_on_grasps
-            ):
-                stopped = True
+            if verdict.stops(transfers.grasps, grasped):
                 break
-            if grasped and options.stop_on_failed_grasp is not None:
-                event = transfers.grasps[-1]
-                distance, speed = options.stop_on_failed_grasp
-                # "not <=" so that a grasp whose speed could not be located (NaN) fails too.
-                if not (event.target_distance_m <= distance and event.gripper_speed_m_s <= speed):
-                    failed_grasp = True
-                    break
     m = k + 1
     state_log = record.reals[:m, :_N_STATE]
-    joint_violations = int(
-        np.count_nonzero(np.any(np.abs(state_log[:, :3]) > math.pi + JOINT_VIOLATION_TOLERANCE, 1))
-    )
     return CosimResult(
         time=np.arange(m) * T,
         state=state_log.copy(),
@@ -861,12 +883,12 @@ def _run(
         plant_parameters=parameters,
         controller_stats=controller.stats,
         grasps=transfers.grasps,
-        torque_violations=torque_violations,
-        joint_violations=joint_violations,
+        torque_violations=verdict.torque_violations,
+        joint_violations=_joint_violations(state_log),
         wall_time_s=_time.perf_counter() - wall_start,
-        stopped_on_grasps=stopped,
+        stopped_on_grasps=verdict.stopped_on_grasps,
         actuation_delay=options.actuation_delay,
-        stopped_on_failed_grasp=failed_grasp,
+        stopped_on_failed_grasp=verdict.stopped_on_failed_grasp,
     )
 
 
