@@ -967,6 +967,23 @@ def test_joint_update_matches_numpy_with_a_held_torque():
                                   native.joint_update(*held_all_along)[0])
 
 
+def test_stage_sensitivities_match_the_full_recursion():
+    """Random Jacobians of a 40-step rollout; the stages include the first (all zero) and
+    the last."""
+    from brachiation_cosim.controllers import discrete_model
+
+    rng = np.random.default_rng(9)
+    n = 40
+    a_mat = np.eye(6) + 0.05 * rng.normal(size=(n, 6, 6))
+    b_mat = 0.02 * rng.normal(size=(n, 6, 1))
+    stages = np.array([0, 1, 17, 39, 40, 17])
+    assert_close(native.stage_sensitivities(a_mat, b_mat, stages),
+                 discrete_model.stage_sensitivities.numpy(a_mat, b_mat, stages))
+    assert native.stage_sensitivities(a_mat, b_mat, []).shape == (0, 6, n)
+    with pytest.raises(ValueError, match="stages"):
+        native.stage_sensitivities(a_mat, b_mat, [41])
+
+
 @pytest.mark.parametrize("params", list(PARAMETERS.values()), ids=list(PARAMETERS))
 def test_through_grasp_matches_numpy(params: RobotParameters):
     """Random states, torques and capture times, the sample's ends included."""
@@ -983,10 +1000,12 @@ def test_through_grasp_matches_numpy(params: RobotParameters):
 
 
 def test_the_grasp_window_kernels_are_dispatched_from_their_numpy_code():
+    from brachiation_cosim.controllers.discrete_model import stage_sensitivities
     from brachiation_cosim.controllers.estimation import _joint_update, _through_grasp
     from brachiation_cosim.controllers.grasp_window import rollout_with_jacobians, swing_step_qp
 
-    for function in (swing_step_qp, rollout_with_jacobians, _joint_update, _through_grasp):
+    for function in (swing_step_qp, rollout_with_jacobians, _joint_update, _through_grasp,
+                     stage_sensitivities):
         assert callable(function.numpy) and function is not function.numpy
 
 

@@ -137,6 +137,7 @@ from .discrete_model import (
     rk4_step,
     rk4_step_with_jacobians,
     rollout_with_feedback,
+    stage_sensitivities,
 )
 from .estimation import ESTIMATED_PARAMETERS, JointEstimator, ParameterEstimator
 
@@ -947,18 +948,21 @@ class _SwingProblem:
         if not above.size and grasp is None:
             return
         n = a.shape[0]
-        sens, _ = closed_loop_sensitivities(a, b, np.zeros((n, 1, 6)))
+        # The sensitivities of those stages only (a backward product each; all n + 1 of them
+        # cost ~0.2 ms at a new attempt's ~160 samples).
+        sens = stage_sensitivities(a, b, np.r_[above, [] if grasp is None else [grasp]]
+                                   .astype(np.intc))
         blocks = None if starts is None else blocking_matrix(starts, n)
         if above.size:
             _, jac = gripper_outputs(states[:, above], self.params)
-            rows = np.matmul(jac[:, 1:2, :], sens[above])[:, 0, :]
+            rows = np.matmul(jac[:, 1:2, :], sens[:above.size])[:, 0, :]
             if blocks is not None:
                 rows = rows @ blocks
             weight = self.settings.weight_height
             hessian += 2.0 * weight * rows.T @ rows
             gradient += 2.0 * weight * rows.T @ excess[excess > 0.0]
         if grasp is not None:
-            rows = sens[grasp] if blocks is None else sens[grasp] @ blocks
+            rows = sens[-1] if blocks is None else sens[-1] @ blocks
             weights = self._grasp_weights
             hessian += 2.0 * rows.T @ (weights[:, None] * rows)
             gradient += 2.0 * rows.T @ (weights * (states[:, grasp] - self.grasp_state[1]))

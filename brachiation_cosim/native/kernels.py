@@ -37,6 +37,9 @@ that callers can swap them in and keep the numpy code as the fallback:
   (``mpc.c``);
 * :func:`joint_update`: one prediction and correction of the joint estimator's extended
   Kalman filter (13 states), ``brachiation_cosim.controllers.estimation._joint_update``;
+* :func:`stage_sensitivities`: the sensitivities of a rollout's states at a few stages to
+  its torques (a new attempt's clearance and the pull to a planned grasp),
+  ``brachiation_cosim.controllers.discrete_model.stage_sensitivities``;
 * :func:`through_grasp`: the state through a sample with a grasp (RK4, the impact, RK4),
   ``brachiation_cosim.controllers.estimation._through_grasp``.
 
@@ -839,6 +842,43 @@ def closed_loop_sensitivities(
     else:
         sens[:] = 0.0
     return sens, du
+
+
+def stage_sensitivities(
+    a_mat: ArrayLike, b_mat: ArrayLike, stages: ArrayLike
+) -> NDArray[np.float64]:
+    """The open-loop sensitivities of the states at some stages of a rollout to its torques.
+
+    ``S_g = d x_g / d u``: column j is ``a_{g-1} ... a_{j+1} b_j`` for j < g and 0 from g on,
+    the rows of :func:`closed_loop_sensitivities` with zero gains at those stages (the same
+    to rounding: a backward product per stage instead of the forward recursion over all).
+
+    Parameters
+    ----------
+    a_mat, b_mat : array_like, shapes (n, 6, 6), (n, 6, 1)
+        Jacobians of the RK4 steps along the rollout.
+    stages : array_like of int, shape (k,)
+        The stages, each in 0..n.
+
+    Returns
+    -------
+    ndarray, shape (k, 6, n)
+        S_g at each stage (rad and rad/s per N m).
+
+    Raises
+    ------
+    ValueError
+        If a shape or a stage is wrong.
+    NativeError
+        If the kernels are unavailable.
+    """
+    a, b, count = _single_input_model(a_mat, b_mat)
+    wanted = _indices(np.asarray(stages), count + 1, "stages")
+    sens = np.empty((wanted.size, 6, count))
+    if wanted.size:
+        _load().bc_stage_sensitivities(count, _ptr(a), _ptr(b), wanted.size,
+                                       _index_ptr(wanted), _ptr(sens))
+    return sens
 
 
 def rollout_with_jacobians(
