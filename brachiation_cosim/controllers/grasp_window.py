@@ -292,7 +292,7 @@ class GraspWindowSettings:
         takes ~1 ms. Two a sample leave the plan nearer its optimum when the swing starts.
         On the plants of ``campaigns/robustness.toml``, one / two / three a sample: 2 l
         single transfers 80 / 88 / 91 of 100, five transfers at 1.8 l 87 / 90 / 87. With two
-        those samples take ~2.7-2.9 ms, inside the 10 ms budget but over the 2 ms deadline;
+        those samples take ~2.4-2.6 ms, inside the 10 ms budget but over the 2 ms deadline;
         with three they took up to 11 ms with both cores busy.
     retry_process_std : float
         Process noise of the joint estimator from a new attempt on, and on every transfer
