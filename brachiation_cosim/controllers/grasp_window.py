@@ -1291,6 +1291,13 @@ class GraspWindowController:
     def compute(self, measurement: Measurement) -> float:
         tic = self._tic = time.perf_counter()
         x = np.asarray(measurement.state, dtype=float)
+        if self.timed and measurement.previous_actuation is not None:
+            # The actuator's time for the last step (the filter's update and the step through
+            # a grasp use it): this controller's own is a few microseconds short, ~1e-4 rad/s
+            # when the torque changes by 5 N m (measured).
+            torque, held, _ = self._last_step
+            self._last_step = (torque, held, min(measurement.previous_actuation,
+                                                 self.sample_time))
         if measurement.grasp_count != self._grasps and self.stopped_reason is None:
             self._grasps = measurement.grasp_count
             if self._grasps >= self.transfers:
@@ -1309,12 +1316,7 @@ class GraspWindowController:
                 # The first sample is the start itself; later ones are predicted and
                 # corrected by the measurement.
                 if not self._first:
-                    torque, held, held_time = self._last_step
-                    if self.timed and measurement.previous_actuation is not None:
-                        # The actuator's own time: a few microseconds after this controller's
-                        # are ~1e-4 rad/s when the torque changes by 5 N m (measured).
-                        held_time = measurement.previous_actuation
-                    self._estimator.update(x, torque, held, held_time)
+                    self._estimator.update(x, *self._last_step)
                     self._problem.params = self._estimator.parameters()
                 x_plan = self._estimator.state
             u = self._mpc_sample(measurement, x_plan)
@@ -1348,8 +1350,8 @@ class GraspWindowController:
         elapsed = time.perf_counter() - tic
         self.stats.solve_times_s.append(elapsed)
         if self.timed:
-            # The torque is written as this returns (the master measures the same time, to a
-            # few microseconds): the previous one stays on the motor until then.
+            # The torque is written as this returns: the previous one stays on the motor until
+            # then (the next measurement reports the actuator's own time).
             self._latency_s = min(elapsed, self.sample_time)
             self._last_step = (u, held, self._latency_s)
         else:
