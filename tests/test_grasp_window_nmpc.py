@@ -24,6 +24,7 @@ from brachiation_cosim.controllers.grasp_window_nmpc import (
     _structure,
     gauss_newton_problem,
     nlp_parameters,
+    nlp_point,
 )
 from brachiation_cosim.errors import ConfigError
 
@@ -57,19 +58,21 @@ def _problems(controller: GraspWindowNMPC, params: model.RobotParameters):
     return nlp, plain
 
 
+@pytest.mark.parametrize("n", [40, 37], ids=["40 of 40 stages", "37 of 40 stages"])
 @pytest.mark.parametrize("retry", [False, True], ids=["first swing", "new attempt"])
-def test_the_nlp_objective_is_the_problem_s_cost(retry: bool) -> None:
+def test_the_nlp_objective_is_the_problem_s_cost(retry: bool, n: int) -> None:
     # power_weight > 0 weights u^2 by the body's rate; a new attempt's swing has the guard
     # from stage 1, the clearance and the pull to a planned grasp state 5 stages before its
     # end. Torques of +-8 N m drive the gripper above the guard and the joints beyond +-pi,
-    # so every term of the cost is active somewhere.
+    # so every term of the cost is active somewhere. A horizon of 37 torques solved on the
+    # NLP of 40 stages, its last three padded (as a new attempt's long swings are, beyond
+    # EXACT_HORIZONS), must give the same cost: the padding adds nothing.
     settings = GraspWindowNMPCSettings(power_weight=1e-2, joint_margin=0.3)
     params = model.RobotParameters()
     grasp_state = (5, np.array([0.05, -0.5, -0.1, -0.5, 9.0, 1.0])) if retry else None
     problem = _SwingProblem(settings, params, 1.0, guard_from_start=retry,
                             grasp_state=grasp_state)
-    n = 40
-    structure = _structure(problem, n, False, settings)
+    structure = _structure(40, False, settings)
     nlp = _nlp(structure)
     rng = np.random.default_rng(4)
     x0 = np.array([-3.1, 0.3, 0.05, -2.5, 0.0, 0.0])  # the gripper just below the line
@@ -77,18 +80,31 @@ def test_the_nlp_objective_is_the_problem_s_cost(retry: bool) -> None:
         ubar = rng.uniform(-8.0, 8.0, n)
         torques = ubar + rng.uniform(-0.5, 0.5, n)
         states = problem.rollout(x0, torques)
-        first = structure.segment
+        first = max(n - settings.approach_samples, 1)
         guard = problem._guard_start(first)
         heights = model.gripper_position(states[:3, guard:first], params)[1]
         assert np.any(heights > problem.guard_height)
         if retry:
             assert np.any(problem._clearance_excess(states, problem._clearance_stages(first)))
-            assert structure.grasp == n - 5
+            assert problem._grasp_stage(n) == n - 5
         assert np.any(problem._joint_excess(states[:3, 1:]) > 0.0)
-        p = nlp_parameters(problem, x0, ubar, problem.rollout(x0, ubar))
-        w = np.concatenate([states.T.ravel(), torques - ubar])
+        p = nlp_parameters(problem, x0, ubar, problem.rollout(x0, ubar), structure.stages)
+        w = nlp_point(structure, states, torques - ubar)
         value = float(nlp.objective(w, p))
         assert value == pytest.approx(problem.cost(x0, torques), rel=1e-10)
+
+
+def test_long_horizons_share_padded_nlps_and_short_ones_have_their_own() -> None:
+    from brachiation_cosim.controllers.grasp_window_nmpc import (
+        EXACT_HORIZONS,
+        NLP_STAGE_BUCKET,
+        padded_stages,
+    )
+
+    assert [padded_stages(n) for n in (1, 2, 37, EXACT_HORIZONS)] == [1, 2, 37, EXACT_HORIZONS]
+    longer = range(EXACT_HORIZONS + 1, 161)
+    assert all(n <= padded_stages(n) < n + NLP_STAGE_BUCKET for n in longer)
+    assert sorted({padded_stages(n) for n in longer}) == list(range(100, 161, 10))
 
 
 def test_the_converged_solve_is_no_worse_than_one_gauss_newton_step(controller) -> None:

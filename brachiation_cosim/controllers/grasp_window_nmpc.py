@@ -36,14 +36,17 @@ intersection over its block of ``[-tau_max - ubar, tau_max - ubar]`` and
 along the rollout, plus the damping ``damping * |v|^2``; IPOPT minimises the cost itself
 (no damping: the step's damping only regularises the linearisation).
 
-Solver: ``casadi.nlpsol`` over SX (exact Hessian), one NLP per horizon length and structure
-(guard or clearance stages, blocking). Those of the first swings are built once per process
-and kept: the controller builds the horizons its swings meet within the run's stop time when
-it is made (the 89 of a 0.9 s swing: ~80 s and ~5 GB, measured; an NLP over SX runs about
-twice as fast per IPOPT iteration as the same NLP over MX, which would build in a fifth of
-the time). A new attempt's swing (after a miss, at the bent spacings) builds each of its NLPs
-in the sample that first needs it (seconds each), and only the last
-:data:`RETRY_NLP_CACHE` are kept; ``nlp_builds_in_loop`` counts them. IPOPT options:
+Solver: ``casadi.nlpsol`` over SX (exact Hessian), one NLP per number of stages. Where the
+segment, the guard, a new attempt's clearance and its pull to a planned grasp lie are
+per-stage 0/1 parameters, so one NLP serves every swing, a first one or a new attempt's.
+Horizons up to :data:`EXACT_HORIZONS` (90) torques have an NLP of their own; a longer one
+(a new attempt's swing) is solved on the NLP of the next multiple of
+:data:`NLP_STAGE_BUCKET` (10) stages, its stages beyond n padded (their steps weighted 0, so
+the padded nodes repeat x_n, and their cost masked out). The NLPs the first swings meet
+within the run's stop time are built when the controller is made (89 for a 0.9 s swing,
+about a minute); the few more a new attempt's swing needs are built in the sample that first
+needs them (``nlp_builds_in_loop`` counts them); all are kept for the process. An NLP over
+SX runs about twice as fast per IPOPT iteration as the same NLP over MX. IPOPT options:
 :data:`IPOPT_OPTIONS`, the NMPC's (:data:`.nmpc.IPOPT_OPTIONS`: warm start, ``mu_init``
 1e-3, MUMPS) with IPOPT's adaptive barrier update; ``tol`` (1e-8) and ``max_iter`` (100)
 from the settings. Warm start: the primal point is ``ubar`` (v = 0) and its rollout, the
@@ -64,7 +67,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from functools import cache, lru_cache
+from functools import cache
 from typing import Any
 
 import numpy as np
@@ -77,6 +80,7 @@ from .grasp_window import PRESETS as _GRASP_WINDOW_PRESETS
 from .grasp_window import (
     GraspWindowController,
     GraspWindowSettings,
+    _block_starts,
     _SwingProblem,
 )
 from .nmpc import _IPOPT_SUCCESS, NMPCSolution
@@ -153,62 +157,76 @@ PRESETS = {
 }
 
 
-#: The NLPs of a new attempt's swing kept at once (each is built in the sample that first
-#: needs it; those of a ~1.6 s swing take ~200 MB each).
-RETRY_NLP_CACHE = 4
+#: Horizons of up to this many torques (a first swing's: 0.9 s) each have an NLP of their
+#: own. Longer ones (a new attempt's swing, up to ~1.6 s) are solved on the NLP of the next
+#: multiple of :data:`NLP_STAGE_BUCKET` stages, their stages beyond n padded (see
+#: :func:`_build_nlp`): one NLP for ten horizons. Padding costs IPOPT time (3 padded stages
+#: of 20: ~20 % more per solve, scratch measurement), hence not below.
+EXACT_HORIZONS = 90
+NLP_STAGE_BUCKET = 10
+
+
+def padded_stages(n: int) -> int:
+    """The stages of the NLP that solves a horizon of ``n`` torques: n up to
+    :data:`EXACT_HORIZONS`, else the next multiple of :data:`NLP_STAGE_BUCKET`."""
+    if n <= EXACT_HORIZONS:
+        return max(int(n), 1)
+    return NLP_STAGE_BUCKET * math.ceil(n / NLP_STAGE_BUCKET)
 
 
 @dataclass(frozen=True)
 class _Structure:
-    """What fixes the NLP of one sample: the horizon and where its cost terms lie.
+    """What fixes an NLP: its stages, the input blocking and IPOPT's limits.
 
-    Stages are 1..n (stage j is the state after j torques); ``segment`` is the approach
-    segment's first stage, ``guard`` and ``clearance`` half-open stage ranges, ``starts`` the
-    first torque of each block move.
+    Stage j (1..stages) is the state after j torques. The input blocking is the same for
+    every horizon up to ``stages`` (:func:`~.grasp_window._block_starts` numbers the moves
+    from the first torque on), so the horizon n, the segment, the guard, the clearance and
+    the pull to a planned grasp are all parameters (:func:`nlp_parameters`).
     """
 
-    n: int
+    stages: int
     sample_time: float
-    segment: int
-    guard: tuple[int, int]
-    clearance: tuple[int, int]
-    starts: tuple[int, ...]
+    blocked: bool
+    free_samples: int
+    block_samples: int
     tol: float
     max_iter: int
-    grasp: int = 0  # the stage of a new attempt's pull to the planned grasp (0: none)
+
+    @property
+    def starts(self) -> NDArray:
+        """The first torque of each block move, shape (m,)."""
+        if not self.blocked:
+            return np.arange(self.stages)
+        return _block_starts(self.stages, self.free_samples, self.block_samples)[0]
 
     @property
     def moves(self) -> NDArray:
-        """The block move of each torque, shape (n,)."""
-        starts = np.asarray(self.starts)
-        return np.repeat(np.arange(starts.size), np.diff(np.append(starts, self.n)))
+        """The block move of each torque, shape (stages,)."""
+        if not self.blocked:
+            return np.arange(self.stages)
+        return _block_starts(self.stages, self.free_samples, self.block_samples)[1]
 
 
-def _structure(
-    problem: _SwingProblem, n: int, blocked: bool, settings: GraspWindowNMPCSettings
-) -> _Structure:
-    """The structure of ``problem``'s NLP for a horizon of ``n`` torques, from the problem's
-    own helpers (where the step puts the segment, the guard, the clearance, the blocks)."""
-    s = problem.settings
-    first = max(n - s.approach_samples, 1)
-    clearance = problem._clearance_stages(first)
-    starts = problem._blocking(n)[0] if blocked else np.arange(n)
+def _structure(n: int, blocked: bool, settings: GraspWindowNMPCSettings) -> _Structure:
+    """The structure of the NLP that solves a horizon of ``n`` torques."""
     return _Structure(
-        n=n,
-        sample_time=float(s.sample_time),
-        segment=first,
-        guard=(problem._guard_start(first), first),
-        clearance=(int(clearance[0]), int(clearance[-1]) + 1) if clearance.size else (1, 1),
-        starts=tuple(int(i) for i in starts),
+        stages=padded_stages(n),
+        sample_time=float(settings.sample_time),
+        blocked=bool(blocked),
+        free_samples=int(settings.free_samples),
+        block_samples=int(settings.block_samples),
         tol=float(settings.tol),
         max_iter=int(settings.max_iter),
-        grasp=problem._grasp_stage(n) or 0,
     )
 
 
-#: Scalars of the NLP's parameter vector after x0, ubar, the model and the references.
+#: Scalars of the NLP's parameter vector after the per-stage blocks.
 _SCALARS = ("torque_weight", "power_weight", "weight_height", "guard_height", "clear_height",
             "joint_bound")
+#: Per-stage 0/1 masks of the NLP's parameters (one value per stage 1..stages): the stage
+#: lies within the horizon, in the approach segment, the guard, a new attempt's clearance,
+#: or is the stage of the pull to a planned grasp.
+_MASKS = ("active", "segment", "guard", "clearance", "grasp")
 
 
 @dataclass(frozen=True)
@@ -223,46 +241,54 @@ class _NLP:
 def _build_nlp(structure: _Structure) -> _NLP:
     """The NLP of one structure (see the module docstring).
 
-    Variables w: the nodes x_0..x_n (column-major, 6 (n + 1)) and the block moves v (m).
-    Parameters p: x0 (6), ubar (n), the physical parameters (8), the segment's references
-    (4 per stage, stage by stage), its four weights, :data:`_SCALARS`, then the planned grasp
-    state (6) and its weights (6) of a new attempt's pull (``structure.grasp``).
+    Variables w: the nodes x_0..x_N (column-major, 6 (N + 1)) and the block moves v (m), N =
+    ``structure.stages``. Parameters p: x0 (6), ubar (N), the physical parameters (8), the
+    segment's references (4 per stage, N stages), its four weights, the masks of
+    :data:`_MASKS` (N each), :data:`_SCALARS`, then the planned grasp state (6) and its
+    weights (6) of a new attempt's pull.
+
+    A horizon of n < N torques leaves its stages beyond n padded: there the defect is
+    ``x_{j+1} = x_j`` (the step is weighted by ``active``), and every cost term is masked out,
+    so the padded nodes only repeat x_n and the padded moves are held at 0 by their bounds.
     """
     import casadi as ca
 
     from ..analysis.energy_reference import casadi_gripper, casadi_rk4_step
 
-    n, first = structure.n, structure.segment
-    n_ref = n + 1 - first
-    m = len(structure.starts)
+    N = structure.stages
+    moves = [int(c) for c in structure.moves]
+    m = int(structure.starts.size)
     step = casadi_rk4_step(structure.sample_time)
     gripper = casadi_gripper()
-    X = ca.SX.sym("X", 6, n + 1)
+    X = ca.SX.sym("X", 6, N + 1)
     V = ca.SX.sym("V", m)
-    P = ca.SX.sym("P", 6 + n + 8 + 4 * n_ref + 4 + len(_SCALARS) + 12)
-    x0, ubar, phys = P[:6], P[6 : 6 + n], P[6 + n : 14 + n]
-    refs = ca.reshape(P[14 + n : 14 + n + 4 * n_ref], 4, n_ref)
-    weights = P[14 + n + 4 * n_ref : 18 + n + 4 * n_ref]
+    P = ca.SX.sym("P", 6 + N + 8 + 4 * N + 4 + len(_MASKS) * N + len(_SCALARS) + 12)
+    x0, ubar, phys = P[:6], P[6 : 6 + N], P[6 + N : 14 + N]
+    refs = ca.reshape(P[14 + N : 14 + 5 * N], 4, N)
+    weights = P[14 + 5 * N : 18 + 5 * N]
+    active, segment, guard, clearance, grasp = (
+        P[18 + 5 * N + i * N : 18 + 5 * N + (i + 1) * N].T for i in range(len(_MASKS))
+    )
+    tail = 18 + (5 + len(_MASKS)) * N
     torque_w, power_w, weight_h, guard_h, clear_h, bound = (
-        P[18 + n + 4 * n_ref + i] for i in range(len(_SCALARS))
+        P[tail + i] for i in range(len(_SCALARS))
     )
-    u = ubar + V[[int(c) for c in structure.moves]]
+    grasp_ref = P[tail + len(_SCALARS) : tail + len(_SCALARS) + 6]
+    grasp_w = P[tail + len(_SCALARS) + 6 : tail + len(_SCALARS) + 12]
+    u = ubar + V[moves]
     nodes = X[:, 1:]
-    defects = nodes - step.map(n)(X[:, :n], u.T, phys)
-    z = gripper.map(n)(nodes, phys)  # column j - 1: stage j
-    cost = ca.sum2((torque_w + power_w * X[4, :n] ** 2) * u.T ** 2)
-    cost += ca.dot(weights, ca.sum2((z[:, first - 1 :] - refs) ** 2))
-    for (begin, end), height in ((structure.guard, guard_h), (structure.clearance, clear_h)):
-        if end > begin:
-            cost += weight_h * ca.sumsqr(ca.fmax(z[1, begin - 1 : end - 1] - height, 0))
-    if structure.grasp:
-        tail = 18 + n + 4 * n_ref + len(_SCALARS)
-        grasp_ref, grasp_w = P[tail : tail + 6], P[tail + 6 : tail + 12]
-        cost += ca.dot(grasp_w, (X[:, structure.grasp] - grasp_ref) ** 2)
+    stepped = step.map(N)(X[:, :N], u.T, phys)
+    defects = nodes - X[:, :N] - (stepped - X[:, :N]) * ca.repmat(active, 6, 1)
+    z = gripper.map(N)(nodes, phys)  # column j - 1: stage j
+    cost = ca.sum2(active * (torque_w + power_w * X[4, :N] ** 2) * u.T ** 2)
+    cost += ca.dot(weights, ca.sum2(ca.repmat(segment, 4, 1) * (z - refs) ** 2))
+    cost += weight_h * ca.sum2(guard * ca.fmax(z[1, :] - guard_h, 0) ** 2)
+    cost += weight_h * ca.sum2(clearance * ca.fmax(z[1, :] - clear_h, 0) ** 2)
+    cost += ca.sum2(grasp * ca.mtimes(grasp_w.T, (nodes - ca.repmat(grasp_ref, 1, N)) ** 2))
     theta = nodes[:3, :]
-    cost += weight_h * (
-        ca.sumsqr(ca.fmax(theta - bound, 0)) + ca.sumsqr(ca.fmax(-theta - bound, 0))
-    )
+    cost += weight_h * ca.sum2(active * ca.sum1(
+        ca.fmax(theta - bound, 0) ** 2 + ca.fmax(-theta - bound, 0) ** 2
+    ))
     options = {
         "ipopt": {**IPOPT_OPTIONS, "tol": structure.tol, "max_iter": structure.max_iter},
         "print_time": False,
@@ -270,21 +296,43 @@ def _build_nlp(structure: _Structure) -> _NLP:
     w = ca.vertcat(ca.vec(X), V)
     problem = {"x": w, "p": P, "f": cost, "g": ca.vertcat(X[:, 0] - x0, ca.vec(defects))}
     return _NLP(
-        solver=ca.nlpsol(f"grasp_window_nlp_{n}", "ipopt", problem, options),
-        objective=ca.Function(f"grasp_window_cost_{n}", [w, P], [cost]),
+        solver=ca.nlpsol(f"grasp_window_nlp_{N}", "ipopt", problem, options),
+        objective=ca.Function(f"grasp_window_cost_{N}", [w, P], [cost]),
     )
 
 
+def _stage_masks(problem: _SwingProblem, n: int, stages: int) -> NDArray:
+    """The masks of :data:`_MASKS` for a horizon of ``n`` torques on an NLP of ``stages``,
+    from the problem's own helpers (where the step puts the segment, the guard, the
+    clearance and the pull to a planned grasp), shape (len(_MASKS), stages)."""
+    first = max(n - problem.settings.approach_samples, 1)
+    masks = np.zeros((len(_MASKS), stages + 1))  # column j: stage j (column 0 unused)
+    masks[0, 1 : n + 1] = 1.0
+    masks[1, first : n + 1] = 1.0
+    masks[2, problem._guard_start(first) : first] = 1.0
+    masks[3, problem._clearance_stages(first)] = 1.0
+    grasp = problem._grasp_stage(n)
+    if grasp:
+        masks[4, grasp] = 1.0
+    return masks[:, 1:]
+
+
 def nlp_parameters(
-    problem: _SwingProblem, x0: NDArray, torques: NDArray, states: NDArray
+    problem: _SwingProblem, x0: NDArray, torques: NDArray, states: NDArray,
+    stages: int | None = None,
 ) -> NDArray:
-    """The NLP's parameters (see :func:`_nlp`) for ``problem`` at the state ``x0`` (6,) with
-    the shifted plan ``torques`` (n,) and its rollout ``states`` (6, n + 1), from which the
-    segment's references are taken as the Gauss-Newton step takes them."""
+    """The NLP's parameters (see :func:`_build_nlp`) for ``problem`` at the state ``x0`` (6,)
+    with the shifted plan ``torques`` (n,) and its rollout ``states`` (6, n + 1), from which
+    the segment's references are taken as the Gauss-Newton step takes them, on an NLP of
+    ``stages`` (default :func:`padded_stages` of n)."""
     s = problem.settings
     n = torques.size
+    stages = padded_stages(n) if stages is None else int(stages)
+    if stages < n:
+        raise ValueError(f"stages: an NLP of {stages} stages cannot hold {n} torques")
     first = max(n - s.approach_samples, 1)
-    refs = problem._references(n, np.arange(first, n + 1), states)
+    refs = np.zeros((stages, 4))
+    refs[first - 1 : n] = problem._references(n, np.arange(first, n + 1), states)
     scalars = (
         s.torque_weight, s.power_weight, s.weight_height, problem.guard_height,
         problem.guard_height - s.retry_clearance, problem.joint_bound,
@@ -294,16 +342,25 @@ def nlp_parameters(
         else np.concatenate([problem.grasp_state[1], problem._grasp_weights])
     )
     return np.concatenate([
-        x0, torques, np.asarray(problem.params.physical, dtype=float), refs.ravel(),
-        problem.weights, scalars, grasp,
+        x0, np.pad(torques, (0, stages - n)), np.asarray(problem.params.physical, dtype=float),
+        refs.ravel(), problem.weights, _stage_masks(problem, n, stages).ravel(),
+        scalars, grasp,
     ])
 
 
-#: The NLPs of the first swings, built once per process and kept (the horizons of a 0.9 s
-#: swing: 89 NLPs, ~80 s and ~5 GB).
+def nlp_point(structure: _Structure, states: NDArray, moves: NDArray) -> NDArray:
+    """The NLP's variables w for the nodes ``states`` (6, n + 1) and the block moves
+    ``moves`` of the n torques' blocks, padded to ``structure``: the nodes beyond x_n repeat
+    it and the moves of no torque are 0."""
+    n = states.shape[1] - 1
+    nodes = np.concatenate([states, np.repeat(states[:, -1:], structure.stages - n, axis=1)],
+                           axis=1)
+    return np.concatenate([nodes.T.ravel(), np.pad(moves, (0, structure.starts.size - moves.size))])
+
+
+#: The NLPs, built once per process and kept: those the first swings meet when the
+#: controller is made, a new attempt's longer ones when first needed (a 1.6 s swing's: 7).
 _nlp = cache(_build_nlp)
-#: Those of a new attempt's swing (guard from the start), the last few kept.
-_retry_nlp = lru_cache(maxsize=RETRY_NLP_CACHE)(_build_nlp)
 
 
 @dataclass
@@ -374,28 +431,30 @@ class _SwingNLP(_SwingProblem):
         tic = time.perf_counter()
         owner = self.controller
         n = torques.size
-        structure = _structure(self, n, blocked, owner.settings)
-        nlps = _retry_nlp if self.guard_from_start else _nlp
-        misses = nlps.cache_info().misses
-        solver = nlps(structure).solver
-        owner.nlp_builds_in_loop += nlps.cache_info().misses - misses
+        structure = _structure(n, blocked, owner.settings)
+        misses = _nlp.cache_info().misses
+        solver = _nlp(structure).solver
+        owner.nlp_builds_in_loop += _nlp.cache_info().misses - misses
         states = self.rollout(x0, torques)
-        parameters = nlp_parameters(self, x0, torques, states)
-        starts = np.asarray(structure.starts)
+        parameters = nlp_parameters(self, x0, torques, states, structure.stages)
+        starts = self._blocking(n)[0] if blocked else np.arange(n)
         limit = self.params.tau_max
-        lower = np.maximum.reduceat(np.maximum(-limit - torques, -trust_region), starts)
-        upper = np.minimum.reduceat(np.minimum(limit - torques, trust_region), starts)
-        n_nodes = 6 * (n + 1)
+        bounds = np.zeros((2, structure.starts.size))  # the moves of no torque stay at 0
+        bounds[0, : starts.size] = np.maximum.reduceat(
+            np.maximum(-limit - torques, -trust_region), starts)
+        bounds[1, : starts.size] = np.minimum.reduceat(
+            np.minimum(limit - torques, trust_region), starts)
+        n_nodes = 6 * (structure.stages + 1)
         arguments: dict[str, Any] = {
-            "x0": np.concatenate([states.T.ravel(), np.zeros(starts.size)]),
+            "x0": nlp_point(structure, states, np.zeros(starts.size)),
             "p": parameters,
-            "lbx": np.concatenate([np.full(n_nodes, -np.inf), lower]),
-            "ubx": np.concatenate([np.full(n_nodes, np.inf), upper]),
+            "lbx": np.concatenate([np.full(n_nodes, -np.inf), bounds[0]]),
+            "ubx": np.concatenate([np.full(n_nodes, np.inf), bounds[1]]),
             "lbg": 0.0, "ubg": 0.0,
         }
         if self._multipliers is not None:
-            # The previous horizon's defects, shifted by one stage (its last repeated while
-            # the horizon floats at min_horizon).
+            # The previous horizon's defects, shifted by one stage (the padded stages' are
+            # ~0; the last repeated where this NLP has more stages than the previous one).
             previous = self._multipliers[6:]
             while previous.size < n_nodes:
                 previous = np.concatenate([previous, previous[-6:]])
@@ -407,8 +466,8 @@ class _SwingNLP(_SwingProblem):
         solved = status in _IPOPT_SUCCESS and bool(np.all(np.isfinite(w)))
         if solved:
             self._multipliers = np.asarray(result["lam_g"]).reshape(-1)
-            new = np.clip(torques + w[n_nodes:][structure.moves], -limit, limit)
-            nodes = w[:n_nodes].reshape(n + 1, 6)
+            new = np.clip(torques + w[n_nodes:][structure.moves[:n]], -limit, limit)
+            nodes = w[:n_nodes].reshape(-1, 6)[: n + 1]
         else:
             self._multipliers = None
             new = torques.copy()
@@ -484,7 +543,7 @@ class GraspWindowNMPC(GraspWindowController):
             n = plan["first"].size - (1 if self.delayed else 0)
             count = n if samples is None else min(int(samples), n)
             for k in range(count):
-                _nlp(_structure(self._problem, max(n - k, s.min_horizon), blocked, s))
+                _nlp(_structure(max(n - k, s.min_horizon), blocked, s))
 
     def reset(self, measurement: Measurement) -> None:
         super().reset(measurement)
