@@ -23,7 +23,7 @@ import shutil
 import time as _time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -649,6 +649,15 @@ class _Sensor:
         return measured
 
 
+class _StepPart(NamedTuple):
+    """One part of a communication step with the torque held: from ``offset`` s after the
+    sample, for ``duration`` s, at ``torque`` N m (:meth:`_Actuator.parts`)."""
+
+    offset: float
+    duration: float
+    torque: float
+
+
 class _Actuator:
     """When each computed torque reaches the motor (:data:`ACTUATION_DELAYS`)."""
 
@@ -656,25 +665,24 @@ class _Actuator:
         self.delay, self.sample_time = delay, sample_time
         self.held = 0.0  # the torque on the motor before the first one is ready, and between
 
-    def parts(self, u: float, computing_time: float) -> tuple[tuple[tuple[float, float, float],
-                                                                 ...], float]:
-        """The coming step as parts of constant torque, ``((offset s, duration s, torque N m),
-        ...)``, and when ``u`` reached the motor, s after the sample."""
+    def parts(self, u: float, computing_time: float) -> tuple[tuple[_StepPart, ...], float]:
+        """The coming step as parts of constant torque, and when ``u`` reached the motor, s
+        after the sample."""
         T = self.sample_time
         if self.delay == "one-sample":
-            parts, self.held = ((0.0, T, self.held),), u
+            parts, self.held = (_StepPart(0.0, T, self.held),), u
             return parts, 0.0
         if self.delay == "measured":
             ready = min(computing_time, T)
             if ready >= T:
-                parts = ((0.0, T, self.held),)
+                parts = (_StepPart(0.0, T, self.held),)
             elif ready > 0.0:
-                parts = ((0.0, ready, self.held), (ready, T - ready, u))
+                parts = (_StepPart(0.0, ready, self.held), _StepPart(ready, T - ready, u))
             else:
-                parts = ((0.0, T, u),)
+                parts = (_StepPart(0.0, T, u),)
             self.held = u
             return parts, ready
-        return ((0.0, T, u),), 0.0
+        return (_StepPart(0.0, T, u),), 0.0
 
 
 class _Recorder:
@@ -740,51 +748,87 @@ def _joint_violations(states: NDArray) -> int:
 
 
 class _Transfers:
-    """The grasps of a run and the motor energy spent since the last one."""
+    """The plant stepped through each communication step, its grasps located and recorded,
+    and the motor energy spent since the last grasp.
 
-    def __init__(self, plant_model: model.RobotParameters) -> None:
-        self.plant_model = plant_model
+    ``locate``: bisect each step with a grasp for the event (the FMU's state saved before
+    each part and restored for the bisection, :func:`_locate_grasp`); without it a grasp is
+    recorded at its step's end, its speed unknown (NaN).
+    """
+
+    def __init__(self, plant: FMUPlant, plant_model: model.RobotParameters, locate: bool) -> None:
+        self.plant, self.plant_model, self.locate = plant, plant_model, locate
         self.grasps: list[GraspEvent] = []
         self.energy = 0.0
 
+    def advance(
+        self, t: float, parts: tuple[_StepPart, ...], reals: NDArray, ints: tuple[int, ...],
+        target_x: float,
+    ) -> tuple[NDArray, tuple[int, ...], float]:
+        """Step the FMU from the sample at ``t`` over the parts of one communication step,
+        from its outputs ``reals``, ``ints`` there; record the grasps, ``target_x`` the
+        target's x, m.
 
-def _advance(
-    plant: FMUPlant,
-    t: float,
-    parts: tuple[tuple[float, float, float], ...],
-    reals: NDArray,
-    ints: tuple[int, ...],
-    target_x: float,
-    transfers: _Transfers,
-    locate: bool,
-) -> tuple[NDArray, tuple[int, ...], float]:
-    """Step the FMU over the parts of one communication step; record their grasps.
+        Returns the outputs at the step's end and the motor energy over it, J: the trapezoid
+        of |u omega2| over each part; at a grasp the relabelled omega2 after the impact is not
+        the motor's rate before it, so that part uses the value at its start only.
+        """
+        plant = self.plant
+        step_energy = 0.0
+        for part in parts:
+            start = t + part.offset
+            saved = plant.save_state() if self.locate else None
+            plant.step(start, part.duration, part.torque, may_restore=saved is not None)
+            new_reals, new_ints = plant.read()
+            w2_start = reals[_OMEGA2]
+            grasped = new_ints[_GRASP_COUNT] > ints[_GRASP_COUNT]
+            w2_end = w2_start if grasped else new_reals[_OMEGA2]
+            energy = 0.5 * part.duration * (abs(part.torque * w2_start)
+                                            + abs(part.torque * w2_end))
+            step_energy += energy
+            self.energy += energy
+            if grasped:
+                self.grasps.append(self._grasp_event(
+                    saved, start, part, ints[_GRASP_COUNT], (reals, new_reals), target_x
+                ))
+                self.energy = 0.0
+            if saved is not None:
+                plant.free_state(saved)
+            reals, ints = new_reals, new_ints
+        return reals, ints, step_energy
 
-    Returns the outputs at the step's end and the motor energy over it, J: the trapezoid of
-    |u omega2| over each part; at a grasp the relabelled omega2 after the impact is not the
-    motor's rate before it, so that part uses the value at its start only.
-    """
-    step_energy = 0.0
-    for offset, h, u in parts:
-        saved = plant.save_state() if locate else None
-        plant.step(t + offset, h, u, may_restore=saved is not None)
-        new_reals, new_ints = plant.read()
-        w2_start = reals[_OMEGA2]
-        grasped = new_ints[_GRASP_COUNT] > ints[_GRASP_COUNT]
-        w2_end = w2_start if grasped else new_reals[_OMEGA2]
-        energy = 0.5 * h * (abs(u * w2_start) + abs(u * w2_end))
-        step_energy += energy
-        transfers.energy += energy
-        if grasped:
-            transfers.grasps.append(
-                _grasp_event(plant, saved, t + offset, h, u, ints[_GRASP_COUNT], reals, new_reals,
-                             target_x, transfers.energy, transfers.plant_model)
-            )
-            transfers.energy = 0.0
+    def _grasp_event(
+        self, saved: Any, start: float, part: _StepPart, grasps_before: int,
+        reals: tuple[NDArray, NDArray], target_x: float,
+    ) -> GraspEvent:
+        """The grasp of the part that began at ``start`` from the FMU state ``saved`` (None:
+        not located), the outputs at the part's start and end in ``reals``."""
+        reals_start, reals_end = reals
+        plant = self.plant
+        pivot_new = float(reals_end[_X_PIVOT])
+        loss = float(reals_end[_IMPACT_LOSS] - reals_start[_IMPACT_LOSS])
+        event_time, speed, located, y_event = start + part.duration, math.nan, False, 0.0
         if saved is not None:
-            plant.free_state(saved)
-        reals, ints = new_reals, new_ints
-    return reals, ints, step_energy
+            found = _locate_grasp(plant, saved, start, part.duration, part.torque, grasps_before)
+            if found is not None:
+                event_time, before = found
+                speed = float(np.linalg.norm(
+                    model.gripper_velocity(before[:_N_STATE], self.plant_model)))
+                y_event = float(before[_Y_EE])
+                located = True
+            # Put the FMU back exactly where the uninstrumented step left it.
+            plant.restore_state(saved)
+            plant.step(start, part.duration, part.torque, may_restore=True)
+        return GraspEvent(
+            time_s=event_time,
+            target_x_m=float(target_x),
+            pivot_x_m=pivot_new,
+            target_distance_m=float(math.hypot(pivot_new - target_x, y_event)),
+            gripper_speed_m_s=speed,
+            energy_input_J=float(self.energy),
+            impact_loss_J=loss,
+            located=located,
+        )
 
 
 def _run(
@@ -800,8 +844,7 @@ def _run(
     sensor = _Sensor(*options.noise_std, options.seed)
     actuator = _Actuator(options.actuation_delay, T)
     record = _Recorder(n)
-    transfers = _Transfers(plant_model)
-    locate = options.grip and plant.can_save_state
+    transfers = _Transfers(plant, plant_model, locate=options.grip and plant.can_save_state)
 
     reals, ints = plant.read()
     verdict = _Verdict(options, tau_max)
@@ -842,10 +885,10 @@ def _run(
                 tic = _time.perf_counter()
                 deferred()
                 record.controller_time[k] += _time.perf_counter() - tic
-            record.u[k] = parts[-1][2]
+            record.u[k] = parts[-1].torque
             grasps_before = len(transfers.grasps)
-            new_reals, new_ints, record.motor_energy[k] = _advance(
-                plant, t, parts, reals, ints, record.target_x[k], transfers, locate
+            new_reals, new_ints, record.motor_energy[k] = transfers.advance(
+                t, parts, reals, ints, record.target_x[k]
             )
             record.u_applied[k] = new_reals[_U_APPLIED]
             reals, ints = new_reals, new_ints
@@ -889,42 +932,4 @@ def _run(
         stopped_on_grasps=verdict.stopped_on_grasps,
         actuation_delay=options.actuation_delay,
         stopped_on_failed_grasp=verdict.stopped_on_failed_grasp,
-    )
-
-
-def _grasp_event(
-    plant: FMUPlant,
-    saved: Any,
-    t: float,
-    T: float,
-    u: float,
-    grasps_before: int,
-    reals_start: NDArray,
-    reals_end: NDArray,
-    target_x: float,
-    energy: float,
-    plant_model: model.RobotParameters,
-) -> GraspEvent:
-    pivot_new = float(reals_end[_X_PIVOT])
-    loss = float(reals_end[_IMPACT_LOSS] - reals_start[_IMPACT_LOSS])
-    event_time, speed, located, y_event = t + T, math.nan, False, 0.0
-    if saved is not None:
-        found = _locate_grasp(plant, saved, t, T, u, grasps_before)
-        if found is not None:
-            event_time, before = found
-            speed = float(np.linalg.norm(model.gripper_velocity(before[:_N_STATE], plant_model)))
-            y_event = float(before[_Y_EE])
-            located = True
-        # Put the FMU back exactly where the uninstrumented step left it.
-        plant.restore_state(saved)
-        plant.step(t, T, u, may_restore=True)
-    return GraspEvent(
-        time_s=event_time,
-        target_x_m=float(target_x),
-        pivot_x_m=pivot_new,
-        target_distance_m=float(math.hypot(pivot_new - target_x, y_event)),
-        gripper_speed_m_s=speed,
-        energy_input_J=float(energy),
-        impact_loss_J=loss,
-        located=located,
     )
