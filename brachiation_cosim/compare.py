@@ -169,13 +169,15 @@ TASKS: dict[str, CompareTask] = {
     ),
     "transfer": CompareTask(
         "transfer",
-        "one transfer at 2 l with grip (5.5 s at most, stops at the grasp), the paper's "
-        "cost at N = 30 (0.3 s ahead); the grasp window plans to the grasp (0.9 s)",
+        "one transfer at 2 l and at 1.8 l with grip (5.5 s at most, stops at the grasp), "
+        "the paper's cost at N = 30 (0.3 s ahead); the grasp window plans to the grasp "
+        "(0.9 s)",
         {**_TRANSFER, "stop_time": 5.5, "cycles": 1},
         horizon=30,
         energy_reference=True,
         controllers=PAPER_COST + GRASP_WINDOW,
         controller_tables=_RECORD,
+        variants=(("2 l", {"target_dx": 1.0}), ("1.8 l", {"target_dx": 0.9})),
     ),
     "five": CompareTask(
         "five",
@@ -605,9 +607,14 @@ def run_comparison(
                 "grasp_window_against_ipopt": _pair(entries),
             }
             if task.energy_reference:
-                report["tasks"][name].update(
-                    _energy_reference(measured[(kinds[0], 0)]["runs"][0]["result"], first)
-                )
+                # Of each variant's plant and spacing: in its entry, or the task's if one.
+                for index, entry in enumerate(
+                    report["tasks"][name]["variants"] or [report["tasks"][name]]
+                ):
+                    entry.update(_energy_reference(
+                        measured[(kinds[0], index)]["runs"][0]["result"],
+                        configs[(kinds[0], index)],
+                    ))
             trajectories[name] = [
                 {kind: measured[(kind, i)]["runs"][0]["result"] for kind in kinds}
                 for i in range(len(variants))
@@ -1010,10 +1017,15 @@ def write_outputs(
         if task["variants"]:
             paragraph("Each run (the first round's):")
             table(*_variant_rows(task))
-        if "energy_reference_J" in task:
+        references = [
+            (variant["label"] + ": " if task["variants"] else "") + _fmt(variant[
+                "energy_reference_J"]) + " J"
+            for variant in task["variants"] or [task] if "energy_reference_J" in variant
+        ]
+        if references:
             paragraph(
-                f"Minimum-energy transfer of the plant for the same grasp criterion (offline, "
-                f"IPOPT; the energy reference): {_fmt(task['energy_reference_J'])} J."
+                "Minimum-energy transfer of the plant for the same grasp criterion (offline, "
+                f"IPOPT; the energy reference): {', '.join(references)}."
             )
         ratios = ", ".join(f"{k}: {v:.1f}x" for k, v in task["time_ratios_to_lmpc"].items())
         if ratios:

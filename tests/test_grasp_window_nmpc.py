@@ -222,3 +222,24 @@ def test_the_robust_task_runs_end_to_end(fmu_path, tmp_path, capsys) -> None:
     assert "one step against IPOPT on the same problem" in page
     assert (out / f"trajectories_robust_{ROBUST_PLANTS}.png").is_file()
     assert "task robust:" in capsys.readouterr().out
+
+
+def test_the_transfer_task_runs_both_spacings_each_with_its_energy_reference(
+    fmu_path, tmp_path
+) -> None:
+    from brachiation_cosim.cli import main
+
+    out = tmp_path / "cmp"
+    status = main([
+        "compare", "--tasks", "transfer", "--controllers", "grasp_window",
+        "--stop-time", "0.02", "--repeats", "1", "--horizons", "", "--fmu", str(fmu_path),
+        "--out", str(out), "--quiet",
+    ])
+    assert status == 0
+    task = json.loads((out / "compare.json").read_text())["tasks"]["transfer"]
+    assert task["target_dx_m"] == [1.0, 0.9]
+    references = [v["energy_reference_J"] for v in task["variants"]]
+    # The stretched transfer is almost free; the bent one must lift the body.
+    assert [v["label"] for v in task["variants"]] == ["2 l", "1.8 l"]
+    assert 0.0 < references[0] < 0.01 < references[1]
+    assert "energy reference): 2 l: " in (out / "compare.md").read_text()
