@@ -46,6 +46,8 @@ nav:
           - base: reference/controllers/base.md
           - paper_lmpc: reference/controllers/paper_lmpc.md
           - tuned: reference/controllers/tuned.md
+          - tuned_gaits: reference/controllers/tuned_gaits.md
+          - tuned_reference: reference/controllers/tuned_reference.md
           - swing_planner: reference/controllers/swing_planner.md
           - gait: reference/controllers/gait.md
           - discrete_model: reference/controllers/discrete_model.md

@@ -272,7 +272,7 @@ def test_planning_summary_reports_the_offline_swings(controller_factory) -> None
 
 
 def test_a_bent_gait_not_found_is_planned_again_with_a_higher_end(monkeypatch) -> None:
-    """``tuned._gait``: the retry with ``bent_end_margin + BENT_MARGIN_FALLBACK`` is kept
+    """``tuned._gait``: the retry with ``bent_end_margin + BENT_MARGIN_FALLBACK[0]`` is kept
     when it finds more swings (the planner is replaced by a stub that finds the whole gait
     only with the raised margin; the LQRs are then computed for real)."""
     calls = []
@@ -298,5 +298,5 @@ def test_a_bent_gait_not_found_is_planned_again_with_a_higher_end(monkeypatch) -
     swings = tuned._gait(PARAMS, settings, 0.9, seed.start_state, 3)
     tuned._gait.cache_clear()
     assert len(calls) == 2
-    assert calls[1] == pytest.approx(calls[0] + tuned.BENT_MARGIN_FALLBACK)
+    assert calls[1] == pytest.approx(calls[0] + tuned.BENT_MARGIN_FALLBACK[0])
     assert all(swing.plan.converged for swing in swings)

@@ -38,7 +38,10 @@ from .swing_planner import (
 __all__ = ["PERIODIC_TOLERANCE", "plan_cycles", "sampled_post_grasp_state"]
 
 #: Two successive post-grasp states closer than this (rad, rad/s, largest component) are
-#: taken as the fixed point of the gait: every later swing repeats the last plan.
+#: taken as the fixed point of the stretched gait: its list of swings ends there, and every
+#: later swing repeats the last plan. With the defaults swings 4 and 5 are the first two to
+#: start within it of each other, so the list has five swings (the distances between the
+#: starts: docs/tuned_controller.md, Cycles).
 PERIODIC_TOLERANCE = 1e-2
 
 
@@ -166,9 +169,8 @@ def plan_cycles(
     (the bent gait's swings, target_dx < 2 l: each afresh by
     :func:`.swing_planner.plan_bent_swing`). The stretched gait's post-grasp states converge
     to a fixed point, a periodic gait: once two successive starts agree within
-    ``PERIODIC_TOLERANCE`` the list stops early, and swing k > len uses the last plan (with
-    the defaults swings 4 and 5 start alike, so five swings are planned;
-    docs/tuned_controller.md, Cycles). The bent gait has period two and is planned to
+    ``PERIODIC_TOLERANCE`` the list stops early (where, with the defaults: there), and
+    swing k > len uses the last plan. The bent gait has period two and is planned to
     ``cycles`` swings. A bent swing that is not found is walked over from a closer spacing
     (:func:`_bent_swing_from_closer_spacing`, ``spacing_fallback`` steps deep; 0: not). If a
     swing is not found, the list ends with a plan that is not converged (``converged``
