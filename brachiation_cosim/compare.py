@@ -48,6 +48,7 @@ from numpy.typing import NDArray
 
 from . import progress
 from .config import RunConfig, controller_settings_class, resolve_config, with_overrides
+from .controllers.grasp_window import PRESETS as GRASP_WINDOW_PRESETS
 from .errors import ConfigError
 
 __all__ = [
@@ -155,6 +156,9 @@ def robust_plants(
 
 #: The run keys of a transfer with grip from the two-rung pose (the paper's preset below).
 _TRANSFER = {"preset": "paper", "start_state": "rungs", "grip": True}
+#: A transfer's stop time, s: the grasp window preset's, room for its four attempts (the
+#: swing, its grasp window and three swings back and forth).
+_TRANSFER_STOP_TIME = float(GRASP_WINDOW_PRESETS["grasp_window"]["stop_time"])
 #: The grasp-window NMPC keeps its problems for the replay by the Gauss-Newton step.
 _RECORD = {"grasp_window_nmpc": {"record_problems": True}}
 
@@ -169,10 +173,11 @@ TASKS: dict[str, CompareTask] = {
     ),
     "transfer": CompareTask(
         "transfer",
-        "one transfer at 2 l and at 1.8 l with grip (5.5 s at most, stops at the grasp), "
+        "one transfer at 2 l and at 1.8 l with grip (7.5 s at most, the grasp window's four "
+        "attempts; stops at the grasp), "
         "the paper's cost at N = 30 (0.3 s ahead); the grasp window plans to the grasp "
         "(0.9 s)",
-        {**_TRANSFER, "stop_time": 5.5, "cycles": 1},
+        {**_TRANSFER, "stop_time": _TRANSFER_STOP_TIME, "cycles": 1},
         horizon=30,
         energy_reference=True,
         controllers=PAPER_COST + GRASP_WINDOW,
@@ -195,8 +200,8 @@ TASKS: dict[str, CompareTask] = {
         "robust",
         f"one transfer at 2 l on {ROBUST_PLANTS} random plants (masses x U(0.9, 1.1), "
         f"friction x U(0, 3), length x U(1, 1.05), campaign seed {ROBUST_SEED}, no noise; "
-        "5.5 s at most), the paper's cost at N = 30",
-        {**_TRANSFER, "stop_time": 5.5, "cycles": 1, "target_dx": 1.0},
+        f"{_TRANSFER_STOP_TIME:g} s at most), the paper's cost at N = 30",
+        {**_TRANSFER, "stop_time": _TRANSFER_STOP_TIME, "cycles": 1, "target_dx": 1.0},
         horizon=30,
         controllers=PAPER_COST + GRASP_WINDOW,
         controller_tables=_RECORD,
