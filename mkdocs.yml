@@ -49,6 +49,7 @@ nav:
           - tuned_gaits: reference/controllers/tuned_gaits.md
           - tuned_reference: reference/controllers/tuned_reference.md
           - swing_planner: reference/controllers/swing_planner.md
+          - swing_continuation: reference/controllers/swing_continuation.md
           - gait: reference/controllers/gait.md
           - discrete_model: reference/controllers/discrete_model.md
           - grasp_window: reference/controllers/grasp_window.md

@@ -6,7 +6,7 @@ function that dispatches to it (:func:`brachiation_cosim.native.accelerated`):
 ``discrete_model.rollout_with_feedback``, ``discrete_model.lqr_recursion``,
 ``discrete_model.closed_loop_sensitivities``, and the kernels of ``mpc.c``
 (``lmpc_core.condensed_qp``, whose numpy code builds on ``lmpc_core.condense``,
-``lmpc_core.condensed_solution`` and ``sp.gripper_output_map``; plus a check against the
+``lmpc_core.condensed_solution`` and ``discrete_model.gripper_output_map``; plus a check against the
 QP that ``LinearTimeVaryingMPC.solve`` builds), and the grasp-window controller's
 (``grasp_window.rollout_with_jacobians``, ``grasp_window.swing_step_qp``,
 ``estimation._joint_update``), on random states and on the first sample of its offline plans
@@ -37,6 +37,7 @@ import numpy as np
 import pytest
 
 from brachiation_cosim import model, native
+from brachiation_cosim.controllers import discrete_model as dm
 from brachiation_cosim.controllers import swing_planner as sp
 from brachiation_cosim.controllers import tuned
 from brachiation_cosim.controllers.lmpc_core import (
@@ -135,7 +136,7 @@ def test_rk4_step_with_jacobians_matches_numpy(params: RobotParameters, count: i
     u = rng.uniform(-25.0, 25.0, count)
     for actual, desired in zip(
         native.rk4_step_with_jacobians(x, u, 0.01, params),
-        sp.rk4_step_with_jacobians.numpy(x, u, 0.01, params),
+        dm.rk4_step_with_jacobians.numpy(x, u, 0.01, params),
         strict=True,
     ):
         assert_close(actual, desired)
@@ -150,7 +151,7 @@ def test_rk4_step_per_parameters_matches_numpy_and_the_batched_step(count: int):
         for k in range(count)
     ]) * rng.uniform(0.9, 1.1, (count, 8))
     actual = native.rk4_step_per_parameters(x, 3.5, 0.01, sets)
-    assert_close(actual, sp.rk4_step_per_parameters.numpy(x, 3.5, 0.01, sets))
+    assert_close(actual, dm.rk4_step_per_parameters.numpy(x, 3.5, 0.01, sets))
     # Each column is the RK4 step of its own parameters, as the batched kernel computes it.
     for k, row in enumerate(sets):
         params = RobotParameters(**dict(zip(model.PHYSICAL_NAMES, row, strict=True)))
@@ -173,11 +174,11 @@ def _planner_setup(params: RobotParameters, count: int, seed: int):
     h = 0.01
     start = np.asarray(model.PAPER_START_STATE, dtype=float)
     torques = 3.0 * np.sin(np.linspace(0.0, 3.0, count)) + rng.normal(0.0, 0.5, count)
-    nominal, _ = sp.rollout_with_feedback.numpy(
+    nominal, _ = dm.rollout_with_feedback.numpy(
         start, np.zeros((6, count + 1)), torques, np.zeros((count, 1, 6)), h, np.inf, params
     )
-    _, a_mat, b_mat = sp.rk4_step_with_jacobians.numpy(nominal[:, :-1], torques, h, params)
-    gains = sp.lqr_recursion.numpy(
+    _, a_mat, b_mat = dm.rk4_step_with_jacobians.numpy(nominal[:, :-1], torques, h, params)
+    gains = dm.lqr_recursion.numpy(
         a_mat, b_mat, sp._ROLLOUT_Q, sp._ROLLOUT_R, 100.0 * sp._ROLLOUT_Q
     )[0]
     perturbed = start + rng.normal(0.0, 0.05, 6)
@@ -191,7 +192,7 @@ def test_rollout_with_feedback_matches_the_planner_closure(params: RobotParamete
     states, applied = native.rollout_with_feedback(
         start, nominal, torques, gains, h, limit, params
     )
-    ref_states, ref_applied = sp.rollout_with_feedback.numpy(
+    ref_states, ref_applied = dm.rollout_with_feedback.numpy(
         start, nominal, torques, gains, h, limit, params
     )
     assert_close(states, ref_states)
@@ -212,7 +213,7 @@ def test_rollout_without_feedback_is_a_plain_rk4_rollout(params: RobotParameters
     )
     x = start
     for k, u in enumerate(torques):
-        x = sp.rk4_step(x, u, 0.01, params)
+        x = dm.rk4_step(x, u, 0.01, params)
         assert_close(states[:, k + 1], x)
     np.testing.assert_array_equal(applied, torques)
 
@@ -408,7 +409,7 @@ def test_gripper_output_map_matches_numpy(params: RobotParameters, count: int):
     points = random_states(rng, count)
     for actual, desired in zip(
         native.gripper_output_map(points, params),
-        sp.gripper_output_map.numpy(points, params),
+        dm.gripper_output_map.numpy(points, params),
         strict=True,
     ):
         assert_close(actual, desired)
@@ -472,7 +473,7 @@ BAD_QP_CALLS = {
 
 
 def test_the_mpc_kernels_are_dispatched_from_their_numpy_code():
-    for function in (condensed_qp, condensed_solution, sp.gripper_output_map):
+    for function in (condensed_qp, condensed_solution, dm.gripper_output_map):
         assert callable(function.numpy) and function is not function.numpy
 
 
@@ -660,7 +661,7 @@ def test_accelerated_functions_run_the_kernel_unless_switched_off(monkeypatch):
 
     monkeypatch.setattr(native, "rk4_step_with_jacobians", spy)
     dispatching = native.accelerated(native.rk4_step_with_jacobians)(
-        sp.rk4_step_with_jacobians.numpy
+        dm.rk4_step_with_jacobians.numpy
     )
     monkeypatch.delenv(native.DISABLE_VARIABLE, raising=False)
     fast = dispatching(x, u, 0.01, params)
@@ -672,8 +673,8 @@ def test_accelerated_functions_run_the_kernel_unless_switched_off(monkeypatch):
     for a, b in zip(fast, slow, strict=True):
         assert_close(a, b)
     for function in (
-        sp.rk4_step_with_jacobians, sp.rollout_with_feedback, sp.lqr_recursion,
-        sp.closed_loop_sensitivities, tuned.prediction_model, sp.gripper_output_map,
+        dm.rk4_step_with_jacobians, dm.rollout_with_feedback, dm.lqr_recursion,
+        dm.closed_loop_sensitivities, tuned.prediction_model, dm.gripper_output_map,
         condensed_qp, condensed_solution,
     ):
         assert callable(function.numpy) and function is not function.numpy
@@ -682,11 +683,11 @@ def test_accelerated_functions_run_the_kernel_unless_switched_off(monkeypatch):
 @pytest.mark.parametrize("count", [1, 30, 100])
 def test_lqr_recursion_matches_numpy(params: RobotParameters, count: int):
     _, nominal, torques, _, h = _planner_setup(params, count, 500 + count)
-    _, a_mat, b_mat = sp.rk4_step_with_jacobians.numpy(nominal[:, :-1], torques, h, params)
+    _, a_mat, b_mat = dm.rk4_step_with_jacobians.numpy(nominal[:, :-1], torques, h, params)
     q = np.diag([100.0] * 3 + [0.1] * 3)
     p_end = 100.0 * sp._ROLLOUT_Q
     gains, costs = native.lqr_recursion(a_mat, b_mat, q, 0.01, p_end)
-    ref_gains, ref_costs = sp.lqr_recursion.numpy(a_mat, b_mat, q, 0.01, p_end)
+    ref_gains, ref_costs = dm.lqr_recursion.numpy(a_mat, b_mat, q, 0.01, p_end)
     assert_close(gains, ref_gains)
     assert_close(costs, ref_costs)
     np.testing.assert_array_equal(costs[-1], p_end)
@@ -705,9 +706,9 @@ def test_lqr_recursion_of_no_samples_is_the_terminal_cost():
 @pytest.mark.parametrize("count", [1, 2, 30, 100])
 def test_closed_loop_sensitivities_match_numpy(params: RobotParameters, count: int):
     _, nominal, torques, gains, h = _planner_setup(params, count, 600 + count)
-    _, a_mat, b_mat = sp.rk4_step_with_jacobians.numpy(nominal[:, :-1], torques, h, params)
+    _, a_mat, b_mat = dm.rk4_step_with_jacobians.numpy(nominal[:, :-1], torques, h, params)
     sens, du = native.closed_loop_sensitivities(a_mat, b_mat, gains)
-    ref_sens, ref_du = sp.closed_loop_sensitivities.numpy(a_mat, b_mat, gains)
+    ref_sens, ref_du = dm.closed_loop_sensitivities.numpy(a_mat, b_mat, gains)
     assert_close(sens, ref_sens)
     assert_close(du, ref_du)
     # Causality: dv_j moves neither x_k for k <= j nor u_k for k < j.
@@ -724,16 +725,16 @@ def test_closed_loop_sensitivities_are_the_rollouts_derivative():
     params = RobotParameters()
     _, nominal, torques, gains, h = _planner_setup(params, 40, 700)
     start = nominal[:, 0]
-    states, applied = sp.rollout_with_feedback.numpy(
+    states, applied = dm.rollout_with_feedback.numpy(
         start, nominal, torques, gains, h, np.inf, params
     )
-    _, a_mat, b_mat = sp.rk4_step_with_jacobians.numpy(states[:, :-1], applied, h, params)
+    _, a_mat, b_mat = dm.rk4_step_with_jacobians.numpy(states[:, :-1], applied, h, params)
     sens, du = native.closed_loop_sensitivities(a_mat, b_mat, gains)
     step, j = 1e-6, 7
     bump = np.zeros(40)
     bump[j] = step
-    up = sp.rollout_with_feedback.numpy(start, states, applied + bump, gains, h, np.inf, params)
-    down = sp.rollout_with_feedback.numpy(
+    up = dm.rollout_with_feedback.numpy(start, states, applied + bump, gains, h, np.inf, params)
+    down = dm.rollout_with_feedback.numpy(
         start, states, applied - bump, gains, h, np.inf, params
     )
     np.testing.assert_allclose((up[0] - down[0]).T / (2 * step), sens[:, :, j], atol=1e-6)
@@ -759,7 +760,7 @@ def _swing_step_arguments(
     start = max(first - settings.guard_samples, 1)
     stages = np.arange(first, n + 1)
     starts = problem._blocking(n)[0] if blocked else None
-    _, a, b = sp.rk4_step_with_jacobians(states[:, :n], torques, settings.sample_time, params)
+    _, a, b = dm.rk4_step_with_jacobians(states[:, :n], torques, settings.sample_time, params)
     return (
         states, a, b, torques, params, problem._torque_weights(states, n), damping, first,
         problem._references(n, stages, states), problem.weights, start,
@@ -828,7 +829,7 @@ def test_rollout_with_jacobians_is_the_rollout_and_its_jacobians(
     start = random_states(rng, 1)[:, 0]
     torques = rng.uniform(-10.0, 10.0, count)
     states, a, b = native.rollout_with_jacobians(start, torques, 0.01, params)
-    rollout, _ = sp.rollout_with_feedback.numpy(
+    rollout, _ = dm.rollout_with_feedback.numpy(
         start, np.zeros((6, count + 1)), torques, np.zeros((count, 1, 6)), 0.01, np.inf, params
     )
     np.testing.assert_array_equal(states, rollout)
@@ -838,7 +839,7 @@ def test_rollout_with_jacobians_is_the_rollout_and_its_jacobians(
     ):
         assert_close(actual, desired)
     if count:
-        _, a_np, b_np = sp.rk4_step_with_jacobians.numpy(rollout[:, :-1], torques, 0.01, params)
+        _, a_np, b_np = dm.rk4_step_with_jacobians.numpy(rollout[:, :-1], torques, 0.01, params)
         assert_close(a, a_np)
         assert_close(b, b_np)
 
@@ -868,7 +869,7 @@ def test_swing_step_qp_matches_numpy_on_the_offline_plan(
     # the rollout and its Jacobians in one pass: the planner's rollout and Jacobians
     fused = grasp_window.rollout_with_jacobians(start, torques, 0.01, problem.params)
     np.testing.assert_array_equal(fused[0], states)
-    _, a, b = sp.rk4_step_with_jacobians(states[:, :-1], torques, 0.01, problem.params)
+    _, a, b = dm.rk4_step_with_jacobians(states[:, :-1], torques, 0.01, problem.params)
     assert_close(fused[1], a)
     assert_close(fused[2], b)
     arguments = _swing_step_arguments(
@@ -902,7 +903,7 @@ def _estimator_calls(params: RobotParameters, count: int) -> list[tuple]:
     calls = []
     for k in range(count):
         u = 3.0 * np.sin(0.1 * k)
-        x = sp.rk4_step(x, u, 0.01, plant)
+        x = dm.rk4_step(x, u, 0.01, plant)
         measured = x + rng.normal(0.0, [1e-3] * 3 + [1e-2] * 3)
         calls.append((
             estimator.mean.copy(), estimator.covariance.copy(), measured, u, 0.01,

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from brachiation_cosim import model
+from brachiation_cosim.controllers.discrete_model import rk4_step
 from brachiation_cosim.controllers.nmpc import NMPCSettings, NonlinearMPC
-from brachiation_cosim.controllers.swing_planner import rk4_step
 from brachiation_cosim.errors import ConfigError
 
 #: IPOPT solves to tol = 1e-8 (its scaled KKT error); the RTI's QP to 1e-9.

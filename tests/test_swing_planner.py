@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 
 from brachiation_cosim import model
+from brachiation_cosim.controllers import discrete_model as dm
+from brachiation_cosim.controllers import swing_continuation as sc
 from brachiation_cosim.controllers import swing_planner as sp
 from brachiation_cosim.controllers.tuned import TunedSettings, swing_problem
 
@@ -21,14 +23,14 @@ def test_rk4_jacobians_match_finite_differences() -> None:
     x = rng.normal(0.0, 1.0, (6, 4))
     u = rng.normal(0.0, 5.0, 4)
     h = 0.01
-    _, a, b = sp.rk4_step_with_jacobians(x, u, h, PARAMS)
+    _, a, b = dm.rk4_step_with_jacobians(x, u, h, PARAMS)
     eps = 1e-6
     for j in range(6):
         dx = np.zeros((6, 1))
         dx[j] = eps
-        fd = (sp.rk4_step(x + dx, u, h, PARAMS) - sp.rk4_step(x - dx, u, h, PARAMS)) / (2 * eps)
+        fd = (dm.rk4_step(x + dx, u, h, PARAMS) - dm.rk4_step(x - dx, u, h, PARAMS)) / (2 * eps)
         np.testing.assert_allclose(a[:, :, j], fd.T, rtol=1e-6, atol=1e-8)
-    fd_u = (sp.rk4_step(x, u + eps, h, PARAMS) - sp.rk4_step(x, u - eps, h, PARAMS)) / (2 * eps)
+    fd_u = (dm.rk4_step(x, u + eps, h, PARAMS) - dm.rk4_step(x, u - eps, h, PARAMS)) / (2 * eps)
     np.testing.assert_allclose(b[:, :, 0], fd_u.T, rtol=1e-6, atol=1e-9)
 
 
@@ -50,7 +52,7 @@ def test_grasp_pose_rejects_unreachable_spacing() -> None:
 def test_unwrap_to_picks_the_nearest_representation() -> None:
     state = np.array([math.pi - 1e-4, 0.2, -0.1, 1.0, 2.0, 3.0])
     reference = model.PAPER_START_STATE
-    unwrapped = sp.unwrap_to(state, reference)
+    unwrapped = dm.unwrap_to(state, reference)
     np.testing.assert_allclose(unwrapped[0], -math.pi - 1e-4)
     np.testing.assert_allclose(unwrapped[1:], state[1:])
 
@@ -58,7 +60,7 @@ def test_unwrap_to_picks_the_nearest_representation() -> None:
 @pytest.fixture(scope="module")
 def first_swing() -> tuple[sp.SwingProblem, sp.SwingPlan]:
     problem = swing_problem(TunedSettings(), 2 * PARAMS.l, tuple(model.PAPER_START_STATE))
-    return problem, sp.plan_first_swing(problem, PARAMS)
+    return problem, sc.plan_first_swing(problem, PARAMS)
 
 
 def test_planner_converges_to_the_terminal_condition(first_swing) -> None:

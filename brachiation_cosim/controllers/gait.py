@@ -3,9 +3,9 @@
 Each swing starts from the predicted post-grasp state of the one before, in the relabelled
 frame (:func:`brachiation_cosim.model.grasp_transition`), and ends in the same grasp pose.
 The stretched gait (target_dx = 2 l) walks each swing over from the previous one by
-continuation in the start state (:func:`.swing_planner.continue_start`) until two successive
+continuation in the start state (:func:`.swing_continuation.continue_start`) until two successive
 starts agree (a periodic gait); the bent gait (target_dx < 2 l) plans every swing afresh
-(:func:`.swing_planner.plan_bent_swing`) from the state the sampled loop sees after the
+(:func:`.swing_continuation.plan_bent_swing`) from the state the sampled loop sees after the
 capture (:func:`sampled_post_grasp_state`), and walks a swing it does not find over from
 the gait between closer rungs. Design and measurements: docs/tuned_controller.md.
 """
@@ -21,19 +21,16 @@ from numpy.typing import NDArray
 from .. import model
 from ..model import RobotParameters
 from .discrete_model import rk4_step, unwrap_to
-from .swing_planner import (
+from .swing_continuation import (
     TERMINAL_CONTINUATION_FIRST_STEP,
     TERMINAL_CONTINUATION_MAX_STEP,
     TERMINAL_CONTINUATION_MIN_STEP,
-    SwingPlan,
-    SwingProblem,
     continue_plan,
     continue_start,
-    is_bent,
     plan_bent_swing,
     plan_first_swing,
-    plan_swing,
 )
+from .swing_planner import SwingPlan, SwingProblem, is_bent, plan_swing
 
 __all__ = ["PERIODIC_TOLERANCE", "plan_cycles", "sampled_post_grasp_state"]
 
@@ -81,7 +78,7 @@ def sampled_post_grasp_state(
     return rk4_step(post, u_k, h - high, labelled), labelled
 
 
-#: Bent gait: a swing that :func:`.swing_planner.plan_bent_swing` does not find is walked
+#: Bent gait: a swing that :func:`.swing_continuation.plan_bent_swing` does not find is walked
 #: over from the same swing of the gait between rungs closer by this step (a fraction of l),
 #: itself planned with this fallback up to ``SPACING_FALLBACK_DEPTH`` steps deep (so up to
 #: 0.2 l closer; see :func:`_bent_swing_from_closer_spacing`).
@@ -107,7 +104,7 @@ def _bent_swing_from_closer_spacing(
     planned from its two-rung start (:func:`brachiation_cosim.model.rungs_start_state`), with
     this fallback ``depth - 1`` steps deep (once: kept in ``closer_gait`` for the later
     swings); if its swing ``index`` is found, it is walked
-    (:func:`.swing_planner.continue_plan`) to ``problem`` in the spacing and the start state
+    (:func:`.swing_continuation.continue_plan`) to ``problem`` in the spacing and the start state
     together, keeping the source plan's approach and rate weights. Why: the second swing's
     terminal walk from the body-PD seed stalls at some spacings, while one step closer that
     swing is found and a short walk from it reaches the wanted one (docs/tuned_controller.md,
@@ -161,13 +158,13 @@ def plan_cycles(
 ) -> list[SwingPlan]:
     """The swings of ``cycles`` consecutive transfers, each from the previous one's grasp.
 
-    Swing 1 starts at ``problem.start_state`` (:func:`.swing_planner.plan_first_swing`).
+    Swing 1 starts at ``problem.start_state`` (:func:`.swing_continuation.plan_first_swing`).
     Swing i + 1 starts from :func:`brachiation_cosim.model.grasp_transition` of swing i's
     final state (in the relabelled frame, m1 and m3 swapped) and ends in the same grasp pose
     (joint angles, body angle and upward gripper speed; the rates are free). It is found by
-    continuation in the start state (:func:`.swing_planner.continue_start`) from swing i
+    continuation in the start state (:func:`.swing_continuation.continue_start`) from swing i
     (the bent gait's swings, target_dx < 2 l: each afresh by
-    :func:`.swing_planner.plan_bent_swing`). The stretched gait's post-grasp states converge
+    :func:`.swing_continuation.plan_bent_swing`). The stretched gait's post-grasp states converge
     to a fixed point, a periodic gait: once two successive starts agree within
     ``PERIODIC_TOLERANCE`` the list stops early (where, with the defaults: there), and
     swing k > len uses the last plan. The bent gait has period two and is planned to

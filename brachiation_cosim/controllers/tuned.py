@@ -4,10 +4,11 @@ Why not the paper's LMPC: with N = 2 and T = 10 ms it sees 20 ms ahead, far less
 ~1 s swing, and it cannot plan the passive arm's motion; with friction the swing falls short.
 This controller keeps the paper's successive-linearisation idea at two time scales:
 
-1. **Offline** (at construction), :mod:`.swing_planner` finds the swings by sequential
-   linearisation (ProxQP subproblems): the first from the start pose and, for runs of
-   several transfers, each next one from the predicted post-grasp state (:mod:`.gait`,
-   :func:`.gait.plan_cycles`, at most ``MAX_OFFLINE_SWINGS``). The grasp pose is fixed in
+1. **Offline** (at construction), :mod:`.swing_planner` and :mod:`.swing_continuation`
+   find the swings by sequential linearisation (ProxQP subproblems): the first from the
+   start pose and, for runs of several transfers, each next one from the predicted
+   post-grasp state (:mod:`.gait`, :func:`.gait.plan_cycles`, at most
+   ``MAX_OFFLINE_SWINGS``). The grasp pose is fixed in
    joint space (regular even at the stretched pose of target_dx = 2 l), with a slow upward
    gripper approach (``terminal_speed``, ``approach_samples``) so that the FMU's capture
    fires at the end of the swing with a small impact speed.
@@ -67,14 +68,8 @@ from .base import ControllerStats, Measurement
 from .discrete_model import gripper_output_map, rk4_step, unwrap_to
 from .gait import plan_cycles
 from .lmpc_core import LinearTimeVaryingMPC
-from .swing_planner import (
-    SwingPlan,
-    SwingProblem,
-    continue_start,
-    is_bent,
-    plan_bent_swing,
-    plan_swing,
-)
+from .swing_continuation import continue_start, plan_bent_swing
+from .swing_planner import SwingPlan, SwingProblem, is_bent, plan_swing
 from .tuned_gaits import (
     BENT_MARGIN_FALLBACK,
     BENT_REPLAN_ACCEPT_DEFECT,

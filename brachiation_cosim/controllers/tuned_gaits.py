@@ -94,9 +94,9 @@ class ReplanAttempt:
         feedback; ``"refine"``: the full iteration budget, warm-started from the attempt
         before (its states, torques and terminal shift); ``"fresh"``: the swing planned
         afresh from the measured start as the bent gait's offline swings are
-        (:func:`.swing_planner.plan_bent_swing`), ending as high as the stored swing;
+        (:func:`.swing_continuation.plan_bent_swing`), ending as high as the stored swing;
         ``"walk"``: the seed's start walked over to the measured one
-        (:func:`.swing_planner.continue_start`, full iteration budget; slow, seconds).
+        (:func:`.swing_continuation.continue_start`, full iteration budget; slow, seconds).
     accept_defect : float or None
         The attempt's swing is used when its terminal residual is below this, rad and
         rad/s; None: when the planner converged (and, for a walk, arrived).
@@ -297,7 +297,7 @@ class TunedSettings:
     bent_carry_shift : bool
         Bent gait: the planner's continuations carry the augmented-Lagrangian shift from step
         to step (:attr:`.swing_planner.SwingProblem.carry_shift`, see
-        :func:`.swing_planner.plan_bent_swing`; docs/tuned_controller.md, "The multiplier
+        :func:`.swing_continuation.plan_bent_swing`; docs/tuned_controller.md, "The multiplier
         travels with the continuation"). The stretched gait never carries it.
     """
 
