@@ -53,6 +53,8 @@ nav:
           - gait: reference/controllers/gait.md
           - discrete_model: reference/controllers/discrete_model.md
           - grasp_window: reference/controllers/grasp_window.md
+          - grasp_window_problem: reference/controllers/grasp_window_problem.md
+          - grasp_window_settings: reference/controllers/grasp_window_settings.md
           - grasp_window_nmpc: reference/controllers/grasp_window_nmpc.md
           - estimation: reference/controllers/estimation.md
           - lmpc_core: reference/controllers/lmpc_core.md

@@ -47,7 +47,7 @@ import numpy as np
 
 from brachiation_cosim import model, native
 from brachiation_cosim.controllers import discrete_model as dm
-from brachiation_cosim.controllers import estimation, grasp_window, tuned
+from brachiation_cosim.controllers import estimation, grasp_window_problem, tuned
 from brachiation_cosim.controllers import swing_planner as sp
 from brachiation_cosim.controllers.lmpc_core import condensed_qp, condensed_solution
 
@@ -163,13 +163,15 @@ def _cases(params: model.RobotParameters) -> list[tuple[str, Callable, Callable]
         ),
         (
             "rollout_with_jacobians n=90",
-            lambda: grasp_window.rollout_with_jacobians.numpy(x100[:, 0], u100[:90], H, params),
+            lambda: grasp_window_problem.rollout_with_jacobians.numpy(
+                x100[:, 0], u100[:90], H, params
+            ),
             lambda: native.rollout_with_jacobians(x100[:, 0], u100[:90], H, params),
         ),
         *(
             (
                 f"swing_step_qp n={count} blocked",
-                lambda count=count: grasp_window.swing_step_qp.numpy(*swing[count]),
+                lambda count=count: grasp_window_problem.swing_step_qp.numpy(*swing[count]),
                 lambda count=count: native.swing_step_qp(*swing[count]),
             )
             for count in swing

@@ -48,7 +48,7 @@ from numpy.typing import NDArray
 
 from . import progress
 from .config import RunConfig, controller_settings_class, resolve_config, with_overrides
-from .controllers.grasp_window import PRESETS as GRASP_WINDOW_PRESETS
+from .controllers.grasp_window_settings import PRESETS as GRASP_WINDOW_PRESETS
 from .errors import ConfigError
 
 __all__ = [

@@ -492,11 +492,8 @@ def test_a_new_attempt_keeps_its_joints_clear_of_the_bounds():
 
 
 def test_a_new_attempt_starts_from_the_cheapest_guess_that_swings_back():
-    from brachiation_cosim.controllers.grasp_window import (
-        GraspWindowController,
-        _SwingProblem,
-        _swings_back,
-    )
+    from brachiation_cosim.controllers.grasp_window import GraspWindowController, _swings_back
+    from brachiation_cosim.controllers.grasp_window_problem import _SwingProblem
 
     params = model.RobotParameters()
     controller = GraspWindowController(
@@ -535,7 +532,8 @@ def test_a_filtered_gripper_already_above_the_capture_height_crosses_now():
     # now, at the speed the climb from there implies; the rule used to see none and close
     # (measured: impacts at 0.13-0.36 m/s in the five-transfer Monte Carlo).
     from brachiation_cosim.controllers.base import Measurement
-    from brachiation_cosim.controllers.grasp_window import GraspWindowController, _SwingProblem
+    from brachiation_cosim.controllers.grasp_window import GraspWindowController
+    from brachiation_cosim.controllers.grasp_window_problem import _SwingProblem
 
     params = model.RobotParameters()
     start = model.rungs_start_state(0.9, params)

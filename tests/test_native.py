@@ -8,7 +8,7 @@ function that dispatches to it (:func:`brachiation_cosim.native.accelerated`):
 (``lmpc_core.condensed_qp``, whose numpy code builds on ``lmpc_core.condense``,
 ``lmpc_core.condensed_solution`` and ``discrete_model.gripper_output_map``; plus a check against the
 QP that ``LinearTimeVaryingMPC.solve`` builds), and the grasp-window controller's
-(``grasp_window.rollout_with_jacobians``, ``grasp_window.swing_step_qp``,
+(``grasp_window_problem.rollout_with_jacobians``, ``grasp_window_problem.swing_step_qp``,
 ``estimation._joint_update``), on random states and on the first sample of its offline plans
 at 2 l and 1.8 l; and a closed-loop grasp-window run with and without the kernels.
 
@@ -747,10 +747,11 @@ def _swing_step_arguments(
     states: np.ndarray, torques: np.ndarray, params: RobotParameters, blocked: bool,
     problem=None, damping: float = 0.1, trust_region: float = 1.0,
 ) -> tuple:
-    """The arguments of grasp_window.swing_step_qp as _SwingProblem.step makes them (the
+    """The arguments of grasp_window_problem.swing_step_qp as _SwingProblem.step makes them (the
     grasp-window settings' segment, guard and blocking; references from the problem, or
     random ones)."""
-    from brachiation_cosim.controllers.grasp_window import GraspWindowSettings, _SwingProblem
+    from brachiation_cosim.controllers.grasp_window_problem import _SwingProblem
+    from brachiation_cosim.controllers.grasp_window_settings import GraspWindowSettings
 
     settings = GraspWindowSettings()
     if problem is None:
@@ -771,7 +772,7 @@ def _swing_step_arguments(
 
 def _assert_swing_qp_close(arguments: tuple, cost: float = 0.0) -> float:
     """Kernel against numpy; returns the largest deviation relative to each array's scale."""
-    from brachiation_cosim.controllers.grasp_window import swing_step_qp
+    from brachiation_cosim.controllers.grasp_window_problem import swing_step_qp
 
     actual = native.swing_step_qp(*arguments)
     desired = swing_step_qp.numpy(*arguments)
@@ -800,7 +801,8 @@ def test_swing_step_qp_matches_numpy_on_random_states(
     params: RobotParameters, count: int, blocked: bool
 ):
     """Random states over the joint range (so the guard and the joint bounds carry rows)."""
-    from brachiation_cosim.controllers.grasp_window import GraspWindowSettings, _SwingProblem
+    from brachiation_cosim.controllers.grasp_window_problem import _SwingProblem
+    from brachiation_cosim.controllers.grasp_window_settings import GraspWindowSettings
 
     rng = np.random.default_rng(count)
     states = np.concatenate([
@@ -823,7 +825,7 @@ def test_rollout_with_jacobians_is_the_rollout_and_its_jacobians(
 ):
     """The states bit for bit those of the planner's rollout (no feedback); the Jacobians
     those of the numpy RK4 step along them."""
-    from brachiation_cosim.controllers import grasp_window
+    from brachiation_cosim.controllers import grasp_window_problem
 
     rng = np.random.default_rng(count)
     start = random_states(rng, 1)[:, 0]
@@ -835,7 +837,7 @@ def test_rollout_with_jacobians_is_the_rollout_and_its_jacobians(
     np.testing.assert_array_equal(states, rollout)
     for actual, desired in zip(
         (states, a, b),
-        grasp_window.rollout_with_jacobians.numpy(start, torques, 0.01, params), strict=True
+        grasp_window_problem.rollout_with_jacobians.numpy(start, torques, 0.01, params), strict=True
     ):
         assert_close(actual, desired)
     if count:
@@ -860,14 +862,14 @@ def first_sample(request: pytest.FixtureRequest) -> tuple:
 def test_swing_step_qp_matches_numpy_on_the_offline_plan(
     first_sample: tuple, blocked: bool, perturbed: bool
 ):
-    from brachiation_cosim.controllers import grasp_window
+    from brachiation_cosim.controllers import grasp_window_problem
 
     problem, start, torques = first_sample
     if perturbed:  # away from the optimum: a gradient of its own size
         torques = torques + np.random.default_rng(5).normal(0.0, 0.3, torques.size)
     states = problem.rollout(start, torques)
     # the rollout and its Jacobians in one pass: the planner's rollout and Jacobians
-    fused = grasp_window.rollout_with_jacobians(start, torques, 0.01, problem.params)
+    fused = grasp_window_problem.rollout_with_jacobians(start, torques, 0.01, problem.params)
     np.testing.assert_array_equal(fused[0], states)
     _, a, b = dm.rk4_step_with_jacobians(states[:, :-1], torques, 0.01, problem.params)
     assert_close(fused[1], a)
@@ -881,12 +883,12 @@ def test_swing_step_qp_matches_numpy_on_the_offline_plan(
 
 def test_swing_step_qp_gives_the_step_of_the_numpy_code(first_sample: tuple, monkeypatch):
     """The controller's step (QP solved) with the kernel and with the numpy code."""
-    from brachiation_cosim.controllers import grasp_window
+    from brachiation_cosim.controllers import grasp_window_problem
 
     problem, start, torques = first_sample
     fast = problem.step(start, torques, 0.1, 1.0, blocked=True)
     for name in ("swing_step_qp", "rollout_with_jacobians"):
-        monkeypatch.setattr(grasp_window, name, getattr(grasp_window, name).numpy)
+        monkeypatch.setattr(grasp_window_problem, name, getattr(grasp_window_problem, name).numpy)
     slow = problem.step(start, torques, 0.1, 1.0, blocked=True)
     np.testing.assert_allclose(fast, slow, rtol=0.0, atol=1e-9)
 
@@ -1003,7 +1005,10 @@ def test_through_grasp_matches_numpy(params: RobotParameters):
 def test_the_grasp_window_kernels_are_dispatched_from_their_numpy_code():
     from brachiation_cosim.controllers.discrete_model import stage_sensitivities
     from brachiation_cosim.controllers.estimation import _joint_update, _through_grasp
-    from brachiation_cosim.controllers.grasp_window import rollout_with_jacobians, swing_step_qp
+    from brachiation_cosim.controllers.grasp_window_problem import (
+        rollout_with_jacobians,
+        swing_step_qp,
+    )
 
     for function in (swing_step_qp, rollout_with_jacobians, _joint_update, _through_grasp,
                      stage_sensitivities):

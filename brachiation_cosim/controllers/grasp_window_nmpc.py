@@ -2,7 +2,7 @@
 
 :class:`GraspWindowNMPC` is :class:`~.grasp_window.GraspWindowController` with one change:
 where the controller takes one Gauss-Newton step of its shrinking-horizon problem to the grasp
-(a ProxSuite box QP, :meth:`~.grasp_window._SwingProblem.step`), this one solves the same
+(a ProxSuite box QP, :meth:`~.grasp_window_problem._SwingProblem.step`), this one solves the same
 problem with IPOPT to its tolerance. Everything else is the controller's own code, run as it
 is: the offline plans, the joint estimator, the references of the approach segment, the
 retries after a miss, the several transfers and the bookkeeping. It exists to measure what a
@@ -23,9 +23,9 @@ by one sample, ``ubar`` (n,), N m::
                u = ubar + B v              (the input blocking, B the 0/1 block matrix)
                |u_k| <= tau_max, |v_c| <= trust_region  (the step's box, per block)
 
-the cost of :meth:`~.grasp_window._SwingProblem.cost` term by term, with its settings'
+the cost of :meth:`~.grasp_window_problem._SwingProblem.cost` term by term, with its settings'
 weights: ``w_k = torque_weight + power_weight * omega2_k^2``, z = the free gripper's (x, y, vx,
-vy), the segment's references ``r`` (:meth:`~.grasp_window._SwingProblem._references`, taken
+vy), the segment's references ``r`` (:meth:`~.grasp_window_problem._SwingProblem._references`, taken
 from the rollout of ``ubar`` as the step takes them), the guard and the clearance of a new
 attempt's swing, the joint bounds. F is one RK4 step of 10 ms with the torque held, the CasADi
 function of :func:`brachiation_cosim.analysis.energy_reference.casadi_rk4_step` (from the SymPy
@@ -76,13 +76,10 @@ from numpy.typing import NDArray
 from ..errors import ConfigError
 from ..model import RobotParameters
 from .base import Measurement
-from .grasp_window import PRESETS as _GRASP_WINDOW_PRESETS
-from .grasp_window import (
-    GraspWindowController,
-    GraspWindowSettings,
-    _block_starts,
-    _SwingProblem,
-)
+from .grasp_window import GraspWindowController
+from .grasp_window_problem import _block_starts, _SwingProblem
+from .grasp_window_settings import PRESETS as _GRASP_WINDOW_PRESETS
+from .grasp_window_settings import GraspWindowSettings
 from .nmpc import _IPOPT_SUCCESS, NMPCSolution
 from .nmpc import IPOPT_OPTIONS as NMPC_IPOPT_OPTIONS
 
@@ -179,7 +176,7 @@ class _Structure:
     """What fixes an NLP: its stages, the input blocking and IPOPT's limits.
 
     Stage j (1..stages) is the state after j torques. The input blocking is the same for
-    every horizon up to ``stages`` (:func:`~.grasp_window._block_starts` numbers the moves
+    every horizon up to ``stages`` (:func:`~.grasp_window_problem._block_starts` numbers the moves
     from the first torque on), so the horizon n, the segment, the guard, the clearance and
     the pull to a planned grasp are all parameters (:func:`nlp_parameters`).
     """
@@ -397,7 +394,8 @@ class SampleRecord:
 
 
 class _SwingNLP(_SwingProblem):
-    """A :class:`~.grasp_window._SwingProblem` whose online step IPOPT solves to convergence.
+    """A :class:`~.grasp_window_problem._SwingProblem` whose online step IPOPT solves to
+    convergence.
 
     Made from the controller's problem by :meth:`adopt` (the same attributes: settings,
     model, target, pivot, guard); its cost, rollout, references and plans are the problem's
@@ -566,7 +564,7 @@ class GraspWindowNMPC(GraspWindowController):
 
 
 def gauss_newton_problem(problem: _SwingProblem) -> _SwingProblem:
-    """A plain :class:`~.grasp_window._SwingProblem` with the attributes of ``problem`` (its
+    """A plain :class:`~.grasp_window_problem._SwingProblem` with the attributes of ``problem`` (its
     settings, model, target, pivot, guard), its own ProxSuite QPs: the grasp window's step on
     the same problem."""
     plain = _SwingProblem.__new__(_SwingProblem)
@@ -581,7 +579,7 @@ def replay_gauss_newton(records: list[SampleRecord]) -> dict[str, NDArray]:
     """The Gauss-Newton step of :class:`~.grasp_window.GraspWindowController` on each recorded
     problem: its time, its cost and its QP iterations, beside IPOPT's.
 
-    Each swing's problem is copied once as a plain :class:`~.grasp_window._SwingProblem` and
+    Each swing's problem is copied once as a plain :class:`~.grasp_window_problem._SwingProblem` and
     stepped sample after sample, as the controller steps it (so its ProxSuite QPs are built
     and reused as in the loop).
 
@@ -589,7 +587,7 @@ def replay_gauss_newton(records: list[SampleRecord]) -> dict[str, NDArray]:
     -------
     dict of ndarray, one entry a sample
         ``gauss_newton_s`` and ``ipopt_s`` (the whole step, s), ``gauss_newton_cost`` and
-        ``ipopt_cost`` (:meth:`~.grasp_window._SwingProblem.cost` of each answer),
+        ``ipopt_cost`` (:meth:`~.grasp_window_problem._SwingProblem.cost` of each answer),
         ``qp_iterations`` (ProxSuite's) and ``horizon`` (n).
     """
     plain: dict[int, _SwingProblem] = {}

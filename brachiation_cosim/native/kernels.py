@@ -30,10 +30,10 @@ that callers can swap them in and keep the numpy code as the fallback:
 * :func:`closed_loop_sensitivities`: the planner's closed-loop sensitivities,
   :func:`brachiation_cosim.controllers.discrete_model.closed_loop_sensitivities`;
 * :func:`rollout_with_jacobians`: an RK4 rollout and the Jacobians of its steps in one
-  pass, :func:`brachiation_cosim.controllers.grasp_window.rollout_with_jacobians`;
+  pass, :func:`brachiation_cosim.controllers.grasp_window_problem.rollout_with_jacobians`;
 * :func:`swing_step_qp`: the whole QP of one Gauss-Newton step of the grasp-window
   controller from such a rollout (sensitivities, the approach, guard and joint-bound rows,
-  input blocking), :func:`brachiation_cosim.controllers.grasp_window.swing_step_qp`
+  input blocking), :func:`brachiation_cosim.controllers.grasp_window_problem.swing_step_qp`
   (``mpc.c``);
 * :func:`joint_update`: one prediction and correction of the joint estimator's extended
   Kalman filter (13 states), ``brachiation_cosim.controllers.estimation._joint_update``;
@@ -889,7 +889,7 @@ def rollout_with_jacobians(
     The same as :func:`rollout_with_feedback` without feedback or bound followed by
     :func:`rk4_step_with_jacobians` along it (the states bit for bit: the Jacobians' RK4
     stages are the rollout's), the kernel of
-    :func:`brachiation_cosim.controllers.grasp_window.rollout_with_jacobians`.
+    :func:`brachiation_cosim.controllers.grasp_window_problem.rollout_with_jacobians`.
 
     Parameters
     ----------
@@ -954,7 +954,7 @@ def swing_step_qp(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """The box QP of one Gauss-Newton step of the grasp-window controller's swing problem.
 
-    The kernel of :func:`brachiation_cosim.controllers.grasp_window.swing_step_qp`, whose
+    The kernel of :func:`brachiation_cosim.controllers.grasp_window_problem.swing_step_qp`, whose
     docstring states the problem; the same arguments. The sensitivities along the rollout are
     computed inside (as :func:`closed_loop_sensitivities` without feedback, but over the
     moves of the blocking: see ``mpc.c``).

@@ -1,6 +1,6 @@
 /* Compiled kernels of the LTV-MPC's per-sample work: the condensed QP of
  * lmpc_core.LinearTimeVaryingMPC.solve, the tuned controller's gripper output map and the
- * grasp-window controller's Gauss-Newton QP (grasp_window.swing_step_qp).
+ * grasp-window controller's Gauss-Newton QP (grasp_window_problem.swing_step_qp).
  *
  * As in prediction.c, each exported function computes what a numpy function of the package
  * computes (named in its comment) on C-contiguous float64 arrays; the Python side
@@ -574,7 +574,7 @@ static void sensitivity_row(const double coeffs[6], const double *M, size_t m, s
     for (l = 0; l < 6; l++) add_scaled(out, coeffs[l], M + l * m, live);
 }
 
-/* grasp_window.swing_step_qp: the QP of one Gauss-Newton step of the grasp-window
+/* grasp_window_problem.swing_step_qp: the QP of one Gauss-Newton step of the grasp-window
  * controller's swing problem, from the rollout states (6, n + 1), its RK4 Jacobians a
  * (n, 6, 6) and b (n, 6, 1) (bc_rollout_with_jacobians) and the torques (n):
  *   - the sensitivities to the moves (move_sensitivities);

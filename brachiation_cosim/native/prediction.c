@@ -333,7 +333,7 @@ BC_EXPORT void bc_rollout_with_feedback(const double physical[8], int count,
     }
 }
 
-/* grasp_window.rollout_with_jacobians: the RK4 rollout from start under the torques (held
+/* grasp_window_problem.rollout_with_jacobians: the RK4 rollout from start under the torques (held
  * over each step) and the Jacobians of its steps, in one pass: states (6, n + 1); a (n, 6, 6)
  * = d x_{k+1} / d x_k; b (n, 6, 1) = d x_{k+1} / d u_k. The steps are those of
  * bc_rk4_step_with_jacobians, whose states are bc_rollout_with_feedback's (no feedback, no

@@ -1,0 +1,584 @@
+"""The ``grasp_window`` controller's per-sample problem: one swing to the grasp, and its step.
+
+:class:`_SwingProblem` is the optimal-control problem of one swing over the remaining torques
+(the cost of part 3 of :mod:`.grasp_window`): the approach segment's weighted output errors
+against its reference, the guard before it, the joint bounds, and a new attempt's clearance
+and pull to the planned grasp. :meth:`_SwingProblem.step` takes one Gauss-Newton step of it,
+one ProxSuite box QP, from the rollout and its Jacobians (:func:`rollout_with_jacobians`) and
+the QP's assembly (:func:`swing_step_qp`); both run as C kernels when available. The line
+search :class:`_LineSearch` iterates that step into a plan (the offline swings, a new
+attempt's swing).
+
+Around it: the gripper's outputs and their Jacobian (:func:`gripper_outputs`), the
+acceleration the approach's reference follows (:func:`approach_acceleration`,
+:func:`coast_weight`), the input blocking of the online step (:func:`blocking_matrix`), and the
+squared speed of a crossing of the capture height along a rollout, which the closing rule
+predicts (:func:`_crossing_speed2`).
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+import proxsuite
+from numpy.typing import NDArray
+
+from .. import model, native
+from ..model import RobotParameters
+from .discrete_model import (
+    closed_loop_sensitivities,
+    gripper_output_map,
+    rk4_step_with_jacobians,
+    rollout_with_feedback,
+    stage_sensitivities,
+)
+from .grasp_window_settings import GraspWindowSettings
+
+__all__ = [
+    "approach_acceleration",
+    "blocking_matrix",
+    "coast_weight",
+    "gripper_outputs",
+    "rollout_with_jacobians",
+    "swing_step_qp",
+]
+
+
+def gripper_outputs(x: NDArray, params: RobotParameters) -> tuple[NDArray, NDArray]:
+    """The free gripper's (x, y, vx, vy) in the support frame and their Jacobian in the state.
+
+    Parameters
+    ----------
+    x : ndarray, shape (6,) or (6, k)
+        theta1..3 (rad), omega1..3 (rad/s); a batch of k states as columns.
+    params : RobotParameters
+        The link length ``l`` is used.
+
+    Returns
+    -------
+    z : ndarray, shape (4,) or (k, 4)
+        Position (m) and velocity (m/s) of the gripper relative to the pivot.
+    jacobian : ndarray, shape (4, 6) or (k, 4, 6)
+        dz/dx.
+    """
+    x = np.asarray(x, dtype=float)
+    single = x.ndim == 1
+    points = np.ascontiguousarray(x.reshape(6, -1))
+    # The linearisation of both MPCs (a C kernel): the outputs are its rows times the point
+    # plus its offsets.
+    jac, offsets = gripper_output_map(points, params)
+    z = offsets + np.einsum("kij,jk->ki", jac, points)
+    return (z[0], jac[0]) if single else (z, jac)
+
+
+def approach_acceleration(
+    gripper_xy: NDArray, params: RobotParameters, shoulder_below: bool, capture_speed: float
+) -> NDArray:
+    """The acceleration the gripper cannot escape as it reaches ``gripper_xy``, m/s^2.
+
+    :func:`model.free_gripper_acceleration` gives it for arms at rest, trusted by
+    :func:`coast_weight` (the rest value says little near the stretched pose).
+    """
+    free_x, free_y, weight = _free_and_weight(gripper_xy, params, shoulder_below, capture_speed)
+    return np.array([free_x * weight, free_y * weight])
+
+
+def coast_weight(
+    gripper_xy: NDArray, params: RobotParameters, shoulder_below: bool, capture_speed: float
+) -> float:
+    """How far the gripper coasts to ``gripper_xy``, in [0, 1).
+
+    A gripper slower than ``capture_speed`` leaves the arms at rest only up to rates of
+    ``capture_speed / s`` (s the smallest singular value of the arms' Jacobian), whose
+    centripetal accelerations, ``l (capture_speed / s)^2``, the torque does not reach either.
+    Near the stretched pose s vanishes: the gripper can be slow while the arms turn, and the
+    motor regulates its climb. The weight ``|free|^2 / (|free|^2 + centripetal^2)`` of the
+    free acceleration ``free`` (:func:`model.free_gripper_acceleration`) says which: ~0.02
+    at 2 mm short of 2 l with ``capture_speed`` 0.2 m/s, ~1 at 1.8 l and below, where the
+    gripper coasts to the line like a thrown ball.
+    """
+    return _free_and_weight(gripper_xy, params, shoulder_below, capture_speed)[2]
+
+
+def _free_and_weight(
+    gripper_xy: NDArray, params: RobotParameters, shoulder_below: bool, capture_speed: float
+) -> tuple[float, float, float]:
+    """The free acceleration at the pose (x, y, m/s^2) and its :func:`coast_weight`."""
+    theta1, theta3 = model.arm_pose(gripper_xy, params, shoulder_below, nearest=True)
+    _, _, free_x, free_y = model.free_acceleration_components(
+        theta1, theta1 + theta3, params.g
+    )
+    # The arms' Jacobian d(gripper)/d(theta1, theta3) = l [n1 + n3, n3], n(phi) = (-sin, cos),
+    # and its smallest singular value in closed form (numpy's SVD of a 2x2 costs more than
+    # the rest of this function): |det| over the largest, s_max^2 = (S + sqrt(S^2 - 4 det^2))
+    # / 2 with S the sum of its squares, free of cancellation near the stretched pose.
+    n1x, n1y = -math.sin(theta1), math.cos(theta1)
+    n3x, n3y = -math.sin(theta1 + theta3), math.cos(theta1 + theta3)
+    l2 = params.l * params.l
+    squares = l2 * ((n1x + n3x) ** 2 + (n1y + n3y) ** 2 + n3x**2 + n3y**2)
+    det = l2 * (n1x * n3y - n3x * n1y)
+    largest = math.sqrt(0.5 * (squares + math.sqrt(max(squares**2 - 4.0 * det**2, 0.0))))
+    smallest = abs(det) / largest if largest > 0.0 else 0.0
+    if smallest <= 0.0:
+        return free_x, free_y, 0.0
+    centripetal = params.l * (capture_speed / smallest) ** 2
+    size = free_x * free_x + free_y * free_y
+    return free_x, free_y, size / (size + centripetal**2)
+
+
+@lru_cache(maxsize=1024)
+def _block_starts(n: int, free_samples: int, block_samples: int) -> tuple[NDArray, NDArray]:
+    """:meth:`_SwingProblem._blocking` (cached over the problems: the horizon shrinks by one
+    every sample, so a problem sees each n once, and the swings after the first see the
+    same n again). The arrays are read-only."""
+    free = min(free_samples, n)
+    starts = np.array([*range(free), *range(free, n, block_samples)], dtype=np.intc)
+    moves = np.repeat(np.arange(starts.size), np.diff(np.append(starts, n)))
+    starts.flags.writeable = False
+    moves.flags.writeable = False
+    return starts, moves
+
+
+def blocking_matrix(starts: NDArray, n: int) -> NDArray:
+    """The (n, m) 0/1 matrix that maps m block moves to n torques: move c sets the torques
+    ``starts[c] .. starts[c + 1] - 1`` (the last one to the end)."""
+    starts = np.asarray(starts)
+    matrix = np.zeros((n, starts.size))
+    ends = np.r_[starts[1:], n]
+    for column, (first, last) in enumerate(zip(starts, ends, strict=True)):
+        matrix[first:last, column] = 1.0
+    return matrix
+
+
+def _crossing_speed2(
+    outputs: NDArray, jacobians: NDArray, height: NDArray, k: int, h: float
+) -> tuple[float, NDArray]:
+    """The squared speed at which the gripper crosses the capture height in the step after
+    sample ``k`` of a rollout ((m/s)^2), from its ``outputs`` and their ``jacobians``
+    (:func:`gripper_outputs`) and ``height`` above the capture height (m) per sample; and
+    the gradient of its vertical part in the state at sample k. Within the step the
+    vertical acceleration is taken as constant, so the crossing speed follows from the
+    height still to climb."""
+    vy = outputs[k, 3]
+    accel = (outputs[k + 1, 3] - vy) / h
+    vy2 = max(vy * vy - 2.0 * accel * height[k], 0.0)
+    # The horizontal speed where the climb reaches the height (linear within the step).
+    climb = math.sqrt(vy2)
+    tau = (climb - vy) / accel if abs(accel) > 1e-12 else -height[k] / max(vy, 1e-12)
+    share = min(max(tau / h, 0.0), 1.0)
+    vx = outputs[k, 2] + share * (outputs[k + 1, 2] - outputs[k, 2])
+    # d(vy^2 at the crossing) = 2 vy dvy - 2 accel dy at sample k.
+    gradient = 2.0 * vy * jacobians[k, 3] - 2.0 * accel * jacobians[k, 1]
+    return vx * vx + vy2, gradient
+
+
+@native.accelerated(native.rollout_with_jacobians)
+def rollout_with_jacobians(
+    start: NDArray, torques: NDArray, h: float, params: RobotParameters
+) -> tuple[NDArray, NDArray, NDArray]:
+    """The RK4 rollout from ``start`` (6,) under ``torques`` (n,), N m, each held over its
+    step of ``h`` s, and the Jacobians of its steps: states (6, n + 1), ``a`` (n, 6, 6) =
+    d x_{k+1}/d x_k and ``b`` (n, 6, 1) = d x_{k+1}/d u_k (rad, rad/s; N m). Runs as the C
+    kernel :func:`brachiation_cosim.native.rollout_with_jacobians` (one pass) when
+    available."""
+    n = torques.size
+    states, _ = rollout_with_feedback(
+        start, np.zeros((6, n + 1)), torques, np.zeros((n, 1, 6)), h, math.inf, params
+    )
+    _, a, b = rk4_step_with_jacobians(states[:, :n], torques, h, params)
+    return states, a, b
+
+
+@native.accelerated(native.swing_step_qp)
+def swing_step_qp(
+    states: NDArray,
+    a_mat: NDArray,
+    b_mat: NDArray,
+    torques: NDArray,
+    params: RobotParameters,
+    torque_weights: NDArray,
+    damping: float,
+    first: int,
+    references: NDArray,
+    weights: NDArray,
+    guard_start: int,
+    guard_height: float,
+    weight_height: float,
+    joint_bound: float,
+    starts: NDArray | None,
+    trust_region: float,
+    tau_max: float,
+) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """The box QP of one Gauss-Newton step of :class:`_SwingProblem` from its rollout.
+
+    ``minimise 0.5 v' hessian v + gradient' v  s.t.  lower <= v <= upper`` over the moves v
+    (the torques' changes: ``du = blocks v``, ``blocks`` the 0/1 matrix of the blocking
+    (:func:`blocking_matrix`); ``du = v`` without blocking), the cost
+    linearised along the rollout (sensitivities ``S_k = dx_k/du`` from its RK4 Jacobians):
+    ``sum_k w_k (u_k + du_k)^2 + damping |du|^2`` plus the approach segment's weighted
+    output errors (stages ``first..n``), the guard's heights above ``guard_height`` (stages
+    ``guard_start..first-1``) and the joints beyond ``joint_bound`` (stages 1..n), both
+    one-sided with ``weight_height``. The box keeps ``|u + du| <= tau_max`` and ``|du| <=
+    trust_region`` (a block's move: for every torque of the block). Runs as the C kernel
+    :func:`brachiation_cosim.native.swing_step_qp` when available (the same to rounding).
+
+    Parameters
+    ----------
+    states : ndarray, shape (6, n + 1)
+        The rollout from the current state under ``torques`` (rad, rad/s).
+    a_mat, b_mat : ndarray, shapes (n, 6, 6), (n, 6, 1)
+        The Jacobians of its steps (:func:`rollout_with_jacobians`).
+    torques : ndarray, shape (n,)
+        N m.
+    params : RobotParameters
+        The model.
+    torque_weights : ndarray, shape (n,)
+        Weights of u_k^2, 1/(N m)^2.
+    damping : float
+        1/(N m)^2.
+    first : int
+        The segment's first stage (1..n).
+    references : ndarray, shape (n + 1 - first, 4)
+        The gripper's (x, y, vx, vy) references there, m and m/s.
+    weights : ndarray, shape (4,)
+        Their weights, 1/m^2 and (s/m)^2.
+    guard_start : int
+        The guard's first stage (1..first).
+    guard_height : float
+        m, relative to the pivot.
+    weight_height : float
+        1/m^2 (the guard), 1/rad^2 (the joint bounds).
+    joint_bound : float
+        rad.
+    starts : ndarray of int, shape (m,), or None
+        The input blocking: the first torque of each block (``_SwingProblem._blocking``),
+        None for none.
+    trust_region, tau_max : float
+        N m.
+
+    Returns
+    -------
+    hessian : ndarray, shape (m, m)
+    gradient, lower, upper : ndarray, shape (m,)
+    """
+    n = torques.size
+    # dx_k/du for every stage (the C kernel of the planner, with no feedback).
+    sens, _ = closed_loop_sensitivities(a_mat, b_mat, np.zeros((n, 1, 6)))
+    weights_u = torque_weights
+    limit = tau_max
+    lower = np.maximum(-limit - torques, -trust_region)
+    upper = np.minimum(limit - torques, trust_region)
+    # Moves blocked or not, the QP is built in the space of its variables: each block of
+    # least-squares rows is mapped there before its product (cheaper than forming the
+    # n x n Hessian and reducing it).
+    blocks = None if starts is None else blocking_matrix(starts, n)
+    if blocks is not None:
+        # The blocks are disjoint, so a diagonal stays diagonal.
+        hessian = np.diag(blocks.T @ (2.0 * (weights_u + damping)))
+        gradient = blocks.T @ (2.0 * weights_u * torques)
+        # A block's move must keep every torque of the block within its bounds.
+        lower = np.maximum.reduceat(lower, starts)
+        upper = np.minimum.reduceat(upper, starts)
+    else:
+        hessian = np.diag(2.0 * (weights_u + damping))
+        gradient = 2.0 * weights_u * torques
+
+    def variables(rows: NDArray) -> NDArray:
+        return rows if blocks is None else rows @ blocks
+
+    # The segment: every output of every stage, stacked into one least-squares block.
+    stages = np.arange(first, n + 1)
+    z, jac = gripper_outputs(states[:, stages], params)
+    rows = variables(np.matmul(jac, sens[stages]).reshape(-1, n))
+    error = (z - references).ravel()
+    weights = np.tile(weights, stages.size)
+    hessian += 2.0 * rows.T @ (weights[:, None] * rows)
+    gradient += 2.0 * rows.T @ (weights * error)
+    # The guard before it: the heights above the guard height only (one-sided).
+    guard = np.arange(guard_start, first)
+    if guard.size:
+        l = params.l  # noqa: E741 - the paper's name
+        x = states[:, guard]
+        excess = l * (np.sin(x[0]) + np.sin(x[0] + x[2])) - guard_height
+        above = guard[excess > 0.0]
+        if above.size:
+            _, jg = gripper_outputs(states[:, above], params)
+            rows = variables(np.matmul(jg[:, 1:2, :], sens[above])[:, 0, :])
+            hessian += 2.0 * weight_height * rows.T @ rows
+            gradient += 2.0 * weight_height * rows.T @ excess[excess > 0.0]
+    # The joint bounds (eq. 23) on every stage, one-sided: the start pose lies on the
+    # holding arm's.
+    beyond = np.maximum(np.abs(states[:3, 1:]) - joint_bound, 0.0)
+    joints, stages_b = np.nonzero(beyond > 0.0)
+    if joints.size:
+        signs = np.sign(states[joints, stages_b + 1])
+        rows = variables(signs[:, None] * sens[stages_b + 1, joints, :])
+        hessian += 2.0 * weight_height * rows.T @ rows
+        gradient += 2.0 * weight_height * rows.T @ beyond[joints, stages_b]
+    return hessian, gradient, lower, upper
+
+
+#: Relative weights of the angles (per rad^2) and rates (per (rad/s)^2) in a new attempt's
+#: pull towards the offline plan's grasp state (``retry_grasp_weight``).
+_GRASP_STATE_SCALE = np.array([1.0, 1.0, 1.0, 0.1, 0.1, 0.1])
+
+
+class _SwingProblem:
+    """The optimal-control problem of one swing, and its Gauss-Newton step (one QP)."""
+
+    def __init__(
+        self,
+        settings: GraspWindowSettings,
+        params: RobotParameters,
+        target_x: float,
+        pivot_height: float = 0.0,
+        guard_from_start: bool = False,
+        grasp_state: tuple[int, NDArray] | None = None,
+    ):
+        self.settings = settings
+        # A swing that starts below the line (a new attempt) is kept below it throughout; the
+        # first swing starts with the released gripper on the line.
+        self.guard_from_start = guard_from_start
+        # (samples before the end, state): the state the swing is to grasp in.
+        self.grasp_state = grasp_state
+        weight = settings.retry_grasp_weight if guard_from_start else settings.handover_weight
+        self._grasp_weights = weight * _GRASP_STATE_SCALE
+        self.params = params
+        s = settings
+        # Heights are relative to the pivot. It lies on the line at the start; after a grasp
+        # it is where the gripper was captured, capture_tolerance below the line.
+        self.capture_height = -s.capture_tolerance - pivot_height
+        self.target = np.array([target_x - s.target_offset, 0.0, 0.0, s.approach_speed])
+        self.weights = np.array([
+            s.weight_horizontal, s.weight_height, s.weight_horizontal_speed,
+            s.weight_vertical_speed,
+        ])
+        self.guard_height = self.capture_height - s.guard_margin
+        self.joint_bound = math.pi - (s.retry_joint_margin if guard_from_start else s.joint_margin)
+        self._qps: dict[int, Any] = {}
+
+    def _blocking(self, n: int) -> tuple[NDArray, NDArray]:
+        """The first torque of each of the m block moves of n torques (the first
+        ``free_samples`` one each, the rest in blocks of ``block_samples``, the last one
+        shorter), and the move of each torque: shapes (m,) and (n,), int."""
+        return _block_starts(n, self.settings.free_samples, self.settings.block_samples)
+
+    def _clearance_stages(self, first: int) -> NDArray:
+        """The stages of a new attempt's swing that keep ``retry_clearance``: from 1 to
+        ``guard_samples`` before the segment (none for a first swing)."""
+        if not self.guard_from_start or self.settings.retry_clearance <= 0.0:
+            return np.arange(0)
+        return np.arange(1, max(first - self.settings.guard_samples, 1))
+
+    def _clearance_excess(self, states: NDArray, stages: NDArray) -> NDArray:
+        """How far the gripper rises above the clearance height at ``stages``, m (0 below)."""
+        heights = model.gripper_position(states[:3, stages], self.params)[1]
+        depth = self.guard_height - self.settings.retry_clearance
+        return np.maximum(heights - depth, 0.0)
+
+    def _guard_start(self, first: int) -> int:
+        """The guard's first stage, before the segment's ``first``."""
+        if self.guard_from_start:
+            return 1
+        return max(first - self.settings.guard_samples, 1)
+
+    def _joint_excess(self, theta: NDArray, bound: float | None = None) -> NDArray:
+        """How far each joint is beyond +-bound (default :attr:`joint_bound`), rad (0
+        inside), shape (3, k)."""
+        bound = self.joint_bound if bound is None else bound
+        return np.maximum(np.abs(theta) - bound, 0.0)
+
+    def _torque_weights(self, states: NDArray, n: int) -> NDArray:
+        """Per-sample weights of u^2: ``torque_weight`` plus ``power_weight`` times the body
+        joint's rate squared along the rollout (the motor's power (u omega2)^2, its rate
+        held fixed in the Gauss-Newton step)."""
+        s = self.settings
+        rate = states[4, :n]
+        return s.torque_weight + s.power_weight * rate * rate
+
+    def _references(self, n: int, stages: NDArray, states: NDArray) -> NDArray:
+        """The segment's references at ``stages`` of a horizon of n samples, shape (k, 4).
+
+        The gripper crosses the capture height at ``approach_speed`` straight up,
+        ``approach_overshoot / approach_speed`` before the end, and follows the acceleration
+        that no torque can change at the grasp pose (:func:`approach_acceleration`; the pose
+        on the side of the line where the rollout ends with its shoulder).
+        """
+        s = self.settings
+        lead = s.approach_overshoot / s.approach_speed
+        crossing = np.array([self.target[0], self.capture_height])
+        free = approach_acceleration(
+            crossing, self.params, math.sin(states[0, -1]) < 0.0, s.capture_speed
+        )
+        # Column times row: np.outer's products, without its conversions (this runs every
+        # sample, on arrays of a dozen elements).
+        tau = ((stages - n) * s.sample_time + lead)[:, None]
+        speed = np.array([0.0, s.approach_speed])
+        refs = np.empty((stages.size, 4))
+        refs[:, :2] = crossing + tau * speed + 0.5 * (tau * tau * free)
+        refs[:, 2:] = speed + tau * free
+        return refs
+
+    def rollout(self, x0: NDArray, torques: NDArray) -> NDArray:
+        n = torques.size
+        states, _ = rollout_with_feedback(
+            x0, np.zeros((6, n + 1)), torques, np.zeros((n, 1, 6)),
+            self.settings.sample_time, math.inf, self.params,
+        )
+        return states
+
+    def cost(self, x0: NDArray, torques: NDArray) -> float:
+        states = self.rollout(x0, torques)
+        total = float(self._torque_weights(states, torques.size) @ torques**2)
+        n = torques.size
+        first = max(n - self.settings.approach_samples, 1)
+        stages = np.arange(first, n + 1)
+        z, _ = gripper_outputs(states[:, stages], self.params)
+        total += float(np.sum(self.weights * (z - self._references(n, stages, states)) ** 2))
+        guard = self._guard_start(first)
+        heights = model.gripper_position(states[:3, guard:first], self.params)[1]
+        excess = np.maximum(heights - self.guard_height, 0.0)
+        total += self.settings.weight_height * float(excess @ excess)
+        clear = self._clearance_excess(states, self._clearance_stages(first))
+        total += self.settings.weight_height * float(clear @ clear)
+        stage = self._grasp_stage(n)
+        if stage is not None:
+            error = states[:, stage] - self.grasp_state[1]
+            total += float(error @ (self._grasp_weights * error))
+        beyond = self._joint_excess(states[:3, 1:])
+        return total + self.settings.weight_height * float(np.sum(beyond**2))
+
+    def step(
+        self,
+        x0: NDArray,
+        torques: NDArray,
+        damping: float,
+        trust_region: float,
+        blocked: bool = False,
+    ) -> NDArray:
+        """One Gauss-Newton step from ``torques``: the new torques (the QP's solution).
+
+        ``blocked``: the step moves the torques beyond the first ``free_samples`` in blocks
+        of ``block_samples`` (input blocking: ~40 QP variables for 100 torques).
+        """
+        s = self.settings
+        n = torques.size
+        states, a, b = rollout_with_jacobians(x0, torques, s.sample_time, self.params)
+        first = max(n - s.approach_samples, 1)
+        start = self._guard_start(first)  # the first stage that carries a cost
+        stages = np.arange(first, n + 1)
+        starts, moves = self._blocking(n) if blocked else (None, None)
+        hessian, gradient, lower, upper = swing_step_qp(
+            states, a, b, torques, self.params, self._torque_weights(states, n),
+            damping, first, self._references(n, stages, states), self.weights, start,
+            self.guard_height, s.weight_height, self.joint_bound, starts,
+            trust_region, self.params.tau_max,
+        )
+        self._add_attempt_rows(hessian, gradient, states, a, b, first, starts)
+        m = gradient.size
+        qp = self._qps.get(m)
+        if qp is None:
+            qp = proxsuite.proxqp.dense.QP(m, 0, 0, True)
+            qp.settings.eps_abs = s.qp_eps_abs
+            qp.settings.max_iter = s.retry_qp_max_iter if self.guard_from_start else s.qp_max_iter
+            if self.guard_from_start:
+                qp.settings.max_iter_in = s.retry_qp_max_iter_in
+            qp.settings.verbose = False
+            qp.init(hessian, gradient, None, None, None, None, None, lower, upper)
+            self._qps[m] = qp
+        else:
+            qp.update(H=hessian, g=gradient, l_box=lower, u_box=upper)
+        qp.solve()
+        change = np.asarray(qp.results.x, dtype=float)
+        if moves is not None:
+            change = change[moves]  # blocks @ change: each torque takes its block's move
+        limit = self.params.tau_max
+        return np.clip(torques + change, -limit, limit)
+
+    def _grasp_stage(self, n: int) -> int | None:
+        """The stage of a horizon of n torques that the pull to the planned grasp acts on
+        (:attr:`GraspWindowSettings.retry_grasp_weight`), or None: none is set, or that stage
+        has passed (after the planned end the horizon floats shorter than the grasp's lead)."""
+        if self.grasp_state is None or n - self.grasp_state[0] < 1:
+            return None
+        return n - self.grasp_state[0]
+
+    def _add_attempt_rows(
+        self, hessian: NDArray, gradient: NDArray, states: NDArray, a: NDArray, b: NDArray,
+        first: int, starts: NDArray | None,
+    ) -> None:
+        """Add the terms of this attempt's own to the QP, in place, in the Gauss-Newton form
+        of the guard of :func:`swing_step_qp`: a new attempt's clearance (one-sided rows), and
+        the pull to the planned grasp (a new attempt's, or a first attempt's hand-over to the
+        next transfer). Both need the stages' sensitivities, computed once."""
+        stages = self._clearance_stages(first)
+        excess = self._clearance_excess(states, stages) if stages.size else np.zeros(0)
+        above = stages[excess > 0.0]
+        grasp = self._grasp_stage(a.shape[0])
+        if not above.size and grasp is None:
+            return
+        n = a.shape[0]
+        # The sensitivities of those stages only, a backward product each, because all n + 1
+        # of them are costly over a new attempt's long horizon (docs/grasp_window_controller.md,
+        # "Design notes").
+        sens = stage_sensitivities(a, b, np.r_[above, [] if grasp is None else [grasp]]
+                                   .astype(np.intc))
+        blocks = None if starts is None else blocking_matrix(starts, n)
+        if above.size:
+            _, jac = gripper_outputs(states[:, above], self.params)
+            rows = np.matmul(jac[:, 1:2, :], sens[:above.size])[:, 0, :]
+            if blocks is not None:
+                rows = rows @ blocks
+            weight = self.settings.weight_height
+            hessian += 2.0 * weight * rows.T @ rows
+            gradient += 2.0 * weight * rows.T @ excess[excess > 0.0]
+        if grasp is not None:
+            rows = sens[-1] if blocks is None else sens[-1] @ blocks
+            weights = self._grasp_weights
+            hessian += 2.0 * rows.T @ (weights[:, None] * rows)
+            gradient += 2.0 * rows.T @ (weights * (states[:, grasp] - self.grasp_state[1]))
+
+    def plan(
+        self, x0: NDArray, torques: NDArray, iterations: int, damping: float = 1.0
+    ) -> tuple[NDArray, float]:
+        """Line-searched Gauss-Newton iterations (Levenberg-Marquardt on the damping)."""
+        search = _LineSearch(self, x0, torques, damping)
+        for _ in range(iterations):
+            if not search.iterate():
+                break
+        return search.torques, search.best
+
+
+class _LineSearch:
+    """Levenberg-Marquardt on the damping of :meth:`_SwingProblem.step`, one iteration at a
+    time: a step is kept if it lowers the cost (the damping then falls), else the damping
+    rises (``line_search_factor``); it ends when the damping exceeds
+    ``line_search_damping_max``."""
+
+    def __init__(
+        self, problem: _SwingProblem, x0: NDArray, torques: NDArray, damping: float = 1.0,
+        blocked: bool = False,
+    ) -> None:
+        self.problem, self.x0, self.blocked = problem, x0, blocked
+        self.torques = np.array(torques, dtype=float)
+        self.best = problem.cost(x0, self.torques)
+        self.damping = damping
+
+    def iterate(self) -> bool:
+        """One iteration; False once the search has ended."""
+        s = self.problem.settings
+        if self.damping > s.line_search_damping_max:
+            return False
+        candidate = self.problem.step(
+            self.x0, self.torques, self.damping, math.inf, blocked=self.blocked
+        )
+        value = self.problem.cost(self.x0, candidate)
+        if value < self.best:
+            self.torques, self.best = candidate, value
+            self.damping = max(self.damping / s.line_search_factor, s.line_search_damping_min)
+        else:
+            self.damping *= s.line_search_factor**2
+        return self.damping <= s.line_search_damping_max
