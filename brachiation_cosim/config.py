@@ -37,10 +37,12 @@ A run configuration is one TOML document (a preset is the same document as a Pyt
     horizon = 2
     Q = [[5.0, 0.0], [0.0, 150.0]]
 
-Controller kinds are a registry, :data:`CONTROLLER_KINDS`: kind name -> ``"module:Class"`` of a
-frozen dataclass whose fields are the keys of the kind's table, with ``validate()`` (raises
-:class:`ConfigError` naming the key) and ``build(model_params, run) -> Controller``. A kind's
-module may also define ``PRESETS: dict[str, dict]`` (documents as above); they are merged into
+Controller kinds are a registry, :data:`CONTROLLER_KINDS`: kind name -> the ``"module:Class"``
+of its settings, a frozen dataclass whose fields are the keys of the kind's table, with
+``validate()`` (raises :class:`ConfigError` naming the key), and that of its controller, whose
+classmethod ``from_settings(settings, model_params, run)`` makes the controller of a run. The
+settings do not import their controller: both are named here. A kind's settings module may
+also define ``PRESETS: dict[str, dict]`` (documents as above); they are merged into
 :func:`available_presets` lazily, so a controller module registers its own presets without
 editing this file. Every error is a :class:`~brachiation_cosim.errors.ConfigError` with a
 one-line message naming the key (and the file).
@@ -217,32 +219,35 @@ class PaperLMPCSettings:
         if self.max_iter < 1:
             raise ConfigError(f"max_iter: must be >= 1, got {self.max_iter}")
 
-    def build(self, model_params: RobotParameters, run: RunConfig):  # -> PaperLMPC
-        """The controller for a run with this configuration."""
-        from .controllers.paper_lmpc import PaperLMPC
-
-        return PaperLMPC(
-            model_params,
-            sample_time=self.sample_time,
-            horizon=self.horizon,
-            control_horizon=self.control_horizon or None,
-            Q=self.Q,
-            R=self.R,
-            target_dx=run.target_dx,
-            theta_min=self.theta_min,
-            theta_max=self.theta_max,
-            max_iter=self.max_iter,
-        )
 
 
-#: Controller kind -> "module:Class" of its settings dataclass (see the module docstring).
-CONTROLLER_KINDS: dict[str, str] = {
-    "paper_lmpc": "brachiation_cosim.config:PaperLMPCSettings",
-    "tuned": "brachiation_cosim.controllers.tuned:TunedSettings",
-    "grasp_window": "brachiation_cosim.controllers.grasp_window:GraspWindowSettings",
-    "grasp_window_nmpc": "brachiation_cosim.controllers.grasp_window_nmpc:GraspWindowNMPCSettings",
-    "nmpc": "brachiation_cosim.controllers.nmpc:NMPCSettings",
-    "nmpc_rti": "brachiation_cosim.controllers.nmpc:NMPCRTISettings",
+#: Controller kind -> ("module:Class" of its settings dataclass, "module:Class" of its
+#: controller) (see the module docstring).
+CONTROLLER_KINDS: dict[str, tuple[str, str]] = {
+    "paper_lmpc": (
+        "brachiation_cosim.config:PaperLMPCSettings",
+        "brachiation_cosim.controllers.paper_lmpc:PaperLMPC",
+    ),
+    "tuned": (
+        "brachiation_cosim.controllers.tuned_gaits:TunedSettings",
+        "brachiation_cosim.controllers.tuned:TunedController",
+    ),
+    "grasp_window": (
+        "brachiation_cosim.controllers.grasp_window_settings:GraspWindowSettings",
+        "brachiation_cosim.controllers.grasp_window:GraspWindowController",
+    ),
+    "grasp_window_nmpc": (
+        "brachiation_cosim.controllers.grasp_window_nmpc:GraspWindowNMPCSettings",
+        "brachiation_cosim.controllers.grasp_window_nmpc:GraspWindowNMPC",
+    ),
+    "nmpc": (
+        "brachiation_cosim.controllers.nmpc:NMPCSettings",
+        "brachiation_cosim.controllers.nmpc:NonlinearMPC",
+    ),
+    "nmpc_rti": (
+        "brachiation_cosim.controllers.nmpc:NMPCRTISettings",
+        "brachiation_cosim.controllers.nmpc:NonlinearMPC",
+    ),
 }
 
 #: Presets defined here; controller modules add theirs through a module-level PRESETS dict.
@@ -259,11 +264,20 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 def controller_settings_class(kind: str, where: str = "controller") -> type:
     """The settings dataclass of a controller kind (imports its module)."""
+    return _registered(kind, 0, where)
+
+
+def controller_class(kind: str, where: str = "controller") -> type:
+    """The controller class of a controller kind (imports its module)."""
+    return _registered(kind, 1, where)
+
+
+def _registered(kind: str, index: int, where: str) -> type:
     if kind not in CONTROLLER_KINDS:
         raise ConfigError(
             f"{where}: unknown controller kind {kind!r} (known: {', '.join(CONTROLLER_KINDS)})"
         )
-    module_name, class_name = CONTROLLER_KINDS[kind].split(":")
+    module_name, class_name = CONTROLLER_KINDS[kind][index].split(":")
     module = importlib.import_module(module_name)  # every registered kind's module exists
     try:
         return getattr(module, class_name)
@@ -276,7 +290,7 @@ def controller_settings_class(kind: str, where: str = "controller") -> type:
 def available_presets() -> dict[str, dict[str, Any]]:
     """All presets: those of this module and those of the registered controller modules."""
     presets = dict(PRESETS)
-    for spec in CONTROLLER_KINDS.values():
+    for spec, _ in CONTROLLER_KINDS.values():
         module_name = spec.split(":")[0]
         if module_name == __name__:
             continue
@@ -335,8 +349,9 @@ class RunConfig:
         return self.grip or self.cycles > 0
 
     def build_controller(self):
-        """The controller of this run, on the controller's own (nominal) model."""
-        return self.settings.build(self.model, self)
+        """The controller of this run, on the controller's own (nominal) model (its class's
+        ``from_settings``)."""
+        return controller_class(self.controller).from_settings(self.settings, self.model, self)
 
     def to_document(self) -> dict[str, Any]:
         """The configuration as a TOML-like dict (for metrics.json), None values dropped."""

@@ -130,7 +130,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -151,6 +151,9 @@ from .grasp_window_problem import (
 )
 from .grasp_window_problem import swing_step_qp as swing_step_qp  # re-exported for native/
 from .grasp_window_settings import PRESETS, GraspWindowSettings
+
+if TYPE_CHECKING:
+    from ..config import RunConfig
 
 __all__ = ["PRESETS", "GraspWindowController", "GraspWindowSettings", "gripper_outputs"]
 
@@ -226,6 +229,20 @@ class GraspWindowController:
         reported the new one on the motor (:attr:`Measurement.previous_actuation`, else the
         controller's own time), then the new one.
     """
+
+    @classmethod
+    def from_settings(
+        cls, settings: GraspWindowSettings, model_params: RobotParameters, run: RunConfig
+    ) -> GraspWindowController:
+        """The controller of a run with these ``[grasp_window]`` settings."""
+        return cls(
+            model_params,
+            settings,
+            target_dx=run.target_distance,
+            start_state=np.asarray(run.initial_state, dtype=float),
+            actuation_delay=getattr(run, "actuation_delay", "none"),
+            transfers=max(int(getattr(run, "cycles", 1)), 1),
+        )
 
     def __init__(
         self,

@@ -131,19 +131,6 @@ class GraspWindowNMPCSettings(GraspWindowSettings):
         if self.max_iter < 1:
             raise ConfigError(f"max_iter: must be >= 1, got {self.max_iter}")
 
-    def build(self, model_params: RobotParameters, run: Any) -> GraspWindowNMPC:
-        """The controller for a run with this configuration (its NLPs built for the samples
-        that the run's stop time lets its first swings reach)."""
-        return GraspWindowNMPC(
-            model_params,
-            self,
-            target_dx=run.target_distance,
-            start_state=np.asarray(run.initial_state, dtype=float),
-            actuation_delay=getattr(run, "actuation_delay", "none"),
-            transfers=max(int(getattr(run, "cycles", 1)), 1),
-            prebuild_samples=int(math.ceil(float(run.stop_time) / self.sample_time)) + 1,
-        )
-
 
 PRESETS = {
     "grasp_window_nmpc": {
@@ -504,6 +491,22 @@ class GraspWindowNMPC(GraspWindowController):
     """
 
     settings: GraspWindowNMPCSettings
+
+    @classmethod
+    def from_settings(
+        cls, settings: GraspWindowNMPCSettings, model_params: RobotParameters, run: Any
+    ) -> GraspWindowNMPC:
+        """The controller of a run with these ``[grasp_window_nmpc]`` settings, its NLPs
+        built for the samples that the run's stop time lets its first swings reach."""
+        return cls(
+            model_params,
+            settings,
+            target_dx=run.target_distance,
+            start_state=np.asarray(run.initial_state, dtype=float),
+            actuation_delay=getattr(run, "actuation_delay", "none"),
+            transfers=max(int(getattr(run, "cycles", 1)), 1),
+            prebuild_samples=int(math.ceil(float(run.stop_time) / settings.sample_time)) + 1,
+        )
 
     def __init__(
         self,

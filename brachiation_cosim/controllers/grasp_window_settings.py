@@ -10,15 +10,8 @@ docs/grasp_window_controller.md; the problem they set up is :mod:`.grasp_window_
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
-
-import numpy as np
 
 from ..errors import ConfigError
-from ..model import RobotParameters
-
-if TYPE_CHECKING:
-    from .grasp_window import GraspWindowController
 
 __all__ = ["PRESETS", "RETRY_GUESSES", "GraspWindowSettings"]
 
@@ -323,19 +316,6 @@ class GraspWindowSettings:
     def swing_samples(self) -> int:
         """Samples from release to the planned grasp."""
         return int(round(self.swing_duration / self.sample_time))
-
-    def build(self, model_params: RobotParameters, run: Any) -> GraspWindowController:
-        """The controller for a run with this configuration."""
-        from .grasp_window import GraspWindowController  # the controller module imports this one
-
-        return GraspWindowController(
-            model_params,
-            self,
-            target_dx=run.target_distance,
-            start_state=np.asarray(run.initial_state, dtype=float),
-            actuation_delay=getattr(run, "actuation_delay", "none"),
-            transfers=max(int(getattr(run, "cycles", 1)), 1),
-        )
 
 
 PRESETS = {

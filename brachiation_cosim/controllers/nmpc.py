@@ -167,6 +167,26 @@ class NonlinearMPC:
         ProxSuite's limit of outer iterations (RTI).
     """
 
+    @classmethod
+    def from_settings(
+        cls, settings: NMPCSettings, model_params: model.RobotParameters, run: Any
+    ) -> NonlinearMPC:
+        """The controller of a run with these ``[nmpc]`` or ``[nmpc_rti]`` settings."""
+        return cls(
+            model_params,
+            sample_time=settings.sample_time,
+            horizon=settings.horizon,
+            Q=settings.Q,
+            R=settings.R,
+            target_dx=run.target_dx,
+            theta_min=settings.theta_min,
+            theta_max=settings.theta_max,
+            solver=settings.solver,
+            max_iter=settings.max_iter,
+            tol=settings.tol,
+            qp_max_iter=settings.qp_max_iter,
+        )
+
     def __init__(
         self,
         params: model.RobotParameters | None = None,
@@ -549,23 +569,6 @@ class NMPCSettings:
             raise ConfigError(f"tol: must be in 1e-12..1, got {self.tol}")
         if self.qp_max_iter < 1:
             raise ConfigError(f"qp_max_iter: must be >= 1, got {self.qp_max_iter}")
-
-    def build(self, model_params: model.RobotParameters, run: Any) -> NonlinearMPC:
-        """The controller for a run with this configuration."""
-        return NonlinearMPC(
-            model_params,
-            sample_time=self.sample_time,
-            horizon=self.horizon,
-            Q=self.Q,
-            R=self.R,
-            target_dx=run.target_dx,
-            theta_min=self.theta_min,
-            theta_max=self.theta_max,
-            solver=self.solver,
-            max_iter=self.max_iter,
-            tol=self.tol,
-            qp_max_iter=self.qp_max_iter,
-        )
 
 
 @dataclass(frozen=True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -12,6 +13,9 @@ from .. import model
 from ..generated import robot_equations as eq
 from .base import ControllerStats, Measurement
 from .lmpc_core import DEFAULT_MAX_ITER, LinearTimeVaryingMPC, LTVMPCSolution
+
+if TYPE_CHECKING:
+    from ..config import PaperLMPCSettings, RunConfig
 
 __all__ = ["PaperLMPC"]
 
@@ -91,6 +95,24 @@ class PaperLMPC:
         ProxSuite's limit of outer iterations (default 100, see lmpc_core; lower it to force
         failures in tests).
     """
+
+    @classmethod
+    def from_settings(
+        cls, settings: PaperLMPCSettings, model_params: model.RobotParameters, run: RunConfig
+    ) -> PaperLMPC:
+        """The controller of a run with these ``[paper_lmpc]`` settings."""
+        return cls(
+            model_params,
+            sample_time=settings.sample_time,
+            horizon=settings.horizon,
+            control_horizon=settings.control_horizon or None,
+            Q=settings.Q,
+            R=settings.R,
+            target_dx=run.target_dx,
+            theta_min=settings.theta_min,
+            theta_max=settings.theta_max,
+            max_iter=settings.max_iter,
+        )
 
     def __init__(
         self,

@@ -57,6 +57,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -82,6 +83,10 @@ from .tuned_gaits import (
     swing_problem,
     tuned_settings,
 )
+
+if TYPE_CHECKING:
+    from ..config import RunConfig
+
 from .tuned_reference import (
     PREDICTION_MODEL_FUNCTIONS,
     SwingReference,
@@ -198,6 +203,25 @@ class TunedController:
         ``"one-sample"``: the torque computed at one sample acts from the next one on;
         ``"none"``: at once.
     """
+
+    @classmethod
+    def from_settings(
+        cls, settings: TunedSettings, model_params: RobotParameters, run: RunConfig
+    ) -> TunedController:
+        """The controller of a run with these ``[tuned]`` settings."""
+        if settings.plan_torque_limit > model_params.tau_max:
+            raise ConfigError(
+                f"plan_torque_limit: {settings.plan_torque_limit} exceeds tau_max "
+                f"{model_params.tau_max}"
+            )
+        return cls(
+            model_params,
+            settings,
+            target_dx=run.target_distance,
+            start_state=np.asarray(run.initial_state, dtype=float),
+            cycles=max(1, run.cycles),
+            actuation_delay=getattr(run, "actuation_delay", "none"),
+        )
 
     def __init__(
         self,

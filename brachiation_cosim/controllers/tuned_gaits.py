@@ -25,16 +25,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Literal
-
-import numpy as np
+from typing import Literal
 
 from ..errors import ConfigError
-from ..model import RobotParameters
 from .swing_planner import SwingProblem
-
-if TYPE_CHECKING:
-    from .tuned import TunedController
 
 __all__ = [
     "BENT_MARGIN_FALLBACK",
@@ -442,24 +436,6 @@ class TunedSettings:
         return tuple(
             replace(self, bent_end_margin=margin) for margin in raised
             if margin < self.capture_tolerance
-        )
-
-    def build(self, model_params: RobotParameters, run) -> TunedController:  # noqa: ANN001
-        """The controller for a run (``run`` is a :class:`brachiation_cosim.config.RunConfig`)."""
-        from .tuned import TunedController  # the controller module imports this one
-
-        if self.plan_torque_limit > model_params.tau_max:
-            raise ConfigError(
-                f"plan_torque_limit: {self.plan_torque_limit} exceeds tau_max "
-                f"{model_params.tau_max}"
-            )
-        return TunedController(
-            model_params,
-            self,
-            target_dx=run.target_distance,
-            start_state=np.asarray(run.initial_state, dtype=float),
-            cycles=max(1, run.cycles),
-            actuation_delay=getattr(run, "actuation_delay", "none"),
         )
 
 
