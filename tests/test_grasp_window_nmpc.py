@@ -187,18 +187,24 @@ def test_the_robust_plants_are_the_campaign_s_first_plants_at_2_l() -> None:
         assert plant["fv1"] == plant["fv2"] == plant["fv3"] <= 3.0 * nominal.fv1
 
 
-def test_the_robust_task_runs_end_to_end(fmu_path, tmp_path, capsys) -> None:
+def _short_compare(task: str, controllers: str, fmu_path, out) -> dict:
+    """``compare`` of one task for 20 ms, one round, no sweep; its compare.json."""
     from brachiation_cosim.cli import main
-    from brachiation_cosim.compare import ROBUST_PLANTS
 
-    out = tmp_path / "cmp"
     status = main([
-        "compare", "--tasks", "robust", "--controllers", "grasp_window,grasp_window_nmpc",
+        "compare", "--tasks", task, "--controllers", controllers,
         "--stop-time", "0.02", "--repeats", "1", "--horizons", "", "--fmu", str(fmu_path),
         "--out", str(out), "--quiet",
     ])
     assert status == 0
-    report = json.loads((out / "compare.json").read_text())
+    return json.loads((out / "compare.json").read_text())
+
+
+def test_the_robust_task_runs_end_to_end(fmu_path, tmp_path, capsys) -> None:
+    from brachiation_cosim.compare import ROBUST_PLANTS
+
+    out = tmp_path / "cmp"
+    report = _short_compare("robust", "grasp_window,grasp_window_nmpc", fmu_path, out)
     task = report["tasks"]["robust"]
     assert [v["label"] for v in task["variants"]] == [
         f"plant {i + 1}" for i in range(ROBUST_PLANTS)
@@ -227,16 +233,8 @@ def test_the_robust_task_runs_end_to_end(fmu_path, tmp_path, capsys) -> None:
 def test_the_transfer_task_runs_both_spacings_each_with_its_energy_reference(
     fmu_path, tmp_path
 ) -> None:
-    from brachiation_cosim.cli import main
-
     out = tmp_path / "cmp"
-    status = main([
-        "compare", "--tasks", "transfer", "--controllers", "grasp_window",
-        "--stop-time", "0.02", "--repeats", "1", "--horizons", "", "--fmu", str(fmu_path),
-        "--out", str(out), "--quiet",
-    ])
-    assert status == 0
-    task = json.loads((out / "compare.json").read_text())["tasks"]["transfer"]
+    task = _short_compare("transfer", "grasp_window", fmu_path, out)["tasks"]["transfer"]
     assert task["target_dx_m"] == [1.0, 0.9]
     references = [v["energy_reference_J"] for v in task["variants"]]
     # The stretched transfer is almost free; the bent one must lift the body.

@@ -235,14 +235,17 @@ class GraspWindowController:
         cls, settings: GraspWindowSettings, model_params: RobotParameters, run: RunConfig
     ) -> GraspWindowController:
         """The controller of a run with these ``[grasp_window]`` settings."""
-        return cls(
-            model_params,
-            settings,
-            target_dx=run.target_distance,
-            start_state=np.asarray(run.initial_state, dtype=float),
-            actuation_delay=getattr(run, "actuation_delay", "none"),
-            transfers=max(int(getattr(run, "cycles", 1)), 1),
-        )
+        return cls(model_params, settings, **cls._run_keywords(run))
+
+    @staticmethod
+    def _run_keywords(run: RunConfig) -> dict[str, Any]:
+        """The constructor's keywords that a run's configuration fixes."""
+        return {
+            "target_dx": run.target_distance,
+            "start_state": np.asarray(run.initial_state, dtype=float),
+            "actuation_delay": getattr(run, "actuation_delay", "none"),
+            "transfers": max(int(getattr(run, "cycles", 1)), 1),
+        }
 
     def __init__(
         self,

@@ -501,11 +501,8 @@ class GraspWindowNMPC(GraspWindowController):
         return cls(
             model_params,
             settings,
-            target_dx=run.target_distance,
-            start_state=np.asarray(run.initial_state, dtype=float),
-            actuation_delay=getattr(run, "actuation_delay", "none"),
-            transfers=max(int(getattr(run, "cycles", 1)), 1),
             prebuild_samples=int(math.ceil(float(run.stop_time) / settings.sample_time)) + 1,
+            **cls._run_keywords(run),
         )
 
     def __init__(
