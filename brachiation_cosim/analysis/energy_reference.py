@@ -64,30 +64,8 @@ How it is computed
   ``os.replace``), so parallel processes can share the cache. A cache hit takes ~3 ms and
   neither derives the SymPy model nor builds a solver.
 
-Measured
---------
-Duration 1.0 s, from the two-rung start at rest, default criterion (1 cm, 0.1 m/s); IPOPT
-time of one solve on a 2-core machine shared with other jobs (building the model and the
-solver adds ~6 s once per process):
-
-====================  ======================  ======================  ===========
-plant, spacing        min sum h u^2:          min energy:             IPOPT time
-                      energy J, peak N m      energy J, peak N m      s (u^2, E)
-====================  ======================  ======================  ===========
-nominal, 2 l          1.108, 1.22             0.0011, 1.87            0.3, 1.2
-nominal, 1.8 l        9.359, 8.22             4.313, 30.0             0.3, 0.8
-nominal, 1.6 l        12.061, 7.91            3.295, 30.0             0.4, 1.5
-m2 x1.1, 2 l          1.192, 1.28             0.0014, 1.99            0.3, 1.6
-friction x3, 2 l      0.981, 1.17             0.0011, 1.95            0.4, 1.6
-m2 x1.1, 1.8 l        10.008, 8.59            4.418, 30.0             0.5, 1.2
-friction x3, 1.8 l    10.054, 8.61            5.273, 30.0             0.4, 1.4
-====================  ======================  ======================  ===========
-
-All converged (``Solve_Succeeded``, 17-68 iterations). The ``torque_squared`` optima arrive
-on the criterion's boundary (1 cm, 0.1 m/s); the energy optimum at 2 l arrives 1.3 mm from
-the target at 0.094 m/s. At the bent spacings 1.0 s is not the best duration: scanned over
-0.8-1.2 s the least energy is 0.980 J at 1.8 l and 0.645 J at 1.6 l, both at 0.9 s (at 2 l
-1.0 s stays the best, 0.0011 J).
+What these minima come to on the nominal plant and on single model errors, and how long
+IPOPT takes: docs/grasp_window_controller.md, "The energy reference".
 """
 
 from __future__ import annotations
