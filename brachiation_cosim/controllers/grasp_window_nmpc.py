@@ -144,8 +144,8 @@ PRESETS = {
 #: Horizons of up to this many torques (a first swing's: 0.9 s) each have an NLP of their
 #: own. Longer ones (a new attempt's swing, up to ~1.6 s) are solved on the NLP of the next
 #: multiple of :data:`NLP_STAGE_BUCKET` stages, their stages beyond n padded (see
-#: :func:`_build_nlp`): one NLP for ten horizons. Padding costs IPOPT time (3 padded stages
-#: of 20: ~20 % more per solve, scratch measurement), hence not below.
+#: :func:`_build_nlp`): one NLP for ten horizons. Padded stages cost IPOPT time, so short
+#: horizons are not padded (docs/nmpc_comparison.md, "NLP").
 EXACT_HORIZONS = 90
 NLP_STAGE_BUCKET = 10
 
@@ -177,18 +177,12 @@ class _Structure:
     max_iter: int
 
     @property
-    def starts(self) -> NDArray:
-        """The first torque of each block move, shape (m,)."""
+    def blocks(self) -> tuple[NDArray, NDArray]:
+        """The first torque of each block move and the block move of each torque, shapes
+        (m,) and (stages,); one move a torque without blocking."""
         if not self.blocked:
-            return np.arange(self.stages)
-        return _block_starts(self.stages, self.free_samples, self.block_samples)[0]
-
-    @property
-    def moves(self) -> NDArray:
-        """The block move of each torque, shape (stages,)."""
-        if not self.blocked:
-            return np.arange(self.stages)
-        return _block_starts(self.stages, self.free_samples, self.block_samples)[1]
+            return np.arange(self.stages), np.arange(self.stages)
+        return _block_starts(self.stages, self.free_samples, self.block_samples)
 
 
 def _structure(n: int, blocked: bool, settings: GraspWindowNMPCSettings) -> _Structure:
@@ -240,8 +234,8 @@ def _build_nlp(structure: _Structure) -> _NLP:
     from ..analysis.energy_reference import casadi_gripper, casadi_rk4_step
 
     N = structure.stages
-    moves = [int(c) for c in structure.moves]
-    m = int(structure.starts.size)
+    starts, moves = structure.blocks
+    m = int(starts.size)
     step = casadi_rk4_step(structure.sample_time)
     gripper = casadi_gripper()
     X = ca.SX.sym("X", 6, N + 1)
@@ -259,7 +253,7 @@ def _build_nlp(structure: _Structure) -> _NLP:
     )
     grasp_ref = P[tail + len(_SCALARS) : tail + len(_SCALARS) + 6]
     grasp_w = P[tail + len(_SCALARS) + 6 : tail + len(_SCALARS) + 12]
-    u = ubar + V[moves]
+    u = ubar + V[[int(c) for c in moves]]
     nodes = X[:, 1:]
     stepped = step.map(N)(X[:, :N], u.T, phys)
     defects = nodes - X[:, :N] - (stepped - X[:, :N]) * ca.repmat(active, 6, 1)
@@ -339,7 +333,8 @@ def nlp_point(structure: _Structure, states: NDArray, moves: NDArray) -> NDArray
     n = states.shape[1] - 1
     nodes = np.concatenate([states, np.repeat(states[:, -1:], structure.stages - n, axis=1)],
                            axis=1)
-    return np.concatenate([nodes.T.ravel(), np.pad(moves, (0, structure.starts.size - moves.size))])
+    count = structure.blocks[0].size
+    return np.concatenate([nodes.T.ravel(), np.pad(moves, (0, count - moves.size))])
 
 
 #: The NLPs, built once per process and kept: those the first swings meet when the
@@ -422,9 +417,10 @@ class _SwingNLP(_SwingProblem):
         owner.nlp_builds_in_loop += _nlp.cache_info().misses - misses
         states = self.rollout(x0, torques)
         parameters = nlp_parameters(self, x0, torques, states, structure.stages)
-        starts = self._blocking(n)[0] if blocked else np.arange(n)
+        all_starts, all_moves = structure.blocks
+        starts = all_starts[all_starts < n]  # the moves of the n torques: a prefix
         limit = self.params.tau_max
-        bounds = np.zeros((2, structure.starts.size))  # the moves of no torque stay at 0
+        bounds = np.zeros((2, all_starts.size))  # the moves of no torque stay at 0
         bounds[0, : starts.size] = np.maximum.reduceat(
             np.maximum(-limit - torques, -trust_region), starts)
         bounds[1, : starts.size] = np.minimum.reduceat(
@@ -451,7 +447,7 @@ class _SwingNLP(_SwingProblem):
         solved = status in _IPOPT_SUCCESS and bool(np.all(np.isfinite(w)))
         if solved:
             self._multipliers = np.asarray(result["lam_g"]).reshape(-1)
-            new = np.clip(torques + w[n_nodes:][structure.moves[:n]], -limit, limit)
+            new = np.clip(torques + w[n_nodes:][all_moves[:n]], -limit, limit)
             nodes = w[:n_nodes].reshape(-1, 6)[: n + 1]
         else:
             self._multipliers = None
