@@ -970,23 +970,6 @@ def test_joint_update_matches_numpy_with_a_held_torque():
                                   native.joint_update(*held_all_along)[0])
 
 
-def test_stage_sensitivities_match_the_full_recursion():
-    """Random Jacobians of a 40-step rollout; the stages include the first (all zero) and
-    the last."""
-    from brachiation_cosim.controllers import discrete_model
-
-    rng = np.random.default_rng(9)
-    n = 40
-    a_mat = np.eye(6) + 0.05 * rng.normal(size=(n, 6, 6))
-    b_mat = 0.02 * rng.normal(size=(n, 6, 1))
-    stages = np.array([0, 1, 17, 39, 40, 17])
-    assert_close(native.stage_sensitivities(a_mat, b_mat, stages),
-                 discrete_model.stage_sensitivities.numpy(a_mat, b_mat, stages))
-    assert native.stage_sensitivities(a_mat, b_mat, []).shape == (0, 6, n)
-    with pytest.raises(ValueError, match="stages"):
-        native.stage_sensitivities(a_mat, b_mat, [41])
-
-
 @pytest.mark.parametrize("params", list(PARAMETERS.values()), ids=list(PARAMETERS))
 def test_through_grasp_matches_numpy(params: RobotParameters):
     """Random states, torques and capture times, the sample's ends included."""
@@ -1003,15 +986,13 @@ def test_through_grasp_matches_numpy(params: RobotParameters):
 
 
 def test_the_grasp_window_kernels_are_dispatched_from_their_numpy_code():
-    from brachiation_cosim.controllers.discrete_model import stage_sensitivities
     from brachiation_cosim.controllers.estimation import _joint_update, _through_grasp
     from brachiation_cosim.controllers.grasp_window_problem import (
         rollout_with_jacobians,
         swing_step_qp,
     )
 
-    for function in (swing_step_qp, rollout_with_jacobians, _joint_update, _through_grasp,
-                     stage_sensitivities):
+    for function in (swing_step_qp, rollout_with_jacobians, _joint_update, _through_grasp):
         assert callable(function.numpy) and function is not function.numpy
 
 
@@ -1042,3 +1023,37 @@ def test_grasp_window_closed_loop_is_the_same_without_the_kernels():
     assert slow.returncode == 0, err
     speed = float(out.strip().splitlines()[-1])
     assert abs(speed - metrics["grasps"][0]["gripper_speed_m_s"]) < 1e-9
+
+
+@pytest.mark.parametrize("blocked", [False, True])
+def test_swing_step_qp_matches_numpy_with_a_clearance_and_a_grasp_pull(
+    params: RobotParameters, blocked: bool
+):
+    """A new attempt's terms: the clearance's rows where the gripper rises above its height,
+    and the pull of one stage towards a planned grasp state, kernel against numpy."""
+    from brachiation_cosim.controllers.grasp_window_problem import _SwingProblem
+    from brachiation_cosim.controllers.grasp_window_settings import GraspWindowSettings
+
+    rng = np.random.default_rng(17)
+    count = 60
+    states = np.concatenate([
+        rng.uniform(-3.0, 3.0, (3, count + 1)), rng.uniform(-6.0, 6.0, (3, count + 1))
+    ])
+    torques = rng.uniform(-30.0, 30.0, count)
+    settings = GraspWindowSettings()
+    problem = _SwingProblem(settings, params, 2.0 * params.l, guard_from_start=True,
+                            grasp_state=(8, rng.normal(size=6)))
+    arguments = _swing_step_arguments(states, torques, params, blocked, problem)
+    first = arguments[7]
+    end = problem._clearance_end(first)
+    height = problem.guard_height - settings.retry_clearance
+    stage = problem._grasp_stage(count)
+    # The clearance carries rows: the random states put the gripper above its height.
+    assert end > 2 and np.any(problem._heights(states, slice(1, end)) > height)
+    extra = (end, height, stage, problem.grasp_state[1], problem._grasp_weights)
+    without = native.swing_step_qp(*arguments)
+    with_terms = native.swing_step_qp(*arguments, *extra)
+    assert not np.allclose(with_terms[0], without[0])  # the terms are there
+    _assert_swing_qp_close((*arguments, *extra))
+    with pytest.raises(ValueError, match="grasp_stage"):
+        native.swing_step_qp(*arguments, end, height, count + 1, *extra[3:])

@@ -197,16 +197,6 @@ def closed_loop_sensitivities(
     return sens, du
 
 
-@native.accelerated(native.stage_sensitivities)
-def stage_sensitivities(a_mat: NDArray, b_mat: NDArray, stages: NDArray) -> NDArray:
-    """The open-loop sensitivities ``d x_g / d u`` (k, 6, n) of a rollout's states at
-    ``stages`` (k,) to its torques: :func:`closed_loop_sensitivities` with zero gains, at
-    those stages only. Runs as the C kernel :func:`brachiation_cosim.native.stage_sensitivities`
-    when available (a backward product per stage, the same to rounding)."""
-    sens, _ = closed_loop_sensitivities(a_mat, b_mat, np.zeros((a_mat.shape[0], 1, 6)))
-    return sens[np.asarray(stages, dtype=int)]
-
-
 @native.accelerated(native.gripper_output_map)
 def gripper_output_map(points: NDArray, params: RobotParameters) -> tuple[NDArray, NDArray]:
     """The gripper's outputs (position, velocity) linearised at states (both MPCs).

@@ -337,10 +337,26 @@ def _parabola_minimum(
     """The minimum of the least-squares parabola a t^2 + b t + c through (``times``,
     ``costs``), kept within [0, ``sample_time``] (the least of the costs if it opens
     downwards), and its a."""
-    curvature, slope, _ = np.polyfit(times, costs, 2)
+    # The normal equations of the 3 coefficients in the time centred on the points, in
+    # plain floats (np.polyfit's SVD costs ~3x as much, on the sample after a grasp).
+    ts = [float(v) for v in times]
+    ys = [float(v) for v in costs]
+    centre = sum(ts) / len(ts)
+    d = [v - centre for v in ts]
+    s1, s2 = sum(d), sum(v * v for v in d)
+    s3, s4 = sum(v**3 for v in d), sum(v**4 for v in d)
+    y0, y1 = sum(ys), sum(v * y for v, y in zip(d, ys, strict=True))
+    y2 = sum(v * v * y for v, y in zip(d, ys, strict=True))
+    # [[s4 s3 s2] [s3 s2 s1] [s2 s1 k]] (a, b, c) = (y2, y1, y0), by Cramer's rule.
+    k = float(len(ts))
+    det = s4 * (s2 * k - s1 * s1) - s3 * (s3 * k - s1 * s2) + s2 * (s3 * s1 - s2 * s2)
+    a = (y2 * (s2 * k - s1 * s1) - s3 * (y1 * k - s1 * y0) + s2 * (y1 * s1 - s2 * y0)) / det
+    b = (s4 * (y1 * k - s1 * y0) - y2 * (s3 * k - s1 * s2) + s2 * (s3 * y0 - y1 * s2)) / det
+    # Back to the time itself: a (t - c)^2 + b (t - c) + ... has the slope b - 2 a c at 0.
+    curvature, slope = a, b - 2.0 * a * centre
     if curvature <= 0.0:
-        return float(times[int(np.argmin(costs))]), float(curvature)
-    return float(np.clip(-slope / (2.0 * curvature), 0.0, sample_time)), float(curvature)
+        return ts[ys.index(min(ys))], curvature
+    return min(max(-slope / (2.0 * curvature), 0.0), sample_time), curvature
 
 
 class JointEstimator:

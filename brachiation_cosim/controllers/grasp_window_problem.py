@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import proxsuite
@@ -33,7 +33,6 @@ from .discrete_model import (
     gripper_output_map,
     rk4_step_with_jacobians,
     rollout_with_feedback,
-    stage_sensitivities,
 )
 from .grasp_window_settings import GraspWindowSettings
 
@@ -107,7 +106,19 @@ def _free_and_weight(
     gripper_xy: NDArray, params: RobotParameters, shoulder_below: bool, capture_speed: float
 ) -> tuple[float, float, float]:
     """The free acceleration at the pose (x, y, m/s^2) and its :func:`coast_weight`."""
-    theta1, theta3 = model.arm_pose(gripper_xy, params, shoulder_below, nearest=True)
+    x, y = (float(v) for v in gripper_xy)
+    return _free_and_weight_at(x, y, params.l, params.g, bool(shoulder_below),
+                               float(capture_speed))
+
+
+@lru_cache(maxsize=256)
+def _free_and_weight_at(
+    x: float, y: float, length: float, g: float, shoulder_below: bool, capture_speed: float
+) -> tuple[float, float, float]:
+    """:func:`_free_and_weight` of plain floats, cached: a plan's line search asks for the
+    same pose and model at every step and every cost."""
+    params = _ArmModel(length, g)
+    theta1, theta3 = model.arm_pose((x, y), params, shoulder_below, nearest=True)
     _, _, free_x, free_y = model.free_acceleration_components(
         theta1, theta1 + theta3, params.g
     )
@@ -129,6 +140,13 @@ def _free_and_weight(
     return free_x, free_y, size / (size + centripetal**2)
 
 
+class _ArmModel(NamedTuple):
+    """What :func:`model.arm_pose` and the free acceleration read of a model."""
+
+    l: float  # noqa: E741 - the paper's name
+    g: float
+
+
 @lru_cache(maxsize=1024)
 def _block_starts(n: int, free_samples: int, block_samples: int) -> tuple[NDArray, NDArray]:
     """:meth:`_SwingProblem._blocking` (cached over the problems: the horizon shrinks by one
@@ -144,12 +162,20 @@ def _block_starts(n: int, free_samples: int, block_samples: int) -> tuple[NDArra
 
 def blocking_matrix(starts: NDArray, n: int) -> NDArray:
     """The (n, m) 0/1 matrix that maps m block moves to n torques: move c sets the torques
-    ``starts[c] .. starts[c + 1] - 1`` (the last one to the end)."""
-    starts = np.asarray(starts)
+    ``starts[c] .. starts[c + 1] - 1`` (the last one to the end). Read-only, and cached:
+    a horizon's blocking is the same in every sample and every swing that has its length,
+    and building the matrix costs more than the product it serves."""
+    return _blocking_matrix(np.asarray(starts, dtype=np.intc).tobytes(), int(n))
+
+
+@lru_cache(maxsize=1024)
+def _blocking_matrix(starts_bytes: bytes, n: int) -> NDArray:
+    starts = np.frombuffer(starts_bytes, dtype=np.intc)
     matrix = np.zeros((n, starts.size))
     ends = np.r_[starts[1:], n]
     for column, (first, last) in enumerate(zip(starts, ends, strict=True)):
         matrix[first:last, column] = 1.0
+    matrix.flags.writeable = False
     return matrix
 
 
@@ -211,6 +237,11 @@ def swing_step_qp(
     starts: NDArray | None,
     trust_region: float,
     tau_max: float,
+    clearance_end: int = 0,
+    clearance_height: float = 0.0,
+    grasp_stage: int | None = None,
+    grasp_target: NDArray | None = None,
+    grasp_weights: NDArray | None = None,
 ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
     """The box QP of one Gauss-Newton step of :class:`_SwingProblem` from its rollout.
 
@@ -221,8 +252,12 @@ def swing_step_qp(
     ``sum_k w_k (u_k + du_k)^2 + damping |du|^2`` plus the approach segment's weighted
     output errors (stages ``first..n``), the guard's heights above ``guard_height`` (stages
     ``guard_start..first-1``) and the joints beyond ``joint_bound`` (stages 1..n), both
-    one-sided with ``weight_height``. The box keeps ``|u + du| <= tau_max`` and ``|du| <=
-    trust_region`` (a block's move: for every torque of the block). Runs as the C kernel
+    one-sided with ``weight_height``; for a new attempt, its clearance (the heights above
+    ``clearance_height`` at stages ``1..clearance_end-1``, one-sided with
+    ``weight_height``) and the pull of stage ``grasp_stage`` towards ``grasp_target``
+    (weighted per state by ``grasp_weights``; also a first attempt's hand-over). The box
+    keeps ``|u + du| <= tau_max`` and ``|du| <= trust_region`` (a block's move: for every
+    torque of the block). Runs as the C kernel
     :func:`brachiation_cosim.native.swing_step_qp` when available (the same to rounding).
 
     Parameters
@@ -258,6 +293,14 @@ def swing_step_qp(
         None for none.
     trust_region, tau_max : float
         N m.
+    clearance_end : int
+        The clearance covers stages 1..clearance_end - 1 (none below 2).
+    clearance_height : float
+        m, relative to the pivot.
+    grasp_stage : int or None
+        The stage pulled towards ``grasp_target`` (1..n), None for no pull.
+    grasp_target, grasp_weights : ndarray, shape (6,)
+        rad and rad/s; 1/rad^2 and (s/rad)^2.
 
     Returns
     -------
@@ -297,18 +340,22 @@ def swing_step_qp(
     weights = np.tile(weights, stages.size)
     hessian += 2.0 * rows.T @ (weights[:, None] * rows)
     gradient += 2.0 * rows.T @ (weights * error)
-    # The guard before it: the heights above the guard height only (one-sided).
-    guard = np.arange(guard_start, first)
-    if guard.size:
-        l = params.l  # noqa: E741 - the paper's name
-        x = states[:, guard]
-        excess = l * (np.sin(x[0]) + np.sin(x[0] + x[2])) - guard_height
-        above = guard[excess > 0.0]
+    def height_band(band: NDArray, height: float) -> None:
+        """The gripper's heights above ``height`` at the stages ``band``, one-sided."""
+        nonlocal hessian, gradient
+        if not band.size:
+            return
+        x = states[:, band]
+        excess = params.l * (np.sin(x[0]) + np.sin(x[0] + x[2])) - height
+        above = band[excess > 0.0]
         if above.size:
-            _, jg = gripper_outputs(states[:, above], params)
-            rows = variables(np.matmul(jg[:, 1:2, :], sens[above])[:, 0, :])
+            _, jac_band = gripper_outputs(states[:, above], params)
+            rows = variables(np.matmul(jac_band[:, 1:2, :], sens[above])[:, 0, :])
             hessian += 2.0 * weight_height * rows.T @ rows
             gradient += 2.0 * weight_height * rows.T @ excess[excess > 0.0]
+
+    # The guard before it: the heights above the guard height only (one-sided).
+    height_band(np.arange(guard_start, first), guard_height)
     # The joint bounds (eq. 23) on every stage, one-sided: the start pose lies on the
     # holding arm's.
     beyond = np.maximum(np.abs(states[:3, 1:]) - joint_bound, 0.0)
@@ -318,6 +365,13 @@ def swing_step_qp(
         rows = variables(signs[:, None] * sens[stages_b + 1, joints, :])
         hessian += 2.0 * weight_height * rows.T @ rows
         gradient += 2.0 * weight_height * rows.T @ beyond[joints, stages_b]
+    # A new attempt's clearance, one-sided as the guard.
+    height_band(np.arange(1, min(clearance_end, n + 1)), clearance_height)
+    # The pull to a planned grasp state.
+    if grasp_stage is not None:
+        rows = variables(sens[grasp_stage])
+        hessian += 2.0 * rows.T @ (grasp_weights[:, None] * rows)
+        gradient += 2.0 * rows.T @ (grasp_weights * (states[:, grasp_stage] - grasp_target))
     return hessian, gradient, lower, upper
 
 
@@ -352,6 +406,8 @@ class _SwingProblem:
         # it is where the gripper was captured, capture_tolerance below the line.
         self.capture_height = -s.capture_tolerance - pivot_height
         self.target = np.array([target_x - s.target_offset, 0.0, 0.0, s.approach_speed])
+        # Where the approach's reference crosses the capture height (x, y), m.
+        self._crossing = (float(self.target[0]), float(self.capture_height))
         self.weights = np.array([
             s.weight_horizontal, s.weight_height, s.weight_horizontal_speed,
             s.weight_vertical_speed,
@@ -366,16 +422,28 @@ class _SwingProblem:
         shorter), and the move of each torque: shapes (m,) and (n,), int."""
         return _block_starts(n, self.settings.free_samples, self.settings.block_samples)
 
-    def _clearance_stages(self, first: int) -> NDArray:
-        """The stages of a new attempt's swing that keep ``retry_clearance``: from 1 to
-        ``guard_samples`` before the segment (none for a first swing)."""
+    def _clearance_end(self, first: int) -> int:
+        """The stages of a new attempt's swing that keep ``retry_clearance`` run from 1 to
+        this one, exclusive: ``guard_samples`` before the segment (1, none, for a first
+        swing)."""
         if not self.guard_from_start or self.settings.retry_clearance <= 0.0:
-            return np.arange(0)
-        return np.arange(1, max(first - self.settings.guard_samples, 1))
+            return 1
+        return max(first - self.settings.guard_samples, 1)
+
+    def _clearance_stages(self, first: int) -> NDArray:
+        """The stages of a new attempt's swing that keep ``retry_clearance``."""
+        return np.arange(1, self._clearance_end(first))
+
+    def _heights(self, states: NDArray, stages: NDArray | slice) -> NDArray:
+        """The gripper's height above the pivot at ``stages`` of a rollout, m: the y of
+        :func:`model.gripper_position` in the form the QP kernel uses, without the rest of
+        the kinematics (several times cheaper on a long horizon)."""
+        theta1 = states[0, stages]
+        return self.params.l * (np.sin(theta1) + np.sin(theta1 + states[2, stages]))
 
     def _clearance_excess(self, states: NDArray, stages: NDArray) -> NDArray:
         """How far the gripper rises above the clearance height at ``stages``, m (0 below)."""
-        heights = model.gripper_position(states[:3, stages], self.params)[1]
+        heights = self._heights(states, stages)
         depth = self.guard_height - self.settings.retry_clearance
         return np.maximum(heights - depth, 0.0)
 
@@ -409,17 +477,19 @@ class _SwingProblem:
         """
         s = self.settings
         lead = s.approach_overshoot / s.approach_speed
-        crossing = np.array([self.target[0], self.capture_height])
-        free = approach_acceleration(
-            crossing, self.params, math.sin(states[0, -1]) < 0.0, s.capture_speed
+        free_x, free_y, weight = _free_and_weight(
+            self._crossing, self.params, math.sin(states[0, -1]) < 0.0, s.capture_speed
         )
-        # Column times row: np.outer's products, without its conversions (this runs every
-        # sample, on arrays of a dozen elements).
-        tau = ((stages - n) * s.sample_time + lead)[:, None]
-        speed = np.array([0.0, s.approach_speed])
+        free_x, free_y = free_x * weight, free_y * weight
+        # Column by column (this runs every sample, on arrays of a dozen elements, where
+        # numpy's broadcasting of small arrays costs more than the arithmetic).
+        tau = (stages - n) * s.sample_time + lead
+        tau2 = tau * tau
         refs = np.empty((stages.size, 4))
-        refs[:, :2] = crossing + tau * speed + 0.5 * (tau * tau * free)
-        refs[:, 2:] = speed + tau * free
+        refs[:, 0] = self._crossing[0] + 0.5 * (tau2 * free_x)
+        refs[:, 1] = (self._crossing[1] + tau * s.approach_speed) + 0.5 * (tau2 * free_y)
+        refs[:, 2] = tau * free_x
+        refs[:, 3] = s.approach_speed + tau * free_y
         return refs
 
     def rollout(self, x0: NDArray, torques: NDArray) -> NDArray:
@@ -439,7 +509,7 @@ class _SwingProblem:
         z, _ = gripper_outputs(states[:, stages], self.params)
         total += float(np.sum(self.weights * (z - self._references(n, stages, states)) ** 2))
         guard = self._guard_start(first)
-        heights = model.gripper_position(states[:3, guard:first], self.params)[1]
+        heights = self._heights(states, slice(guard, first))
         excess = np.maximum(heights - self.guard_height, 0.0)
         total += self.settings.weight_height * float(excess @ excess)
         clear = self._clearance_excess(states, self._clearance_stages(first))
@@ -471,13 +541,15 @@ class _SwingProblem:
         start = self._guard_start(first)  # the first stage that carries a cost
         stages = np.arange(first, n + 1)
         starts, moves = self._blocking(n) if blocked else (None, None)
+        grasp = self._grasp_stage(n)
         hessian, gradient, lower, upper = swing_step_qp(
             states, a, b, torques, self.params, self._torque_weights(states, n),
             damping, first, self._references(n, stages, states), self.weights, start,
             self.guard_height, s.weight_height, self.joint_bound, starts,
             trust_region, self.params.tau_max,
+            self._clearance_end(first), self.guard_height - s.retry_clearance,
+            grasp, None if grasp is None else self.grasp_state[1], self._grasp_weights,
         )
-        self._add_attempt_rows(hessian, gradient, states, a, b, first, starts)
         m = gradient.size
         qp = self._qps.get(m)
         if qp is None:
@@ -496,7 +568,7 @@ class _SwingProblem:
         if moves is not None:
             change = change[moves]  # blocks @ change: each torque takes its block's move
         limit = self.params.tau_max
-        return np.clip(torques + change, -limit, limit)
+        return np.minimum(np.maximum(torques + change, -limit), limit)  # np.clip, cheaper
 
     def _grasp_stage(self, n: int) -> int | None:
         """The stage of a horizon of n torques that the pull to the planned grasp acts on
@@ -505,41 +577,6 @@ class _SwingProblem:
         if self.grasp_state is None or n - self.grasp_state[0] < 1:
             return None
         return n - self.grasp_state[0]
-
-    def _add_attempt_rows(
-        self, hessian: NDArray, gradient: NDArray, states: NDArray, a: NDArray, b: NDArray,
-        first: int, starts: NDArray | None,
-    ) -> None:
-        """Add the terms of this attempt's own to the QP, in place, in the Gauss-Newton form
-        of the guard of :func:`swing_step_qp`: a new attempt's clearance (one-sided rows), and
-        the pull to the planned grasp (a new attempt's, or a first attempt's hand-over to the
-        next transfer). Both need the stages' sensitivities, computed once."""
-        stages = self._clearance_stages(first)
-        excess = self._clearance_excess(states, stages) if stages.size else np.zeros(0)
-        above = stages[excess > 0.0]
-        grasp = self._grasp_stage(a.shape[0])
-        if not above.size and grasp is None:
-            return
-        n = a.shape[0]
-        # The sensitivities of those stages only, a backward product each, because all n + 1
-        # of them are costly over a new attempt's long horizon (docs/grasp_window_controller.md,
-        # "Design notes").
-        sens = stage_sensitivities(a, b, np.r_[above, [] if grasp is None else [grasp]]
-                                   .astype(np.intc))
-        blocks = None if starts is None else blocking_matrix(starts, n)
-        if above.size:
-            _, jac = gripper_outputs(states[:, above], self.params)
-            rows = np.matmul(jac[:, 1:2, :], sens[:above.size])[:, 0, :]
-            if blocks is not None:
-                rows = rows @ blocks
-            weight = self.settings.weight_height
-            hessian += 2.0 * weight * rows.T @ rows
-            gradient += 2.0 * weight * rows.T @ excess[excess > 0.0]
-        if grasp is not None:
-            rows = sens[-1] if blocks is None else sens[-1] @ blocks
-            weights = self._grasp_weights
-            hessian += 2.0 * rows.T @ (weights[:, None] * rows)
-            gradient += 2.0 * rows.T @ (weights * (states[:, grasp] - self.grasp_state[1]))
 
     def plan(
         self, x0: NDArray, torques: NDArray, iterations: int, damping: float = 1.0

@@ -28,7 +28,6 @@ from .kernels import (
     rk4_step_with_jacobians,
     rollout_with_feedback,
     rollout_with_jacobians,
-    stage_sensitivities,
     swing_step_qp,
     through_grasp,
 )
@@ -61,7 +60,6 @@ __all__ = [
     "gripper_output_map",
     "lqr_recursion",
     "closed_loop_sensitivities",
-    "stage_sensitivities",
     "rollout_with_jacobians",
     "swing_step_qp",
     "joint_update",

@@ -33,13 +33,10 @@ that callers can swap them in and keep the numpy code as the fallback:
   pass, :func:`brachiation_cosim.controllers.grasp_window_problem.rollout_with_jacobians`;
 * :func:`swing_step_qp`: the whole QP of one Gauss-Newton step of the grasp-window
   controller from such a rollout (sensitivities, the approach, guard and joint-bound rows,
-  input blocking), :func:`brachiation_cosim.controllers.grasp_window_problem.swing_step_qp`
-  (``mpc.c``);
+  a new attempt's clearance, the pull to a planned grasp, input blocking),
+  :func:`brachiation_cosim.controllers.grasp_window_problem.swing_step_qp` (``mpc.c``);
 * :func:`joint_update`: one prediction and correction of the joint estimator's extended
   Kalman filter (13 states), ``brachiation_cosim.controllers.estimation._joint_update``;
-* :func:`stage_sensitivities`: the sensitivities of a rollout's states at a few stages to
-  its torques (a new attempt's clearance and the pull to a planned grasp),
-  ``brachiation_cosim.controllers.discrete_model.stage_sensitivities``;
 * :func:`through_grasp`: the state through a sample with a grasp (RK4, the impact, RK4),
   ``brachiation_cosim.controllers.estimation._through_grasp``.
 
@@ -844,43 +841,6 @@ def closed_loop_sensitivities(
     return sens, du
 
 
-def stage_sensitivities(
-    a_mat: ArrayLike, b_mat: ArrayLike, stages: ArrayLike
-) -> NDArray[np.float64]:
-    """The open-loop sensitivities of the states at some stages of a rollout to its torques.
-
-    ``S_g = d x_g / d u``: column j is ``a_{g-1} ... a_{j+1} b_j`` for j < g and 0 from g on,
-    the rows of :func:`closed_loop_sensitivities` with zero gains at those stages (the same
-    to rounding: a backward product per stage instead of the forward recursion over all).
-
-    Parameters
-    ----------
-    a_mat, b_mat : array_like, shapes (n, 6, 6), (n, 6, 1)
-        Jacobians of the RK4 steps along the rollout.
-    stages : array_like of int, shape (k,)
-        The stages, each in 0..n.
-
-    Returns
-    -------
-    ndarray, shape (k, 6, n)
-        S_g at each stage (rad and rad/s per N m).
-
-    Raises
-    ------
-    ValueError
-        If a shape or a stage is wrong.
-    NativeError
-        If the kernels are unavailable.
-    """
-    a, b, count = _single_input_model(a_mat, b_mat)
-    wanted = _indices(np.asarray(stages), count + 1, "stages")
-    sens = np.empty((wanted.size, 6, count))
-    if wanted.size:
-        _load().bc_stage_sensitivities(count, _ptr(a), _ptr(b), wanted.size,
-                                       _index_ptr(wanted), _ptr(sens))
-    return sens
-
-
 def rollout_with_jacobians(
     start: ArrayLike, torques: ArrayLike, h: float, params: RobotParameters
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -933,6 +893,10 @@ def rollout_with_jacobians(
     return states, a, b
 
 
+#: The grasp pull's arguments when there is none (not read by the kernel).
+_NO_GRASP = np.zeros(6)
+
+
 def swing_step_qp(
     states: ArrayLike,
     a_mat: ArrayLike,
@@ -951,6 +915,11 @@ def swing_step_qp(
     starts: ArrayLike | None,
     trust_region: float,
     tau_max: float,
+    clearance_end: int = 0,
+    clearance_height: float = 0.0,
+    grasp_stage: int | None = None,
+    grasp_target: ArrayLike | None = None,
+    grasp_weights: ArrayLike | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """The box QP of one Gauss-Newton step of the grasp-window controller's swing problem.
 
@@ -994,6 +963,14 @@ def swing_step_qp(
         Largest change of a torque, N m (``inf`` for none).
     tau_max : float
         Torque bound, N m.
+    clearance_end : int
+        A new attempt's clearance covers stages 1..clearance_end - 1 (none below 2).
+    clearance_height : float
+        The height it keeps the gripper below, m (relative to the pivot).
+    grasp_stage : int or None
+        The stage pulled towards ``grasp_target`` (1..n), None for no pull.
+    grasp_target, grasp_weights : array_like, shape (6,)
+        That state (rad, rad/s) and the weights of its errors (1/rad^2, (s/rad)^2).
 
     Returns
     -------
@@ -1042,6 +1019,16 @@ def swing_step_qp(
         if not first_moves.flags.writeable:
             first_moves = first_moves.copy()
         m = first_moves.size
+    if grasp_stage is None:
+        stage, target, pull = -1, _NO_GRASP, _NO_GRASP
+    else:
+        stage = int(grasp_stage)
+        if not 1 <= stage <= n:
+            raise ValueError(f"grasp_stage must lie in 1..n = 1..{n}, got {stage}")
+        target = _array(grasp_target, "grasp_target")
+        _check(target, "grasp_target", (6,), "(6,)")
+        pull = _array(grasp_weights, "grasp_weights")
+        _check(pull, "grasp_weights", (6,), "(6,)")
     physical = _physical(params)
     lib = _load()
     hessian = np.empty((m, m))
@@ -1052,7 +1039,8 @@ def swing_step_qp(
         physical, n, _ptr(x), _ptr(a), _ptr(b), _ptr(u), _ptr(w), float(damping), first,
         _ptr(refs), _ptr(wz), guard_start, float(guard_height), float(weight_height),
         float(joint_bound), m, None if first_moves is None else _index_ptr(first_moves),
-        float(trust_region), float(tau_max), _ptr(hessian), _ptr(gradient), _ptr(lower),
+        float(trust_region), float(tau_max), int(clearance_end), float(clearance_height),
+        stage, _ptr(target), _ptr(pull), _ptr(hessian), _ptr(gradient), _ptr(lower),
         _ptr(upper),
     )
     if status == -2:

@@ -180,12 +180,10 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.bc_rollout_with_jacobians.argtypes = [d, i, d, d, f, d, d, d]
     lib.bc_rollout_with_jacobians.restype = None
     lib.bc_swing_step_qp.argtypes = [d, i, d, d, d, d, d, f, i, d, d, i, f, f, f, i, ints, f,
-                                     f, d, d, d, d]
+                                     f, i, f, i, d, d, d, d, d, d]
     lib.bc_swing_step_qp.restype = ctypes.c_int
     lib.bc_joint_update.argtypes = [d, ints, f, d, d, d, f, f, f, f, d, d, d, d, d, d]
     lib.bc_joint_update.restype = ctypes.c_int
-    lib.bc_stage_sensitivities.argtypes = [i, d, d, i, ints, d]
-    lib.bc_stage_sensitivities.restype = None
     lib.bc_through_grasp.argtypes = [d, d, f, f, f, d]
     lib.bc_through_grasp.restype = ctypes.c_int
 

@@ -574,6 +574,31 @@ static void sensitivity_row(const double coeffs[6], const double *M, size_t m, s
     for (l = 0; l < 6; l++) add_scaled(out, coeffs[l], M + l * m, live);
 }
 
+/* One-sided rows of the gripper's height above `height` at stages begin..end-1 of a
+ * rollout (states (6, stride)), weighted by `scale` (2 weight_height), through the move
+ * sensitivities M: added to hessian and gradient as one block (P, g, v, tmp: scratch). */
+static void add_height_band(const BrachiationParameters *p, const double *states,
+                            size_t stride, const double *M, const size_t *live, size_t m,
+                            size_t begin, size_t end, double height, double scale, double *P,
+                            double *g, double *v, double *tmp, double *hessian,
+                            double *gradient) {
+    const size_t m6 = 6 * m;
+    size_t k, i;
+    int any = 0;
+    for (k = begin; k < end; k++) {
+        const double t1 = states[k], t3 = states[2 * stride + k];
+        const double excess = p->l * (sin(t1) + sin(t1 + t3)) - height;
+        double x[6], rows[24], offsets[4];
+        if (!(excess > 0.0)) continue;
+        for (i = 0; i < 6; i++) x[i] = states[i * stride + k];
+        gripper_map_point(p, x, rows, offsets);
+        sensitivity_row(rows + 6, M + k * m6, m, live[k], v);
+        add_row(P, g, v, tmp, m, scale, 1.0, excess);
+        any = 1;
+    }
+    if (any) add_block(hessian, gradient, P, g, m);
+}
+
 /* grasp_window_problem.swing_step_qp: the QP of one Gauss-Newton step of the grasp-window
  * controller's swing problem, from the rollout states (6, n + 1), its RK4 Jacobians a
  * (n, 6, 6) and b (n, 6, 1) (bc_rollout_with_jacobians) and the torques (n):
@@ -585,6 +610,10 @@ static void sensitivity_row(const double coeffs[6], const double *M, size_t m, s
  *   - the guard, stages guard_start..first-1: the gripper's height above guard_height,
  *     one-sided, weighted by weight_height;
  *   - the joint bounds |theta_i| <= joint_bound at stages 1..n, one-sided, weight_height;
+ *   - a new attempt's clearance, stages 1..clearance_end-1: the height above
+ *     clearance_height, one-sided, weight_height (none if clearance_end <= 1);
+ *   - the pull to a planned grasp state at stage grasp_stage (1..n; none if < 1): the
+ *     state's error against grasp_target (6), weighted per state by grasp_weights (6);
  * everything over the m moves of the blocking (starts, m; NULL: m = n), the box by the
  * tightest bound of each block. Writes hessian (m, m), gradient (m), lower, upper (m).
  * Returns 0; -2 (nothing written) unless starts rise strictly from 0 below n; -1 if the
@@ -596,6 +625,8 @@ BC_EXPORT int bc_swing_step_qp(const double physical[8], int count, const double
                                const double weights[4], int guard_start, double guard_height,
                                double weight_height, double joint_bound, int moves,
                                const int *starts, double trust_region, double tau_max,
+                               int clearance_end, double clearance_height, int grasp_stage,
+                               const double *grasp_target, const double *grasp_weights,
                                double *hessian, double *gradient, double *lower,
                                double *upper) {
     const size_t n = (size_t)count, m = (size_t)moves, stride = n + 1;
@@ -668,21 +699,8 @@ BC_EXPORT int bc_swing_step_qp(const double physical[8], int count, const double
     add_block(hessian, gradient, P, g, m);
 
     /* the guard: the heights above the guard height only */
-    if ((size_t)guard_start < (size_t)first) {
-        int any = 0;
-        for (k = (size_t)guard_start; k < (size_t)first; k++) {
-            const double t1 = states[k], t3 = states[2 * stride + k];
-            const double excess = p.l * (sin(t1) + sin(t1 + t3)) - guard_height;
-            double x[6], rows[24], offsets[4];
-            if (!(excess > 0.0)) continue;
-            for (i = 0; i < 6; i++) x[i] = states[i * stride + k];
-            gripper_map_point(&p, x, rows, offsets);
-            sensitivity_row(rows + 6, M + k * m6, m, live[k], v);
-            add_row(P, g, v, tmp, m, wh2, 1.0, excess);
-            any = 1;
-        }
-        if (any) add_block(hessian, gradient, P, g, m);
-    }
+    add_height_band(&p, states, stride, M, live, m, (size_t)guard_start, (size_t)first,
+                    guard_height, wh2, P, g, v, tmp, hessian, gradient);
 
     /* the joint bounds, one-sided, joint by joint (numpy's nonzero order) */
     {
@@ -700,6 +718,21 @@ BC_EXPORT int bc_swing_step_qp(const double physical[8], int count, const double
             }
         }
         if (any) add_block(hessian, gradient, P, g, m);
+    }
+
+    /* a new attempt's clearance: the heights above the clearance height only */
+    if (clearance_end > 1)
+        add_height_band(&p, states, stride, M, live, m, 1,
+                        (size_t)clearance_end < n + 1 ? (size_t)clearance_end : n + 1,
+                        clearance_height, wh2, P, g, v, tmp, hessian, gradient);
+
+    /* the pull to the planned grasp state: its rows are those of M at that stage */
+    if (grasp_stage >= 1 && (size_t)grasp_stage <= n) {
+        const size_t stage = (size_t)grasp_stage;
+        for (i = 0; i < 6; i++)
+            add_row(P, g, M + stage * m6 + i * m, tmp, m, 2.0, grasp_weights[i],
+                    states[i * stride + stage] - grasp_target[i]);
+        add_block(hessian, gradient, P, g, m);
     }
     free(live);
     free(scratch);

@@ -421,40 +421,6 @@ BC_EXPORT void bc_lqr_recursion(int count, const double *a, const double *b, con
     }
 }
 
-/* discrete_model.stage_sensitivities: the open-loop sensitivities d x_g / d u of the states
- * at the given stages of a rollout, S_g = [a_{g-1} ... a_{j+1} b_j for j < g, 0 for j >= g],
- * by the backward product M = a_{g-1} ... a_{k+1} (from M = I), one stage at a time: O(g)
- * 6 x 6 products where the forward recursion for every stage costs O(n^2). a: (count, 6, 6);
- * b: (count, 6, 1); stages: (size,) in 0..count; sens: (size, 6, count). */
-BC_EXPORT void bc_stage_sensitivities(int count, const double *a, const double *b, int size,
-                                      const int *stages, double *sens) {
-    double m[NX * NX], next[NX * NX];
-    int s, k, i, j, l;
-    for (s = 0; s < size; s++) {
-        const int g = stages[s];
-        double *out = sens + (size_t)s * NX * count;
-        for (i = 0; i < NX * count; i++) out[i] = 0.0;
-        for (i = 0; i < NX * NX; i++) m[i] = (i % (NX + 1) == 0) ? 1.0 : 0.0;
-        for (k = g - 1; k >= 0; k--) {
-            const double *a_k = a + (size_t)k * NX * NX, *b_k = b + (size_t)k * NX;
-            for (i = 0; i < NX; i++) {
-                double v = 0.0;
-                for (l = 0; l < NX; l++) v += m[i * NX + l] * b_k[l];
-                out[(size_t)i * count + k] = v;
-            }
-            if (k > 0) {
-                for (i = 0; i < NX; i++)
-                    for (j = 0; j < NX; j++) {
-                        double v = 0.0;
-                        for (l = 0; l < NX; l++) v += m[i * NX + l] * a_k[l * NX + j];
-                        next[i * NX + j] = v;
-                    }
-                for (i = 0; i < NX * NX; i++) m[i] = next[i];
-            }
-        }
-    }
-}
-
 /* The closed-loop sensitivities of swing_planner.plan_swing: with u_k = U_k + dv_k +
  * K_k (x_k - xbar_k) linearised, dx_k = S_k dv and du_k = (K_k S_k + e_k) dv, from S_0 = 0:
  *   du_k = K_k S_k + e_k,  S_{k+1} = a_k S_k + b_k du_k.
