@@ -6,6 +6,7 @@ Every closed-loop test states its margin: the grasp criterion is 1 cm from the t
 
 from __future__ import annotations
 
+import math
 import re
 
 import numpy as np
@@ -654,3 +655,25 @@ def test_through_a_grasp_the_next_swing_starts_with_what_the_filter_knew(monkeyp
     assert through[1] == pytest.approx(restart[1], rel=1e-6)  # the first transfer is the same
     for transfer in (2, 3):
         assert through[transfer] < 0.75 * restart[transfer], (through, restart)
+
+
+def test_a_linearisation_carries_the_cost_of_a_new_attempts_swing():
+    """The line search takes a candidate's cost from its linearisation (the QP kernel's),
+    not from a rollout of its own: on a new attempt's problem, with its clearance and its
+    pull to a planned grasp, the two agree to rounding, and a step with damping from a
+    linearisation built without it is the step built with it."""
+    from brachiation_cosim.controllers.grasp_window_problem import _SwingProblem
+
+    params = model.RobotParameters()
+    settings = GraspWindowSettings()
+    start = model.rungs_start_state(0.9, params)
+    first = _SwingProblem(settings, params, 0.9)
+    torques, _ = first.plan(start, np.zeros(settings.swing_samples), 20)
+    states = first.rollout(start, torques)
+    problem = _SwingProblem(settings, params, 0.9, guard_from_start=True,
+                            grasp_state=(5, states[:, -5]))
+    guess = torques + np.random.default_rng(3).normal(0.0, 0.5, torques.size)
+    point = problem.linearise(start, guess, math.inf, blocked=True)
+    assert point.qp.cost == pytest.approx(problem.cost(start, guess), rel=1e-12)
+    damped = problem.step(start, guess, 0.7, math.inf, blocked=True)
+    np.testing.assert_allclose(problem.solve(point, 0.7), damped, rtol=0.0, atol=1e-9)

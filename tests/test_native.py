@@ -776,8 +776,10 @@ def _assert_swing_qp_close(arguments: tuple, cost: float = 0.0) -> float:
 
     actual = native.swing_step_qp(*arguments)
     desired = swing_step_qp.numpy(*arguments)
-    hessian, gradient, lower, upper = desired
+    hessian, gradient, lower, upper, cost_there = desired
     assert_close(actual[0], hessian)
+    # The cost at the rollout, a sum of squares: to rounding of its largest term.
+    assert actual.cost == pytest.approx(cost_there, rel=1e-12, abs=1e-300)
     # Near a converged plan the gradient is the small difference of the torque cost's
     # terms 2 w u and the outputs' 2 r' W e, and its rounding is theirs: by Cauchy-Schwarz
     # |r' W e| <= sqrt(r' W r) sqrt(e' W e) <= sqrt(max diag(hessian) cost).
@@ -878,7 +880,10 @@ def test_swing_step_qp_matches_numpy_on_the_offline_plan(
         states, torques, problem.params, blocked, problem,
         *(() if blocked else (1.0, np.inf)),  # the offline plan's step: no trust region
     )
-    _assert_swing_qp_close(arguments, problem.cost(start, torques))
+    cost = problem.cost(start, torques)
+    _assert_swing_qp_close(arguments, cost)
+    # The QP's own cost is the problem's, so that the line search can take it from there.
+    assert native.swing_step_qp(*arguments).cost == pytest.approx(cost, rel=1e-12)
 
 
 def test_swing_step_qp_gives_the_step_of_the_numpy_code(first_sample: tuple, monkeypatch):
@@ -985,14 +990,44 @@ def test_through_grasp_matches_numpy(params: RobotParameters):
                                                      capture))
 
 
+def test_through_grasp_many_is_through_grasp_case_by_case():
+    """The batch against the single kernel (bit for bit: the same C function per case) and
+    against numpy, with a model per case and capture times at and between the sample's
+    ends; a bad shape is refused."""
+    from brachiation_cosim.controllers import estimation
+
+    rng = np.random.default_rng(8)
+    count = 9
+    states = random_states(rng, count).T
+    models = [RobotParameters(m1=rng.uniform(0.9, 1.1), m2=rng.uniform(1.8, 2.2),
+                              l=rng.uniform(0.48, 0.52)) for _ in range(count)]
+    physicals = np.array([m.physical for m in models])
+    times = np.r_[0.0, 0.01, rng.uniform(0.0, 0.01, count - 2)]
+    batch = native.through_grasp_many(states, 3.0, 0.01, physicals, times)
+    for k in range(count):
+        np.testing.assert_array_equal(
+            batch[k], native.through_grasp(states[k], 3.0, 0.01, models[k], times[k]))
+    assert_close(batch, estimation._through_grasp_many.numpy(states, 3.0, 0.01, physicals,
+                                                             times))
+    assert native.through_grasp_many(np.zeros((0, 6)), 0.0, 0.01, np.zeros((0, 8)),
+                                     np.zeros(0)).shape == (0, 6)
+    with pytest.raises(ValueError, match="physicals"):
+        native.through_grasp_many(states, 3.0, 0.01, physicals[:, :7], times)
+
+
 def test_the_grasp_window_kernels_are_dispatched_from_their_numpy_code():
-    from brachiation_cosim.controllers.estimation import _joint_update, _through_grasp
+    from brachiation_cosim.controllers.estimation import (
+        _joint_update,
+        _through_grasp,
+        _through_grasp_many,
+    )
     from brachiation_cosim.controllers.grasp_window_problem import (
         rollout_with_jacobians,
         swing_step_qp,
     )
 
-    for function in (swing_step_qp, rollout_with_jacobians, _joint_update, _through_grasp):
+    for function in (swing_step_qp, rollout_with_jacobians, _joint_update, _through_grasp,
+                     _through_grasp_many):
         assert callable(function.numpy) and function is not function.numpy
 
 
@@ -1054,6 +1089,7 @@ def test_swing_step_qp_matches_numpy_with_a_clearance_and_a_grasp_pull(
     without = native.swing_step_qp(*arguments)
     with_terms = native.swing_step_qp(*arguments, *extra)
     assert not np.allclose(with_terms[0], without[0])  # the terms are there
+    assert with_terms.cost > without.cost
     _assert_swing_qp_close((*arguments, *extra))
     with pytest.raises(ValueError, match="grasp_stage"):
         native.swing_step_qp(*arguments, end, height, count + 1, *extra[3:])

@@ -326,6 +326,24 @@ def _through_grasp(
     return step(after, sample_time - capture_time, new_params)
 
 
+@native.accelerated(native.through_grasp_many)
+def _through_grasp_many(
+    x: NDArray, torque: float, sample_time: float, physicals: NDArray, capture_times: NDArray,
+) -> NDArray:
+    """:func:`_through_grasp` of k cases (states x (k, 6), models as ``physical`` rows
+    (k, 8), capture times (k,)), the torque and sample time shared: shape (k, 6). Runs as
+    the C kernel :func:`brachiation_cosim.native.through_grasp_many` (one call for the
+    capture-time search, one for the Jacobian) when available."""
+    out = np.empty((len(x), 6))
+    for k, (state, physical, tau) in enumerate(zip(x, physicals, capture_times, strict=True)):
+        params = RobotParameters().with_estimate(
+            **dict(zip(model.PHYSICAL_NAMES, np.asarray(physical).tolist(), strict=True))
+        )
+        out[k] = _through_grasp.numpy(np.asarray(state, dtype=float), torque, sample_time,
+                                      params, float(tau))
+    return out
+
+
 #: The parameters whose uncertainty :meth:`JointEstimator.through_grasp` carries through the
 #: impact.
 _IMPACT_PARAMETERS = ("m1", "m2", "m3", "l")
@@ -454,20 +472,27 @@ class JointEstimator:
         measured = np.asarray(measured, dtype=float)
         weights = 1.0 / np.diag(self._measurement)
 
-        # The estimate as a model, made once (making one costs more than the kernel's step).
-        estimate = _estimated(self.nominal, self.mean[6:])
+        # The estimate as a model (``physical``), and each prediction through the grasp by
+        # the batch: one kernel call per group of cases instead of one per case.
+        estimate = np.array(self.nominal.physical)
+        estimate[_PHYSICAL_INDEX] = self.mean[6:]
 
-        def predicted(state: NDArray, params: RobotParameters, tau: float) -> NDArray:
-            return _through_grasp(state, torque, t, params, tau)
+        def predicted(states: NDArray, physicals: NDArray, taus: NDArray) -> NDArray:
+            return _through_grasp_many(states, torque, t, physicals, taus)
+
+        def misfits(taus: NDArray) -> list[float]:
+            count = taus.size
+            ends = predicted(np.tile(self.mean[:6], (count, 1)), np.tile(estimate, (count, 1)),
+                             taus)
+            values = []
+            for tau, end in zip(taus.tolist(), ends, strict=True):
+                seen[tau] = end
+                error = end - measured
+                error[:3] -= 2.0 * math.pi * np.round(error[:3] / (2.0 * math.pi))
+                values.append(float(error @ (weights * error)))
+            return values
 
         seen: dict[float, NDArray] = {}
-
-        def misfit(tau: float) -> float:
-            seen[tau] = predicted(self.mean[:6], estimate, tau)
-            error = seen[tau] - measured
-            error[:3] -= 2.0 * math.pi * np.round(error[:3] / (2.0 * math.pi))
-            return float(error @ (weights * error))
-
         # The capture time within the sample: the one whose prediction fits the measurement
         # best. The impact changes the joints' accelerations, so the rates after it tell the
         # time (to a fraction of a millisecond); the filter's own height, a few tenths of a
@@ -475,27 +500,36 @@ class JointEstimator:
         # prediction is nearly linear in that time and the misfit (a chi-square) a
         # parabola: fitted on four times, then on three around its minimum.
         grid = np.linspace(0.0, t, 4)
-        tau, _ = _parabola_minimum(grid, [misfit(value) for value in grid], t)
+        tau, _ = _parabola_minimum(grid, misfits(grid), t)
         delta = 0.1 * t
         near = np.clip(np.array([tau - delta, tau, tau + delta]), 0.0, t)
         if near[0] == near[1] or near[1] == near[2]:  # at an end of the sample
             near = np.array([near[0], 0.5 * (near[0] + near[2]), near[2]])
-        tau, curvature = _parabola_minimum(near, [misfit(value) for value in near], t)
-        centre = predicted(self.mean[:6], estimate, tau)
+        tau, curvature = _parabola_minimum(near, misfits(near), t)
         # That time's uncertainty (the misfit rises by 1 at one standard deviation), and the
         # prediction's sensitivity to it: the state after the grasp is no better known.
         tau_variance = min(1.0 / curvature if curvature > 0.0 else math.inf, (0.5 * t) ** 2)
-        by_tau = (seen[near[2]] - seen[near[0]]) / (near[2] - near[0])
-        # The Jacobian by forward differences in the state and in the masses and the length
-        # (the impact's inertia); the frictions act over one sample only and are left out.
-        jac = np.eye(13)
+        by_tau = (seen[float(near[2])] - seen[float(near[0])]) / (near[2] - near[0])
+        # The prediction at that time and its Jacobian by forward differences in the state
+        # and in the masses and the length (the impact's inertia); the frictions act over
+        # one sample only and are left out. Row 0 is the centre, then one row per column.
+        columns = (*range(6), *(6 + ESTIMATED_PARAMETERS.index(n) for n in _IMPACT_PARAMETERS))
         steps = np.r_[np.full(6, 1e-7), DIFFERENCE_STEP * np.maximum(np.abs(self.mean[6:]),
                                                                         1e-2)]
-        for i in (*range(6), *(6 + ESTIMATED_PARAMETERS.index(n) for n in _IMPACT_PARAMETERS)):
-            moved = self.mean.copy()
-            moved[i] += steps[i]
-            params = estimate if i < 6 else _estimated(self.nominal, moved[6:])
-            jac[:6, i] = (predicted(moved[:6], params, tau) - centre) / steps[i]
+        starts = np.tile(self.mean[:6], (len(columns) + 1, 1))
+        models = np.tile(estimate, (len(columns) + 1, 1))
+        for row, i in enumerate(columns, start=1):
+            if i < 6:
+                starts[row, i] += steps[i]
+            else:
+                moved = self.mean[6:].copy()
+                moved[i - 6] += steps[i]
+                models[row, _PHYSICAL_INDEX] = moved
+        ends = predicted(starts, models, np.full(len(columns) + 1, tau))
+        centre = ends[0].copy()
+        jac = np.eye(13)
+        for row, i in enumerate(columns, start=1):
+            jac[:6, i] = (ends[row] - centre) / steps[i]
         # The angles on the measurement's side of each 2 pi cut.
         centre[:3] += 2.0 * math.pi * np.round((measured[:3] - centre[:3]) / (2.0 * math.pi))
         self.mean = np.r_[centre, self.mean[6:]]

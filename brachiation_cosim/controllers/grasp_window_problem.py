@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 from .. import model, native
 from ..model import RobotParameters
+from ..native import SwingStepQP
 from .discrete_model import (
     closed_loop_sensitivities,
     gripper_output_map,
@@ -242,7 +243,7 @@ def swing_step_qp(
     grasp_stage: int | None = None,
     grasp_target: NDArray | None = None,
     grasp_weights: NDArray | None = None,
-) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+) -> SwingStepQP:
     """The box QP of one Gauss-Newton step of :class:`_SwingProblem` from its rollout.
 
     ``minimise 0.5 v' hessian v + gradient' v  s.t.  lower <= v <= upper`` over the moves v
@@ -304,10 +305,12 @@ def swing_step_qp(
 
     Returns
     -------
-    hessian : ndarray, shape (m, m)
-    gradient, lower, upper : ndarray, shape (m,)
+    SwingStepQP
+        hessian (m, m), gradient, lower, upper (m,), and the cost at the rollout (that of
+        :meth:`_SwingProblem.cost`, the damping left out).
     """
     n = torques.size
+    cost = float(torque_weights @ torques**2)
     # dx_k/du for every stage (the C kernel of the planner, with no feedback).
     sens, _ = closed_loop_sensitivities(a_mat, b_mat, np.zeros((n, 1, 6)))
     weights_u = torque_weights
@@ -340,14 +343,16 @@ def swing_step_qp(
     weights = np.tile(weights, stages.size)
     hessian += 2.0 * rows.T @ (weights[:, None] * rows)
     gradient += 2.0 * rows.T @ (weights * error)
+    cost += float(weights @ error**2)
     def height_band(band: NDArray, height: float) -> None:
         """The gripper's heights above ``height`` at the stages ``band``, one-sided."""
-        nonlocal hessian, gradient
+        nonlocal hessian, gradient, cost
         if not band.size:
             return
         x = states[:, band]
         excess = params.l * (np.sin(x[0]) + np.sin(x[0] + x[2])) - height
         above = band[excess > 0.0]
+        cost += weight_height * float(np.sum(np.maximum(excess, 0.0) ** 2))
         if above.size:
             _, jac_band = gripper_outputs(states[:, above], params)
             rows = variables(np.matmul(jac_band[:, 1:2, :], sens[above])[:, 0, :])
@@ -365,14 +370,26 @@ def swing_step_qp(
         rows = variables(signs[:, None] * sens[stages_b + 1, joints, :])
         hessian += 2.0 * weight_height * rows.T @ rows
         gradient += 2.0 * weight_height * rows.T @ beyond[joints, stages_b]
+        cost += weight_height * float(np.sum(beyond**2))
     # A new attempt's clearance, one-sided as the guard.
     height_band(np.arange(1, min(clearance_end, n + 1)), clearance_height)
     # The pull to a planned grasp state.
     if grasp_stage is not None:
         rows = variables(sens[grasp_stage])
+        pull_error = states[:, grasp_stage] - grasp_target
         hessian += 2.0 * rows.T @ (grasp_weights[:, None] * rows)
-        gradient += 2.0 * rows.T @ (grasp_weights * (states[:, grasp_stage] - grasp_target))
-    return hessian, gradient, lower, upper
+        gradient += 2.0 * rows.T @ (grasp_weights * pull_error)
+        cost += float(pull_error @ (grasp_weights * pull_error))
+    return SwingStepQP(hessian, gradient, lower, upper, cost)
+
+
+class _Linearisation(NamedTuple):
+    """A swing's torques, linearised along their rollout (:meth:`_SwingProblem.linearise`)."""
+
+    torques: NDArray
+    qp: SwingStepQP
+    starts: NDArray | None  # the blocking's first torque of each move (None: unblocked)
+    moves: NDArray | None  # the move of each torque
 
 
 #: Relative weights of the angles (per rad^2) and rates (per (rad/s)^2) in a new attempt's
@@ -534,6 +551,18 @@ class _SwingProblem:
         ``blocked``: the step moves the torques beyond the first ``free_samples`` in blocks
         of ``block_samples`` (input blocking: ~40 QP variables for 100 torques).
         """
+        return self.solve(self.linearise(x0, torques, trust_region, blocked, damping))
+
+    def linearise(
+        self,
+        x0: NDArray,
+        torques: NDArray,
+        trust_region: float,
+        blocked: bool = False,
+        damping: float = 0.0,
+    ) -> _Linearisation:
+        """The rollout from ``x0`` under ``torques``, linearised: the QP of a step from there
+        (with ``damping`` in it) and the cost there (:meth:`cost`, to rounding)."""
         s = self.settings
         n = torques.size
         states, a, b = rollout_with_jacobians(x0, torques, s.sample_time, self.params)
@@ -542,7 +571,7 @@ class _SwingProblem:
         stages = np.arange(first, n + 1)
         starts, moves = self._blocking(n) if blocked else (None, None)
         grasp = self._grasp_stage(n)
-        hessian, gradient, lower, upper = swing_step_qp(
+        qp = swing_step_qp(
             states, a, b, torques, self.params, self._torque_weights(states, n),
             damping, first, self._references(n, stages, states), self.weights, start,
             self.guard_height, s.weight_height, self.joint_bound, starts,
@@ -550,7 +579,19 @@ class _SwingProblem:
             self._clearance_end(first), self.guard_height - s.retry_clearance,
             grasp, None if grasp is None else self.grasp_state[1], self._grasp_weights,
         )
+        return _Linearisation(torques, qp, starts, moves)
+
+    def solve(self, point: _Linearisation, damping: float = 0.0) -> NDArray:
+        """The torques of the step from a linearised ``point``, with ``damping`` added to
+        the damping it was built with (1/(N m)^2 per torque, so a block's move gets it once
+        per torque of the block)."""
+        s = self.settings
+        hessian, gradient, lower, upper, _ = point.qp
         m = gradient.size
+        if damping:
+            sizes = (np.ones(m) if point.starts is None
+                     else np.diff(np.append(point.starts, point.torques.size)))
+            hessian = hessian + np.diag(2.0 * damping * sizes)
         qp = self._qps.get(m)
         if qp is None:
             qp = proxsuite.proxqp.dense.QP(m, 0, 0, True)
@@ -565,10 +606,10 @@ class _SwingProblem:
             qp.update(H=hessian, g=gradient, l_box=lower, u_box=upper)
         qp.solve()
         change = np.asarray(qp.results.x, dtype=float)
-        if moves is not None:
-            change = change[moves]  # blocks @ change: each torque takes its block's move
+        if point.moves is not None:
+            change = change[point.moves]  # blocks @ change: each torque takes its block's move
         limit = self.params.tau_max
-        return np.minimum(np.maximum(torques + change, -limit), limit)  # np.clip, cheaper
+        return np.minimum(np.maximum(point.torques + change, -limit), limit)  # np.clip, cheaper
 
     def _grasp_stage(self, n: int) -> int | None:
         """The stage of a horizon of n torques that the pull to the planned grasp acts on
@@ -593,28 +634,42 @@ class _LineSearch:
     """Levenberg-Marquardt on the damping of :meth:`_SwingProblem.step`, one iteration at a
     time: a step is kept if it lowers the cost (the damping then falls), else the damping
     rises (``line_search_factor``); it ends when the damping exceeds
-    ``line_search_damping_max``."""
+    ``line_search_damping_max``.
+
+    Each iteration solves one QP and linearises its candidate once: the linearisation gives
+    the candidate's cost, and, once the candidate is kept, the next QP (a candidate turned
+    down leaves the QP of the point it came from, solved again with more damping). Rolling
+    the candidate out for its cost and then again for its QP would cost a third more.
+    """
 
     def __init__(
         self, problem: _SwingProblem, x0: NDArray, torques: NDArray, damping: float = 1.0,
         blocked: bool = False,
     ) -> None:
         self.problem, self.x0, self.blocked = problem, x0, blocked
-        self.torques = np.array(torques, dtype=float)
-        self.best = problem.cost(x0, self.torques)
         self.damping = damping
+        self._point = problem.linearise(x0, np.array(torques, dtype=float), math.inf, blocked)
+
+    @property
+    def torques(self) -> NDArray:
+        """The best torques so far, N m."""
+        return self._point.torques
+
+    @property
+    def best(self) -> float:
+        """Their cost."""
+        return self._point.qp.cost
 
     def iterate(self) -> bool:
         """One iteration; False once the search has ended."""
         s = self.problem.settings
         if self.damping > s.line_search_damping_max:
             return False
-        candidate = self.problem.step(
-            self.x0, self.torques, self.damping, math.inf, blocked=self.blocked
+        candidate = self.problem.linearise(
+            self.x0, self.problem.solve(self._point, self.damping), math.inf, self.blocked
         )
-        value = self.problem.cost(self.x0, candidate)
-        if value < self.best:
-            self.torques, self.best = candidate, value
+        if candidate.qp.cost < self.best:
+            self._point = candidate
             self.damping = max(self.damping / s.line_search_factor, s.line_search_damping_min)
         else:
             self.damping *= s.line_search_factor**2

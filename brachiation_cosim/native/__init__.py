@@ -17,6 +17,7 @@ Everything public is here, as ``native.<name>``.
 from .kernels import (
     CondensedQP,
     QPSample,
+    SwingStepQP,
     closed_loop_sensitivities,
     condensed_qp,
     condensed_solution,
@@ -30,6 +31,7 @@ from .kernels import (
     rollout_with_jacobians,
     swing_step_qp,
     through_grasp,
+    through_grasp_many,
 )
 from .loader import (
     COMPILE_FLAGS,
@@ -57,6 +59,7 @@ __all__ = [
     "condensed_qp",
     "condensed_solution",
     "QPSample",
+    "SwingStepQP",
     "gripper_output_map",
     "lqr_recursion",
     "closed_loop_sensitivities",
@@ -64,4 +67,5 @@ __all__ = [
     "swing_step_qp",
     "joint_update",
     "through_grasp",
+    "through_grasp_many",
 ]

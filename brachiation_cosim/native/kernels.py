@@ -37,8 +37,9 @@ that callers can swap them in and keep the numpy code as the fallback:
   :func:`brachiation_cosim.controllers.grasp_window_problem.swing_step_qp` (``mpc.c``);
 * :func:`joint_update`: one prediction and correction of the joint estimator's extended
   Kalman filter (13 states), ``brachiation_cosim.controllers.estimation._joint_update``;
-* :func:`through_grasp`: the state through a sample with a grasp (RK4, the impact, RK4),
-  ``brachiation_cosim.controllers.estimation._through_grasp``.
+* :func:`through_grasp`, :func:`through_grasp_many`: the state through a sample with a grasp
+  (RK4, the impact, RK4), of one case and of several,
+  ``brachiation_cosim.controllers.estimation._through_grasp`` and ``_through_grasp_many``.
 
 The results agree with numpy's to rounding: the C code follows numpy's evaluation order
 term by term, but its sums of products cannot follow BLAS's (largest deviation measured
@@ -897,6 +898,23 @@ def rollout_with_jacobians(
 _NO_GRASP = np.zeros(6)
 
 
+class SwingStepQP(NamedTuple):
+    """The box QP of one Gauss-Newton step of the grasp-window swing problem
+    (:func:`swing_step_qp`): ``minimise 0.5 v' hessian v + gradient' v`` over the moves v,
+    ``lower <= v <= upper``; and the problem's cost at the point it was built at."""
+
+    hessian: NDArray[np.float64]
+    """(m, m), 1/(N m)^2."""
+    gradient: NDArray[np.float64]
+    """(m,), 1/(N m)."""
+    lower: NDArray[np.float64]
+    """(m,), N m."""
+    upper: NDArray[np.float64]
+    """(m,), N m."""
+    cost: float
+    """The swing's cost at the rollout the QP linearises (the damping not included)."""
+
+
 def swing_step_qp(
     states: ArrayLike,
     a_mat: ArrayLike,
@@ -920,7 +938,7 @@ def swing_step_qp(
     grasp_stage: int | None = None,
     grasp_target: ArrayLike | None = None,
     grasp_weights: ArrayLike | None = None,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+) -> SwingStepQP:
     """The box QP of one Gauss-Newton step of the grasp-window controller's swing problem.
 
     The kernel of :func:`brachiation_cosim.controllers.grasp_window_problem.swing_step_qp`, whose
@@ -974,12 +992,9 @@ def swing_step_qp(
 
     Returns
     -------
-    hessian : ndarray, shape (m, m)
-        1/(N m)^2 (m = n without blocking).
-    gradient : ndarray, shape (m,)
-        1/(N m).
-    lower, upper : ndarray, shape (m,)
-        The box of the moves, N m.
+    SwingStepQP
+        hessian (m, m), gradient, lower and upper (m,) (m = n without blocking), and the
+        cost at the rollout.
 
     Raises
     ------
@@ -1035,13 +1050,14 @@ def swing_step_qp(
     gradient = np.empty(m)
     lower = np.empty(m)
     upper = np.empty(m)
+    cost = ctypes.c_double(0.0)
     status = lib.bc_swing_step_qp(
         physical, n, _ptr(x), _ptr(a), _ptr(b), _ptr(u), _ptr(w), float(damping), first,
         _ptr(refs), _ptr(wz), guard_start, float(guard_height), float(weight_height),
         float(joint_bound), m, None if first_moves is None else _index_ptr(first_moves),
         float(trust_region), float(tau_max), int(clearance_end), float(clearance_height),
         stage, _ptr(target), _ptr(pull), _ptr(hessian), _ptr(gradient), _ptr(lower),
-        _ptr(upper),
+        _ptr(upper), ctypes.byref(cost),
     )
     if status == -2:
         raise ValueError(
@@ -1049,7 +1065,7 @@ def swing_step_qp(
         )
     if status < 0:
         raise MemoryError("native swing_step_qp: could not allocate its scratch")
-    return hessian, gradient, lower, upper
+    return SwingStepQP(hessian, gradient, lower, upper, cost.value)
 
 
 def joint_update(
@@ -1195,5 +1211,56 @@ def through_grasp(
         float(capture_time), _ptr(out),
     )
     if status:
+        raise np.linalg.LinAlgError("Singular matrix")
+    return out
+
+
+def through_grasp_many(
+    x: ArrayLike, torque: float, sample_time: float, physicals: ArrayLike,
+    capture_times: ArrayLike,
+) -> NDArray[np.float64]:
+    """:func:`through_grasp` of several cases in one call, the torque and the sample time
+    shared (the joint filter's capture-time search and its Jacobian after a grasp).
+
+    Parameters
+    ----------
+    x : array_like, shape (k, 6)
+        The states at the start of the sample: theta1..3 (rad), omega1..3 (rad/s).
+    torque : float
+        The torque held over the sample, N m.
+    sample_time : float
+        s.
+    physicals : array_like, shape (k, 8)
+        Each case's model before the grasp, as ``RobotParameters.physical``.
+    capture_times : array_like, shape (k,)
+        When the gripper was captured, s after the start of the sample.
+
+    Returns
+    -------
+    ndarray, shape (k, 6)
+        The states at the end of the sample in the new support frame.
+
+    Raises
+    ------
+    ValueError
+        If a shape is wrong.
+    numpy.linalg.LinAlgError
+        If an impact's system is singular (as ``np.linalg.solve``).
+    NativeError
+        If the kernels are unavailable.
+    """
+    states = _array(x, "x")
+    if states.ndim != 2 or states.shape[1] != 6:
+        raise ValueError(f"x must have shape (k, 6), got {states.shape}")
+    count = states.shape[0]
+    models = _array(physicals, "physicals")
+    _check(models, "physicals", (count, 8), f"(k, 8) = ({count}, 8) to match x")
+    times = _array(capture_times, "capture_times")
+    _check(times, "capture_times", (count,), f"(k,) = ({count},) to match x")
+    out = np.empty((count, 6))
+    if count and _load().bc_through_grasp_many(
+        count, _ptr(models), _ptr(states), float(torque), float(sample_time), _ptr(times),
+        _ptr(out),
+    ):
         raise np.linalg.LinAlgError("Singular matrix")
     return out

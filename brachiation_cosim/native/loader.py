@@ -180,12 +180,14 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.bc_rollout_with_jacobians.argtypes = [d, i, d, d, f, d, d, d]
     lib.bc_rollout_with_jacobians.restype = None
     lib.bc_swing_step_qp.argtypes = [d, i, d, d, d, d, d, f, i, d, d, i, f, f, f, i, ints, f,
-                                     f, i, f, i, d, d, d, d, d, d]
+                                     f, i, f, i, d, d, d, d, d, d, d]
     lib.bc_swing_step_qp.restype = ctypes.c_int
     lib.bc_joint_update.argtypes = [d, ints, f, d, d, d, f, f, f, f, d, d, d, d, d, d]
     lib.bc_joint_update.restype = ctypes.c_int
     lib.bc_through_grasp.argtypes = [d, d, f, f, f, d]
     lib.bc_through_grasp.restype = ctypes.c_int
+    lib.bc_through_grasp_many.argtypes = [i, d, d, f, f, d, d]
+    lib.bc_through_grasp_many.restype = ctypes.c_int
 
 
 def _load() -> ctypes.CDLL:

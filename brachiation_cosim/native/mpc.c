@@ -576,14 +576,16 @@ static void sensitivity_row(const double coeffs[6], const double *M, size_t m, s
 
 /* One-sided rows of the gripper's height above `height` at stages begin..end-1 of a
  * rollout (states (6, stride)), weighted by `scale` (2 weight_height), through the move
- * sensitivities M: added to hessian and gradient as one block (P, g, v, tmp: scratch). */
-static void add_height_band(const BrachiationParameters *p, const double *states,
+ * sensitivities M: added to hessian and gradient as one block (P, g, v, tmp: scratch).
+ * Returns the sum of the squared excesses (m^2). */
+static double add_height_band(const BrachiationParameters *p, const double *states,
                             size_t stride, const double *M, const size_t *live, size_t m,
                             size_t begin, size_t end, double height, double scale, double *P,
                             double *g, double *v, double *tmp, double *hessian,
                             double *gradient) {
     const size_t m6 = 6 * m;
     size_t k, i;
+    double squares = 0.0;
     int any = 0;
     for (k = begin; k < end; k++) {
         const double t1 = states[k], t3 = states[2 * stride + k];
@@ -594,9 +596,11 @@ static void add_height_band(const BrachiationParameters *p, const double *states
         gripper_map_point(p, x, rows, offsets);
         sensitivity_row(rows + 6, M + k * m6, m, live[k], v);
         add_row(P, g, v, tmp, m, scale, 1.0, excess);
+        squares += excess * excess;
         any = 1;
     }
     if (any) add_block(hessian, gradient, P, g, m);
+    return squares;
 }
 
 /* grasp_window_problem.swing_step_qp: the QP of one Gauss-Newton step of the grasp-window
@@ -615,7 +619,11 @@ static void add_height_band(const BrachiationParameters *p, const double *states
  *   - the pull to a planned grasp state at stage grasp_stage (1..n; none if < 1): the
  *     state's error against grasp_target (6), weighted per state by grasp_weights (6);
  * everything over the m moves of the blocking (starts, m; NULL: m = n), the box by the
- * tightest bound of each block. Writes hessian (m, m), gradient (m), lower, upper (m).
+ * tightest bound of each block. Writes hessian (m, m), gradient (m), lower, upper (m), and
+ * into cost (1) the cost at the rollout itself (the damping left out): the sum of the
+ * torque weights times u^2, the segment's weighted squared errors, weight_height times the
+ * squared excesses of the guard, the joints and the clearance, and the pull's weighted
+ * squared errors.
  * Returns 0; -2 (nothing written) unless starts rise strictly from 0 below n; -1 if the
  * scratch could not be allocated. */
 BC_EXPORT int bc_swing_step_qp(const double physical[8], int count, const double *states,
@@ -628,13 +636,14 @@ BC_EXPORT int bc_swing_step_qp(const double physical[8], int count, const double
                                int clearance_end, double clearance_height, int grasp_stage,
                                const double *grasp_target, const double *grasp_weights,
                                double *hessian, double *gradient, double *lower,
-                               double *upper) {
+                               double *upper, double *cost) {
     const size_t n = (size_t)count, m = (size_t)moves, stride = n + 1;
     const size_t m6 = 6 * m;
     const double wh2 = 2.0 * weight_height;
     const Blocking blk = {n, m, starts};
     BrachiationParameters p;
     double *scratch, *M, *P, *g, *v, *tmp;
+    double torque_cost = 0.0, output_cost = 0.0, height_squares = 0.0, pull_cost = 0.0;
     size_t *live;
     size_t k, i, j, c;
     if (starts != NULL) {
@@ -672,6 +681,7 @@ BC_EXPORT int bc_swing_step_qp(const double physical[8], int count, const double
             const double hi_k = nan_min(tau_max - torques[k], trust_region);
             diagonal += 2.0 * (torque_weights[k] + damping);
             linear += 2.0 * torque_weights[k] * torques[k];
+            torque_cost += torque_weights[k] * torques[k] * torques[k];
             lo = k == begin ? lo_k : nan_max(lo, lo_k);
             hi = k == begin ? hi_k : nan_min(hi, hi_k);
         }
@@ -692,6 +702,7 @@ BC_EXPORT int bc_swing_step_qp(const double physical[8], int count, const double
             double z = 0.0;
             for (j = 0; j < 6; j++) z += rows[i * 6 + j] * x[j];
             z = offsets[i] + z;
+            output_cost += weights[i] * (z - ref[i]) * (z - ref[i]);
             sensitivity_row(rows + i * 6, M + k * m6, m, live[k], v);
             add_row(P, g, v, tmp, m, 2.0, weights[i], z - ref[i]);
         }
@@ -699,8 +710,9 @@ BC_EXPORT int bc_swing_step_qp(const double physical[8], int count, const double
     add_block(hessian, gradient, P, g, m);
 
     /* the guard: the heights above the guard height only */
-    add_height_band(&p, states, stride, M, live, m, (size_t)guard_start, (size_t)first,
-                    guard_height, wh2, P, g, v, tmp, hessian, gradient);
+    height_squares += add_height_band(&p, states, stride, M, live, m, (size_t)guard_start,
+                                      (size_t)first, guard_height, wh2, P, g, v, tmp, hessian,
+                                      gradient);
 
     /* the joint bounds, one-sided, joint by joint (numpy's nonzero order) */
     {
@@ -714,6 +726,7 @@ BC_EXPORT int bc_swing_step_qp(const double physical[8], int count, const double
                 if (!(beyond > 0.0)) continue;
                 for (j = 0; j < m; j++) v[j] = sign * row[j];
                 add_row(P, g, v, tmp, m, wh2, 1.0, beyond);
+                height_squares += beyond * beyond;
                 any = 1;
             }
         }
@@ -722,18 +735,22 @@ BC_EXPORT int bc_swing_step_qp(const double physical[8], int count, const double
 
     /* a new attempt's clearance: the heights above the clearance height only */
     if (clearance_end > 1)
-        add_height_band(&p, states, stride, M, live, m, 1,
-                        (size_t)clearance_end < n + 1 ? (size_t)clearance_end : n + 1,
-                        clearance_height, wh2, P, g, v, tmp, hessian, gradient);
+        height_squares += add_height_band(
+            &p, states, stride, M, live, m, 1,
+            (size_t)clearance_end < n + 1 ? (size_t)clearance_end : n + 1, clearance_height,
+            wh2, P, g, v, tmp, hessian, gradient);
 
     /* the pull to the planned grasp state: its rows are those of M at that stage */
     if (grasp_stage >= 1 && (size_t)grasp_stage <= n) {
         const size_t stage = (size_t)grasp_stage;
-        for (i = 0; i < 6; i++)
-            add_row(P, g, M + stage * m6 + i * m, tmp, m, 2.0, grasp_weights[i],
-                    states[i * stride + stage] - grasp_target[i]);
+        for (i = 0; i < 6; i++) {
+            const double error = states[i * stride + stage] - grasp_target[i];
+            add_row(P, g, M + stage * m6 + i * m, tmp, m, 2.0, grasp_weights[i], error);
+            pull_cost += grasp_weights[i] * error * error;
+        }
         add_block(hessian, gradient, P, g, m);
     }
+    *cost = torque_cost + output_cost + weight_height * height_squares + pull_cost;
     free(live);
     free(scratch);
     return 0;

@@ -674,3 +674,17 @@ BC_EXPORT int bc_through_grasp(const double physical[8], const double x[NX], dou
     }
     return 0;
 }
+
+/* bc_through_grasp for count cases at once, the torque u and the sample time h shared:
+ * physicals (count, 8), x (count, 6), capture_times (count), out (count, 6). Returns 0, or
+ * 1 + the index of the first case whose impact's system is singular. */
+BC_EXPORT int bc_through_grasp_many(int count, const double *physicals, const double *x,
+                                    double u, double h, const double *capture_times,
+                                    double *out) {
+    int k;
+    for (k = 0; k < count; k++)
+        if (bc_through_grasp(physicals + (size_t)k * 8, x + (size_t)k * NX, u, h,
+                             capture_times[k], out + (size_t)k * NX))
+            return 1 + k;
+    return 0;
+}
