@@ -444,9 +444,8 @@ class JointEstimator:
         sample)."""
         t = self.sample_time
         lever = np.r_[np.full(3, 0.5 * t * t), np.full(3, t)]
-        self._process[:6, :6] = acceleration_std**2 * np.kron(np.eye(2), np.eye(3)) * np.outer(
-            lever, lever
-        )
+        # Diagonal: each angle and rate gets its lever's share of the acceleration noise.
+        self._process[:6, :6] = np.diag(acceleration_std**2 * (lever * lever))
 
     def start(self, state: NDArray, known: bool = True) -> None:
         """Begin from ``state``: exactly known (``known``) or as one measurement."""
@@ -482,15 +481,12 @@ class JointEstimator:
 
         def misfits(taus: NDArray) -> list[float]:
             count = taus.size
-            ends = predicted(np.tile(self.mean[:6], (count, 1)), np.tile(estimate, (count, 1)),
-                             taus)
-            values = []
-            for tau, end in zip(taus.tolist(), ends, strict=True):
-                seen[tau] = end
-                error = end - measured
-                error[:3] -= 2.0 * math.pi * np.round(error[:3] / (2.0 * math.pi))
-                values.append(float(error @ (weights * error)))
-            return values
+            ends = predicted(np.repeat(self.mean[None, :6], count, axis=0),
+                             np.repeat(estimate[None, :], count, axis=0), taus)
+            seen.update(zip(taus.tolist(), ends, strict=True))
+            errors = ends - measured
+            errors[:, :3] -= 2.0 * math.pi * np.round(errors[:, :3] / (2.0 * math.pi))
+            return (errors * errors) @ weights
 
         seen: dict[float, NDArray] = {}
         # The capture time within the sample: the one whose prediction fits the measurement
@@ -516,8 +512,8 @@ class JointEstimator:
         columns = (*range(6), *(6 + ESTIMATED_PARAMETERS.index(n) for n in _IMPACT_PARAMETERS))
         steps = np.r_[np.full(6, 1e-7), DIFFERENCE_STEP * np.maximum(np.abs(self.mean[6:]),
                                                                         1e-2)]
-        starts = np.tile(self.mean[:6], (len(columns) + 1, 1))
-        models = np.tile(estimate, (len(columns) + 1, 1))
+        starts = np.repeat(self.mean[None, :6], len(columns) + 1, axis=0)
+        models = np.repeat(estimate[None, :], len(columns) + 1, axis=0)
         for row, i in enumerate(columns, start=1):
             if i < 6:
                 starts[row, i] += steps[i]

@@ -142,6 +142,7 @@ from .base import ControllerStats, Measurement
 from .discrete_model import rk4_step, rk4_step_with_jacobians, rollout_with_feedback
 from .estimation import ESTIMATED_PARAMETERS, JointEstimator, ParameterEstimator
 from .grasp_window_problem import (
+    QPPool,
     _crossing_speed2,
     _LineSearch,
     _SwingProblem,
@@ -441,9 +442,10 @@ class GraspWindowController:
         self._iterations_due = 0
         self.replan_iterations: list[int] = []
         self.retry_guesses_used: list[str] = []  # the first guess of each new attempt
+        self._qp_pool = QPPool()
         self._problem = _SwingProblem(
             s, self.params, self.target_dx, self._plan["first_depth"],
-            grasp_state=self._handover(0),
+            grasp_state=self._handover(0), pool=self._qp_pool,
         )
         # The torque of the first step under a one-sample delay is never computed (the
         # master applies zero): the plan the controller keeps starts with the next step.
@@ -530,15 +532,18 @@ class GraspWindowController:
         self.attempts_made.append(self._attempt)
         self._planned_end = measurement.time + self.settings.swing_duration
         self._attempt = 1
-        self._replan = None  # a grasp while a new attempt was being planned
+        if self._replan is not None:  # a grasp while a new attempt was being planned
+            self._replan.problem.release()
+            self._replan = None
         self._torques = plan["first"][1 if self.delayed else 0:].copy()
         current = self._problem.params
         swapped = current.with_values(m1=current.m3, m3=current.m1, fv1=current.fv3,
                                       fv3=current.fv1)
+        self._problem.release()
         self._problem = _SwingProblem(
             self.settings, swapped, self.target_dx,
             self._pivot(self._grasps) + plan["first_depth"],
-            grasp_state=self._handover(self._grasps),
+            grasp_state=self._handover(self._grasps), pool=self._qp_pool,
         )
         if isinstance(self._estimator, JointEstimator):
             # Through the grasp from what the filter knew, then this first measurement in
@@ -632,6 +637,7 @@ class GraspWindowController:
             s, self._problem.params, self.target_dx, self._pivot(self._grasps),
             guard_from_start=True,
             grasp_state=plan["grasp_state"] if s.retry_grasp_weight > 0.0 else None,
+            pool=self._qp_pool,
         )
         self._replan = _Replan(
             problem, start, guess[lead:], guess[:lead],
@@ -653,6 +659,7 @@ class GraspWindowController:
         self.replan_iterations.append(replan.iterations)
         self._attempt += 1
         replan.problem.params = self._problem.params  # the estimate has moved on meanwhile
+        self._problem.release()
         self._problem = replan.problem
         self._torques = torques[1 if self.delayed else 0:].copy()
         self._planned_end = replan.start_time + torques.size * self.sample_time

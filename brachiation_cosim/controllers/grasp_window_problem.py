@@ -38,6 +38,7 @@ from .discrete_model import (
 from .grasp_window_settings import GraspWindowSettings
 
 __all__ = [
+    "QPPool",
     "approach_acceleration",
     "blocking_matrix",
     "coast_weight",
@@ -383,6 +384,39 @@ def swing_step_qp(
     return SwingStepQP(hessian, gradient, lower, upper, cost)
 
 
+class QPPool:
+    """ProxSuite box QPs kept for reuse by the swing problems of one controller.
+
+    A problem takes a QP of each size it meets from the pool and initialises it afresh
+    (:meth:`_SwingProblem.solve`: the same solution as a new QP's, to rounding), and hands
+    them back when the controller replaces it (:meth:`_SwingProblem.release`). Without the
+    pool, the ~20 QPs of a swing were freed in the sample after its grasp (~0.2 ms there),
+    and made again one by one in the next swing.
+    """
+
+    def __init__(self) -> None:
+        self._free: dict[tuple[int, bool], list[Any]] = {}
+
+    def acquire(self, size: int, retry: bool, settings: GraspWindowSettings) -> Any:
+        """A QP of ``size`` variables with the settings of an online step (``retry``: of a
+        new attempt's plan), not initialised for any problem."""
+        free = self._free.get((size, retry))
+        if free:
+            return free.pop()
+        qp = proxsuite.proxqp.dense.QP(size, 0, 0, True)
+        qp.settings.eps_abs = settings.qp_eps_abs
+        qp.settings.max_iter = settings.retry_qp_max_iter if retry else settings.qp_max_iter
+        if retry:
+            qp.settings.max_iter_in = settings.retry_qp_max_iter_in
+        qp.settings.verbose = False
+        return qp
+
+    def release(self, qps: dict[int, Any], retry: bool) -> None:
+        """Take back a problem's QPs (size -> QP)."""
+        for size, qp in qps.items():
+            self._free.setdefault((size, retry), []).append(qp)
+
+
 class _Linearisation(NamedTuple):
     """A swing's torques, linearised along their rollout (:meth:`_SwingProblem.linearise`)."""
 
@@ -408,8 +442,11 @@ class _SwingProblem:
         pivot_height: float = 0.0,
         guard_from_start: bool = False,
         grasp_state: tuple[int, NDArray] | None = None,
+        pool: QPPool | None = None,
     ):
         self.settings = settings
+        # Where its QPs come from (its own if None).
+        self._pool = QPPool() if pool is None else pool
         # A swing that starts below the line (a new attempt) is kept below it throughout; the
         # first swing starts with the released gripper on the line.
         self.guard_from_start = guard_from_start
@@ -594,12 +631,9 @@ class _SwingProblem:
             hessian = hessian + np.diag(2.0 * damping * sizes)
         qp = self._qps.get(m)
         if qp is None:
-            qp = proxsuite.proxqp.dense.QP(m, 0, 0, True)
-            qp.settings.eps_abs = s.qp_eps_abs
-            qp.settings.max_iter = s.retry_qp_max_iter if self.guard_from_start else s.qp_max_iter
-            if self.guard_from_start:
-                qp.settings.max_iter_in = s.retry_qp_max_iter_in
-            qp.settings.verbose = False
+            # The first QP of this size for this problem: initialised (and equilibrated)
+            # on its own matrices; later ones of the size are updates of it.
+            qp = self._pool.acquire(m, self.guard_from_start, s)
             qp.init(hessian, gradient, None, None, None, None, None, lower, upper)
             self._qps[m] = qp
         else:
@@ -610,6 +644,12 @@ class _SwingProblem:
             change = change[point.moves]  # blocks @ change: each torque takes its block's move
         limit = self.params.tau_max
         return np.minimum(np.maximum(point.torques + change, -limit), limit)  # np.clip, cheaper
+
+    def release(self) -> None:
+        """Hand the QPs back to the pool: the problem is done with (a later step would
+        take new ones)."""
+        self._pool.release(self._qps, self.guard_from_start)
+        self._qps = {}
 
     def _grasp_stage(self, n: int) -> int | None:
         """The stage of a horizon of n torques that the pull to the planned grasp acts on
