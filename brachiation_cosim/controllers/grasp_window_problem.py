@@ -4,10 +4,12 @@
 (the cost of part 3 of :mod:`.grasp_window`): the approach segment's weighted output errors
 against its reference, the guard before it, the joint bounds, and a new attempt's clearance
 and pull to the planned grasp. :meth:`_SwingProblem.step` takes one Gauss-Newton step of it,
-one ProxSuite box QP, from the rollout and its Jacobians (:func:`rollout_with_jacobians`) and
-the QP's assembly (:func:`swing_step_qp`); both run as C kernels when available. The line
-search :class:`_LineSearch` iterates that step into a plan (the offline swings, a new
-attempt's swing).
+one ProxSuite box QP: :meth:`~_SwingProblem.linearise` rolls the torques out with their
+Jacobians (:func:`rollout_with_jacobians`) and assembles the QP and the cost there
+(:func:`swing_step_qp`; both run as C kernels when available), :meth:`~_SwingProblem.solve`
+solves it in a QP of the controller's :class:`QPPool`. The line search :class:`_LineSearch`
+iterates that step into a plan (the offline swings, a new attempt's swing), one QP and one
+linearisation an iteration.
 
 Around it: the gripper's outputs and their Jacobian (:func:`gripper_outputs`), the
 acceleration the approach's reference follows (:func:`approach_acceleration`,
