@@ -1017,6 +1017,7 @@ def test_through_grasp_many_is_through_grasp_case_by_case():
 
 def test_the_grasp_window_kernels_are_dispatched_from_their_numpy_code():
     from brachiation_cosim.controllers.estimation import (
+        _joint_through_grasp,
         _joint_update,
         _through_grasp,
         _through_grasp_many,
@@ -1027,7 +1028,7 @@ def test_the_grasp_window_kernels_are_dispatched_from_their_numpy_code():
     )
 
     for function in (swing_step_qp, rollout_with_jacobians, _joint_update, _through_grasp,
-                     _through_grasp_many):
+                     _through_grasp_many, _joint_through_grasp):
         assert callable(function.numpy) and function is not function.numpy
 
 
@@ -1093,3 +1094,42 @@ def test_swing_step_qp_matches_numpy_with_a_clearance_and_a_grasp_pull(
     _assert_swing_qp_close((*arguments, *extra))
     with pytest.raises(ValueError, match="grasp_stage"):
         native.swing_step_qp(*arguments, end, height, count + 1, *extra[3:])
+
+
+def test_joint_through_grasp_matches_numpy_through_real_grasps():
+    """The joint estimator's step through each grasp of a noisy three-transfer run at 1.6 l
+    (a plant off its model): the kernel against the numpy code, from the filter as it was."""
+    from brachiation_cosim.config import resolve_config
+    from brachiation_cosim.controllers import estimation
+    from brachiation_cosim.run import execute
+
+    seen = []
+    original = estimation.JointEstimator.through_grasp
+
+    def record(self, measured, applied_torque):
+        swapped = np.array(estimation._SWAPPED)
+        seen.append((
+            self.mean.copy(), self.covariance.copy(), np.array(measured, dtype=float),
+            float(applied_torque), self.sample_time, self.nominal, self._process.copy(),
+            self._measurement, self._lower[swapped], self._upper[swapped],
+            estimation._PHYSICAL_INDEX, estimation._IMPACT_INDEX, swapped,
+            estimation.DIFFERENCE_STEP,
+        ))
+        return original(self, measured, applied_torque)
+
+    config = resolve_config({"target_dx": 0.8, "cycles": 3, "stop_time": 10.0, "seed": 3,
+                             "noise_std": 1e-3, "noise_rate_std": 1e-2,
+                             "plant": {"m2": 2.1, "l": 0.49}}, preset="grasp_window")
+    try:
+        estimation.JointEstimator.through_grasp = record
+        _, metrics = execute(config)
+    finally:
+        estimation.JointEstimator.through_grasp = original
+    assert len(metrics["grasps"]) >= 2 and len(seen) >= 2
+    for arguments in seen:
+        mean, covariance = native.joint_through_grasp(*arguments)
+        desired_mean, desired_covariance = estimation._joint_through_grasp.numpy(*arguments)
+        assert_close(mean, desired_mean)
+        assert_close(covariance, desired_covariance)
+    with pytest.raises(ValueError, match="swapped"):
+        native.joint_through_grasp(*seen[0][:12], np.arange(6), seen[0][13])

@@ -347,6 +347,106 @@ def _through_grasp_many(
 #: The parameters whose uncertainty :meth:`JointEstimator.through_grasp` carries through the
 #: impact.
 _IMPACT_PARAMETERS = ("m1", "m2", "m3", "l")
+_IMPACT_INDEX = np.array([ESTIMATED_PARAMETERS.index(n) for n in _IMPACT_PARAMETERS])
+
+
+@native.accelerated(native.joint_through_grasp)
+def _joint_through_grasp(
+    mean: NDArray,
+    covariance: NDArray,
+    measured: NDArray,
+    torque: float,
+    sample_time: float,
+    nominal: RobotParameters,
+    process: NDArray,
+    measurement: NDArray,
+    lower: NDArray,
+    upper: NDArray,
+    physical_index: NDArray,
+    impact_index: NDArray,
+    swapped: NDArray,
+    difference_step: float,
+) -> tuple[NDArray, NDArray]:
+    """The arithmetic of :meth:`JointEstimator.through_grasp`: from the filter (``mean``,
+    ``covariance``) before a sample with a grasp under ``torque``, the prediction through it
+    (:func:`_through_grasp_many` under the estimate, ``nominal.physical`` with ``mean[6:]`` at
+    ``physical_index``) at the capture time that fits ``measured`` best, its Jacobian by
+    forward differences in the states and in the parameters at ``impact_index``, the
+    parameters reordered by ``swapped`` (the arms' roles), and the correction by
+    ``measured`` (:func:`_joint_correct`, the parameters within ``lower``, ``upper``, in the
+    new order). Runs as the C kernel :func:`brachiation_cosim.native.joint_through_grasp`
+    when available (the same to rounding)."""
+    t = sample_time
+    torque = float(torque)
+
+    measured = np.asarray(measured, dtype=float)
+    weights = 1.0 / np.diag(measurement)
+
+    # The estimate as a model (``physical``), and each prediction through the grasp by
+    # the batch: one kernel call per group of cases instead of one per case.
+    estimate = np.array(nominal.physical)
+    estimate[physical_index] = mean[6:]
+
+    def predicted(states: NDArray, physicals: NDArray, taus: NDArray) -> NDArray:
+        return _through_grasp_many(states, torque, t, physicals, taus)
+
+    def misfits(taus: NDArray) -> NDArray:
+        count = taus.size
+        ends = predicted(np.repeat(mean[None, :6], count, axis=0),
+                         np.repeat(estimate[None, :], count, axis=0), taus)
+        seen.update(zip(taus.tolist(), ends, strict=True))
+        errors = ends - measured
+        errors[:, :3] -= 2.0 * math.pi * np.round(errors[:, :3] / (2.0 * math.pi))
+        return (errors * errors) @ weights
+
+    seen: dict[float, NDArray] = {}
+    # The capture time within the sample: the one whose prediction fits the measurement
+    # best. The impact changes the joints' accelerations, so the rates after it tell the
+    # time (to a fraction of a millisecond); the filter's own height, a few tenths of a
+    # millimetre off, could put the capture outside the sample. Over one sample the
+    # prediction is nearly linear in that time and the misfit (a chi-square) a
+    # parabola: fitted on four times, then on three around its minimum.
+    grid = np.linspace(0.0, t, 4)
+    tau, _ = _parabola_minimum(grid, misfits(grid), t)
+    delta = 0.1 * t
+    near = np.clip(np.array([tau - delta, tau, tau + delta]), 0.0, t)
+    if near[0] == near[1] or near[1] == near[2]:  # at an end of the sample
+        near = np.array([near[0], 0.5 * (near[0] + near[2]), near[2]])
+    tau, curvature = _parabola_minimum(near, misfits(near), t)
+    # That time's uncertainty (the misfit rises by 1 at one standard deviation), and the
+    # prediction's sensitivity to it: the state after the grasp is no better known.
+    tau_variance = min(1.0 / curvature if curvature > 0.0 else math.inf, (0.5 * t) ** 2)
+    by_tau = (seen[float(near[2])] - seen[float(near[0])]) / (near[2] - near[0])
+    # The prediction at that time and its Jacobian by forward differences in the state
+    # and in the masses and the length (the impact's inertia); the frictions act over
+    # one sample only and are left out. Row 0 is the centre, then one row per column.
+    columns = (*range(6), *(6 + int(p) for p in impact_index))
+    steps = np.r_[np.full(6, 1e-7), difference_step * np.maximum(np.abs(mean[6:]), 1e-2)]
+    starts = np.repeat(mean[None, :6], len(columns) + 1, axis=0)
+    models = np.repeat(estimate[None, :], len(columns) + 1, axis=0)
+    for row, i in enumerate(columns, start=1):
+        if i < 6:
+            starts[row, i] += steps[i]
+        else:
+            moved = mean[6:].copy()
+            moved[i - 6] += steps[i]
+            models[row, physical_index] = moved
+    ends = predicted(starts, models, np.full(len(columns) + 1, tau))
+    centre = ends[0].copy()
+    jac = np.eye(13)
+    for row, i in enumerate(columns, start=1):
+        jac[:6, i] = (ends[row] - centre) / steps[i]
+    # The angles on the measurement's side of each 2 pi cut.
+    centre[:3] += 2.0 * math.pi * np.round((measured[:3] - centre[:3]) / (2.0 * math.pi))
+    predicted_mean = np.r_[centre, mean[6:]]
+    predicted_covariance = jac @ covariance @ jac.T + process
+    predicted_covariance[:6, :6] += tau_variance * np.outer(by_tau, by_tau)
+    # The arms swap roles: the parameters in their new order.
+    order = np.r_[np.arange(6), 6 + np.asarray(swapped)]
+    return _joint_correct(
+        predicted_mean[order], predicted_covariance[np.ix_(order, order)], measured,
+        measurement, lower, upper,
+    )
 
 
 def _parabola_minimum(
@@ -465,77 +565,16 @@ class JointEstimator:
         measurement's error (~1e-3 rad, up to a millimetre at the gripper), and later
         transfers cross the line too fast where the first does not (measured at 1.8 l).
         Returns the filtered state."""
-        t = self.sample_time
-        torque = float(applied_torque)
-
-        measured = np.asarray(measured, dtype=float)
-        weights = 1.0 / np.diag(self._measurement)
-
-        # The estimate as a model (``physical``), and each prediction through the grasp by
-        # the batch: one kernel call per group of cases instead of one per case.
-        estimate = np.array(self.nominal.physical)
-        estimate[_PHYSICAL_INDEX] = self.mean[6:]
-
-        def predicted(states: NDArray, physicals: NDArray, taus: NDArray) -> NDArray:
-            return _through_grasp_many(states, torque, t, physicals, taus)
-
-        def misfits(taus: NDArray) -> list[float]:
-            count = taus.size
-            ends = predicted(np.repeat(self.mean[None, :6], count, axis=0),
-                             np.repeat(estimate[None, :], count, axis=0), taus)
-            seen.update(zip(taus.tolist(), ends, strict=True))
-            errors = ends - measured
-            errors[:, :3] -= 2.0 * math.pi * np.round(errors[:, :3] / (2.0 * math.pi))
-            return (errors * errors) @ weights
-
-        seen: dict[float, NDArray] = {}
-        # The capture time within the sample: the one whose prediction fits the measurement
-        # best. The impact changes the joints' accelerations, so the rates after it tell the
-        # time (to a fraction of a millisecond); the filter's own height, a few tenths of a
-        # millimetre off, could put the capture outside the sample. Over one sample the
-        # prediction is nearly linear in that time and the misfit (a chi-square) a
-        # parabola: fitted on four times, then on three around its minimum.
-        grid = np.linspace(0.0, t, 4)
-        tau, _ = _parabola_minimum(grid, misfits(grid), t)
-        delta = 0.1 * t
-        near = np.clip(np.array([tau - delta, tau, tau + delta]), 0.0, t)
-        if near[0] == near[1] or near[1] == near[2]:  # at an end of the sample
-            near = np.array([near[0], 0.5 * (near[0] + near[2]), near[2]])
-        tau, curvature = _parabola_minimum(near, misfits(near), t)
-        # That time's uncertainty (the misfit rises by 1 at one standard deviation), and the
-        # prediction's sensitivity to it: the state after the grasp is no better known.
-        tau_variance = min(1.0 / curvature if curvature > 0.0 else math.inf, (0.5 * t) ** 2)
-        by_tau = (seen[float(near[2])] - seen[float(near[0])]) / (near[2] - near[0])
-        # The prediction at that time and its Jacobian by forward differences in the state
-        # and in the masses and the length (the impact's inertia); the frictions act over
-        # one sample only and are left out. Row 0 is the centre, then one row per column.
-        columns = (*range(6), *(6 + ESTIMATED_PARAMETERS.index(n) for n in _IMPACT_PARAMETERS))
-        steps = np.r_[np.full(6, 1e-7), DIFFERENCE_STEP * np.maximum(np.abs(self.mean[6:]),
-                                                                        1e-2)]
-        starts = np.repeat(self.mean[None, :6], len(columns) + 1, axis=0)
-        models = np.repeat(estimate[None, :], len(columns) + 1, axis=0)
-        for row, i in enumerate(columns, start=1):
-            if i < 6:
-                starts[row, i] += steps[i]
-            else:
-                moved = self.mean[6:].copy()
-                moved[i - 6] += steps[i]
-                models[row, _PHYSICAL_INDEX] = moved
-        ends = predicted(starts, models, np.full(len(columns) + 1, tau))
-        centre = ends[0].copy()
-        jac = np.eye(13)
-        for row, i in enumerate(columns, start=1):
-            jac[:6, i] = (ends[row] - centre) / steps[i]
-        # The angles on the measurement's side of each 2 pi cut.
-        centre[:3] += 2.0 * math.pi * np.round((measured[:3] - centre[:3]) / (2.0 * math.pi))
-        self.mean = np.r_[centre, self.mean[6:]]
-        self.covariance = jac @ self.covariance @ jac.T + self._process
-        self.covariance[:6, :6] += tau_variance * np.outer(by_tau, by_tau)
-        _swap_roles(self, 6)
-        self.mean, self.covariance = _joint_correct(
-            self.mean, self.covariance, measured, self._measurement,
-            self._lower, self._upper,
+        swapped = np.array(_SWAPPED)
+        lower, upper = self._lower[swapped], self._upper[swapped]
+        self.mean, self.covariance = _joint_through_grasp(
+            self.mean, self.covariance, np.asarray(measured, dtype=float),
+            float(applied_torque), self.sample_time, self.nominal, self._process,
+            self._measurement, lower, upper, _PHYSICAL_INDEX, _IMPACT_INDEX, swapped,
+            DIFFERENCE_STEP,
         )
+        self._scale = self._scale[swapped]
+        self._lower, self._upper = lower, upper
         self.samples += 1
         self.updates += 1
         return self.state

@@ -22,6 +22,7 @@ from .kernels import (
     condensed_qp,
     condensed_solution,
     gripper_output_map,
+    joint_through_grasp,
     joint_update,
     lqr_recursion,
     prediction_model,
@@ -66,6 +67,7 @@ __all__ = [
     "rollout_with_jacobians",
     "swing_step_qp",
     "joint_update",
+    "joint_through_grasp",
     "through_grasp",
     "through_grasp_many",
 ]

@@ -39,7 +39,10 @@ that callers can swap them in and keep the numpy code as the fallback:
   Kalman filter (13 states), ``brachiation_cosim.controllers.estimation._joint_update``;
 * :func:`through_grasp`, :func:`through_grasp_many`: the state through a sample with a grasp
   (RK4, the impact, RK4), of one case and of several,
-  ``brachiation_cosim.controllers.estimation._through_grasp`` and ``_through_grasp_many``.
+  ``brachiation_cosim.controllers.estimation._through_grasp`` and ``_through_grasp_many``;
+* :func:`joint_through_grasp`: the joint estimator's whole step through a grasp (the
+  capture time's search, the Jacobian, the arms' roles swapped, the correction),
+  ``brachiation_cosim.controllers.estimation._joint_through_grasp``.
 
 The results agree with numpy's to rounding: the C code follows numpy's evaluation order
 term by term, but its sums of products cannot follow BLAS's (largest deviation measured
@@ -1159,6 +1162,106 @@ def joint_update(
         float(torque), float(held_torque), float(held_time), float(sample_time), _ptr(q),
         _ptr(r), _ptr(lo), _ptr(hi),
         _ptr(mean_out), _ptr(cov_out),
+    )
+    if status:
+        raise np.linalg.LinAlgError("Singular matrix")
+    return mean_out, cov_out
+
+
+def joint_through_grasp(
+    mean: ArrayLike,
+    covariance: ArrayLike,
+    measured: ArrayLike,
+    torque: float,
+    sample_time: float,
+    nominal: RobotParameters,
+    process: ArrayLike,
+    measurement: ArrayLike,
+    lower: ArrayLike,
+    upper: ArrayLike,
+    physical_index: ArrayLike,
+    impact_index: ArrayLike,
+    swapped: ArrayLike,
+    difference_step: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The joint estimator's step through a sample with a grasp, prediction and correction.
+
+    The kernel of ``brachiation_cosim.controllers.estimation._joint_through_grasp`` (the
+    arithmetic of :meth:`~brachiation_cosim.controllers.estimation.JointEstimator.
+    through_grasp`), whose docstring states it; the same arguments.
+
+    Parameters
+    ----------
+    mean : array_like, shape (13,)
+        The estimate before the sample: theta1..3 (rad), omega1..3 (rad/s), the seven
+        parameters.
+    covariance : array_like, shape (13, 13)
+        Its covariance.
+    measured : array_like, shape (6,)
+        The first measurement in the new support frame.
+    torque : float
+        The torque over the sample, N m.
+    sample_time : float
+        s.
+    nominal : RobotParameters
+        The model whose ``physical`` the estimate's parameters replace at ``physical_index``.
+    process : array_like, shape (13, 13)
+        Process noise of the sample.
+    measurement : array_like, shape (6, 6)
+        Measurement noise covariance.
+    lower, upper : array_like, shape (7,)
+        Bounds of the parameters, in their order after the arms' roles are swapped.
+    physical_index : array_like of int, shape (7,)
+        Where each parameter sits in ``RobotParameters.physical``.
+    impact_index : array_like of int, shape (4,)
+        The parameters whose forward differences enter the Jacobian (the impact's masses
+        and length), as indices into the seven.
+    swapped : array_like of int, shape (7,)
+        The parameters' order after the grasp (the arms' roles swapped).
+    difference_step : float
+        Relative step of the forward differences in the parameters.
+
+    Returns
+    -------
+    mean : ndarray, shape (13,)
+    covariance : ndarray, shape (13, 13)
+        The filter in the new support frame, corrected by ``measured``.
+
+    Raises
+    ------
+    ValueError
+        If a shape is wrong.
+    numpy.linalg.LinAlgError
+        If an impact's system or the innovation covariance is singular.
+    NativeError
+        If the kernels are unavailable.
+    """
+    state = _array(mean, "mean")
+    _check(state, "mean", (13,), "(13,)")
+    cov = _array(covariance, "covariance")
+    _check(cov, "covariance", (13, 13), "(13, 13)")
+    y = _array(measured, "measured")
+    _check(y, "measured", (6,), "(6,)")
+    q = _array(process, "process")
+    _check(q, "process", (13, 13), "(13, 13)")
+    r = _array(measurement, "measurement")
+    _check(r, "measurement", (6, 6), "(6, 6)")
+    lo = _array(lower, "lower")
+    _check(lo, "lower", (7,), "(7,)")
+    hi = _array(upper, "upper")
+    _check(hi, "upper", (7,), "(7,)")
+    impact = _indices(np.asarray(impact_index), 7, "impact_index")
+    _check(impact, "impact_index", (4,), "(4,)")
+    order = _indices(np.asarray(swapped), 7, "swapped")
+    _check(order, "swapped", (7,), "(7,)")
+    index = _parameter_index(physical_index)
+    mean_out = np.empty(13)
+    cov_out = np.empty((13, 13))
+    status = _load().bc_joint_through_grasp(
+        _physical(nominal), index, _index_ptr(impact), _index_ptr(order),
+        float(difference_step), _ptr(state), _ptr(cov), _ptr(y), float(torque),
+        float(sample_time), _ptr(q), _ptr(r), _ptr(lo), _ptr(hi), _ptr(mean_out),
+        _ptr(cov_out),
     )
     if status:
         raise np.linalg.LinAlgError("Singular matrix")

@@ -188,6 +188,9 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.bc_through_grasp.restype = ctypes.c_int
     lib.bc_through_grasp_many.argtypes = [i, d, d, f, f, d, d]
     lib.bc_through_grasp_many.restype = ctypes.c_int
+    lib.bc_joint_through_grasp.argtypes = [d, ints, ints, ints, f, d, d, d, f, f, d, d, d, d,
+                                           d, d]
+    lib.bc_joint_through_grasp.restype = ctypes.c_int
 
 
 def _load() -> ctypes.CDLL:

@@ -494,6 +494,43 @@ static int lu_solve(int n, double *a, int nrhs, double *b) {
 #define NE 13 /* the joint estimator's augmented state: 6 joint states, 7 parameters */
 #define NP (NE - NX)
 
+/* The joint estimator's correction by a measurement of the six states
+ * (estimation._joint_correct): gain = (solve(cov[:6, :6] + measurement, cov[:6, :]))',
+ * mean = predicted + gain (measured - predicted[:6]), the parameters clipped to
+ * [lower, upper], cov - gain cov[:6, :], symmetrised. The 6 x 6 solve is LU with partial
+ * pivoting (the largest magnitude, the first of equals, as LAPACK's idamax), then the 13
+ * right-hand sides cov[:6, :]. Returns 0, or 1 if that matrix is singular. */
+static int kalman_correct(const double predicted[NE], const double cov[NE * NE],
+                          const double measured[NX], const double measurement[NX * NX],
+                          const double lower[NP], const double upper[NP], double *mean_out,
+                          double *cov_out) {
+    double lu[NX * NX], gain_t[NX * NE], innovation[NX], left[NE * NE];
+    int i, j, l;
+    for (i = 0; i < NX; i++) innovation[i] = measured[i] - predicted[i];
+    for (i = 0; i < NX; i++) {
+        for (j = 0; j < NX; j++) lu[i * NX + j] = cov[i * NE + j] + measurement[i * NX + j];
+        for (j = 0; j < NE; j++) gain_t[i * NE + j] = cov[i * NE + j];
+    }
+    if (lu_solve(NX, lu, NE, gain_t)) return 1;
+    for (i = 0; i < NE; i++) {
+        double s = 0.0;
+        for (j = 0; j < NX; j++) s += gain_t[j * NE + i] * innovation[j];
+        mean_out[i] = predicted[i] + s;
+    }
+    for (j = 0; j < NP; j++)
+        mean_out[NX + j] = nan_min(nan_max(mean_out[NX + j], lower[j]), upper[j]);
+    for (i = 0; i < NE; i++)
+        for (j = 0; j < NE; j++) {
+            double s = 0.0;
+            for (l = 0; l < NX; l++) s += gain_t[l * NE + i] * cov[l * NE + j];
+            left[i * NE + j] = cov[i * NE + j] - s;
+        }
+    for (i = 0; i < NE; i++)
+        for (j = 0; j < NE; j++)
+            cov_out[i * NE + j] = 0.5 * (left[i * NE + j] + left[j * NE + i]);
+    return 0;
+}
+
 /* estimation._joint_update: one step of the joint estimator's extended Kalman filter.
  * Predict: x' = RK4(x, u, h) under the estimate (the nominal model's physical with the
  * entries at index replaced by mean[6..12]), the parameters constant; if 0 < held_time < h,
@@ -516,7 +553,7 @@ BC_EXPORT int bc_joint_update(const double physical[8], const int index[NP],
                               double *cov_out) {
     double x[NX], x_next[NX], a[NX * NX], b[NX], steps[NP], sets[(NP + 1) * 8];
     double ends[NX * (NP + 1)], jac[NE * NE], left[NE * NE], cov[NE * NE];
-    double lu[NX * NX], gain_t[NX * NE], innovation[NX], estimate[8];
+    double predicted[NE], estimate[8];
     int i, j, l;
     for (j = 0; j < 8; j++) estimate[j] = physical[j];
     for (j = 0; j < NP; j++) estimate[index[j]] = mean[NX + j];
@@ -576,33 +613,9 @@ BC_EXPORT int bc_joint_update(const double physical[8], const int index[NP],
             for (l = 0; l < NE; l++) s += left[i * NE + l] * jac[j * NE + l];
             cov[i * NE + j] = s + process[i * NE + j];
         }
-    for (i = 0; i < NX; i++) innovation[i] = measured[i] - x_next[i];
-    /* LU of cov[:6, :6] + measurement with partial pivoting (the largest magnitude, the
-     * first of equals, as LAPACK's idamax), then the 13 right-hand sides cov[:6, :] */
-    for (i = 0; i < NX; i++) {
-        for (j = 0; j < NX; j++) lu[i * NX + j] = cov[i * NE + j] + measurement[i * NX + j];
-        for (j = 0; j < NE; j++) gain_t[i * NE + j] = cov[i * NE + j];
-    }
-    if (lu_solve(NX, lu, NE, gain_t)) return 1;
-    /* mean = (x', p) + gain innovation, the parameters clipped */
-    for (i = 0; i < NE; i++) {
-        double s = 0.0;
-        for (j = 0; j < NX; j++) s += gain_t[j * NE + i] * innovation[j];
-        mean_out[i] = (i < NX ? x_next[i] : mean[i]) + s;
-    }
-    for (j = 0; j < NP; j++)
-        mean_out[NX + j] = nan_min(nan_max(mean_out[NX + j], lower[j]), upper[j]);
-    /* cov - gain cov[:6, :], symmetrised */
-    for (i = 0; i < NE; i++)
-        for (j = 0; j < NE; j++) {
-            double s = 0.0;
-            for (l = 0; l < NX; l++) s += gain_t[l * NE + i] * cov[l * NE + j];
-            left[i * NE + j] = cov[i * NE + j] - s;
-        }
-    for (i = 0; i < NE; i++)
-        for (j = 0; j < NE; j++)
-            cov_out[i * NE + j] = 0.5 * (left[i * NE + j] + left[j * NE + i]);
-    return 0;
+    for (i = 0; i < NE; i++) predicted[i] = i < NX ? x_next[i] : mean[i];
+    return kalman_correct(predicted, cov, measured, measurement, lower, upper, mean_out,
+                          cov_out);
 }
 
 /* math.pi, the double nearest pi (C99's math.h need not define a constant for it). */
@@ -687,4 +700,158 @@ BC_EXPORT int bc_through_grasp_many(int count, const double *physicals, const do
                              capture_times[k], out + (size_t)k * NX))
             return 1 + k;
     return 0;
+}
+
+/* estimation._parabola_minimum: the minimum within [0, h] of the least-squares parabola
+ * through (t_i, y_i), i < count (3 or 4), from the normal equations in the time centred on
+ * the points, by Cramer's rule, with Python's evaluation order (sums from 0, v**3 and v**4
+ * as pow); the least y's t if it opens downwards. Writes its curvature a. */
+static double parabola_minimum(int count, const double *t, const double *y, double h,
+                               double *curvature) {
+    double centre = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0, s4 = 0.0, y0 = 0.0, y1 = 0.0, y2 = 0.0;
+    double d[4], k = (double)count, det, a, b, slope, m;
+    int i, least = 0;
+    for (i = 0; i < count; i++) centre += t[i];
+    centre /= count;
+    for (i = 0; i < count; i++) d[i] = t[i] - centre;
+    for (i = 0; i < count; i++) s1 += d[i];
+    for (i = 0; i < count; i++) s2 += d[i] * d[i];
+    for (i = 0; i < count; i++) s3 += pow(d[i], 3.0);
+    for (i = 0; i < count; i++) s4 += pow(d[i], 4.0);
+    for (i = 0; i < count; i++) y0 += y[i];
+    for (i = 0; i < count; i++) y1 += d[i] * y[i];
+    for (i = 0; i < count; i++) y2 += d[i] * d[i] * y[i];
+    det = s4 * (s2 * k - s1 * s1) - s3 * (s3 * k - s1 * s2) + s2 * (s3 * s1 - s2 * s2);
+    a = (y2 * (s2 * k - s1 * s1) - s3 * (y1 * k - s1 * y0) + s2 * (y1 * s1 - s2 * y0)) / det;
+    b = (s4 * (y1 * k - s1 * y0) - y2 * (s3 * k - s1 * s2) + s2 * (s3 * y0 - y1 * s2)) / det;
+    slope = b - 2.0 * a * centre;
+    *curvature = a;
+    if (a <= 0.0) {
+        for (i = 1; i < count; i++)
+            if (y[i] < y[least]) least = i;
+        return t[least];
+    }
+    m = -slope / (2.0 * a);
+    m = 0.0 > m ? 0.0 : m;
+    return h < m ? h : m;
+}
+
+/* x - 2 pi round(x / (2 pi)), numpy's round (half to even: nearbyint in the default mode). */
+static double unwrap_angle(double x) { return x - 2.0 * PI * nearbyint(x / (2.0 * PI)); }
+
+/* The joint estimator's misfit of a prediction through the grasp against the measurement:
+ * sum (e_i^2) w_i over the six states, the angles' errors taken across the 2 pi cut. */
+static double misfit(const double end[NX], const double measured[NX], const double w[NX]) {
+    double e[NX], s = 0.0;
+    int i;
+    for (i = 0; i < NX; i++) e[i] = end[i] - measured[i];
+    for (i = 0; i < 3; i++) e[i] = unwrap_angle(e[i]);
+    for (i = 0; i < NX; i++) s += (e[i] * e[i]) * w[i];
+    return s;
+}
+
+/* estimation._joint_through_grasp: the joint estimator's step through a sample with a grasp.
+ * The capture time tau: the least-squares parabola of the misfits of the predictions
+ * (bc_through_grasp under the estimate, the nominal model's physical with mean[6..12] at
+ * index) at 0, h/3, 2h/3, h, then at tau - h/10, tau, tau + h/10 clipped to [0, h] (their
+ * midpoint for the middle one where it meets an end); its variance min(1/curvature, (h/2)^2);
+ * the prediction's derivative in tau from the outer two. The Jacobian by forward differences:
+ * in the states (steps 1e-7) and in the parameters at impact[0..NI) (steps difference_step
+ * max(|p_j|, 1e-2)). The prediction's angles on the measurement's side of each 2 pi cut;
+ * cov = (J P) J' + process, + var(tau) d d' on the states; the parameters reordered by
+ * swapped (the arms' roles), then kalman_correct with lower, upper (already reordered).
+ * Writes mean_out (13) and cov_out (13, 13). Returns 0, or 1 if an impact's system or the
+ * correction's matrix is singular. */
+#define NI 4
+BC_EXPORT int bc_joint_through_grasp(const double physical[8], const int index[NP],
+                                     const int impact[NI], const int swapped[NP],
+                                     double difference_step, const double *mean,
+                                     const double *covariance, const double measured[NX],
+                                     double u, double h, const double *process,
+                                     const double *measurement, const double lower[NP],
+                                     const double upper[NP], double *mean_out,
+                                     double *cov_out) {
+    double estimate[8], w[NX], grid[4], costs[4], near[3], ends_near[3 * NX], end[NX];
+    double tau, curvature, variance, by_tau[NX], delta = 0.1 * h, step;
+    double cases[(NX + NI + 1) * 8], starts[(NX + NI + 1) * NX], taus[NX + NI + 1];
+    double outs[(NX + NI + 1) * NX], jac[NE * NE], left[NE * NE], cov[NE * NE];
+    double predicted[NE], reordered[NE * NE], moved_mean[NE];
+    int i, j, l, order[NE];
+    for (j = 0; j < 8; j++) estimate[j] = physical[j];
+    for (j = 0; j < NP; j++) estimate[index[j]] = mean[NX + j];
+    for (i = 0; i < NX; i++) w[i] = 1.0 / measurement[i * NX + i];
+    /* the capture time: four points, then three around the first fit's minimum */
+    step = h / 3.0;
+    for (i = 0; i < 3; i++) grid[i] = i * step;
+    grid[3] = h;
+    for (i = 0; i < 4; i++) {
+        if (bc_through_grasp(estimate, mean, u, h, grid[i], end)) return 1;
+        costs[i] = misfit(end, measured, w);
+    }
+    tau = parabola_minimum(4, grid, costs, h, &curvature);
+    near[0] = tau - delta;
+    near[1] = tau;
+    near[2] = tau + delta;
+    for (i = 0; i < 3; i++) near[i] = near[i] < 0.0 ? 0.0 : (near[i] > h ? h : near[i]);
+    if (near[0] == near[1] || near[1] == near[2]) near[1] = 0.5 * (near[0] + near[2]);
+    for (i = 0; i < 3; i++) {
+        if (bc_through_grasp(estimate, mean, u, h, near[i], ends_near + i * NX)) return 1;
+        costs[i] = misfit(ends_near + i * NX, measured, w);
+    }
+    tau = parabola_minimum(3, near, costs, h, &curvature);
+    variance = curvature > 0.0 ? 1.0 / curvature : INFINITY;
+    variance = (0.5 * h) * (0.5 * h) < variance ? (0.5 * h) * (0.5 * h) : variance;
+    for (i = 0; i < NX; i++)
+        by_tau[i] = (ends_near[2 * NX + i] - ends_near[i]) / (near[2] - near[0]);
+    /* the centre and the Jacobian's columns: case 0 the centre, then one per column */
+    for (l = 0; l <= NX + NI; l++) {
+        for (j = 0; j < 8; j++) cases[l * 8 + j] = estimate[j];
+        for (i = 0; i < NX; i++) starts[l * NX + i] = mean[i];
+        taus[l] = tau;
+    }
+    for (i = 0; i < NX; i++) starts[(1 + i) * NX + i] += 1e-7;
+    for (j = 0; j < NI; j++) {
+        const int p = impact[j];
+        cases[(1 + NX + j) * 8 + index[p]] =
+            mean[NX + p] + difference_step * nan_max(fabs(mean[NX + p]), 1e-2);
+    }
+    if (bc_through_grasp_many(NX + NI + 1, cases, starts, u, h, taus, outs)) return 1;
+    for (i = 0; i < NE; i++)
+        for (j = 0; j < NE; j++) jac[i * NE + j] = (i == j) ? 1.0 : 0.0;
+    for (i = 0; i < NX; i++) {
+        for (j = 0; j < NX; j++) jac[i * NE + j] = (outs[(1 + j) * NX + i] - outs[i]) / 1e-7;
+        for (j = 0; j < NI; j++) {
+            const int p = impact[j];
+            const double dp = difference_step * nan_max(fabs(mean[NX + p]), 1e-2);
+            jac[i * NE + NX + p] = (outs[(1 + NX + j) * NX + i] - outs[i]) / dp;
+        }
+    }
+    for (i = 0; i < NX; i++) {
+        predicted[i] = outs[i];
+        if (i < 3) predicted[i] += 2.0 * PI * nearbyint((measured[i] - outs[i]) / (2.0 * PI));
+    }
+    for (j = 0; j < NP; j++) predicted[NX + j] = mean[NX + j];
+    /* cov = (J P) J' + process, then the capture time's share on the states */
+    for (i = 0; i < NE; i++)
+        for (j = 0; j < NE; j++) {
+            double s = 0.0;
+            for (l = 0; l < NE; l++) s += jac[i * NE + l] * covariance[l * NE + j];
+            left[i * NE + j] = s;
+        }
+    for (i = 0; i < NE; i++)
+        for (j = 0; j < NE; j++) {
+            double s = 0.0;
+            for (l = 0; l < NE; l++) s += left[i * NE + l] * jac[j * NE + l];
+            cov[i * NE + j] = s + process[i * NE + j];
+        }
+    for (i = 0; i < NX; i++)
+        for (j = 0; j < NX; j++) cov[i * NE + j] += variance * (by_tau[i] * by_tau[j]);
+    /* the arms' roles swapped: the parameters reordered */
+    for (i = 0; i < NE; i++) order[i] = i < NX ? i : NX + swapped[i - NX];
+    for (i = 0; i < NE; i++) {
+        moved_mean[i] = predicted[order[i]];
+        for (j = 0; j < NE; j++) reordered[i * NE + j] = cov[order[i] * NE + order[j]];
+    }
+    return kalman_correct(moved_mean, reordered, measured, measurement, lower, upper, mean_out,
+                          cov_out);
 }
