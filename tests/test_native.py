@@ -1126,10 +1126,16 @@ def test_joint_through_grasp_matches_numpy_through_real_grasps():
     finally:
         estimation.JointEstimator.through_grasp = original
     assert len(metrics["grasps"]) >= 2 and len(seen) >= 2
+    # The capture time and its variance come from least-squares parabolas through misfits
+    # that agree to rounding, but the fits use their small differences: the curvature (the
+    # time's variance, in the covariance) agrees to ~1e-9 of the largest entry, and the
+    # corrected mean to ~1e-11 (measured over 32 grasps of such runs: 7.5e-10, 2.4e-12).
     for arguments in seen:
         mean, covariance = native.joint_through_grasp(*arguments)
         desired_mean, desired_covariance = estimation._joint_through_grasp.numpy(*arguments)
-        assert_close(mean, desired_mean)
-        assert_close(covariance, desired_covariance)
+        np.testing.assert_allclose(mean, desired_mean, rtol=0.0,
+                                   atol=1e-10 * np.max(np.abs(desired_mean)))
+        np.testing.assert_allclose(covariance, desired_covariance, rtol=0.0,
+                                   atol=1e-8 * np.max(np.abs(desired_covariance)))
     with pytest.raises(ValueError, match="swapped"):
         native.joint_through_grasp(*seen[0][:12], np.arange(6), seen[0][13])
