@@ -660,8 +660,8 @@ def test_through_a_grasp_the_next_swing_starts_with_what_the_filter_knew(monkeyp
 def test_a_linearisation_carries_the_cost_of_a_new_attempts_swing():
     """The line search takes a candidate's cost from its linearisation (the QP kernel's),
     not from a rollout of its own: on a new attempt's problem, with its clearance and its
-    pull to a planned grasp, the two agree to rounding, and a step with damping from a
-    linearisation built without it is the step built with it."""
+    pull to a planned grasp, the two agree to rounding; and the damped step from it solves
+    the damped QP, the damping counted once per torque of each block move."""
     from brachiation_cosim.controllers.grasp_window_problem import _SwingProblem
 
     params = model.RobotParameters()
@@ -675,5 +675,16 @@ def test_a_linearisation_carries_the_cost_of_a_new_attempts_swing():
     guess = torques + np.random.default_rng(3).normal(0.0, 0.5, torques.size)
     point = problem.linearise(start, guess, math.inf, blocked=True)
     assert point.qp.cost == pytest.approx(problem.cost(start, guess), rel=1e-12)
-    damped = problem.step(start, guess, 0.7, math.inf, blocked=True)
-    np.testing.assert_allclose(problem.solve(point, 0.7), damped, rtol=0.0, atol=1e-9)
+    damped = problem.solve(point, 0.7)
+    n = guess.size
+    starts = problem._blocking(n)[0]
+    sizes = np.diff(np.append(starts, n))
+    moves = (damped - guess)[starts]  # each block's torques take its move
+    hessian, gradient, lower, upper, _ = point.qp
+    residual = (hessian + np.diag(2.0 * 0.7 * sizes)) @ moves + gradient
+    free = (moves > lower + 1e-9) & (moves < upper - 1e-9)
+    assert free.sum() > 10
+    # Stationary where no bound holds, to ProxSuite's tolerance (eps_abs 1e-8).
+    assert np.max(np.abs(residual[free])) <= 1e-6 * np.max(np.abs(gradient))
+    np.testing.assert_allclose(problem.step(start, guess, 0.7, math.inf, blocked=True),
+                               damped, rtol=0.0, atol=1e-9)

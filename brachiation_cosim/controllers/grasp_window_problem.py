@@ -590,7 +590,7 @@ class _SwingProblem:
         ``blocked``: the step moves the torques beyond the first ``free_samples`` in blocks
         of ``block_samples`` (input blocking: ~40 QP variables for 100 torques).
         """
-        return self.solve(self.linearise(x0, torques, trust_region, blocked, damping))
+        return self.solve(self.linearise(x0, torques, trust_region, blocked), damping)
 
     def linearise(
         self,
@@ -598,10 +598,10 @@ class _SwingProblem:
         torques: NDArray,
         trust_region: float,
         blocked: bool = False,
-        damping: float = 0.0,
     ) -> _Linearisation:
         """The rollout from ``x0`` under ``torques``, linearised: the QP of a step from there
-        (with ``damping`` in it) and the cost there (:meth:`cost`, to rounding)."""
+        (without damping: :meth:`solve` adds it) and the cost there (:meth:`cost`, to
+        rounding)."""
         s = self.settings
         n = torques.size
         states, a, b = rollout_with_jacobians(x0, torques, s.sample_time, self.params)
@@ -612,7 +612,7 @@ class _SwingProblem:
         grasp = self._grasp_stage(n)
         qp = swing_step_qp(
             states, a, b, torques, self.params, self._torque_weights(states, n),
-            damping, first, self._references(n, stages, states), self.weights, start,
+            0.0, first, self._references(n, stages, states), self.weights, start,
             self.guard_height, s.weight_height, self.joint_bound, starts,
             trust_region, self.params.tau_max,
             self._clearance_end(first), self.guard_height - s.retry_clearance,
@@ -621,9 +621,9 @@ class _SwingProblem:
         return _Linearisation(torques, qp, starts, moves)
 
     def solve(self, point: _Linearisation, damping: float = 0.0) -> NDArray:
-        """The torques of the step from a linearised ``point``, with ``damping`` added to
-        the damping it was built with (1/(N m)^2 per torque, so a block's move gets it once
-        per torque of the block)."""
+        """The torques of the step from a linearised ``point`` with Levenberg-Marquardt
+        ``damping`` (1/(N m)^2 per torque, so a block's move gets it once per torque of the
+        block)."""
         s = self.settings
         hessian, gradient, lower, upper, _ = point.qp
         m = gradient.size

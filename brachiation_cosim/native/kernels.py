@@ -1071,6 +1071,25 @@ def swing_step_qp(
     return SwingStepQP(hessian, gradient, lower, upper, cost.value)
 
 
+def _filter_arrays(
+    mean: ArrayLike, covariance: ArrayLike, measured: ArrayLike, process: ArrayLike,
+    measurement: ArrayLike, lower: ArrayLike, upper: ArrayLike,
+) -> tuple[NDArray[np.float64], ...]:
+    """The joint estimator's arrays of :func:`joint_update` and :func:`joint_through_grasp`,
+    checked: mean (13,), covariance (13, 13), measured (6,), process (13, 13), measurement
+    (6, 6), lower and upper (7,)."""
+    arrays = []
+    for value, name, shape in (
+        (mean, "mean", (13,)), (covariance, "covariance", (13, 13)), (measured, "measured", (6,)),
+        (process, "process", (13, 13)), (measurement, "measurement", (6, 6)),
+        (lower, "lower", (7,)), (upper, "upper", (7,)),
+    ):
+        array = _array(value, name)
+        _check(array, name, shape, str(shape))
+        arrays.append(array)
+    return tuple(arrays)
+
+
 def joint_update(
     mean: ArrayLike,
     covariance: ArrayLike,
@@ -1138,20 +1157,9 @@ def joint_update(
     NativeError
         If the kernels are unavailable.
     """
-    state = _array(mean, "mean")
-    _check(state, "mean", (13,), "(13,)")
-    cov = _array(covariance, "covariance")
-    _check(cov, "covariance", (13, 13), "(13, 13)")
-    y = _array(measured, "measured")
-    _check(y, "measured", (6,), "(6,)")
-    q = _array(process, "process")
-    _check(q, "process", (13, 13), "(13, 13)")
-    r = _array(measurement, "measurement")
-    _check(r, "measurement", (6, 6), "(6, 6)")
-    lo = _array(lower, "lower")
-    _check(lo, "lower", (7,), "(7,)")
-    hi = _array(upper, "upper")
-    _check(hi, "upper", (7,), "(7,)")
+    state, cov, y, q, r, lo, hi = _filter_arrays(
+        mean, covariance, measured, process, measurement, lower, upper
+    )
     index = _parameter_index(physical_index)
     physical = _physical(nominal)
     lib = _load()
@@ -1236,20 +1244,9 @@ def joint_through_grasp(
     NativeError
         If the kernels are unavailable.
     """
-    state = _array(mean, "mean")
-    _check(state, "mean", (13,), "(13,)")
-    cov = _array(covariance, "covariance")
-    _check(cov, "covariance", (13, 13), "(13, 13)")
-    y = _array(measured, "measured")
-    _check(y, "measured", (6,), "(6,)")
-    q = _array(process, "process")
-    _check(q, "process", (13, 13), "(13, 13)")
-    r = _array(measurement, "measurement")
-    _check(r, "measurement", (6, 6), "(6, 6)")
-    lo = _array(lower, "lower")
-    _check(lo, "lower", (7,), "(7,)")
-    hi = _array(upper, "upper")
-    _check(hi, "upper", (7,), "(7,)")
+    state, cov, y, q, r, lo, hi = _filter_arrays(
+        mean, covariance, measured, process, measurement, lower, upper
+    )
     impact = _indices(np.asarray(impact_index), 7, "impact_index")
     _check(impact, "impact_index", (4,), "(4,)")
     order = _indices(np.asarray(swapped), 7, "swapped")

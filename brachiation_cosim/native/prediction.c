@@ -494,6 +494,26 @@ static int lu_solve(int n, double *a, int nrhs, double *b) {
 #define NE 13 /* the joint estimator's augmented state: 6 joint states, 7 parameters */
 #define NP (NE - NX)
 
+/* The joint estimator's prediction of its covariance, cov = (jac P) jac' + process, left to
+ * right as numpy. */
+static void propagate_covariance(const double jac[NE * NE], const double *covariance,
+                                 const double *process, double cov[NE * NE]) {
+    double left[NE * NE];
+    int i, j, l;
+    for (i = 0; i < NE; i++)
+        for (j = 0; j < NE; j++) {
+            double s = 0.0;
+            for (l = 0; l < NE; l++) s += jac[i * NE + l] * covariance[l * NE + j];
+            left[i * NE + j] = s;
+        }
+    for (i = 0; i < NE; i++)
+        for (j = 0; j < NE; j++) {
+            double s = 0.0;
+            for (l = 0; l < NE; l++) s += left[i * NE + l] * jac[j * NE + l];
+            cov[i * NE + j] = s + process[i * NE + j];
+        }
+}
+
 /* The joint estimator's correction by a measurement of the six states
  * (estimation._joint_correct): gain = (solve(cov[:6, :6] + measurement, cov[:6, :]))',
  * mean = predicted + gain (measured - predicted[:6]), the parameters clipped to
@@ -552,7 +572,7 @@ BC_EXPORT int bc_joint_update(const double physical[8], const int index[NP],
                               const double lower[NP], const double upper[NP], double *mean_out,
                               double *cov_out) {
     double x[NX], x_next[NX], a[NX * NX], b[NX], steps[NP], sets[(NP + 1) * 8];
-    double ends[NX * (NP + 1)], jac[NE * NE], left[NE * NE], cov[NE * NE];
+    double ends[NX * (NP + 1)], jac[NE * NE], cov[NE * NE];
     double predicted[NE], estimate[8];
     int i, j, l;
     for (j = 0; j < 8; j++) estimate[j] = physical[j];
@@ -600,19 +620,7 @@ BC_EXPORT int bc_joint_update(const double physical[8], const int index[NP],
         for (j = 0; j < NP; j++)
             jac[i * NE + NX + j] = (ends[i * (NP + 1) + 1 + j] - ends[i * (NP + 1)]) / steps[j];
     }
-    /* cov = (jac P) jac' + process, left to right as numpy */
-    for (i = 0; i < NE; i++)
-        for (j = 0; j < NE; j++) {
-            double s = 0.0;
-            for (l = 0; l < NE; l++) s += jac[i * NE + l] * covariance[l * NE + j];
-            left[i * NE + j] = s;
-        }
-    for (i = 0; i < NE; i++)
-        for (j = 0; j < NE; j++) {
-            double s = 0.0;
-            for (l = 0; l < NE; l++) s += left[i * NE + l] * jac[j * NE + l];
-            cov[i * NE + j] = s + process[i * NE + j];
-        }
+    propagate_covariance(jac, covariance, process, cov);
     for (i = 0; i < NE; i++) predicted[i] = i < NX ? x_next[i] : mean[i];
     return kalman_correct(predicted, cov, measured, measurement, lower, upper, mean_out,
                           cov_out);
@@ -774,7 +782,7 @@ BC_EXPORT int bc_joint_through_grasp(const double physical[8], const int index[N
     double estimate[8], w[NX], grid[4], costs[4], near[3], ends_near[3 * NX], end[NX];
     double tau, curvature, variance, by_tau[NX], delta = 0.1 * h, step;
     double cases[(NX + NI + 1) * 8], starts[(NX + NI + 1) * NX], taus[NX + NI + 1];
-    double outs[(NX + NI + 1) * NX], jac[NE * NE], left[NE * NE], cov[NE * NE];
+    double outs[(NX + NI + 1) * NX], jac[NE * NE], cov[NE * NE];
     double predicted[NE], reordered[NE * NE], moved_mean[NE];
     int i, j, l, order[NE];
     for (j = 0; j < 8; j++) estimate[j] = physical[j];
@@ -832,18 +840,7 @@ BC_EXPORT int bc_joint_through_grasp(const double physical[8], const int index[N
     }
     for (j = 0; j < NP; j++) predicted[NX + j] = mean[NX + j];
     /* cov = (J P) J' + process, then the capture time's share on the states */
-    for (i = 0; i < NE; i++)
-        for (j = 0; j < NE; j++) {
-            double s = 0.0;
-            for (l = 0; l < NE; l++) s += jac[i * NE + l] * covariance[l * NE + j];
-            left[i * NE + j] = s;
-        }
-    for (i = 0; i < NE; i++)
-        for (j = 0; j < NE; j++) {
-            double s = 0.0;
-            for (l = 0; l < NE; l++) s += left[i * NE + l] * jac[j * NE + l];
-            cov[i * NE + j] = s + process[i * NE + j];
-        }
+    propagate_covariance(jac, covariance, process, cov);
     for (i = 0; i < NX; i++)
         for (j = 0; j < NX; j++) cov[i * NE + j] += variance * (by_tau[i] * by_tau[j]);
     /* the arms' roles swapped: the parameters reordered */
