@@ -55,6 +55,7 @@ nav:
           - grasp_window: reference/controllers/grasp_window.md
           - grasp_window_problem: reference/controllers/grasp_window_problem.md
           - grasp_window_settings: reference/controllers/grasp_window_settings.md
+          - replan_worker: reference/controllers/replan_worker.md
           - grasp_window_nmpc: reference/controllers/grasp_window_nmpc.md
           - estimation: reference/controllers/estimation.md
           - lmpc_core: reference/controllers/lmpc_core.md

@@ -13,7 +13,10 @@ swing at 1.8 l misses, so that the samples that plan its second attempt are time
 
 Usage::
 
-    python benchmarks/bench_grasp_window.py [--repeats 5]
+    python benchmarks/bench_grasp_window.py [--repeats 5] [--replan-worker loop|process]
+
+``--replan-worker`` says where a new attempt's swing is planned (``[grasp_window]
+replan_worker``): in a planner process beside the loop (the default) or in the loop itself.
 """
 
 from __future__ import annotations
@@ -25,7 +28,10 @@ import time
 import numpy as np
 
 from brachiation_cosim import cosim, model
-from brachiation_cosim.controllers.grasp_window import GraspWindowController
+from brachiation_cosim.controllers.grasp_window import (
+    GraspWindowController,
+    GraspWindowSettings,
+)
 from brachiation_cosim.results import latency_quantiles_ms
 
 _OFF_MODEL = {"m2": 2.2, "fv1": 0.03, "fv2": 0.03, "fv3": 0.03}
@@ -50,14 +56,15 @@ CASES = {
 def _run(
     plant: cosim.FMUPlant, spacing: float, parameters: dict, angle_noise: float,
     rate_noise: float, transfers: int = 1, delay: str = "none", seed: int = 1,
-    transfer_time: float = 1.2,
+    transfer_time: float = 1.2, replan_worker: str = GraspWindowSettings.replan_worker,
 ):
     nominal = model.RobotParameters()
     target = spacing * nominal.l
     start = model.rungs_start_state(target, nominal)
     started = time.perf_counter()
     controller = GraspWindowController(
-        nominal, target_dx=target, start_state=start, transfers=transfers,
+        nominal, GraspWindowSettings(replan_worker=replan_worker), target_dx=target,
+        start_state=start, transfers=transfers,
         actuation_delay=delay,
     )
     planning = time.perf_counter() - started
@@ -88,12 +95,17 @@ def _spread(runs: list[dict], key: str, digits: int) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--replan-worker", choices=("process", "loop"),
+                        default=GraspWindowSettings.replan_worker)
     args = parser.parse_args(argv)
+    worker = args.replan_worker
     with cosim.FMUPlant() as plant:
-        _run(plant, 2.0, {}, 0.0, 0.0)  # warm-up: imports, kernels, FMU
-        print("grasp_window: min / median / max over the repeats")
+        # warm-up: imports, kernels, FMU (and the planner process)
+        _run(plant, 2.0, {}, 0.0, 0.0, replan_worker=worker)
+        print(f"grasp_window (new attempts planned in the {worker}): min / median / max over "
+              "the repeats")
         for name, case in CASES.items():
-            runs = [_run(plant, *case) for _ in range(args.repeats)]
+            runs = [_run(plant, *case, replan_worker=worker) for _ in range(args.repeats)]
             print(
                 f"grasp_window, {name}: per sample p50 {_spread(runs, 'p50_ms', 3)} ms, "
                 f"p99 {_spread(runs, 'p99_ms', 3)} ms, p99.9 {_spread(runs, 'p99.9_ms', 3)} ms, "

@@ -56,7 +56,13 @@ class Controller(Protocol):
     per sample period ``sample_time``; the returned torque (N m) is held until the next sample.
     A controller must never return NaN or a value outside its torque limit.
 
-    Two members are optional, and the master looks for them after each :meth:`compute`:
+    Three members are optional. The master looks for ``catch_up`` before each :meth:`compute`
+    and for the other two after it:
+
+    * ``catch_up(measurement)``: wait for work the controller runs beside the loop (a planner
+      process) until that work has had the real time that has passed. The co-simulation runs
+      faster than real time, and a real loop would sleep between its samples while such work
+      goes on; this time is not computing time (not in the deadline, not in the delay);
 
     * ``gripper_open`` (bool): True holds the free gripper open over the coming step (a run
       with grip on closes it otherwise when it comes up to the line);

@@ -55,10 +55,11 @@ from a miss, and makes misses likelier than impacts (parts 6 and 7):
    +-pi (the planned swing run backwards from where it stands, then forwards again: the
    rigid-body dynamics are reversible in time; or the robot swinging back under the stop
    law, which also turns back before the start pose at 2 l), and the plan is made over the next
-   ``replan_lead`` (0.3 s) in the loop's own thread, ``replan_iterations_per_sample`` (2)
-   line-search iterations a sample once its torque is out
-   (:meth:`GraspWindowController.after_answer`), while the loop
-   applies the guess's first torques. The new swing keeps the gripper
+   ``replan_lead`` (0.3 s) beside the loop, in a planner process that has the lead's real
+   time for it (:mod:`.replan_worker`, ``replan_worker = "process"``), or in the loop's
+   own thread (``"loop"``), ``replan_iterations_per_sample`` (2) line-search iterations a
+   sample once its torque is out (:meth:`GraspWindowController.after_answer`): the same
+   iterations either way, while the loop applies the guess's first torques. The new swing keeps the gripper
    ``retry_clearance`` below the line until its approach, the hand stays open while it
    swings (:attr:`GraspWindowController.gripper_open`), and the estimator, which has seen a
    whole swing, averages over longer (``retry_process_std``, and so on every later
@@ -152,6 +153,7 @@ from .grasp_window_problem import (
 )
 from .grasp_window_problem import swing_step_qp as swing_step_qp  # re-exported for native/
 from .grasp_window_settings import PRESETS, GraspWindowSettings
+from .replan_worker import PlanJob, PlannerProcess, shared_planner
 
 if TYPE_CHECKING:
     from ..config import RunConfig
@@ -171,40 +173,76 @@ def _swings_back(problem: _SwingProblem, states: NDArray, back: int) -> bool:
 class _Replan:
     """A new attempt's swing, planned over the samples before it starts.
 
-    Each sample of the lead applies the guess's next torque (:meth:`torque`) and, once that
-    torque is out, runs ``replan_iterations_per_sample`` iterations of the line search
-    (:meth:`iterate`, :class:`_LineSearch`) from the guess, from the state the model predicts
-    at the swing's start under those torques: the plan is ready when the swing starts (an
-    SQP spread over the lead, in the loop's own thread).
+    Each sample of the lead applies the guess's next torque (:meth:`torque`). The plan is a
+    line search (:class:`_LineSearch`) from the guess, from the state the model predicts at
+    the swing's start under those torques, of up to ``replan_iterations_per_sample``
+    iterations for each sample of the lead after the first:
+
+    - in the loop (``replan_worker = "loop"``): once each sample's torque is out
+      (:meth:`iterate`), an SQP spread over the lead in the loop's own thread;
+    - in a planner process (``"process"``, :mod:`.replan_worker`): the same iterations beside
+      the loop, which takes the plan when the swing starts (:meth:`finish`); the planner has
+      the lead's real time for it, and a plan it has not finished by then is its best so far.
     """
 
     def __init__(
         self, problem: _SwingProblem, start: NDArray, guess: NDArray, lead_torques: NDArray,
-        start_time: float,
+        start_time: float, iterations: int, planner: PlannerProcess | None = None,
+        job: PlanJob | None = None,
     ) -> None:
         self.problem = problem
         self.start_time = start_time
         self.lead_torques = list(lead_torques)
         self.iterations = 0
-        # The online step's input blocking: a third of the variables, and a QP that stays
-        # well conditioned when the swing is far from the guess.
-        self._search = _LineSearch(problem, start, guess, blocked=True)
+        self._budget = iterations
+        self._guess = guess
+        self._planner = planner
+        self._collected: NDArray | None = None  # a planner process's plan, once taken
+        if planner is not None:
+            planner.submit(job)
+            self._search = None
+        else:
+            # The online step's input blocking: a third of the variables, and a QP that
+            # stays well conditioned when the swing is far from the guess.
+            self._search = _LineSearch(problem, start, guess, blocked=True)
 
     def torque(self) -> float:
         """The guess's torque to apply now, N m."""
         return float(self.lead_torques.pop(0))
 
     def iterate(self, iterations: int) -> None:
-        """Up to ``iterations`` iterations of the plan."""
-        for _ in range(iterations):
+        """Up to ``iterations`` iterations of the plan in the loop (none in a planner
+        process: it iterates by itself)."""
+        if self._search is None:
+            return
+        for _ in range(min(iterations, self._budget - self.iterations)):
             if not self._search.iterate():
                 break
             self.iterations += 1
 
-    @property
-    def torques(self) -> NDArray:
-        """The plan so far, N m per sample from the swing's start."""
-        return self._search.torques
+    def wait(self, lead_s: float) -> float:
+        """Take a planner process's plan: once it is done, or once it has had ``lead_s`` of
+        real time (its best so far, the guess if none); the time waited, s (0 in the loop)."""
+        if self._planner is None or self._collected is not None:
+            return 0.0
+        tic = time.perf_counter()
+        torques, self.iterations, _ = self._planner.collect(lead_s)
+        self._collected = self._guess if torques is None else torques
+        return time.perf_counter() - tic
+
+    def finish(self, lead_s: float) -> NDArray:
+        """The plan, N m per sample from the swing's start (a planner process's is taken
+        now if :meth:`wait` has not taken it)."""
+        if self._search is not None:
+            return self._search.torques
+        self.wait(lead_s)
+        return self._collected
+
+    def cancel(self) -> None:
+        """The plan is not needed (a grasp came first)."""
+        if self._planner is not None:
+            self._planner.cancel()
+        self.problem.release()
 
 
 class GraspWindowController:
@@ -441,8 +479,11 @@ class GraspWindowController:
         self.gripper_open = False
         self._iterations_due = 0
         self.replan_iterations: list[int] = []
+        self.replan_waits_s: list[float] = []  # catch_up's waits for a planner process
         self.retry_guesses_used: list[str] = []  # the first guess of each new attempt
         self._qp_pool = QPPool()
+        # A new attempt's plan in a process beside the loop (started now, not in a lead).
+        self._planner = shared_planner() if s.replan_worker == "process" else None
         self._problem = _SwingProblem(
             s, self.params, self.target_dx, self._plan["first_depth"],
             grasp_state=self._handover(0), pool=self._qp_pool,
@@ -455,6 +496,20 @@ class GraspWindowController:
         self._tic = 0.0  # when this sample's computing started (perf_counter, s)
         self.stopped_reason: str | None = None
         self._first = True
+
+    def catch_up(self, measurement: Measurement) -> None:
+        """Before the sample at which a new attempt's swing starts: take the plan of a
+        planner process (:meth:`_Replan.wait`), which has had the lead's real time for it
+        (a real loop sleeps between samples; the co-simulation does not)."""
+        replan = self._replan
+        if self._planner is not None and replan is not None and self._starts_now(
+            replan, measurement
+        ):
+            self.replan_waits_s.append(replan.wait(self.settings.replan_lead))
+
+    def _starts_now(self, replan: _Replan, measurement: Measurement) -> bool:
+        """Whether the swing of ``replan`` starts at this sample."""
+        return measurement.time >= replan.start_time - 0.5 * self.sample_time
 
     def compute(self, measurement: Measurement) -> float:
         tic = self._tic = time.perf_counter()
@@ -533,7 +588,7 @@ class GraspWindowController:
         self._planned_end = measurement.time + self.settings.swing_duration
         self._attempt = 1
         if self._replan is not None:  # a grasp while a new attempt was being planned
-            self._replan.problem.release()
+            self._replan.cancel()
             self._replan = None
         self._torques = plan["first"][1 if self.delayed else 0:].copy()
         current = self._problem.params
@@ -564,7 +619,7 @@ class GraspWindowController:
             # The guess's torques until the new attempt's swing starts (the state it is
             # planned from is predicted under them), replan_iterations_per_sample
             # iterations of its plan a sample.
-            if measurement.time < self._replan.start_time - 0.5 * self.sample_time:
+            if not self._starts_now(self._replan, measurement):
                 self._iterations_due = s.replan_iterations_per_sample
                 return self._replan.torque()
             self._adopt_replan()
@@ -639,9 +694,19 @@ class GraspWindowController:
             grasp_state=plan["grasp_state"] if s.retry_grasp_weight > 0.0 else None,
             pool=self._qp_pool,
         )
+        # The iterations the lead's samples after this one run in the loop.
+        iterations = s.replan_iterations_per_sample * (lead - 1)
+        job = None
+        if self._planner is not None:
+            job = PlanJob(
+                s, problem.params, self.target_dx, self._pivot(self._grasps),
+                problem.grasp_state, start, guess[lead:], iterations,
+                s.replan_iteration_delay_s,
+            )
         self._replan = _Replan(
             problem, start, guess[lead:], guess[:lead],
-            start_time=measurement.time + lead * self.sample_time,
+            start_time=measurement.time + lead * self.sample_time, iterations=iterations,
+            planner=self._planner, job=job,
         )
         return True
 
@@ -655,7 +720,7 @@ class GraspWindowController:
     def _adopt_replan(self) -> None:
         """The new attempt's swing starts now: track its plan."""
         replan = self._replan
-        torques = replan.torques
+        torques = replan.finish(self.settings.replan_lead)
         self.replan_iterations.append(replan.iterations)
         self._attempt += 1
         replan.problem.params = self._problem.params  # the estimate has moved on meanwhile
@@ -745,6 +810,8 @@ class GraspWindowController:
             "stopped_reason": self.stopped_reason,
             "attempts": [*self.attempts_made, self._attempt],
             "replan_iterations": self.replan_iterations,
+            "replan_worker": self.settings.replan_worker,
+            "replan_waits_s": self.replan_waits_s,
             "retry_guesses": self.retry_guesses_used,
             "estimate": None if self._estimator is None else {
                 "parameters": dict(zip(

@@ -153,14 +153,24 @@ class GraspWindowSettings:
         Samples ahead over which the closing rule looks for the next crossing (>= 1).
     replan_lead : float
         A new attempt's swing starts this long after the miss is declared, s: the loop
-        applies the first torques of the plan's guess meanwhile and runs
-        ``replan_iterations_per_sample`` iterations of its plan a sample, from the state the
-        model predicts at the swing's start.
+        applies the first torques of the plan's guess meanwhile, and the plan is made from
+        the state the model predicts at the swing's start (see ``replan_worker``). A planner
+        process has this much real time for it.
     replan_iterations_per_sample : int
         Line-search iterations of a new attempt's plan per sample of ``replan_lead`` (from
-        its second sample: the first computes the guesses). Two a sample bring the plan near
-        its optimum by the time the swing starts and keep those samples inside the 10 ms
-        budget (docs/grasp_window_controller.md, part 5).
+        its second sample: the first computes the guesses), wherever the plan runs. Two a
+        sample bring the plan near its optimum by the time the swing starts, and keep those
+        samples inside the 10 ms budget in the loop (docs/grasp_window_controller.md,
+        part 5).
+    replan_worker : {"loop", "process"}
+        Where a new attempt's plan runs: ``"loop"``, in the loop's own thread, its
+        iterations spread over the lead's samples (deterministic); ``"process"``, the same
+        iterations in a planner process beside the loop (:mod:`.replan_worker`), which has
+        the lead's real time for them: the loop's samples stay light, and a planner slower
+        than the lead leaves its best plan so far instead of delaying a sample.
+    replan_iteration_delay_s : float
+        With ``replan_worker = "process"``: a delay the planner adds to each iteration, s,
+        to make it slow on purpose (tests of the deadline with a slow planner); 0 otherwise.
     retry_process_std : float
         Process noise of the joint estimator from a new attempt on, and on every transfer
         after the first, rad/s^2 (> 0): the estimator has seen a whole swing by then, the
@@ -190,7 +200,7 @@ class GraspWindowSettings:
         rejects it).
     retry_qp_max_iter, retry_qp_max_iter_in : int
         ProxSuite's limits on the outer and inner iterations of each QP of a new attempt's
-        swing (:class:`~.grasp_window._Replan`): planned in the loop a sample at a time, its
+        swing (:class:`~.grasp_window._Replan`): planned a few iterations a sample, its
         QPs stay short even far from its plan, as after a gripper passed the line open
         (docs/grasp_window_controller.md, part 5). The unfinished step stays inside its
         bounds, and the line search rejects it if it does not lower the cost.
@@ -244,6 +254,8 @@ class GraspWindowSettings:
     closing_lookahead: int = 15
     replan_lead: float = 0.3
     replan_iterations_per_sample: int = 2
+    replan_worker: str = "process"
+    replan_iteration_delay_s: float = 0.0
     stop_damping: float = 2.0
     qp_eps_abs: float = 1e-8
     qp_max_iter: int = 200
@@ -270,7 +282,7 @@ class GraspWindowSettings:
             "weight_horizontal_speed", "guard_margin", "power_weight", "joint_margin",
             "damping", "stop_damping", "process_acceleration_std", "retry_clearance",
             "retry_grasp_weight", "retry_joint_margin", "handover_weight",
-            "identification_depth",
+            "identification_depth", "replan_iteration_delay_s",
         ):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name}: must be >= 0, got {getattr(self, name)}")
@@ -280,6 +292,10 @@ class GraspWindowSettings:
             raise ConfigError(
                 f"retry_guesses: must be a non-empty list of {', '.join(RETRY_GUESSES)}, got "
                 f"{list(self.retry_guesses)}"
+            )
+        if self.replan_worker not in ("loop", "process"):
+            raise ConfigError(
+                f"replan_worker: must be 'loop' or 'process', got {self.replan_worker!r}"
             )
         if self.estimator not in ("window", "joint"):
             raise ConfigError(f"estimator: must be 'window' or 'joint', got {self.estimator!r}")
