@@ -143,3 +143,32 @@ def test_a_torque_not_ready_within_its_period_takes_effect_at_the_next_sample(pl
     plant.step(2 * SAMPLE_TIME, split, 2.0)
     plant.step(2 * SAMPLE_TIME + split, SAMPLE_TIME - split, 3.0)
     np.testing.assert_array_equal(plant.read()[0][:6], result.state[3])
+
+
+class CatchingUpController(SleepyController):
+    """Sleeps in ``catch_up`` (the master's wait for work beside the loop), not in compute."""
+
+    def __init__(self, torques: list[float], waits: list[float]) -> None:
+        super().__init__(torques, [0.0] * len(torques))
+        self.waits = waits
+        self.caught_up: list[float] = []
+
+    def catch_up(self, measurement: Measurement) -> None:
+        k = int(round(measurement.time / SAMPLE_TIME))
+        self.caught_up.append(measurement.time)
+        if self.waits[k] > 0:
+            time.sleep(self.waits[k])
+
+
+@pytest.mark.parametrize("delay", ["none", "measured"])
+def test_a_controllers_catch_up_is_not_computing_time(plant, delay) -> None:
+    # Samples 5 and 15 wait 10x the deadline before they compute (as for a planner beside
+    # the loop, which a real loop would have let run while it slept): not counted as the
+    # samples' computing time, nor as the torque's delay.
+    waits = [10 * DEADLINE_S if k in (5, 15) else 0.0 for k in range(20)]
+    controller = CatchingUpController([0.5] * 20, waits)
+    result = _run(plant, [0.5] * 20, [0.0] * 20, delay, controller)
+    assert len(controller.caught_up) == 20  # before every sample's compute
+    assert result.controller_time_s[[5, 15]].max() < 5 * DEADLINE_S
+    assert result.actuation_time_s[[5, 15]].max() < 5 * DEADLINE_S
+    assert result.wall_time_s >= 20 * DEADLINE_S  # the waits did happen

@@ -54,15 +54,15 @@ from a miss, and makes misses likelier than impacts (parts 6 and 7):
    guess is the cheapest of ``retry_guesses`` whose swing back keeps the joints within
    +-pi (the planned swing run backwards from where it stands, then forwards again: the
    rigid-body dynamics are reversible in time; or the robot swinging back under the stop
-   law, which also turns back before the start pose at 2 l), and the plan is made over the next
-   ``replan_lead`` (0.3 s) beside the loop, in a planner process that has the lead's real
+   law, which also turns back before the start pose at 2 l), and the plan is made over the
+   next ``replan_lead`` (0.3 s) beside the loop, in a planner process that has the lead's real
    time for it (:mod:`.replan_worker`, ``replan_worker = "process"``), or in the loop's
    own thread (``"loop"``), ``replan_iterations_per_sample`` (2) line-search iterations a
    sample once its torque is out (:meth:`GraspWindowController.after_answer`): the same
-   iterations either way, while the loop applies the guess's first torques. The new swing keeps the gripper
-   ``retry_clearance`` below the line until its approach, the hand stays open while it
-   swings (:attr:`GraspWindowController.gripper_open`), and the estimator, which has seen a
-   whole swing, averages over longer (``retry_process_std``, and so on every later
+   iterations either way, while the loop applies the guess's first torques. The new swing
+   keeps the gripper ``retry_clearance`` below the line until its approach, the hand stays
+   open while it swings (:attr:`GraspWindowController.gripper_open`), and the estimator,
+   which has seen a whole swing, averages over longer (``retry_process_std``, and so on every later
    transfer). The new swing is pulled towards the state the offline plan grasps in
    (``retry_grasp_weight``), where the next transfer's plan starts, and keeps its joints
    ``retry_joint_margin`` inside +-pi. Up to ``attempts`` (4) in all; if no guess swings
@@ -401,7 +401,7 @@ class GraspWindowController:
             acting = guess if pending is None else np.r_[pending, guess[:-1]]
             states = problem.rollout(start, acting)
             if _swings_back(problem, states, back):
-                cost = problem.cost(start, acting)
+                cost = problem.cost(start, acting, states)
                 if cost < best_cost:
                     best, best_cost = (guess, states, kind), cost
         return best

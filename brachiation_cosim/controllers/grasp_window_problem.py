@@ -556,8 +556,11 @@ class _SwingProblem:
         )
         return states
 
-    def cost(self, x0: NDArray, torques: NDArray) -> float:
-        states = self.rollout(x0, torques)
+    def cost(self, x0: NDArray, torques: NDArray, states: NDArray | None = None) -> float:
+        """The swing's cost under ``torques`` from ``x0`` (``states``: their rollout, if at
+        hand, :meth:`rollout`)."""
+        if states is None:
+            states = self.rollout(x0, torques)
         total = float(self._torque_weights(states, torques.size) @ torques**2)
         n = torques.size
         first = max(n - self.settings.approach_samples, 1)
