@@ -87,7 +87,10 @@ it is what puts the gripper within the 1 cm.
 
 The QP has only box constraints (``|u| <= tau_max``, intersected with the trust region) and a
 Hessian ``2 (torque_weight + damping) I + 2 J^T W J``, built once per horizon length in
-ProxSuite's dense solver, updated and warm-started from the shifted solution.
+ProxSuite's dense solver and updated in place. Its variables are the change from the shifted
+solution (where the step is linearised), and ProxSuite starts each solve from its default
+guess, the QP's unconstrained minimiser: 2.1 iterations per QP, against 3.1 warm-started from
+the previous result or from zero change (measured over the 350 QPs of a noisy 1.8 l run).
 
 The swing (``swing_duration`` 0.9 s, the duration of least planned cost at 2 l, 1.8 l and
 1.6 l; docs/grasp_window_controller.md, part 3) is planned offline by the same step iterated
