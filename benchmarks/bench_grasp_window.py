@@ -7,9 +7,11 @@ sample (p50, p99, p99.9 and max over the samples of a run), the samples over the
 min / median / max over the repeats, so that the machine's noise shows. Cases: the nominal
 plant at 2 l; a plant off its model (m2 x1.1, friction x3) with measurement noise (1e-3 rad,
 1e-2 rad/s) at 2 l; m2 x1.1 with that noise at 1.8 l (a bent grasp from the two-rung start);
-five transfers at 1.8 l; the nominal 2 l transfer with each torque applied when the
-controller has computed it (``actuation_delay = "measured"``); and a random plant whose first
-swing at 1.8 l misses, so that the samples that plan its second attempt are timed too.
+five transfers at 1.8 l; ten at 1.8 l and at 1.6 l (the runs of the 2 ms deadline's aim;
+several transfers at 2 l are not possible yet); the nominal 2 l transfer with each torque
+applied when the controller has computed it (``actuation_delay = "measured"``); and a
+random plant whose first swing at 1.8 l misses, so that the samples around its second
+attempt are timed too.
 
 Usage::
 
@@ -46,6 +48,8 @@ CASES = {
     "m2 x1.1, friction x3, noise, 2 l": (2.0, _OFF_MODEL, 1e-3, 1e-2, 1, "none", 1, 1.2),
     "m2 x1.1, noise, 1.8 l": (1.8, {"m2": 2.2}, 1e-3, 1e-2, 1, "none", 1, 6.5),
     "nominal, five transfers, 1.8 l": (1.8, {}, 0.0, 0.0, 5, "none", 1, 1.2),
+    "nominal, ten transfers, 1.8 l": (1.8, {}, 0.0, 0.0, 10, "none", 1, 1.2),
+    "nominal, ten transfers, 1.6 l": (1.6, {}, 0.0, 0.0, 10, "none", 1, 1.2),
     "nominal, 2 l, torque applied when computed": (2.0, {}, 0.0, 0.0, 1, "measured", 1, 1.2),
     "a miss and a second attempt, noise, 1.8 l": (
         1.8, _MISS_THEN_GRASP, 1e-3, 1e-2, 1, "none", 1573832104, 3.0
