@@ -47,8 +47,19 @@ __all__ = [
 
 #: gcc flags: those of the FMU (strict C99, warnings are errors, a position-independent shared
 #: object exporting only the ``bc_*`` entry points, so the generated ``brachiation_*``
-#: functions compiled in cannot clash with the FMU's copies in the same process).
-COMPILE_FLAGS = FMU_COMPILE_FLAGS
+#: functions compiled in cannot clash with the FMU's copies in the same process), optimised
+#: for the machine that builds them: ``-O3 -march=native`` (the library is built on each
+#: machine and cached per processor, :func:`_processor`), with ``-ffp-contract=off`` so that
+#: no multiply-add is fused and every kernel rounds as its numpy reference does. On this
+#: project's machine (AVX2) the rollout with its Jacobians over 90 stages took 144 us against
+#: 204 us with the FMU's ``-O2``, the QP's assembly 76 us against 88 us (bench_native.py),
+#: with the same results.
+COMPILE_FLAGS = (
+    *(flag for flag in FMU_COMPILE_FLAGS if flag != "-O2"),
+    "-O3",
+    "-march=native",
+    "-ffp-contract=off",
+)
 
 _KERNEL_SOURCE = Path(__file__).resolve().parent / "prediction.c"
 _MPC_KERNEL_SOURCE = Path(__file__).resolve().parent / "mpc.c"
@@ -87,6 +98,22 @@ def _sources() -> dict[str, Path]:
     return files
 
 
+def _processor() -> str:
+    """What ``-march=native`` builds for: the processor's model and instruction-set flags
+    (``/proc/cpuinfo`` on Linux, else :func:`platform.processor`)."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text(errors="replace").splitlines()
+    except OSError:
+        return platform.processor()
+    wanted = ("model name", "flags", "Features", "CPU part")
+    seen = {}
+    for line in lines:
+        key = line.split(":", 1)[0].strip()
+        if key in wanted and key not in seen:
+            seen[key] = line
+    return hashlib.sha256("\n".join(seen.values()).encode()).hexdigest()[:16]
+
+
 def _suffix() -> str:
     return {"darwin": ".dylib", "win32": ".dll"}.get(sys.platform, ".so")
 
@@ -98,8 +125,8 @@ def _build(compiler: str) -> Path:
     files = _sources()
     digest = hashlib.sha256()
     # The machine too: a home directory (the default cache) may be shared by machines of
-    # different architectures.
-    digest.update(f"{sys.platform} {platform.machine()} {compiler}".encode())
+    # different architectures or processors (-march=native).
+    digest.update(f"{sys.platform} {platform.machine()} {_processor()} {compiler}".encode())
     digest.update(" ".join(COMPILE_FLAGS).encode())
     for name in sorted(files):
         digest.update(name.encode())

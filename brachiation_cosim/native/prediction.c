@@ -220,7 +220,8 @@ BC_EXPORT void bc_rk4_step_with_jacobians(const double physical[8], int count, c
         double x0[NX], point[NX], dpoint_dx[NX * NX], dpoint_du[NX];
         double f[NX], f_x[NX * NX], f_u[NX];
         /* the last stage's derivative and sensitivities, and the weighted sums */
-        double stage[NX], dstage_dx[NX * NX], dstage_du[NX];
+        /* (set by the first stage before any use; zeroed so that gcc -O3 can see it) */
+        double stage[NX] = {0.0}, dstage_dx[NX * NX] = {0.0}, dstage_du[NX] = {0.0};
         double sum[NX], sum_dx[NX * NX], sum_du[NX];
         double *a_c = a + (size_t)col * NX * NX, *b_c = b + (size_t)col * NX;
         for (i = 0; i < NX; i++) {
