@@ -12,8 +12,9 @@ Why a process and not a thread: the line search is Python around C kernels and P
 a thread holding the GIL for it doubled the loop's own step time (0.67 to 1.27 ms median,
 0.93 ms with a 0.1 ms switch interval; measured). One planner process serves every controller
 of a Python process (:func:`shared_planner`); it is started when a controller that uses it is
-made, so its start-up (importing numpy, ProxSuite and the kernels, ~0.3-1 s) is not spent in
-a lead, as a robot would start its planner before the run.
+made, and a lead's time counts from when it is ready, so its start-up (importing numpy,
+ProxSuite and the kernels, ~0.3 s) never shortens a plan, as a robot would start its planner
+before the run.
 
 Time. The co-simulation runs faster than real time: a lead of 0.3 s passes in a few
 milliseconds of the loop's wall time. The planner is given the lead's real time: at the new
