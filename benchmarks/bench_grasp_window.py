@@ -15,7 +15,12 @@ attempt are timed too.
 
 Usage::
 
-    python benchmarks/bench_grasp_window.py [--repeats 5] [--replan-worker loop|process]
+    python benchmarks/bench_grasp_window.py [--repeats 5] [--paced] [--replan-worker loop|process]
+
+``--paced`` runs each loop at real time, as on a robot: before each sample the loop sleeps
+until that sample's instant (through the master's ``catch_up``, so not in the computing
+time), and every sample then follows ~9 ms of idle time. Without it the co-simulation's
+samples follow one another at once, and their times are those of a warm processor.
 
 ``--replan-worker`` says where a new attempt's swing is planned (``[grasp_window]
 replan_worker``): in a planner process beside the loop (the default) or in the loop itself.
@@ -57,10 +62,40 @@ CASES = {
 }
 
 
+class _PacedLoop:
+    """A controller in a loop paced at real time: before each sample, after the controller's
+    own ``catch_up``, the loop sleeps until the sample's instant (the run's first sample plus
+    k sample times of wall time); everything else is the controller's."""
+
+    def __init__(self, controller: GraspWindowController) -> None:
+        self._controller = controller
+        self._origin: float | None = None
+
+    def __getattr__(self, name: str):  # noqa: ANN204 - whatever the controller has
+        return getattr(self._controller, name)
+
+    def reset(self, measurement) -> None:  # noqa: ANN001 - a Measurement
+        self._controller.reset(measurement)
+        self._origin = None
+
+    def compute(self, measurement) -> float:  # noqa: ANN001 - a Measurement
+        return self._controller.compute(measurement)
+
+    def catch_up(self, measurement) -> None:  # noqa: ANN001 - a Measurement
+        self._controller.catch_up(measurement)
+        now = time.perf_counter()
+        if self._origin is None:
+            self._origin = now - measurement.time
+        pause = self._origin + measurement.time - now
+        if pause > 0.0:
+            time.sleep(pause)
+
+
 def _run(
     plant: cosim.FMUPlant, spacing: float, parameters: dict, angle_noise: float,
     rate_noise: float, transfers: int = 1, delay: str = "none", seed: int = 1,
     transfer_time: float = 1.2, replan_worker: str = GraspWindowSettings.replan_worker,
+    paced: bool = False,
 ):
     nominal = model.RobotParameters()
     target = spacing * nominal.l
@@ -73,7 +108,8 @@ def _run(
     )
     planning = time.perf_counter() - started
     result = cosim.run_closed_loop(
-        controller, plant=plant, stop_time=transfer_time * transfers + 0.1, grip=True,
+        _PacedLoop(controller) if paced else controller, plant=plant,
+        stop_time=transfer_time * transfers + 0.1, grip=True,
         plant_parameters=parameters,
         start_state=start, target_dx=target,
         measurement_noise_std=angle_noise, measurement_noise_rate_std=rate_noise, seed=seed,
@@ -99,6 +135,8 @@ def _spread(runs: list[dict], key: str, digits: int) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--paced", action="store_true",
+                        help="each sample at its real-time instant, the loop idle between")
     parser.add_argument("--replan-worker", choices=("process", "loop"),
                         default=GraspWindowSettings.replan_worker)
     args = parser.parse_args(argv)
@@ -106,10 +144,12 @@ def main(argv: list[str] | None = None) -> int:
     with cosim.FMUPlant() as plant:
         # warm-up: imports, kernels, FMU (and the planner process)
         _run(plant, 2.0, {}, 0.0, 0.0, replan_worker=worker)
-        print(f"grasp_window (new attempts planned in the {worker}): min / median / max over "
-              "the repeats")
+        pacing = ", paced at real time" if args.paced else ""
+        print(f"grasp_window (new attempts planned in the {worker}{pacing}): min / median / "
+              "max over the repeats")
         for name, case in CASES.items():
-            runs = [_run(plant, *case, replan_worker=worker) for _ in range(args.repeats)]
+            runs = [_run(plant, *case, replan_worker=worker, paced=args.paced)
+                    for _ in range(args.repeats)]
             print(
                 f"grasp_window, {name}: per sample p50 {_spread(runs, 'p50_ms', 3)} ms, "
                 f"p99 {_spread(runs, 'p99_ms', 3)} ms, p99.9 {_spread(runs, 'p99.9_ms', 3)} ms, "
