@@ -138,6 +138,15 @@ def test_a_planner_process_that_has_ended_is_an_error_and_the_next_is_a_new_one(
     assert fresh.collect(budget_s=30.0)[2]
 
 
+def test_a_forked_child_gets_a_planner_of_its_own(monkeypatch):
+    parent = shared_planner()
+    monkeypatch.setattr("os.getpid", lambda: parent._owner + 1)  # as in a forked child
+    child = shared_planner()
+    assert child is not parent
+    child.submit(_job(iterations=1))
+    assert child.collect(budget_s=30.0)[2]
+
+
 def test_the_replan_worker_key_is_checked():
     with pytest.raises(ConfigError, match="replan_worker"):
         GraspWindowSettings(replan_worker="thread").validate()

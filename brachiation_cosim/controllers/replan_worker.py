@@ -117,6 +117,7 @@ class PlannerProcess:
         # Small matrices: one BLAS thread, as in the loop (threads.py).
         for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
             env[name] = "1"
+        self._owner = os.getpid()  # a forked child must not share this connection
         self._process = subprocess.Popen(
             [sys.executable, "-m", "brachiation_cosim.controllers.replan_worker",
              str(child.fileno())],
@@ -223,10 +224,15 @@ _shared_lock = threading.Lock()
 
 
 def shared_planner() -> PlannerProcess:
-    """The planner process of this Python process, started on first use (and ended at exit)."""
+    """The planner process of this Python process, started on first use (and ended at exit);
+    a new one after the last has ended, or in a child forked from the process that owns it."""
     global _shared
     with _shared_lock:
-        if _shared is None or _shared._process.poll() is not None:
+        if (
+            _shared is None
+            or _shared._owner != os.getpid()
+            or _shared._process.poll() is not None
+        ):
             _shared = PlannerProcess()
             atexit.register(_shared.close)
         return _shared
