@@ -6,6 +6,7 @@ instead of delaying a sample, and its failures reach the loop as errors.
 
 from __future__ import annotations
 
+import pickle
 import time
 
 import numpy as np
@@ -14,7 +15,7 @@ import pytest
 from brachiation_cosim import model
 from brachiation_cosim.config import resolve_config
 from brachiation_cosim.controllers.grasp_window import GraspWindowSettings
-from brachiation_cosim.controllers.grasp_window_problem import _LineSearch
+from brachiation_cosim.controllers.grasp_window_problem import _LineSearch, _SwingProblem
 from brachiation_cosim.controllers.replan_worker import (
     PlanJob,
     PlannerProcess,
@@ -43,18 +44,16 @@ def _run(**grasp_window):
 def _job(iterations: int, delay: float = 0.0, start=None) -> PlanJob:
     """A new attempt's plan at 1.8 l: from the swing's end, the swing run backwards and
     then forwards again (the "reversed" guess)."""
-    settings = GraspWindowSettings()
+    settings = GraspWindowSettings(replan_iteration_delay_s=delay)
     params = model.RobotParameters()
     target = 0.9
-    from brachiation_cosim.controllers.grasp_window_problem import _SwingProblem
-
-    problem = _SwingProblem(settings, params, target)
+    first = _SwingProblem(settings, params, target)
     x0 = model.rungs_start_state(target, params)
-    swing, _ = problem.plan(x0, np.zeros(settings.swing_samples), 30)
-    end = problem.rollout(x0, swing)[:, -1]
+    swing, _ = first.plan(x0, np.zeros(settings.swing_samples), 30)
+    end = first.rollout(x0, swing)[:, -1]
     guess = np.concatenate([swing[::-1], swing])
-    return PlanJob(settings, params, target, 0.0, None,
-                   end if start is None else start, guess, iterations, delay)
+    problem = _SwingProblem(settings, params, target, guard_from_start=True)
+    return PlanJob(problem, end if start is None else start, guess, iterations)
 
 
 def test_the_planner_process_plans_what_the_loop_plans():
@@ -94,7 +93,8 @@ def test_a_plan_job_runs_the_loops_line_search_to_its_iteration_budget():
     published = []
     plan(job, lambda iterations, torques, done: published.append(
         (iterations, torques.copy(), done)) or True)
-    search = _LineSearch(job.problem(), job.start, job.guess, blocked=True)
+    search = _LineSearch(pickle.loads(pickle.dumps(job.problem)), job.start, job.guess,
+                         blocked=True)
     for _ in range(5):
         search.iterate()
     iterations, torques, done = published[-1]

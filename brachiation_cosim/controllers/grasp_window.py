@@ -191,7 +191,6 @@ class _Replan:
     def __init__(
         self, problem: _SwingProblem, start: NDArray, guess: NDArray, lead_torques: NDArray,
         start_time: float, iterations: int, planner: PlannerProcess | None = None,
-        job: PlanJob | None = None,
     ) -> None:
         self.problem = problem
         self.start_time = start_time
@@ -202,7 +201,7 @@ class _Replan:
         self._planner = planner
         self._collected: NDArray | None = None  # a planner process's plan, once taken
         if planner is not None:
-            planner.submit(job)
+            planner.submit(PlanJob(problem, start, guess, iterations))
             self._search = None
         else:
             # The online step's input blocking: a third of the variables, and a QP that
@@ -697,19 +696,11 @@ class GraspWindowController:
             grasp_state=plan["grasp_state"] if s.retry_grasp_weight > 0.0 else None,
             pool=self._qp_pool,
         )
-        # The iterations the lead's samples after this one run in the loop.
-        iterations = s.replan_iterations_per_sample * (lead - 1)
-        job = None
-        if self._planner is not None:
-            job = PlanJob(
-                s, problem.params, self.target_dx, self._pivot(self._grasps),
-                problem.grasp_state, start, guess[lead:], iterations,
-                s.replan_iteration_delay_s,
-            )
         self._replan = _Replan(
             problem, start, guess[lead:], guess[:lead],
-            start_time=measurement.time + lead * self.sample_time, iterations=iterations,
-            planner=self._planner, job=job,
+            start_time=measurement.time + lead * self.sample_time,
+            # the iterations the lead's samples after this one run in the loop
+            iterations=s.replan_iterations_per_sample * (lead - 1), planner=self._planner,
         )
         return True
 

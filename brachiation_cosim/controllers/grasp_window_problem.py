@@ -472,6 +472,17 @@ class _SwingProblem:
         self.joint_bound = math.pi - (s.retry_joint_margin if guard_from_start else s.joint_margin)
         self._qps: dict[int, Any] = {}
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled without its ProxSuite QPs and their pool (a planner process's copy of the
+        problem makes its own: :mod:`.replan_worker`)."""
+        state = dict(self.__dict__)
+        state["_qps"], state["_pool"] = {}, None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._pool = QPPool()
+
     def _blocking(self, n: int) -> tuple[NDArray, NDArray]:
         """The first torque of each of the m block moves of n torques (the first
         ``free_samples`` one each, the rest in blocks of ``block_samples``, the last one

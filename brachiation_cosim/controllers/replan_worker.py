@@ -58,22 +58,10 @@ START_TIMEOUT_S = 60.0
 class PlanJob:
     """One new attempt's plan: its problem, where it starts and how far to take it."""
 
-    settings: GraspWindowSettings
-    params: RobotParameters  # the estimate when the plan was asked for
-    target_x: float  # m
-    pivot_height: float  # m, below the line
-    grasp_state: tuple[int, NDArray] | None  # the pull to the offline plan's grasp
+    problem: _SwingProblem  # pickled without its QPs: the planner makes its own
     start: NDArray  # the state the swing starts from, shape (6,)
     guess: NDArray  # the first guess of the swing's torques, N m
     iterations: int  # line-search iterations at most
-    iteration_delay_s: float = 0.0  # an artificial delay per iteration, s (tests)
-
-    def problem(self) -> _SwingProblem:
-        """The swing problem of the plan (its own QPs)."""
-        return _SwingProblem(
-            self.settings, self.params, self.target_x, self.pivot_height,
-            guard_from_start=True, grasp_state=self.grasp_state,
-        )
 
 
 def plan(job: PlanJob, publish: Callable[[int, NDArray, bool], bool]) -> None:
@@ -84,11 +72,12 @@ def plan(job: PlanJob, publish: Callable[[int, NDArray, bool], bool]) -> None:
     the same search from the same guess, blocked like the online step, so the plan equals
     the loop's own to rounding.
     """
-    search = _LineSearch(job.problem(), job.start, job.guess, blocked=True)
+    search = _LineSearch(job.problem, job.start, job.guess, blocked=True)
+    delay = job.problem.settings.replan_iteration_delay_s  # slow on purpose (tests)
     done = 0
     for _ in range(job.iterations):
-        if job.iteration_delay_s > 0.0:
-            time.sleep(job.iteration_delay_s)
+        if delay > 0.0:
+            time.sleep(delay)
         before = search.torques
         running = search.iterate()
         if running:
@@ -262,11 +251,10 @@ def _warm_up() -> None:
     make ProxSuite's first QPs in its lead (the first job took ~185 ms instead of ~45 ms
     without this; measured)."""
     settings = GraspWindowSettings()
-    params = RobotParameters()
+    problem = _SwingProblem(settings, RobotParameters(), 0.9, guard_from_start=True)
     start = np.array([-2.0, 0.4, -1.0, 0.0, 0.0, 0.0])
     guess = np.zeros(settings.approach_samples + settings.guard_samples + 10)
-    plan(PlanJob(settings, params, 0.9, 0.0, None, start, guess, 2),
-         lambda iterations, torques, done: True)
+    plan(PlanJob(problem, start, guess, 2), lambda iterations, torques, done: True)
 
 
 def _serve(connection: Connection) -> None:
