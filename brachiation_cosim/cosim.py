@@ -8,6 +8,12 @@ studied. Nothing is clipped here: the master checks that the torque is finite (a
 torque is a controller bug and raises) and counts samples beyond the plant's ``tau_max`` (the
 FMU itself saturates and reports ``u_applied``).
 
+Each sample's ``compute`` is timed (``controller_time_s``, the deadline count). Work a real
+loop would do while it idles between samples is kept out of that time: the controller's
+optional ``catch_up`` (:class:`~brachiation_cosim.controllers.base.Controller`) and Python's
+garbage collection, which is switched from automatic to explicit for the run
+(:class:`_Collector`).
+
 Example
 -------
 >>> from brachiation_cosim.controllers.paper_lmpc import PaperLMPC
@@ -18,6 +24,7 @@ Example
 from __future__ import annotations
 
 import ctypes
+import gc
 import math
 import shutil
 import time as _time
@@ -831,8 +838,54 @@ class _Transfers:
         )
 
 
+class _Collector:
+    """Python's cyclic garbage collector kept out of the controller's timed samples.
+
+    Left automatic, a collection starts inside whichever allocation crosses its threshold,
+    often in the controller's ``compute``: 0.2-0.7 ms for the youngest generation, 2-3 ms for
+    the middle one, tens of ms for a full collection in a campaign worker's large heap, each
+    a deadline miss that the controller did not cause. A real-time loop turns the automatic
+    collector off and collects in the time it idles between samples; here that is before
+    each sample's ``catch_up`` and ``compute`` (the wall time of the co-simulation pays it,
+    not the controller's time). At the start the heap is frozen (:func:`gc.freeze`): what
+    the set-up made is not traversed again. Generations 0 and 1 are collected at the
+    interpreter's own thresholds; generation 2 waits for the end of the run. The collector's
+    state is restored afterwards.
+    """
+
+    def __init__(self) -> None:
+        self._was_enabled = gc.isenabled()
+        self._thresholds = gc.get_threshold()
+        gc.disable()
+        gc.freeze()
+
+    def idle(self) -> None:
+        """Collect the young generations whose counts have passed their thresholds."""
+        young, middle = gc.get_count()[:2]
+        if middle >= self._thresholds[1]:
+            gc.collect(1)
+        elif young >= self._thresholds[0]:
+            gc.collect(0)
+
+    def close(self) -> None:
+        gc.unfreeze()
+        if self._was_enabled:
+            gc.enable()
+
+
 def _run(
     controller: Controller, plant: FMUPlant, options: _RunOptions, wall_start: float
+) -> CosimResult:
+    collector = _Collector()
+    try:
+        return _run_loop(controller, plant, options, wall_start, collector)
+    finally:
+        collector.close()
+
+
+def _run_loop(
+    controller: Controller, plant: FMUPlant, options: _RunOptions, wall_start: float,
+    collector: _Collector,
 ) -> CosimResult:
     n, T = options.samples, options.sample_time
     parameters = plant.start(options.plant_parameters, options.start_state, options.grip)
@@ -869,6 +922,7 @@ def _run(
             )
             if k == 0:
                 controller.reset(meas)
+            collector.idle()  # between samples, not in the controller's time
             catch_up = getattr(controller, "catch_up", None)
             if catch_up is not None:
                 catch_up(meas)  # background work gets the real time a real loop sleeps

@@ -7,6 +7,7 @@ deadline or the split they are checked against, so that the machine's own timing
 
 from __future__ import annotations
 
+import gc
 import time
 
 import numpy as np
@@ -172,3 +173,62 @@ def test_a_controllers_catch_up_is_not_computing_time(plant, delay) -> None:
     assert result.controller_time_s[[5, 15]].max() < 5 * DEADLINE_S
     assert result.actuation_time_s[[5, 15]].max() < 5 * DEADLINE_S
     assert result.wall_time_s >= 20 * DEADLINE_S  # the waits did happen
+
+
+class GarbageMakingController(SleepyController):
+    """Makes ``cycles`` reference cycles per sample and records, through gc.callbacks, the
+    collections that start while it computes and those that start at all."""
+
+    def __init__(self, samples: int, cycles: int) -> None:
+        super().__init__([0.0] * samples, [0.0] * samples)
+        self.cycles = cycles
+        self.computing = False
+        self.during_compute = 0
+        self.collections = 0
+        self.collector_states: list[tuple[bool, int]] = []
+
+    def on_collection(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self.collections += 1
+            self.during_compute += self.computing
+
+    def compute(self, measurement: Measurement) -> float:
+        self.computing = True
+        for _ in range(self.cycles):
+            node: dict = {}
+            node["self"] = node  # a cycle: only the cyclic collector frees it
+        self.collector_states.append((gc.isenabled(), gc.get_freeze_count()))
+        self.computing = False
+        return super().compute(measurement)
+
+
+def test_garbage_is_collected_between_samples_not_while_the_controller_computes(plant) -> None:
+    # 400 cycles a sample pass generation 0's threshold (700 allocations) every ~2 samples:
+    # left automatic, about half of the 40 samples would collect inside compute.
+    controller = GarbageMakingController(40, 400)
+    gc.callbacks.append(controller.on_collection)
+    enabled_before = gc.isenabled()
+    try:
+        gc.enable()
+        _run(plant, [0.0] * 40, [0.0] * 40, "none", controller)
+    finally:
+        gc.callbacks.remove(controller.on_collection)
+    assert controller.collections >= 10  # the cycles were collected, in the loop's idle time
+    assert controller.during_compute == 0
+    # The automatic collector is off and the set-up's heap frozen while the loop runs...
+    assert all(not enabled and frozen > 0 for enabled, frozen in controller.collector_states)
+    # ...and both are as they were afterwards.
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+    if not enabled_before:
+        gc.disable()
+
+
+def test_the_collector_is_restored_when_the_controller_fails(plant) -> None:
+    class Failing(SleepyController):
+        def compute(self, measurement: Measurement) -> float:
+            raise RuntimeError("controller failed")
+
+    gc.enable()
+    with pytest.raises(Exception, match="controller failed"):
+        _run(plant, [0.0] * 5, [0.0] * 5, "none", Failing([0.0] * 5, [0.0] * 5))
+    assert gc.isenabled() and gc.get_freeze_count() == 0
