@@ -853,11 +853,12 @@ class _Collector:
     state is restored afterwards.
     """
 
-    def __init__(self) -> None:
+    def __enter__(self) -> _Collector:
         self._was_enabled = gc.isenabled()
         self._thresholds = gc.get_threshold()
         gc.disable()
         gc.freeze()
+        return self
 
     def idle(self) -> None:
         """Collect the young generations whose counts have passed their thresholds."""
@@ -867,7 +868,7 @@ class _Collector:
         elif young >= self._thresholds[0]:
             gc.collect(0)
 
-    def close(self) -> None:
+    def __exit__(self, *exc: object) -> None:
         gc.unfreeze()
         if self._was_enabled:
             gc.enable()
@@ -875,17 +876,6 @@ class _Collector:
 
 def _run(
     controller: Controller, plant: FMUPlant, options: _RunOptions, wall_start: float
-) -> CosimResult:
-    collector = _Collector()
-    try:
-        return _run_loop(controller, plant, options, wall_start, collector)
-    finally:
-        collector.close()
-
-
-def _run_loop(
-    controller: Controller, plant: FMUPlant, options: _RunOptions, wall_start: float,
-    collector: _Collector,
 ) -> CosimResult:
     n, T = options.samples, options.sample_time
     parameters = plant.start(options.plant_parameters, options.start_state, options.grip)
@@ -902,7 +892,7 @@ def _run_loop(
     reals, ints = plant.read()
     verdict = _Verdict(options, tau_max)
     k = 0
-    with progress.bar(n, "closed loop", "sample") as bar:
+    with progress.bar(n, "closed loop", "sample") as bar, _Collector() as collector:
         if options.grip:
             bar.set(grasps=0)
         for k in range(n):
